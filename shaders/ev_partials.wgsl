@@ -1,0 +1,41 @@
+// Partial sums for the explained variance of the values: per workgroup,
+// (sum y, sum y^2, sum e, sum e^2) with y the GAE return and e = y - value.
+// The host adds the EV_GROUPS rows in f64. CPU twin: src/cpu/ev_partials.rs.
+
+// #import shared/types
+
+const EV_GROUPS: u32 = 64u;
+const EV_THREADS: u32 = 256u;
+
+@group(0) @binding(0) var<uniform> gaep: GaeParams;
+// [T][N] values (and the rest of each transition).
+@group(0) @binding(1) var<storage, read> transitions: array<Transition>;
+// [T][N] (advantage, return).
+@group(0) @binding(2) var<storage, read> adv_ret: array<vec2<f32>>;
+// [EV_GROUPS] partial sums, written.
+@group(0) @binding(3) var<storage, read_write> ev_out: array<vec4<f32>>;
+
+var<workgroup> sums: array<vec4<f32>, EV_THREADS>;
+
+@compute @workgroup_size(256)
+fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    let g = wid.x;
+    let j = lid.x;
+    let n = gaep.n_envs * gaep.rollout_len;
+    var acc = vec4<f32>(0.0);
+    for (var i = g * EV_THREADS + j; i < n; i += EV_GROUPS * EV_THREADS) {
+        let y = adv_ret[i].y;
+        let e = y - transitions[i].value;
+        acc += vec4<f32>(y, y * y, e, e * e);
+    }
+    sums[j] = acc;
+    for (var stride = EV_THREADS / 2u; stride > 0u; stride /= 2u) {
+        workgroupBarrier();
+        if j < stride {
+            sums[j] += sums[j + stride];
+        }
+    }
+    if j == 0u {
+        ev_out[g] = sums[0];
+    }
+}

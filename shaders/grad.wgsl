@@ -1,0 +1,225 @@
+// Gradient of the a2c or ppo loss over one minibatch (DESIGN section 3,
+// LEARN). A workgroup takes GRAD_BLOCK samples: each sample's invocation
+// recomputes the activations from the stored observation and backpropagates
+// its loss into workgroup memory; then the workgroup sums every parameter's
+// gradient over its samples in a fixed order and writes one partial row.
+// grad_reduce adds the rows. No float atomics, so results are bit-reproducible.
+// CPU twin: src/cpu/grad.rs.
+
+// #import shared/types
+// #import shared/layout
+// #import shared/mlp
+
+const GRAD_THREADS: u32 = 64u;
+const ROW: u32 = AGENT_P + N_STATS;
+// Per sample in workgroup memory: activations [x | a1 | a2 | c1 | c2] and
+// output gradients [d1 | d2 | dz | e1 | e2 | dv] (a = actor, c/e = critic).
+const ACT_X: u32 = 0u;
+const ACT_A1: u32 = OBS_DIM;
+const ACT_A2: u32 = ACT_A1 + H1;
+const ACT_C1: u32 = ACT_A2 + H2;
+const ACT_C2: u32 = ACT_C1 + H1;
+const ACT_STRIDE: u32 = ACT_C2 + H2;
+const DEL_D1: u32 = 0u;
+const DEL_D2: u32 = H1;
+const DEL_DZ: u32 = DEL_D2 + H2;
+const DEL_E1: u32 = DEL_DZ + N_ACT;
+const DEL_E2: u32 = DEL_E1 + H1;
+const DEL_DV: u32 = DEL_E2 + H2;
+const DEL_STRIDE: u32 = DEL_DV + 1u;
+
+@group(0) @binding(0) var<uniform> gradp: GradParams;
+// [K][AGENT_P] parameters.
+@group(0) @binding(1) var<storage, read> params: array<f32>;
+// [T][N][OBS_DIM] observations.
+@group(0) @binding(2) var<storage, read> obs_buf: array<f32>;
+// [T][N] action, old log-prob and old value.
+@group(0) @binding(3) var<storage, read> transitions: array<Transition>;
+// [T][N] (advantage, return).
+@group(0) @binding(4) var<storage, read> adv_ret: array<vec2<f32>>;
+// [batch] sample indices of this epoch.
+@group(0) @binding(5) var<storage, read> perm: array<u32>;
+// [minibatches] (mean, 1 / (std + 1e-8)) of the advantages.
+@group(0) @binding(6) var<storage, read> adv_norm: array<vec2<f32>>;
+// [n_blocks][AGENT_P + N_STATS] per-block sums, written.
+@group(0) @binding(7) var<storage, read_write> partials: array<f32>;
+
+var<workgroup> acts: array<f32, GRAD_BLOCK * ACT_STRIDE>;
+var<workgroup> dels: array<f32, GRAD_BLOCK * DEL_STRIDE>;
+var<workgroup> stats: array<f32, GRAD_BLOCK * N_STATS>;
+
+// Forward and backward of one sample; its loss terms are already divided by the minibatch size.
+fn sample_backward(j: u32, sample: u32) {
+    let actor = gradp.agent * AGENT_P;
+    let critic = actor + ACTOR_P;
+    let tr = transitions[sample];
+    let ar = adv_ret[sample];
+    var x: array<f32, OBS_DIM>;
+    for (var i = 0u; i < OBS_DIM; i++) {
+        x[i] = obs_buf[sample * OBS_DIM + i];
+    }
+    var h1: array<f32, H1>;
+    var h2: array<f32, H2>;
+    var logp: array<f32, N_ACT>;
+    trunk_forward(actor, &x, &h1, &h2);
+    actor_head(actor, &h2, &logp);
+    log_softmax(&logp);
+    var entropy = 0.0;
+    for (var k = 0u; k < N_ACT; k++) {
+        entropy -= exp(logp[k]) * logp[k];
+    }
+    var adv = ar.x;
+    if gradp.norm_adv == 1u {
+        let nrm = adv_norm[gradp.mb_index];
+        adv = (adv - nrm.x) * nrm.y;
+    }
+    let logp_a = logp[tr.action];
+    let log_ratio = logp_a - tr.logp;
+    let ratio = exp(log_ratio);
+    var g_logp = 0.0;
+    var actor_loss = 0.0;
+    if gradp.loss == LOSS_A2C {
+        g_logp = -adv * gradp.inv_mb;
+        actor_loss = -logp_a * adv;
+    } else {
+        let pg1 = -adv * ratio;
+        let pg2 = -adv * clamp(ratio, 1.0 - gradp.clip_coef, 1.0 + gradp.clip_coef);
+        g_logp = select(0.0, -adv * ratio * gradp.inv_mb, pg1 >= pg2);
+        actor_loss = max(pg1, pg2);
+    }
+    stats[j * N_STATS + STAT_ACTOR_LOSS] = actor_loss * gradp.inv_mb;
+    stats[j * N_STATS + STAT_ENTROPY] = entropy * gradp.inv_mb;
+    stats[j * N_STATS + STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * gradp.inv_mb;
+    stats[j * N_STATS + STAT_CLIP_FRAC] = select(0.0, gradp.inv_mb, abs(ratio - 1.0) > gradp.clip_coef);
+    // d loss / d logits: policy term, then the entropy bonus -ent_coef * H.
+    let ent_scale = gradp.ent_coef * gradp.inv_mb;
+    for (var k = 0u; k < N_ACT; k++) {
+        let p = exp(logp[k]);
+        let onehot = select(0.0, 1.0, k == tr.action);
+        dels[j * DEL_STRIDE + DEL_DZ + k] = g_logp * (onehot - p) + ent_scale * p * (logp[k] + entropy);
+    }
+    for (var i = 0u; i < H2; i++) {
+        var acc = 0.0;
+        for (var o = 0u; o < N_ACT; o++) {
+            acc += dels[j * DEL_STRIDE + DEL_DZ + o] * params[actor + L_WH + o * H2 + i];
+        }
+        dels[j * DEL_STRIDE + DEL_D2 + i] = select(0.0, acc, h2[i] > 0.0);
+    }
+    for (var i = 0u; i < H1; i++) {
+        var acc = 0.0;
+        for (var o = 0u; o < H2; o++) {
+            acc += dels[j * DEL_STRIDE + DEL_D2 + o] * params[actor + L_W2 + o * H1 + i];
+        }
+        dels[j * DEL_STRIDE + DEL_D1 + i] = select(0.0, acc, h1[i] > 0.0);
+    }
+    for (var i = 0u; i < OBS_DIM; i++) {
+        acts[j * ACT_STRIDE + ACT_X + i] = x[i];
+    }
+    for (var i = 0u; i < H1; i++) {
+        acts[j * ACT_STRIDE + ACT_A1 + i] = h1[i];
+    }
+    for (var i = 0u; i < H2; i++) {
+        acts[j * ACT_STRIDE + ACT_A2 + i] = h2[i];
+    }
+
+    trunk_forward(critic, &x, &h1, &h2);
+    let v = critic_head(critic, &h2);
+    var dv = 0.0;
+    var critic_loss = 0.0;
+    if gradp.loss == LOSS_A2C {
+        critic_loss = (ar.y - v) * (ar.y - v);
+        dv = -2.0 * (ar.y - v) * gradp.inv_mb;
+    } else {
+        let unclipped = (v - ar.y) * (v - ar.y);
+        var clipped = unclipped;
+        if gradp.clip_vloss == 1u {
+            let vc = tr.value + clamp(v - tr.value, -gradp.clip_coef, gradp.clip_coef);
+            clipped = (vc - ar.y) * (vc - ar.y);
+        }
+        critic_loss = 0.5 * max(unclipped, clipped);
+        dv = select(0.0, gradp.vf_coef * (v - ar.y) * gradp.inv_mb, unclipped >= clipped);
+    }
+    stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * gradp.inv_mb;
+    dels[j * DEL_STRIDE + DEL_DV] = dv;
+    for (var i = 0u; i < H2; i++) {
+        dels[j * DEL_STRIDE + DEL_E2 + i] = select(0.0, dv * params[critic + L_WH + i], h2[i] > 0.0);
+    }
+    for (var i = 0u; i < H1; i++) {
+        var acc = 0.0;
+        for (var o = 0u; o < H2; o++) {
+            acc += dels[j * DEL_STRIDE + DEL_E2 + o] * params[critic + L_W2 + o * H1 + i];
+        }
+        dels[j * DEL_STRIDE + DEL_E1 + i] = select(0.0, acc, h1[i] > 0.0);
+    }
+    for (var i = 0u; i < H1; i++) {
+        acts[j * ACT_STRIDE + ACT_C1 + i] = h1[i];
+    }
+    for (var i = 0u; i < H2; i++) {
+        acts[j * ACT_STRIDE + ACT_C2 + i] = h2[i];
+    }
+}
+
+// A sample past the minibatch's end contributes nothing.
+fn sample_zero(j: u32) {
+    for (var i = 0u; i < ACT_STRIDE; i++) {
+        acts[j * ACT_STRIDE + i] = 0.0;
+    }
+    for (var i = 0u; i < DEL_STRIDE; i++) {
+        dels[j * DEL_STRIDE + i] = 0.0;
+    }
+    for (var i = 0u; i < N_STATS; i++) {
+        stats[j * N_STATS + i] = 0.0;
+    }
+}
+
+// One layer's weight [n_out][n_in] then bias [n_out], summed over the block's samples.
+fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32) {
+    for (var q = lid; q < n_out * (n_in + 1u); q += GRAD_THREADS) {
+        var acc = 0.0;
+        if q < n_out * n_in {
+            let o = q / n_in;
+            let i = q - o * n_in;
+            for (var s = 0u; s < GRAD_BLOCK; s++) {
+                acc += dels[s * DEL_STRIDE + del + o] * acts[s * ACT_STRIDE + act + i];
+            }
+        } else {
+            let o = q - n_out * n_in;
+            for (var s = 0u; s < GRAD_BLOCK; s++) {
+                acc += dels[s * DEL_STRIDE + del + o];
+            }
+        }
+        partials[out + q] = acc;
+    }
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let block = linear_workgroup(wid, nwg);
+    let j = lid.x;
+    if j < GRAD_BLOCK {
+        let q = block * GRAD_BLOCK + j;
+        if q < gradp.mb_size {
+            sample_backward(j, perm[gradp.mb_start + q]);
+        } else {
+            sample_zero(j);
+        }
+    }
+    workgroupBarrier();
+    if block >= gradp.n_blocks {
+        return;
+    }
+    let row = block * ROW;
+    layer_grad(j, row + L_W1, H1, OBS_DIM, DEL_D1, ACT_X);
+    layer_grad(j, row + L_W2, H2, H1, DEL_D2, ACT_A1);
+    layer_grad(j, row + L_WH, N_ACT, H2, DEL_DZ, ACT_A2);
+    layer_grad(j, row + ACTOR_P + L_W1, H1, OBS_DIM, DEL_E1, ACT_X);
+    layer_grad(j, row + ACTOR_P + L_W2, H2, H1, DEL_E2, ACT_C1);
+    layer_grad(j, row + ACTOR_P + L_WH, 1u, H2, DEL_DV, ACT_C2);
+    for (var k = j; k < N_STATS; k += GRAD_THREADS) {
+        var acc = 0.0;
+        for (var s = 0u; s < GRAD_BLOCK; s++) {
+            acc += stats[s * N_STATS + k];
+        }
+        partials[row + AGENT_P + k] = acc;
+    }
+}

@@ -1,0 +1,252 @@
+// The grid environment (DESIGN section 1, `grid` dynamics). Kernels that
+// import this declare `envp: EnvParams` and `maps: array<u32>` (per env:
+// MAP_WORDS words of free cells, then MAP_WORDS words of cells reachable from
+// the start). CPU twin: src/cpu/env.rs.
+
+// Draw numbers: the high byte names what a draw is for.
+const DRAW_MAP: u32 = 0x01000000u;
+const DRAW_TARGET: u32 = 0x02000000u;
+const DRAW_ACTION: u32 = 0x03000000u;
+const DRAW_OFFSET: u32 = 0x04000000u;
+
+// After this many maps without a reachable target the generator gives an open map.
+const MAX_MAP_ATTEMPTS: u32 = 16u;
+
+const GEN_OPEN: u32 = 0u;
+const GEN_RANDOM: u32 = 1u;
+
+// Agent k's envs are a contiguous block, keyed by their index inside it and by
+// the agent's own seed, so an agent's trajectories do not depend on K.
+fn env_rand(env: u32, episode: u32, step: u32, draw: u32) -> u32 {
+    let agent = env / envp.envs_per_agent;
+    let local = env - agent * envp.envs_per_agent;
+    return rng_u32(envp.seed + agent * 0x9E3779B9u, local, episode, step, draw);
+}
+
+fn free_base(env: u32) -> u32 {
+    return env * 2u * MAP_WORDS;
+}
+
+fn reach_base(env: u32) -> u32 {
+    return env * 2u * MAP_WORDS + MAP_WORDS;
+}
+
+fn cell_free(env: u32, x: i32, y: i32) -> bool {
+    if x < 0 || y < 0 || x >= i32(MAP_W) || y >= i32(MAP_H) {
+        return false;
+    }
+    let word = maps[free_base(env) + u32(y) * ROW_WORDS + (u32(x) >> 5u)];
+    return ((word >> (u32(x) & 31u)) & 1u) == 1u;
+}
+
+// A row as (low 32 cells, high 32 cells); the high word is 0 when MAP_W <= 32.
+fn load_row(base: u32, y: u32) -> vec2<u32> {
+    var row = vec2<u32>(maps[base + y * ROW_WORDS], 0u);
+    if ROW_WORDS == 2u {
+        row.y = maps[base + y * ROW_WORDS + 1u];
+    }
+    return row;
+}
+
+fn store_row(base: u32, y: u32, row: vec2<u32>) {
+    maps[base + y * ROW_WORDS] = row.x;
+    if ROW_WORDS == 2u {
+        maps[base + y * ROW_WORDS + 1u] = row.y;
+    }
+}
+
+// Each cell joined with its left and right neighbours.
+fn spread_row(r: vec2<u32>) -> vec2<u32> {
+    let lo = r.x | (r.x << 1u) | (r.x >> 1u) | (r.y << 31u);
+    let hi = r.y | (r.y << 1u) | (r.y >> 1u) | (r.x >> 31u);
+    return vec2<u32>(lo, hi);
+}
+
+fn generate_free(env: u32, episode: u32, attempt: u32) {
+    let base = free_base(env);
+    let random = envp.generator == GEN_RANDOM && attempt < MAX_MAP_ATTEMPTS;
+    for (var y = 0u; y < MAP_H; y++) {
+        for (var w = 0u; w < ROW_WORDS; w++) {
+            var bits = 0u;
+            for (var b = 0u; b < 32u; b++) {
+                let x = w * 32u + b;
+                let cell = y * MAP_W + x;
+                var blocked = false;
+                if random && cell != 0u && x < MAP_W {
+                    let u = unit_f32(env_rand(env, episode, 0u, DRAW_MAP | (attempt << 12u) | cell));
+                    blocked = u < envp.density;
+                }
+                if x < MAP_W && !blocked {
+                    bits |= 1u << b;
+                }
+            }
+            maps[base + y * ROW_WORDS + w] = bits;
+        }
+    }
+}
+
+// Flood fill from (0,0) over free cells, row by row until nothing changes;
+// returns the number of reachable cells (the start included).
+fn flood_reach(env: u32) -> u32 {
+    let fb = free_base(env);
+    let rb = reach_base(env);
+    for (var y = 0u; y < MAP_H; y++) {
+        store_row(rb, y, vec2<u32>(0u));
+    }
+    store_row(rb, 0u, vec2<u32>(1u, 0u) & load_row(fb, 0u));
+    var changed = true;
+    // A sweep moves the front at least one cell, so MAP_W * MAP_H sweeps always suffice.
+    for (var sweep = 0u; sweep < MAP_W * MAP_H && changed; sweep++) {
+        changed = false;
+        for (var i = 0u; i < 2u * MAP_H; i++) {
+            // Down the rows, then back up.
+            let y = select(2u * MAP_H - 1u - i, i, i < MAP_H);
+            let free = load_row(fb, y);
+            let old = load_row(rb, y);
+            var row = old;
+            if y > 0u {
+                row |= load_row(rb, y - 1u);
+            }
+            if y + 1u < MAP_H {
+                row |= load_row(rb, y + 1u);
+            }
+            row &= free;
+            for (var k = 0u; k < MAP_W; k++) {
+                let next = spread_row(row) & free;
+                if all(next == row) {
+                    break;
+                }
+                row = next;
+            }
+            if any(row != old) {
+                store_row(rb, y, row);
+                changed = true;
+            }
+        }
+    }
+    var count = 0u;
+    for (var i = 0u; i < MAP_WORDS; i++) {
+        count += countOneBits(maps[rb + i]);
+    }
+    return count;
+}
+
+// A uniformly random reachable cell other than the robot's.
+fn draw_target(s: ptr<function, EnvState>, env: u32, key_step: u32) {
+    let rb = reach_base(env);
+    var count = 0u;
+    for (var i = 0u; i < MAP_WORDS; i++) {
+        count += countOneBits(maps[rb + i]);
+    }
+    count -= 1u;
+    let u = unit_f32(env_rand(env, (*s).episode, key_step, DRAW_TARGET));
+    var k = min(u32(u * f32(count)), count - 1u);
+    let robot_word = u32((*s).y) * ROW_WORDS + (u32((*s).x) >> 5u);
+    for (var i = 0u; i < MAP_WORDS; i++) {
+        var bits = maps[rb + i];
+        if i == robot_word {
+            bits &= ~(1u << (u32((*s).x) & 31u));
+        }
+        let c = countOneBits(bits);
+        if k < c {
+            for (var j = 0u; j < k; j++) {
+                bits &= bits - 1u;
+            }
+            let x = (i % ROW_WORDS) * 32u + firstTrailingBit(bits);
+            (*s).tx = i32(x);
+            (*s).ty = i32(i / ROW_WORDS);
+            return;
+        }
+        k -= c;
+    }
+}
+
+// A new episode: new map, robot at the start, new target, accumulators cleared.
+fn env_reset(s: ptr<function, EnvState>, env: u32, episode: u32) {
+    (*s).x = 0;
+    (*s).y = 0;
+    (*s).episode = episode;
+    (*s).step = 0u;
+    (*s).targets = 0u;
+    (*s).collisions = 0u;
+    (*s).ret = 0.0;
+    for (var attempt = 0u; attempt <= MAX_MAP_ATTEMPTS; attempt++) {
+        generate_free(env, episode, attempt);
+        if flood_reach(env) > 1u {
+            break;
+        }
+    }
+    draw_target(s, env, 0u);
+}
+
+fn observe(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
+    (*obs)[0] = f32(s.x) * envp.inv_w1;
+    (*obs)[1] = f32(s.y) * envp.inv_h1;
+    (*obs)[2] = f32(s.tx) * envp.inv_w1;
+    (*obs)[3] = f32(s.ty) * envp.inv_h1;
+    // Rays march in half-cell steps in 16.16 fixed point from the cell centre,
+    // so readings are exact on every backend.
+    let cx = s.x * 65536 + 32768;
+    let cy = s.y * 65536 + 32768;
+    for (var r = 0u; r < RAYS; r++) {
+        let d = envp.ray_dir[r];
+        var hit = envp.ray_steps;
+        for (var k = 1u; k <= envp.ray_steps; k++) {
+            let px = cx + i32(k) * d.x;
+            let py = cy + i32(k) * d.y;
+            if !cell_free(env, px >> 16u, py >> 16u) {
+                hit = k;
+                break;
+            }
+        }
+        (*obs)[4u + r] = f32(hit) * envp.inv_ray;
+    }
+}
+
+fn distance(x: i32, y: i32, tx: i32, ty: i32) -> f32 {
+    let dx = x - tx;
+    let dy = y - ty;
+    return sqrt(f32(dx * dx + dy * dy));
+}
+
+struct StepResult {
+    reward: f32,
+    truncated: bool,
+}
+
+// One step of `grid` dynamics: 0 up, 1 down, 2 left, 3 right.
+fn env_step(s: ptr<function, EnvState>, env: u32, action: u32) -> StepResult {
+    let x0 = (*s).x;
+    let y0 = (*s).y;
+    let dx = select(0, select(-1, 1, action == 3u), action >= 2u);
+    let dy = select(0, select(-1, 1, action == 0u), action < 2u);
+    let moved = cell_free(env, x0 + dx, y0 + dy);
+    (*s).x = select(x0, x0 + dx, moved);
+    (*s).y = select(y0, y0 + dy, moved);
+    let reached = (*s).x == (*s).tx && (*s).y == (*s).ty;
+    let d_before = distance(x0, y0, (*s).tx, (*s).ty);
+    let d_after = distance((*s).x, (*s).y, (*s).tx, (*s).ty);
+    var reward = envp.progress * (d_before - d_after) - envp.step_cost;
+    reward -= select(envp.collision, 0.0, moved);
+    reward += select(0.0, envp.goal, reached);
+    (*s).ret += reward;
+    (*s).targets += u32(reached);
+    (*s).collisions += u32(!moved);
+    (*s).step += 1u;
+    if reached {
+        draw_target(s, env, (*s).step);
+    }
+    return StepResult(reward, (*s).step >= envp.max_steps);
+}
+
+// At a truncation: count the episode (unless it is the shortened first one) and start the next.
+fn env_finish_episode(s: ptr<function, EnvState>, env: u32, stats: ptr<function, EpisodeStats>) {
+    if (*s).counted == 1u {
+        (*stats).episodes += 1u;
+        (*stats).targets += (*s).targets;
+        (*stats).collisions += (*s).collisions;
+        (*stats).ret += (*s).ret;
+    }
+    env_reset(s, env, (*s).episode + 1u);
+    (*s).counted = 1u;
+}

@@ -1,0 +1,74 @@
+// The actor and critic forward passes (DESIGN section 2). Kernels that import
+// this declare `params: array<f32>`. Both networks share the trunk layout
+// (shared/layout.wgsl) at their own base offset. CPU twin: src/cpu/mlp.rs.
+
+// ReLU activations of the two hidden layers.
+fn trunk_forward(base: u32, x: ptr<function, array<f32, OBS_DIM>>, h1: ptr<function, array<f32, H1>>, h2: ptr<function, array<f32, H2>>) {
+    for (var o = 0u; o < H1; o++) {
+        var acc = params[base + L_B1 + o];
+        for (var i = 0u; i < OBS_DIM; i++) {
+            acc += params[base + L_W1 + o * OBS_DIM + i] * (*x)[i];
+        }
+        (*h1)[o] = max(acc, 0.0);
+    }
+    for (var o = 0u; o < H2; o++) {
+        var acc = params[base + L_B2 + o];
+        for (var i = 0u; i < H1; i++) {
+            acc += params[base + L_W2 + o * H1 + i] * (*h1)[i];
+        }
+        (*h2)[o] = max(acc, 0.0);
+    }
+}
+
+fn actor_head(base: u32, h2: ptr<function, array<f32, H2>>, logits: ptr<function, array<f32, N_ACT>>) {
+    for (var o = 0u; o < N_ACT; o++) {
+        var acc = params[base + L_WH + N_ACT * H2 + o];
+        for (var i = 0u; i < H2; i++) {
+            acc += params[base + L_WH + o * H2 + i] * (*h2)[i];
+        }
+        (*logits)[o] = acc;
+    }
+}
+
+fn critic_head(base: u32, h2: ptr<function, array<f32, H2>>) -> f32 {
+    var acc = params[base + L_WH + H2];
+    for (var i = 0u; i < H2; i++) {
+        acc += params[base + L_WH + i] * (*h2)[i];
+    }
+    return acc;
+}
+
+fn critic_value(base: u32, x: ptr<function, array<f32, OBS_DIM>>) -> f32 {
+    var h1: array<f32, H1>;
+    var h2: array<f32, H2>;
+    trunk_forward(base, x, &h1, &h2);
+    return critic_head(base, &h2);
+}
+
+// log-softmax of the logits, in place.
+fn log_softmax(z: ptr<function, array<f32, N_ACT>>) {
+    var m = (*z)[0];
+    for (var j = 1u; j < N_ACT; j++) {
+        m = max(m, (*z)[j]);
+    }
+    var sum = 0.0;
+    for (var j = 0u; j < N_ACT; j++) {
+        sum += exp((*z)[j] - m);
+    }
+    let log_sum = m + log(sum);
+    for (var j = 0u; j < N_ACT; j++) {
+        (*z)[j] = (*z)[j] - log_sum;
+    }
+}
+
+// Inverse CDF of the categorical distribution at u in [0, 1).
+fn sample_action(logp: ptr<function, array<f32, N_ACT>>, u: f32) -> u32 {
+    var cdf = 0.0;
+    for (var j = 0u; j < N_ACT - 1u; j++) {
+        cdf += exp((*logp)[j]);
+        if u < cdf {
+            return j;
+        }
+    }
+    return N_ACT - 1u;
+}

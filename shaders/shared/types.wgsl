@@ -1,0 +1,107 @@
+// Host<->GPU structs. Each is paired with a #[repr(C)] bytemuck::Pod twin in
+// src/layout.rs; tests/layout.rs checks sizes and offsets against naga.
+
+// Host twin: layout::EnvParams
+struct EnvParams {
+    n_envs: u32,
+    envs_per_agent: u32,
+    rollout_len: u32,
+    seed: u32,
+    generator: u32,
+    max_steps: u32,
+    density: f32,
+    progress: f32,
+    step_cost: f32,
+    collision: f32,
+    goal: f32,
+    inv_w1: f32,
+    inv_h1: f32,
+    inv_ray: f32,
+    ray_steps: u32,
+    _pad0: u32,
+    // (dx, dy, 0, 0): direction of each ray as 16.16 fixed point, scaled to a half-cell step.
+    ray_dir: array<vec4<i32>, 16>,
+}
+
+// Host twin: layout::EnvState
+struct EnvState {
+    x: i32,
+    y: i32,
+    tx: i32,
+    ty: i32,
+    episode: u32,
+    step: u32,
+    counted: u32,
+    targets: u32,
+    collisions: u32,
+    ret: f32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+// Host twin: layout::EpisodeStats
+struct EpisodeStats {
+    episodes: u32,
+    targets: u32,
+    collisions: u32,
+    ret: f32,
+}
+
+// Host twin: layout::Transition
+struct Transition {
+    action: u32,
+    logp: f32,
+    value: f32,
+    reward: f32,
+    flags: u32,
+    boot_value: f32,
+}
+
+// Host twin: layout::GaeParams
+struct GaeParams {
+    n_envs: u32,
+    rollout_len: u32,
+    gamma: f32,
+    lambda: f32,
+    bootstrap_truncation: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+// Host twin: layout::GradParams
+struct GradParams {
+    agent: u32,
+    mb_start: u32,
+    mb_size: u32,
+    mb_index: u32,
+    n_blocks: u32,
+    loss: u32,
+    norm_adv: u32,
+    clip_vloss: u32,
+    clip_coef: f32,
+    vf_coef: f32,
+    ent_coef: f32,
+    inv_mb: f32,
+}
+
+// Transition.flags bits.
+const FLAG_TERMINATED: u32 = 1u;
+const FLAG_TRUNCATED: u32 = 2u;
+
+// GradParams.loss values.
+const LOSS_A2C: u32 = 0u;
+const LOSS_PPO: u32 = 1u;
+
+// Loss statistics reduced after the gradient, in this order.
+const STAT_ACTOR_LOSS: u32 = 0u;
+const STAT_CRITIC_LOSS: u32 = 1u;
+const STAT_ENTROPY: u32 = 2u;
+const STAT_APPROX_KL: u32 = 3u;
+const STAT_CLIP_FRAC: u32 = 4u;
+const N_STATS: u32 = 5u;
+
+// Dispatches wider than 65535 workgroups are split over y; this gives the linear workgroup index.
+fn linear_workgroup(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return wid.x + wid.y * nwg.x;
+}

@@ -1,0 +1,371 @@
+//! The one config struct (TOML, `deny_unknown_fields`), its embedded default
+//! (`configs/default.toml`), `--set section.key=value` overrides and validation.
+
+use anyhow::{bail, Context};
+use serde::{Deserialize, Serialize};
+
+/// The embedded default config, as shipped in `configs/default.toml`.
+pub const DEFAULT_TOML: &str = include_str!("../configs/default.toml");
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The grid world and its reward.
+    pub env: EnvConfig,
+    /// The actor and critic networks.
+    pub agent: AgentConfig,
+    /// Rollout, advantage and learning settings.
+    pub train: TrainConfig,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MapKind {
+    /// No obstacles.
+    Open,
+    /// Each cell blocked with probability `density`.
+    Random,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Grid width in cells (4..=64).
+    pub width: u32,
+    /// Grid height in cells (4..=64).
+    pub height: u32,
+    /// Obstacle generator run at every episode start: "open" or "random".
+    pub map: MapKind,
+    /// Probability that a cell is blocked under `map = "random"` (0..=0.9).
+    pub density: f32,
+    /// Range sensors spread evenly around the robot (0..=16); obs_dim = 4 + rays.
+    pub rays: u32,
+    /// How far a ray reaches, in cells (1..=64).
+    pub ray_range: u32,
+    /// Steps per episode; the last one is a truncation (the paper: 1000).
+    pub max_steps: u32,
+    /// Reward per cell of progress towards the target.
+    pub progress: f32,
+    /// Cost paid every step.
+    pub step_cost: f32,
+    /// Penalty for bumping into an obstacle or the border.
+    pub collision: f32,
+    /// Reward for reaching the target (a new one is drawn, the episode goes on).
+    pub goal: f32,
+    /// Bootstrap GAE through truncations from the final observation's value.
+    pub bootstrap_truncation: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Init {
+    /// PyTorch's nn.Linear rule: weights and biases uniform in +-1/sqrt(fan_in) (the paper's).
+    Pytorch,
+    /// Orthogonal weights (gain sqrt 2, 0.01 for the policy head, 1 for the value head), zero biases.
+    Orthogonal,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentConfig {
+    /// Units of the two hidden ReLU layers of both actor and critic (each 1..=64; the paper: [8, 8]).
+    pub hidden: Vec<u32>,
+    /// Parameter initialisation: "pytorch" or "orthogonal".
+    pub init: Init,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    /// The paper's loss: -mean(logp A) + mean((R - V)^2).
+    A2c,
+    /// Clipped surrogate, value loss, entropy bonus.
+    Ppo,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GaeKernel {
+    /// The scan for few envs with long rollouts, the loop otherwise.
+    Auto,
+    /// Per-env reverse loop.
+    Loop,
+    /// Time-parallel reverse scan.
+    Scan,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Loss: "a2c" (the paper's) or "ppo".
+    pub algo: Algo,
+    /// Parallel environments N.
+    pub num_envs: u32,
+    /// Steps per env per update T.
+    pub rollout_len: u32,
+    /// Updates to run.
+    pub updates: u32,
+    /// Seed of everything random: maps, targets, actions, initial parameters, minibatches.
+    pub seed: u32,
+    /// Adam learning rate (the paper: 1e-3).
+    pub lr: f64,
+    /// Anneal the learning rate linearly to 0 over `updates`.
+    pub anneal_lr: bool,
+    /// Discount gamma.
+    pub gamma: f32,
+    /// GAE lambda.
+    pub gae_lambda: f32,
+    /// GAE kernel: "auto", "loop" or "scan".
+    pub gae: GaeKernel,
+    /// Passes over each batch.
+    pub epochs: u32,
+    /// Minibatches per epoch (ignored when `minibatch_size` is set).
+    pub minibatches: u32,
+    /// Samples per minibatch; when set it fixes the minibatch count (the paper: 256).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub minibatch_size: Option<u32>,
+    /// PPO surrogate clip range (also the value clip range).
+    pub clip_coef: f32,
+    /// Clip the value loss as PPO implementations do.
+    pub clip_vloss: bool,
+    /// Value loss coefficient (PPO).
+    pub vf_coef: f32,
+    /// Entropy bonus coefficient.
+    pub ent_coef: f32,
+    /// Normalise advantages per minibatch (PPO).
+    pub norm_adv: bool,
+    /// Global gradient-norm clip; 0 turns clipping off.
+    pub max_grad_norm: f32,
+    /// Adam beta1.
+    pub adam_beta1: f64,
+    /// Adam beta2.
+    pub adam_beta2: f64,
+    /// Adam epsilon.
+    pub adam_eps: f64,
+}
+
+/// Sizes derived once from a valid config.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Sizes {
+    /// Samples per update, N * T.
+    pub batch: u32,
+    /// Samples per minibatch.
+    pub minibatch: u32,
+    /// Minibatches per epoch.
+    pub minibatches: u32,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        toml::from_str(DEFAULT_TOML).expect("configs/default.toml is valid")
+    }
+}
+
+impl Config {
+    /// Parses TOML over the default: keys not given keep their default value.
+    pub fn from_toml(text: &str) -> anyhow::Result<Self> {
+        let mut base = toml::Table::from_str_default();
+        let user: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
+        merge(&mut base, user);
+        Self::from_table(base)
+    }
+
+    /// Applies `section.key=value` overrides; the value is read as TOML, or as a string if that fails.
+    pub fn with_overrides(&self, sets: &[String]) -> anyhow::Result<Self> {
+        let mut table = toml::Table::try_from(self).context("serialising the config")?;
+        for set in sets {
+            let (key, value) = set.split_once('=').with_context(|| format!("--set {set}: expected section.key=value"))?;
+            let (section, field) = key.trim().split_once('.').with_context(|| format!("--set {set}: the key must be section.key, e.g. train.lr"))?;
+            let value = value.trim();
+            let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
+                Ok(mut t) => t.remove("v").expect("parsed key"),
+                Err(_) => toml::Value::String(value.to_string()),
+            };
+            let sec = table.get_mut(section.trim()).and_then(|v| v.as_table_mut()).with_context(|| format!("--set {set}: no section '{section}' (env, agent, train)"))?;
+            sec.insert(field.trim().to_string(), parsed);
+        }
+        Self::from_table(table)
+    }
+
+    fn from_table(table: toml::Table) -> anyhow::Result<Self> {
+        let cfg: Config = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+
+    /// Checks every range; the sizes it derives are in [`Config::sizes`].
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let e = &self.env;
+        let t = &self.train;
+        range("env.width", e.width, 4, 64)?;
+        range("env.height", e.height, 4, 64)?;
+        range("env.rays", e.rays, 0, 16)?;
+        range("env.ray_range", e.ray_range, 1, 64)?;
+        range("env.max_steps", e.max_steps, 1, 1 << 30)?;
+        if !(0.0..=0.9).contains(&e.density) {
+            bail!("env.density = {} is out of range: use 0..=0.9", e.density);
+        }
+        for (name, v) in [("env.progress", e.progress), ("env.step_cost", e.step_cost), ("env.collision", e.collision), ("env.goal", e.goal)] {
+            if !v.is_finite() {
+                bail!("{name} = {v} must be a finite number");
+            }
+        }
+        if self.agent.hidden.len() != 2 {
+            bail!("agent.hidden = {:?}: give exactly two hidden layer sizes, e.g. [8, 8]", self.agent.hidden);
+        }
+        for &h in &self.agent.hidden {
+            range("agent.hidden[i]", h, 1, 64)?;
+        }
+        range("train.num_envs", t.num_envs, 1, 1 << 24)?;
+        range("train.rollout_len", t.rollout_len, 1, 1 << 16)?;
+        range("train.epochs", t.epochs, 1, 1000)?;
+        if (t.num_envs as u64) * (t.rollout_len as u64) > (1u64 << 31) {
+            bail!("train.num_envs * train.rollout_len = {} samples is too many: keep it under 2^31", t.num_envs as u64 * t.rollout_len as u64);
+        }
+        if !(t.lr > 0.0 && t.lr.is_finite()) {
+            bail!("train.lr = {} must be a positive number", t.lr);
+        }
+        for (name, v) in [("train.gamma", t.gamma), ("train.gae_lambda", t.gae_lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                bail!("{name} = {v} is out of range: use 0..=1");
+            }
+        }
+        for (name, v) in [("train.clip_coef", t.clip_coef), ("train.vf_coef", t.vf_coef), ("train.ent_coef", t.ent_coef), ("train.max_grad_norm", t.max_grad_norm)] {
+            if !(v >= 0.0 && v.is_finite()) {
+                bail!("{name} = {v} must be a number >= 0");
+            }
+        }
+        for (name, v) in [("train.adam_beta1", t.adam_beta1), ("train.adam_beta2", t.adam_beta2)] {
+            if !(0.0..1.0).contains(&v) {
+                bail!("{name} = {v} is out of range: use 0..1");
+            }
+        }
+        if !(t.adam_eps > 0.0) {
+            bail!("train.adam_eps = {} must be > 0", t.adam_eps);
+        }
+        self.sizes_checked().map(|_| ())
+    }
+
+    fn sizes_checked(&self) -> anyhow::Result<Sizes> {
+        let t = &self.train;
+        let batch = t.num_envs * t.rollout_len;
+        let (minibatch, minibatches) = match t.minibatch_size {
+            Some(mb) => {
+                if mb == 0 || batch % mb != 0 {
+                    bail!("train.minibatch_size = {mb} does not divide the batch num_envs * rollout_len = {batch}");
+                }
+                (mb, batch / mb)
+            }
+            None => {
+                if t.minibatches == 0 || batch % t.minibatches != 0 {
+                    bail!("train.minibatches = {} does not divide the batch num_envs * rollout_len = {batch}", t.minibatches);
+                }
+                (batch / t.minibatches, t.minibatches)
+            }
+        };
+        Ok(Sizes { batch, minibatch, minibatches })
+    }
+
+    /// Batch and minibatch sizes of a validated config.
+    pub fn sizes(&self) -> Sizes {
+        self.sizes_checked().expect("validated config")
+    }
+}
+
+trait DefaultTable {
+    fn from_str_default() -> toml::Table;
+}
+
+impl DefaultTable for toml::Table {
+    fn from_str_default() -> toml::Table {
+        DEFAULT_TOML.parse().expect("configs/default.toml is valid")
+    }
+}
+
+/// Recursive merge: tables merge key by key, anything else replaces.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn range(name: &str, v: u32, lo: u32, hi: u32) -> anyhow::Result<()> {
+    if v < lo || v > hi {
+        bail!("{name} = {v} is out of range: use {lo}..={hi}");
+    }
+    Ok(())
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+impl Config {
+    /// The sizes compiled into the kernels for this config.
+    pub fn shader_dims(&self) -> crate::shaders::ShaderDims {
+        crate::shaders::ShaderDims {
+            rays: self.env.rays,
+            h1: self.agent.hidden[0],
+            h2: self.agent.hidden[1],
+            n_actions: 4,
+            map_w: self.env.width,
+            map_h: self.env.height,
+        }
+    }
+
+    /// The env kernels' uniform for `n_envs` envs in blocks of `envs_per_agent`.
+    pub fn env_params(&self, n_envs: u32, envs_per_agent: u32) -> crate::layout::EnvParams {
+        let e = &self.env;
+        let mut ray_dir = [[0i32; 4]; 16];
+        for (r, d) in ray_dir.iter_mut().enumerate().take(e.rays as usize) {
+            let theta = std::f64::consts::TAU * r as f64 / e.rays as f64;
+            // A half-cell step in 16.16 fixed point.
+            *d = [(theta.cos() * 32768.0).round() as i32, (theta.sin() * 32768.0).round() as i32, 0, 0];
+        }
+        crate::layout::EnvParams {
+            n_envs,
+            envs_per_agent,
+            rollout_len: self.train.rollout_len,
+            seed: self.train.seed,
+            generator: match e.map {
+                MapKind::Open => crate::cpu::env::GEN_OPEN,
+                MapKind::Random => crate::cpu::env::GEN_RANDOM,
+            },
+            max_steps: e.max_steps,
+            density: e.density,
+            progress: e.progress,
+            step_cost: e.step_cost,
+            collision: e.collision,
+            goal: e.goal,
+            inv_w1: 1.0 / (e.width - 1) as f32,
+            inv_h1: 1.0 / (e.height - 1) as f32,
+            inv_ray: 1.0 / (2 * e.ray_range) as f32,
+            ray_steps: 2 * e.ray_range,
+            _pad0: 0,
+            ray_dir,
+        }
+    }
+
+    /// The GAE kernels' uniform.
+    pub fn gae_params(&self) -> crate::layout::GaeParams {
+        crate::layout::GaeParams {
+            n_envs: self.train.num_envs,
+            rollout_len: self.train.rollout_len,
+            gamma: self.train.gamma,
+            lambda: self.train.gae_lambda,
+            bootstrap_truncation: self.env.bootstrap_truncation as u32,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
+        }
+    }
+}

@@ -1,0 +1,53 @@
+//! Twin of `shaders/adv_stats.wgsl`: per-minibatch advantage mean and
+//! 1/(std + 1e-8), summed in the kernel's order (strided partials, then a tree).
+
+use crate::layout::GradParams;
+use rayon::prelude::*;
+
+pub const STAT_THREADS: usize = 256;
+
+fn tree_sum(sums: &mut [f32; STAT_THREADS]) -> f32 {
+    let mut stride = STAT_THREADS / 2;
+    while stride > 0 {
+        for j in 0..stride {
+            sums[j] += sums[j + stride];
+        }
+        stride /= 2;
+    }
+    sums[0]
+}
+
+pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], m: usize) -> [f32; 2] {
+    let mb = p.mb_size as usize;
+    let start = m * mb;
+    let mut sums = [0.0f32; STAT_THREADS];
+    for (j, s) in sums.iter_mut().enumerate() {
+        let mut acc = 0.0f32;
+        for i in (j..mb).step_by(STAT_THREADS) {
+            acc += adv_ret[perm[start + i] as usize][0];
+        }
+        *s = acc;
+    }
+    let mean = tree_sum(&mut sums) * p.inv_mb;
+    for (j, s) in sums.iter_mut().enumerate() {
+        let mut acc = 0.0f32;
+        for i in (j..mb).step_by(STAT_THREADS) {
+            let d = adv_ret[perm[start + i] as usize][0] - mean;
+            acc += d * d;
+        }
+        *s = acc;
+    }
+    let sq = tree_sum(&mut sums);
+    let var_unbiased = sq / (p.mb_size.max(2) - 1) as f32;
+    [mean, 1.0 / (var_unbiased.sqrt() + 1e-8)]
+}
+
+/// Bindings as in the WGSL: gradp, perm, adv_ret, adv_norm. One workgroup per minibatch.
+pub fn run(workgroups: u32, b: &mut [&mut [u32]]) {
+    let [gradp, perm, adv_ret, adv_norm] = b else { panic!("adv_stats takes 4 bindings") };
+    let p: GradParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gradp[..]));
+    let perm: &[u32] = perm;
+    let adv_ret: &[[f32; 2]] = bytemuck::cast_slice(adv_ret);
+    let out: &mut [[f32; 2]] = bytemuck::cast_slice_mut(adv_norm);
+    out[..workgroups as usize].par_iter_mut().enumerate().for_each(|(m, o)| *o = workgroup(&p, perm, adv_ret, m));
+}

@@ -1,0 +1,260 @@
+//! Twin of `shaders/shared/env.wgsl`: the `grid` environment, one env at a time.
+
+use super::rng::{rng_u32, unit_f32};
+use crate::layout::{EnvParams, EnvState, EpisodeStats};
+use crate::shaders::ShaderDims;
+
+pub const DRAW_MAP: u32 = 0x0100_0000;
+pub const DRAW_TARGET: u32 = 0x0200_0000;
+pub const DRAW_ACTION: u32 = 0x0300_0000;
+pub const DRAW_OFFSET: u32 = 0x0400_0000;
+pub const MAX_MAP_ATTEMPTS: u32 = 16;
+pub const GEN_OPEN: u32 = 0;
+pub const GEN_RANDOM: u32 = 1;
+
+/// One env as a kernel invocation sees it: the uniform, the sizes, its index
+/// and its own `[2][MAP_WORDS]` slice of the map buffer (free, then reachable).
+pub struct Env<'a> {
+    pub p: &'a EnvParams,
+    pub d: &'a ShaderDims,
+    pub env: u32,
+    pub map: &'a mut [u32],
+}
+
+pub struct StepResult {
+    pub reward: f32,
+    pub truncated: bool,
+}
+
+impl Env<'_> {
+    pub fn env_rand(&self, episode: u32, step: u32, draw: u32) -> u32 {
+        let agent = self.env / self.p.envs_per_agent;
+        let local = self.env - agent * self.p.envs_per_agent;
+        rng_u32(self.p.seed.wrapping_add(agent.wrapping_mul(0x9E37_79B9)), local, episode, step, draw)
+    }
+
+    fn free_base(&self) -> usize {
+        0
+    }
+
+    fn reach_base(&self) -> usize {
+        self.d.map_words() as usize
+    }
+
+    pub fn cell_free(&self, x: i32, y: i32) -> bool {
+        if x < 0 || y < 0 || x >= self.d.map_w as i32 || y >= self.d.map_h as i32 {
+            return false;
+        }
+        let rw = self.d.row_words() as usize;
+        let word = self.map[self.free_base() + y as usize * rw + (x as usize >> 5)];
+        (word >> (x as u32 & 31)) & 1 == 1
+    }
+
+    fn load_row(&self, base: usize, y: u32) -> [u32; 2] {
+        let rw = self.d.row_words() as usize;
+        let mut row = [self.map[base + y as usize * rw], 0];
+        if rw == 2 {
+            row[1] = self.map[base + y as usize * rw + 1];
+        }
+        row
+    }
+
+    fn store_row(&mut self, base: usize, y: u32, row: [u32; 2]) {
+        let rw = self.d.row_words() as usize;
+        self.map[base + y as usize * rw] = row[0];
+        if rw == 2 {
+            self.map[base + y as usize * rw + 1] = row[1];
+        }
+    }
+
+    pub fn generate_free(&mut self, episode: u32, attempt: u32) {
+        let base = self.free_base();
+        let random = self.p.generator == GEN_RANDOM && attempt < MAX_MAP_ATTEMPTS;
+        let (map_w, rw) = (self.d.map_w, self.d.row_words());
+        for y in 0..self.d.map_h {
+            for w in 0..rw {
+                let mut bits = 0u32;
+                for b in 0..32 {
+                    let x = w * 32 + b;
+                    let cell = y * map_w + x;
+                    let mut blocked = false;
+                    if random && cell != 0 && x < map_w {
+                        let u = unit_f32(self.env_rand(episode, 0, DRAW_MAP | (attempt << 12) | cell));
+                        blocked = u < self.p.density;
+                    }
+                    if x < map_w && !blocked {
+                        bits |= 1 << b;
+                    }
+                }
+                self.map[base + (y * rw + w) as usize] = bits;
+            }
+        }
+    }
+
+    /// Flood fill from (0,0); returns the number of reachable cells.
+    pub fn flood_reach(&mut self) -> u32 {
+        let (fb, rb) = (self.free_base(), self.reach_base());
+        let (map_w, map_h) = (self.d.map_w, self.d.map_h);
+        for y in 0..map_h {
+            self.store_row(rb, y, [0, 0]);
+        }
+        let f0 = self.load_row(fb, 0);
+        self.store_row(rb, 0, [1 & f0[0], 0]);
+        let mut changed = true;
+        let mut sweep = 0;
+        while sweep < map_w * map_h && changed {
+            changed = false;
+            for i in 0..2 * map_h {
+                let y = if i < map_h { i } else { 2 * map_h - 1 - i };
+                let free = self.load_row(fb, y);
+                let old = self.load_row(rb, y);
+                let mut row = old;
+                if y > 0 {
+                    row = or(row, self.load_row(rb, y - 1));
+                }
+                if y + 1 < map_h {
+                    row = or(row, self.load_row(rb, y + 1));
+                }
+                row = and(row, free);
+                for _ in 0..map_w {
+                    let next = and(spread_row(row), free);
+                    if next == row {
+                        break;
+                    }
+                    row = next;
+                }
+                if row != old {
+                    self.store_row(rb, y, row);
+                    changed = true;
+                }
+            }
+            sweep += 1;
+        }
+        self.reach_count()
+    }
+
+    fn reach_count(&self) -> u32 {
+        let rb = self.reach_base();
+        self.map[rb..rb + self.d.map_words() as usize].iter().map(|w| w.count_ones()).sum()
+    }
+
+    pub fn draw_target(&self, s: &mut EnvState, key_step: u32) {
+        let rb = self.reach_base();
+        let rw = self.d.row_words();
+        let count = self.reach_count() - 1;
+        let u = unit_f32(self.env_rand(s.episode, key_step, DRAW_TARGET));
+        let mut k = ((u * count as f32) as u32).min(count - 1);
+        let robot_word = s.y as u32 * rw + (s.x as u32 >> 5);
+        for i in 0..self.d.map_words() {
+            let mut bits = self.map[rb + i as usize];
+            if i == robot_word {
+                bits &= !(1 << (s.x as u32 & 31));
+            }
+            let c = bits.count_ones();
+            if k < c {
+                for _ in 0..k {
+                    bits &= bits - 1;
+                }
+                s.tx = ((i % rw) * 32 + bits.trailing_zeros()) as i32;
+                s.ty = (i / rw) as i32;
+                return;
+            }
+            k -= c;
+        }
+    }
+
+    pub fn env_reset(&mut self, s: &mut EnvState, episode: u32) {
+        s.x = 0;
+        s.y = 0;
+        s.episode = episode;
+        s.step = 0;
+        s.targets = 0;
+        s.collisions = 0;
+        s.ret = 0.0;
+        for attempt in 0..=MAX_MAP_ATTEMPTS {
+            self.generate_free(episode, attempt);
+            if self.flood_reach() > 1 {
+                break;
+            }
+        }
+        self.draw_target(s, 0);
+    }
+
+    pub fn observe(&self, s: &EnvState, obs: &mut [f32]) {
+        obs[0] = s.x as f32 * self.p.inv_w1;
+        obs[1] = s.y as f32 * self.p.inv_h1;
+        obs[2] = s.tx as f32 * self.p.inv_w1;
+        obs[3] = s.ty as f32 * self.p.inv_h1;
+        let cx = s.x * 65536 + 32768;
+        let cy = s.y * 65536 + 32768;
+        for r in 0..self.d.rays as usize {
+            let d = self.p.ray_dir[r];
+            let mut hit = self.p.ray_steps;
+            for k in 1..=self.p.ray_steps {
+                let px = cx + k as i32 * d[0];
+                let py = cy + k as i32 * d[1];
+                if !self.cell_free(px >> 16, py >> 16) {
+                    hit = k;
+                    break;
+                }
+            }
+            obs[4 + r] = hit as f32 * self.p.inv_ray;
+        }
+    }
+
+    /// One step of `grid` dynamics: 0 up, 1 down, 2 left, 3 right.
+    pub fn env_step(&self, s: &mut EnvState, action: u32) -> StepResult {
+        let (x0, y0) = (s.x, s.y);
+        let dx = if action >= 2 { if action == 3 { 1 } else { -1 } } else { 0 };
+        let dy = if action < 2 { if action == 0 { 1 } else { -1 } } else { 0 };
+        let moved = self.cell_free(x0 + dx, y0 + dy);
+        if moved {
+            s.x = x0 + dx;
+            s.y = y0 + dy;
+        }
+        let reached = s.x == s.tx && s.y == s.ty;
+        let d_before = distance(x0, y0, s.tx, s.ty);
+        let d_after = distance(s.x, s.y, s.tx, s.ty);
+        let mut reward = self.p.progress * (d_before - d_after) - self.p.step_cost;
+        reward -= if moved { 0.0 } else { self.p.collision };
+        reward += if reached { self.p.goal } else { 0.0 };
+        s.ret += reward;
+        s.targets += reached as u32;
+        s.collisions += !moved as u32;
+        s.step += 1;
+        if reached {
+            self.draw_target(s, s.step);
+        }
+        StepResult { reward, truncated: s.step >= self.p.max_steps }
+    }
+
+    pub fn env_finish_episode(&mut self, s: &mut EnvState, stats: &mut EpisodeStats) {
+        if s.counted == 1 {
+            stats.episodes += 1;
+            stats.targets += s.targets;
+            stats.collisions += s.collisions;
+            stats.ret += s.ret;
+        }
+        self.env_reset(s, s.episode + 1);
+        s.counted = 1;
+    }
+}
+
+fn or(a: [u32; 2], b: [u32; 2]) -> [u32; 2] {
+    [a[0] | b[0], a[1] | b[1]]
+}
+
+fn and(a: [u32; 2], b: [u32; 2]) -> [u32; 2] {
+    [a[0] & b[0], a[1] & b[1]]
+}
+
+fn spread_row(r: [u32; 2]) -> [u32; 2] {
+    let lo = r[0] | (r[0] << 1) | (r[0] >> 1) | (r[1] << 31);
+    let hi = r[1] | (r[1] << 1) | (r[1] >> 1) | (r[0] >> 31);
+    [lo, hi]
+}
+
+fn distance(x: i32, y: i32, tx: i32, ty: i32) -> f32 {
+    let (dx, dy) = (x - tx, y - ty);
+    ((dx * dx + dy * dy) as f32).sqrt()
+}

@@ -1,0 +1,27 @@
+//! Twin of `shaders/env_reset.wgsl`.
+
+use super::env::{Env, DRAW_OFFSET};
+use crate::layout::{EnvParams, EnvState};
+use crate::shaders::ShaderDims;
+use rayon::prelude::*;
+
+pub fn main(d: &ShaderDims, p: &EnvParams, env: u32, state: &mut EnvState, map: &mut [u32]) {
+    let mut e = Env { p, d, env, map };
+    let mut s = EnvState::default();
+    e.env_reset(&mut s, 0);
+    s.step = e.env_rand(0xFFFF_FFFF, 0, DRAW_OFFSET) % p.max_steps;
+    s.counted = 0;
+    *state = s;
+}
+
+/// Bindings as in the WGSL: envp, env_state, maps.
+pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+    let [envp, env_state, maps] = b else { panic!("env_reset takes 3 bindings") };
+    let p: EnvParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&envp[..]));
+    let n = p.n_envs as usize;
+    let states: &mut [EnvState] = bytemuck::cast_slice_mut(env_state);
+    let mw = 2 * d.map_words() as usize;
+    states[..n].par_iter_mut().zip(maps.par_chunks_mut(mw)).enumerate().for_each(|(env, (s, map))| {
+        main(d, &p, env as u32, s, map);
+    });
+}

@@ -1,0 +1,64 @@
+//! Twin of `shaders/env_step.wgsl`.
+
+use super::env::Env;
+use super::Shared;
+use crate::layout::{EnvParams, EnvState, EpisodeStats, Transition, FLAG_TRUNCATED};
+use crate::shaders::ShaderDims;
+use rayon::prelude::*;
+
+#[allow(clippy::too_many_arguments)]
+pub fn main(
+    d: &ShaderDims,
+    p: &EnvParams,
+    env: u32,
+    state: &mut EnvState,
+    map: &mut [u32],
+    ep_stats: &mut EpisodeStats,
+    actions: &[u32],
+    obs_buf: &Shared<f32>,
+    transitions: &Shared<Transition>,
+) {
+    let mut e = Env { p, d, env, map };
+    let od = d.obs_dim() as usize;
+    let mut s = *state;
+    let mut stats = EpisodeStats::default();
+    let mut obs = [0.0f32; 20];
+    for t in 0..p.rollout_len as usize {
+        let i = t * p.n_envs as usize + env as usize;
+        e.observe(&s, &mut obs);
+        for k in 0..od {
+            obs_buf.set(i * od + k, obs[k]);
+        }
+        let action = actions[i];
+        let r = e.env_step(&mut s, action);
+        let mut flags = 0;
+        if r.truncated {
+            flags = FLAG_TRUNCATED;
+            e.env_finish_episode(&mut s, &mut stats);
+        }
+        transitions.set(i, Transition { action, logp: 0.0, value: 0.0, reward: r.reward, flags, boot_value: 0.0 });
+    }
+    *state = s;
+    *ep_stats = stats;
+}
+
+/// Bindings as in the WGSL: envp, env_state, maps, ep_stats, actions, obs, transitions.
+pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+    let [envp, env_state, maps, ep_stats, actions, obs, transitions] = b else {
+        panic!("env_step takes 7 bindings")
+    };
+    let p: EnvParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&envp[..]));
+    let n = p.n_envs as usize;
+    let states: &mut [EnvState] = bytemuck::cast_slice_mut(env_state);
+    let stats: &mut [EpisodeStats] = bytemuck::cast_slice_mut(ep_stats);
+    let actions: &[u32] = actions;
+    let obs = Shared::new(bytemuck::cast_slice_mut::<u32, f32>(obs));
+    let transitions = Shared::new(bytemuck::cast_slice_mut::<u32, Transition>(transitions));
+    let mw = 2 * d.map_words() as usize;
+    states[..n]
+        .par_iter_mut()
+        .zip(maps.par_chunks_mut(mw))
+        .zip(stats.par_iter_mut())
+        .enumerate()
+        .for_each(|(env, ((s, map), st))| main(d, &p, env as u32, s, map, st, actions, &obs, &transitions));
+}

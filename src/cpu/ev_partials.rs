@@ -1,0 +1,43 @@
+//! Twin of `shaders/ev_partials.wgsl`.
+
+use crate::layout::{GaeParams, Transition};
+use rayon::prelude::*;
+
+pub const EV_GROUPS: usize = 64;
+pub const EV_THREADS: usize = 256;
+
+pub fn workgroup(p: &GaeParams, transitions: &[Transition], adv_ret: &[[f32; 2]], g: usize) -> [f32; 4] {
+    let n = (p.n_envs * p.rollout_len) as usize;
+    let mut sums = [[0.0f32; 4]; EV_THREADS];
+    for (j, s) in sums.iter_mut().enumerate() {
+        let mut acc = [0.0f32; 4];
+        for i in (g * EV_THREADS + j..n).step_by(EV_GROUPS * EV_THREADS) {
+            let y = adv_ret[i][1];
+            let e = y - transitions[i].value;
+            for (a, v) in acc.iter_mut().zip([y, y * y, e, e * e]) {
+                *a += v;
+            }
+        }
+        *s = acc;
+    }
+    let mut stride = EV_THREADS / 2;
+    while stride > 0 {
+        for j in 0..stride {
+            for k in 0..4 {
+                sums[j][k] += sums[j + stride][k];
+            }
+        }
+        stride /= 2;
+    }
+    sums[0]
+}
+
+/// Bindings as in the WGSL: gaep, transitions, adv_ret, ev_out.
+pub fn run(b: &mut [&mut [u32]]) {
+    let [gaep, transitions, adv_ret, ev_out] = b else { panic!("ev_partials takes 4 bindings") };
+    let p: GaeParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gaep[..]));
+    let transitions: &[Transition] = bytemuck::cast_slice(transitions);
+    let adv_ret: &[[f32; 2]] = bytemuck::cast_slice(adv_ret);
+    let out: &mut [[f32; 4]] = bytemuck::cast_slice_mut(ev_out);
+    out[..EV_GROUPS].par_iter_mut().enumerate().for_each(|(g, o)| *o = workgroup(&p, transitions, adv_ret, g));
+}

@@ -1,0 +1,28 @@
+//! Twin of `shaders/shared/gae.wgsl`: one GAE step as an affine map
+//! A_t = b_t + a_t * A_{t+1}; returns (a_t, b_t).
+
+use crate::layout::{GaeParams, Transition, FLAG_TERMINATED, FLAG_TRUNCATED};
+
+pub fn gae_coefficients(p: &GaeParams, transitions: &[Transition], last_value: &[f32], env: usize, t: usize) -> (f32, f32) {
+    let n = p.n_envs as usize;
+    let tr = transitions[t * n + env];
+    let terminated = tr.flags & FLAG_TERMINATED != 0;
+    let truncated = tr.flags & FLAG_TRUNCATED != 0;
+    let mut next_value = if truncated {
+        if p.bootstrap_truncation == 1 {
+            tr.boot_value
+        } else {
+            0.0
+        }
+    } else if t + 1 == p.rollout_len as usize {
+        last_value[env]
+    } else {
+        transitions[(t + 1) * n + env].value
+    };
+    if terminated {
+        next_value = 0.0;
+    }
+    let delta = tr.reward + p.gamma * next_value - tr.value;
+    let a = if terminated || truncated { 0.0 } else { p.gamma * p.lambda };
+    (a, delta)
+}

@@ -1,0 +1,58 @@
+//! Twin of `shaders/gae_scan.wgsl`: the time-parallel reverse scan, one
+//! workgroup per env, its SCAN_THREADS invocations run one after another
+//! between barriers.
+
+use super::gae::gae_coefficients;
+use super::Shared;
+use crate::layout::{GaeParams, Transition};
+use rayon::prelude::*;
+
+pub const SCAN_THREADS: usize = 256;
+
+pub fn workgroup(p: &GaeParams, transitions: &[Transition], last_value: &[f32], adv_ret: &Shared<[f32; 2]>, env: usize) {
+    let (n, t_len) = (p.n_envs as usize, p.rollout_len as usize);
+    let chunk = t_len.div_ceil(SCAN_THREADS);
+    let range = |j: usize| {
+        let begin = (j * chunk).min(t_len);
+        (begin, (begin + chunk).min(t_len))
+    };
+    let mut folds = [(1.0f32, 0.0f32); SCAN_THREADS];
+    for (j, fold) in folds.iter_mut().enumerate() {
+        let (begin, end) = range(j);
+        for t in (begin..end).rev() {
+            let (a, b) = gae_coefficients(p, transitions, last_value, env, t);
+            *fold = (a * fold.0, a * fold.1 + b);
+        }
+    }
+    let mut d = 1;
+    while d < SCAN_THREADS {
+        let before = folds;
+        for j in 0..SCAN_THREADS {
+            if j + d < SCAN_THREADS {
+                let (c, later) = (before[j], before[j + d]);
+                folds[j] = (c.0 * later.0, c.0 * later.1 + c.1);
+            }
+        }
+        d *= 2;
+    }
+    for j in 0..SCAN_THREADS {
+        let mut adv = if j + 1 < SCAN_THREADS { folds[j + 1].1 } else { 0.0 };
+        let (begin, end) = range(j);
+        for t in (begin..end).rev() {
+            let (a, b) = gae_coefficients(p, transitions, last_value, env, t);
+            adv = b + a * adv;
+            let i = t * n + env;
+            adv_ret.set(i, [adv, adv + transitions[i].value]);
+        }
+    }
+}
+
+/// Bindings as in the WGSL: gaep, transitions, last_value, adv_ret.
+pub fn run(b: &mut [&mut [u32]]) {
+    let [gaep, transitions, last_value, adv_ret] = b else { panic!("gae_scan takes 4 bindings") };
+    let p: GaeParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gaep[..]));
+    let transitions: &[Transition] = bytemuck::cast_slice(transitions);
+    let last_value: &[f32] = bytemuck::cast_slice(last_value);
+    let out = Shared::new(bytemuck::cast_slice_mut::<u32, [f32; 2]>(adv_ret));
+    (0..p.n_envs as usize).into_par_iter().for_each(|env| workgroup(&p, transitions, last_value, &out, env));
+}

@@ -1,0 +1,233 @@
+//! Twin of `shaders/grad.wgsl`: one workgroup's block of GRAD_BLOCK samples,
+//! forward and backward per sample into "workgroup memory", then every
+//! parameter's sum over the block in a fixed order.
+
+use super::mlp::{actor_head, critic_head, log_softmax, trunk_forward, NetLayout};
+use crate::layout::*;
+use crate::shaders::{ShaderDims, N_STATS};
+use rayon::prelude::*;
+
+/// Offsets of one sample's activations and output gradients (ACT_* and DEL_* in the WGSL).
+struct BlockLayout {
+    act_a1: usize,
+    act_a2: usize,
+    act_c1: usize,
+    act_c2: usize,
+    act_stride: usize,
+    del_d2: usize,
+    del_dz: usize,
+    del_e1: usize,
+    del_e2: usize,
+    del_dv: usize,
+    del_stride: usize,
+}
+
+impl BlockLayout {
+    fn new(d: &ShaderDims) -> Self {
+        let (obs, h1, h2, na) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize, d.n_actions as usize);
+        let act_a1 = obs;
+        let act_a2 = act_a1 + h1;
+        let act_c1 = act_a2 + h2;
+        let act_c2 = act_c1 + h1;
+        let del_d2 = h1;
+        let del_dz = del_d2 + h2;
+        let del_e1 = del_dz + na;
+        let del_e2 = del_e1 + h1;
+        let del_dv = del_e2 + h2;
+        BlockLayout {
+            act_a1,
+            act_a2,
+            act_c1,
+            act_c2,
+            act_stride: act_c2 + h2,
+            del_d2,
+            del_dz,
+            del_e1,
+            del_e2,
+            del_dv,
+            del_stride: del_dv + 1,
+        }
+    }
+}
+
+/// The buffers the grad kernel reads.
+pub struct GradInputs<'a> {
+    pub params: &'a [f32],
+    pub obs: &'a [f32],
+    pub transitions: &'a [Transition],
+    pub adv_ret: &'a [[f32; 2]],
+    pub perm: &'a [u32],
+    pub adv_norm: &'a [[f32; 2]],
+}
+
+struct Block {
+    acts: Vec<f32>,
+    dels: Vec<f32>,
+    stats: Vec<f32>,
+}
+
+fn sample_backward(d: &ShaderDims, l: &BlockLayout, p: &GradParams, inp: &GradInputs, blk: &mut Block, j: usize, sample: usize) {
+    let net = NetLayout::new(d);
+    let (od, n1, n2, na) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize, d.n_actions as usize);
+    let actor = (p.agent * d.agent_params()) as usize;
+    let critic = actor + d.actor_params() as usize;
+    let params = inp.params;
+    let tr = inp.transitions[sample];
+    let ar = inp.adv_ret[sample];
+    let x = &inp.obs[sample * od..(sample + 1) * od];
+    let mut h1 = [0.0f32; 64];
+    let mut h2 = [0.0f32; 64];
+    let mut logp = [0.0f32; 4];
+    trunk_forward(d, params, actor, x, &mut h1, &mut h2);
+    actor_head(d, params, actor, &h2, &mut logp);
+    log_softmax(&mut logp[..na]);
+    let mut entropy = 0.0f32;
+    for &lp in &logp[..na] {
+        entropy -= lp.exp() * lp;
+    }
+    let mut adv = ar[0];
+    if p.norm_adv == 1 {
+        let nrm = inp.adv_norm[p.mb_index as usize];
+        adv = (adv - nrm[0]) * nrm[1];
+    }
+    let logp_a = logp[tr.action as usize];
+    let log_ratio = logp_a - tr.logp;
+    let ratio = log_ratio.exp();
+    let (g_logp, actor_loss) = if p.loss == LOSS_A2C {
+        (-adv * p.inv_mb, -logp_a * adv)
+    } else {
+        let pg1 = -adv * ratio;
+        let pg2 = -adv * ratio.clamp(1.0 - p.clip_coef, 1.0 + p.clip_coef);
+        (if pg1 >= pg2 { -adv * ratio * p.inv_mb } else { 0.0 }, pg1.max(pg2))
+    };
+    let st = &mut blk.stats[j * N_STATS..(j + 1) * N_STATS];
+    st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
+    st[STAT_ENTROPY] = entropy * p.inv_mb;
+    st[STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * p.inv_mb;
+    st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > p.clip_coef { p.inv_mb } else { 0.0 };
+    let dl = &mut blk.dels[j * l.del_stride..(j + 1) * l.del_stride];
+    let ent_scale = p.ent_coef * p.inv_mb;
+    for k in 0..na {
+        let pk = logp[k].exp();
+        let onehot = if k as u32 == tr.action { 1.0 } else { 0.0 };
+        dl[l.del_dz + k] = g_logp * (onehot - pk) + ent_scale * pk * (logp[k] + entropy);
+    }
+    for i in 0..n2 {
+        let mut acc = 0.0f32;
+        for o in 0..na {
+            acc += dl[l.del_dz + o] * params[actor + net.wh + o * n2 + i];
+        }
+        dl[l.del_d2 + i] = if h2[i] > 0.0 { acc } else { 0.0 };
+    }
+    for i in 0..n1 {
+        let mut acc = 0.0f32;
+        for o in 0..n2 {
+            acc += dl[l.del_d2 + o] * params[actor + net.w2 + o * n1 + i];
+        }
+        dl[i] = if h1[i] > 0.0 { acc } else { 0.0 };
+    }
+    let ac = &mut blk.acts[j * l.act_stride..(j + 1) * l.act_stride];
+    ac[..od].copy_from_slice(x);
+    ac[l.act_a1..l.act_a1 + n1].copy_from_slice(&h1[..n1]);
+    ac[l.act_a2..l.act_a2 + n2].copy_from_slice(&h2[..n2]);
+
+    trunk_forward(d, params, critic, x, &mut h1, &mut h2);
+    let v = critic_head(d, params, critic, &h2);
+    let (dv, critic_loss) = if p.loss == LOSS_A2C {
+        (-2.0 * (ar[1] - v) * p.inv_mb, (ar[1] - v) * (ar[1] - v))
+    } else {
+        let unclipped = (v - ar[1]) * (v - ar[1]);
+        let mut clipped = unclipped;
+        if p.clip_vloss == 1 {
+            let vc = tr.value + (v - tr.value).clamp(-p.clip_coef, p.clip_coef);
+            clipped = (vc - ar[1]) * (vc - ar[1]);
+        }
+        let dv = if unclipped >= clipped { p.vf_coef * (v - ar[1]) * p.inv_mb } else { 0.0 };
+        (dv, 0.5 * unclipped.max(clipped))
+    };
+    blk.stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * p.inv_mb;
+    dl[l.del_dv] = dv;
+    for i in 0..n2 {
+        dl[l.del_e2 + i] = if h2[i] > 0.0 { dv * params[critic + net.wh + i] } else { 0.0 };
+    }
+    for i in 0..n1 {
+        let mut acc = 0.0f32;
+        for o in 0..n2 {
+            acc += dl[l.del_e2 + o] * params[critic + net.w2 + o * n1 + i];
+        }
+        dl[l.del_e1 + i] = if h1[i] > 0.0 { acc } else { 0.0 };
+    }
+    ac[l.act_c1..l.act_c1 + n1].copy_from_slice(&h1[..n1]);
+    ac[l.act_c2..l.act_c2 + n2].copy_from_slice(&h2[..n2]);
+}
+
+/// One layer's weight [n_out][n_in] then bias [n_out], summed over the block.
+fn layer_grad(l: &BlockLayout, blk: &Block, nb: usize, out: &mut [f32], n_out: usize, n_in: usize, del: usize, act: usize) {
+    for (q, o_ref) in out[..n_out * (n_in + 1)].iter_mut().enumerate() {
+        let mut acc = 0.0f32;
+        if q < n_out * n_in {
+            let (o, i) = (q / n_in, q % n_in);
+            for s in 0..nb {
+                acc += blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i];
+            }
+        } else {
+            let o = q - n_out * n_in;
+            for s in 0..nb {
+                acc += blk.dels[s * l.del_stride + del + o];
+            }
+        }
+        *o_ref = acc;
+    }
+}
+
+/// One workgroup: writes its partial row `[AGENT_P + N_STATS]`.
+pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize, row: &mut [f32]) {
+    let l = BlockLayout::new(d);
+    let nb = d.grad_block() as usize;
+    let mut blk = Block { acts: vec![0.0; nb * l.act_stride], dels: vec![0.0; nb * l.del_stride], stats: vec![0.0; nb * N_STATS] };
+    for j in 0..nb {
+        let q = block * nb + j;
+        if q < p.mb_size as usize {
+            sample_backward(d, &l, p, inp, &mut blk, j, inp.perm[p.mb_start as usize + q] as usize);
+        }
+    }
+    let net = NetLayout::new(d);
+    let (od, n1, n2, na) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize, d.n_actions as usize);
+    let ap = d.actor_params() as usize;
+    layer_grad(&l, &blk, nb, &mut row[net.w1..], n1, od, 0, 0);
+    layer_grad(&l, &blk, nb, &mut row[net.w2..], n2, n1, l.del_d2, l.act_a1);
+    layer_grad(&l, &blk, nb, &mut row[net.wh..], na, n2, l.del_dz, l.act_a2);
+    layer_grad(&l, &blk, nb, &mut row[ap + net.w1..], n1, od, l.del_e1, 0);
+    layer_grad(&l, &blk, nb, &mut row[ap + net.w2..], n2, n1, l.del_e2, l.act_c1);
+    layer_grad(&l, &blk, nb, &mut row[ap + net.wh..], 1, n2, l.del_dv, l.act_c2);
+    let agent_p = d.agent_params() as usize;
+    for k in 0..N_STATS {
+        let mut acc = 0.0f32;
+        for s in 0..nb {
+            acc += blk.stats[s * N_STATS + k];
+        }
+        row[agent_p + k] = acc;
+    }
+}
+
+/// Bindings as in the WGSL: gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials.
+pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+    let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials] = b else {
+        panic!("grad takes 8 bindings")
+    };
+    let p: GradParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gradp[..]));
+    let inp = GradInputs {
+        params: bytemuck::cast_slice(params),
+        obs: bytemuck::cast_slice(obs),
+        transitions: bytemuck::cast_slice(transitions),
+        adv_ret: bytemuck::cast_slice(adv_ret),
+        perm,
+        adv_norm: bytemuck::cast_slice(adv_norm),
+    };
+    let row = d.agent_params() as usize + N_STATS;
+    let partials: &mut [f32] = bytemuck::cast_slice_mut(partials);
+    partials[..p.n_blocks as usize * row]
+        .par_chunks_mut(row)
+        .enumerate()
+        .for_each(|(block, out)| workgroup(d, &p, &inp, block, out));
+}

@@ -1,0 +1,37 @@
+//! Twin of `shaders/grad_reduce.wgsl`: each entry summed over the blocks'
+//! partial rows in the kernel's order (strided partials, then a tree).
+
+use crate::layout::GradParams;
+use crate::shaders::{ShaderDims, N_STATS};
+use rayon::prelude::*;
+
+pub const REDUCE_THREADS: usize = 64;
+
+pub fn workgroup(p: &GradParams, partials: &[f32], row: usize, e: usize) -> f32 {
+    let mut sums = [0.0f32; REDUCE_THREADS];
+    for (j, s) in sums.iter_mut().enumerate() {
+        let mut acc = 0.0f32;
+        for b in (j..p.n_blocks as usize).step_by(REDUCE_THREADS) {
+            acc += partials[b * row + e];
+        }
+        *s = acc;
+    }
+    let mut stride = REDUCE_THREADS / 2;
+    while stride > 0 {
+        for j in 0..stride {
+            sums[j] += sums[j + stride];
+        }
+        stride /= 2;
+    }
+    sums[0]
+}
+
+/// Bindings as in the WGSL: gradp, partials, grad_out.
+pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+    let [gradp, partials, grad_out] = b else { panic!("grad_reduce takes 3 bindings") };
+    let p: GradParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gradp[..]));
+    let row = d.agent_params() as usize + N_STATS;
+    let partials: &[f32] = bytemuck::cast_slice(partials);
+    let out: &mut [f32] = bytemuck::cast_slice_mut(grad_out);
+    out[..row].par_iter_mut().enumerate().for_each(|(e, o)| *o = workgroup(&p, partials, row, e));
+}

@@ -1,0 +1,102 @@
+//! Twin of `shaders/shared/mlp.wgsl`: actor and critic forward passes over a
+//! flat parameter slice laid out as in `shaders/shared/layout.wgsl`.
+
+use crate::shaders::ShaderDims;
+
+/// Offsets inside one network (shared/layout.wgsl L_*).
+#[derive(Clone, Copy, Debug)]
+pub struct NetLayout {
+    pub w1: usize,
+    pub b1: usize,
+    pub w2: usize,
+    pub b2: usize,
+    pub wh: usize,
+}
+
+impl NetLayout {
+    pub fn new(d: &ShaderDims) -> Self {
+        let (obs, h1, h2) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize);
+        let w1 = 0;
+        let b1 = w1 + h1 * obs;
+        let w2 = b1 + h1;
+        let b2 = w2 + h2 * h1;
+        let wh = b2 + h2;
+        NetLayout { w1, b1, w2, b2, wh }
+    }
+}
+
+pub fn trunk_forward(d: &ShaderDims, params: &[f32], base: usize, x: &[f32], h1: &mut [f32], h2: &mut [f32]) {
+    let l = NetLayout::new(d);
+    let (obs, n1, n2) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize);
+    for o in 0..n1 {
+        let mut acc = params[base + l.b1 + o];
+        for i in 0..obs {
+            acc += params[base + l.w1 + o * obs + i] * x[i];
+        }
+        h1[o] = acc.max(0.0);
+    }
+    for o in 0..n2 {
+        let mut acc = params[base + l.b2 + o];
+        for i in 0..n1 {
+            acc += params[base + l.w2 + o * n1 + i] * h1[i];
+        }
+        h2[o] = acc.max(0.0);
+    }
+}
+
+pub fn actor_head(d: &ShaderDims, params: &[f32], base: usize, h2: &[f32], logits: &mut [f32]) {
+    let l = NetLayout::new(d);
+    let (n2, na) = (d.h2 as usize, d.n_actions as usize);
+    for o in 0..na {
+        let mut acc = params[base + l.wh + na * n2 + o];
+        for i in 0..n2 {
+            acc += params[base + l.wh + o * n2 + i] * h2[i];
+        }
+        logits[o] = acc;
+    }
+}
+
+pub fn critic_head(d: &ShaderDims, params: &[f32], base: usize, h2: &[f32]) -> f32 {
+    let l = NetLayout::new(d);
+    let n2 = d.h2 as usize;
+    let mut acc = params[base + l.wh + n2];
+    for i in 0..n2 {
+        acc += params[base + l.wh + i] * h2[i];
+    }
+    acc
+}
+
+pub fn critic_value(d: &ShaderDims, params: &[f32], base: usize, x: &[f32]) -> f32 {
+    let mut h1 = [0.0f32; 64];
+    let mut h2 = [0.0f32; 64];
+    trunk_forward(d, params, base, x, &mut h1, &mut h2);
+    critic_head(d, params, base, &h2)
+}
+
+/// log-softmax of the logits, in place.
+pub fn log_softmax(z: &mut [f32]) {
+    let mut m = z[0];
+    for &v in &z[1..] {
+        m = m.max(v);
+    }
+    let mut sum = 0.0f32;
+    for &v in z.iter() {
+        sum += (v - m).exp();
+    }
+    let log_sum = m + sum.ln();
+    for v in z.iter_mut() {
+        *v -= log_sum;
+    }
+}
+
+/// Inverse CDF of the categorical distribution at u in [0, 1).
+pub fn sample_action(logp: &[f32], u: f32) -> u32 {
+    let mut cdf = 0.0f32;
+    for (j, &lp) in logp[..logp.len() - 1].iter().enumerate() {
+        cdf += lp.exp();
+        if u < cdf {
+            return j as u32;
+        }
+    }
+    logp.len() as u32 - 1
+}

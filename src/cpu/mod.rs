@@ -1,0 +1,62 @@
+//! CPU twins of every kernel, one module per shader with the same name, each
+//! written to mirror its WGSL loop for loop. Together with [`dispatch`] they
+//! form the CPU backend; the tests use them as the reference for the GPU.
+
+pub mod adv_stats;
+pub mod env;
+pub mod env_reset;
+pub mod env_step;
+pub mod ev_partials;
+pub mod gae;
+pub mod gae_loop;
+pub mod gae_scan;
+pub mod grad;
+pub mod grad_reduce;
+pub mod mlp;
+pub mod rng;
+pub mod rollout;
+
+use crate::shaders::{Kernel, ShaderDims};
+use std::marker::PhantomData;
+
+/// A buffer that parallel invocations write at disjoint indices, as a GPU
+/// kernel writes its storage buffers: each invocation owns the indices it
+/// writes (one env's column of a [T][N] buffer, say), so no two threads ever
+/// touch the same element. Indexing is bounds-checked.
+pub struct Shared<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    _life: PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: see the type's doc: writers use disjoint indices, and nobody reads
+// the buffer while the dispatch that writes it runs.
+unsafe impl<T: Send> Sync for Shared<'_, T> {}
+unsafe impl<T: Send> Send for Shared<'_, T> {}
+
+impl<'a, T: Copy> Shared<'a, T> {
+    pub fn new(slice: &'a mut [T]) -> Self {
+        Shared { ptr: slice.as_mut_ptr(), len: slice.len(), _life: PhantomData }
+    }
+
+    pub fn set(&self, i: usize, v: T) {
+        assert!(i < self.len, "index {i} out of bounds ({})", self.len);
+        // SAFETY: in bounds; disjoint per invocation (see the type's doc).
+        unsafe { self.ptr.add(i).write(v) }
+    }
+}
+
+/// Runs `kernel` over `workgroups` workgroups with `bindings` in `@binding` order.
+pub fn dispatch(kernel: Kernel, dims: &ShaderDims, workgroups: u32, bindings: &mut [&mut [u32]]) {
+    match kernel {
+        Kernel::EnvReset => env_reset::run(dims, bindings),
+        Kernel::EnvStep => env_step::run(dims, bindings),
+        Kernel::Rollout => rollout::run(dims, bindings),
+        Kernel::GaeLoop => gae_loop::run(bindings),
+        Kernel::GaeScan => gae_scan::run(bindings),
+        Kernel::AdvStats => adv_stats::run(workgroups, bindings),
+        Kernel::Grad => grad::run(dims, bindings),
+        Kernel::GradReduce => grad_reduce::run(dims, bindings),
+        Kernel::EvPartials => ev_partials::run(bindings),
+    }
+}

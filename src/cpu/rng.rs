@@ -1,0 +1,16 @@
+//! Twin of `shaders/shared/rng.wgsl`.
+
+pub fn pcg_hash(v: u32) -> u32 {
+    let state = v.wrapping_mul(747796405).wrapping_add(2891336453);
+    let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277803737);
+    (word >> 22) ^ word
+}
+
+pub fn rng_u32(seed: u32, env: u32, episode: u32, step: u32, draw: u32) -> u32 {
+    pcg_hash(pcg_hash(pcg_hash(pcg_hash(pcg_hash(seed) ^ env) ^ episode) ^ step) ^ draw)
+}
+
+/// Uniform in [0, 1) with 24 bits: both the conversion and the scale are exact.
+pub fn unit_f32(x: u32) -> f32 {
+    (x >> 8) as f32 * (1.0 / 16777216.0)
+}

@@ -1,0 +1,85 @@
+//! Twin of `shaders/rollout.wgsl`: the fused rollout, one env per invocation.
+
+use super::env::{Env, DRAW_ACTION};
+use super::mlp::{actor_head, critic_value, log_softmax, sample_action, trunk_forward};
+use super::rng::unit_f32;
+use super::Shared;
+use crate::layout::{EnvParams, EnvState, EpisodeStats, Transition, FLAG_TRUNCATED};
+use crate::shaders::ShaderDims;
+use rayon::prelude::*;
+
+#[allow(clippy::too_many_arguments)]
+pub fn main(
+    d: &ShaderDims,
+    p: &EnvParams,
+    params: &[f32],
+    env: u32,
+    state: &mut EnvState,
+    map: &mut [u32],
+    ep_stats: &mut EpisodeStats,
+    obs_buf: &Shared<f32>,
+    transitions: &Shared<Transition>,
+    last_value: &mut f32,
+) {
+    let actor = (env / p.envs_per_agent * d.agent_params()) as usize;
+    let critic = actor + d.actor_params() as usize;
+    let (od, na) = (d.obs_dim() as usize, d.n_actions as usize);
+    let mut e = Env { p, d, env, map };
+    let mut s = *state;
+    let mut stats = EpisodeStats::default();
+    let mut obs = [0.0f32; 20];
+    let mut h1 = [0.0f32; 64];
+    let mut h2 = [0.0f32; 64];
+    let mut logp = [0.0f32; 4];
+    for t in 0..p.rollout_len as usize {
+        let i = t * p.n_envs as usize + env as usize;
+        e.observe(&s, &mut obs);
+        for k in 0..od {
+            obs_buf.set(i * od + k, obs[k]);
+        }
+        trunk_forward(d, params, actor, &obs, &mut h1, &mut h2);
+        actor_head(d, params, actor, &h2, &mut logp);
+        log_softmax(&mut logp[..na]);
+        let u = unit_f32(e.env_rand(s.episode, s.step, DRAW_ACTION));
+        let action = sample_action(&logp[..na], u);
+        let value = critic_value(d, params, critic, &obs);
+        let r = e.env_step(&mut s, action);
+        let mut flags = 0;
+        let mut boot_value = 0.0;
+        if r.truncated {
+            flags = FLAG_TRUNCATED;
+            e.observe(&s, &mut obs);
+            boot_value = critic_value(d, params, critic, &obs);
+            e.env_finish_episode(&mut s, &mut stats);
+        }
+        let logp_a = logp[action as usize];
+        transitions.set(i, Transition { action, logp: logp_a, value, reward: r.reward, flags, boot_value });
+    }
+    e.observe(&s, &mut obs);
+    *last_value = critic_value(d, params, critic, &obs);
+    *state = s;
+    *ep_stats = stats;
+}
+
+/// Bindings as in the WGSL: envp, params, env_state, maps, ep_stats, obs, transitions, last_value.
+pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+    let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value] = b else {
+        panic!("rollout takes 8 bindings")
+    };
+    let p: EnvParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&envp[..]));
+    let n = p.n_envs as usize;
+    let params: &[f32] = bytemuck::cast_slice(params);
+    let states: &mut [EnvState] = bytemuck::cast_slice_mut(env_state);
+    let stats: &mut [EpisodeStats] = bytemuck::cast_slice_mut(ep_stats);
+    let last: &mut [f32] = bytemuck::cast_slice_mut(last_value);
+    let obs = Shared::new(bytemuck::cast_slice_mut::<u32, f32>(obs));
+    let transitions = Shared::new(bytemuck::cast_slice_mut::<u32, Transition>(transitions));
+    let mw = 2 * d.map_words() as usize;
+    states[..n]
+        .par_iter_mut()
+        .zip(maps.par_chunks_mut(mw))
+        .zip(stats.par_iter_mut())
+        .zip(last.par_iter_mut())
+        .enumerate()
+        .for_each(|(env, (((s, map), st), lv))| main(d, &p, params, env as u32, s, map, st, &obs, &transitions, lv));
+}

@@ -1,0 +1,262 @@
+//! The wgpu backend: runs a [`Recording`] on a device and queue it is given.
+
+pub mod adapter;
+
+use crate::recording::{split_workgroups, BufferId, BufferKind, Engine, Recording, Step};
+use crate::shaders::{Binding, Kernel, ShaderDims};
+use anyhow::{anyhow, bail};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+struct Pipeline {
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+}
+
+pub struct GpuEngine {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    dims: ShaderDims,
+    label: String,
+    pipelines: HashMap<Kernel, Pipeline>,
+    buffers: Vec<Option<(wgpu::Buffer, BufferKind)>>,
+    staging: HashMap<(usize, usize), wgpu::Buffer>,
+    bind_groups: HashMap<(Kernel, Vec<usize>), wgpu::BindGroup>,
+    /// Errors wgpu reported outside an error scope, and device loss.
+    fault: Arc<Mutex<Option<String>>>,
+}
+
+impl GpuEngine {
+    /// An engine on `device` and `queue`, which the caller chose (tests and
+    /// benchmarks pick the adapter); `label` names it in logs.
+    pub fn new(device: wgpu::Device, queue: wgpu::Queue, dims: ShaderDims, label: String) -> Self {
+        let fault = Arc::new(Mutex::new(None::<String>));
+        let f = fault.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            f.lock().unwrap().get_or_insert_with(|| format!("wgpu error: {e}"));
+        }));
+        let f = fault.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            f.lock().unwrap().get_or_insert_with(|| format!("GPU device lost ({reason:?}): {msg}"));
+        });
+        GpuEngine {
+            device,
+            queue,
+            dims,
+            label,
+            pipelines: HashMap::new(),
+            buffers: Vec::new(),
+            staging: HashMap::new(),
+            bind_groups: HashMap::new(),
+            fault,
+        }
+    }
+
+    fn check_fault(&self) -> anyhow::Result<()> {
+        match self.fault.lock().unwrap().as_ref() {
+            Some(msg) => Err(anyhow!("{msg}")),
+            None => Ok(()),
+        }
+    }
+
+    fn scoped<T>(&self, what: &str, f: impl FnOnce(&Self) -> T) -> anyhow::Result<T> {
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f(self);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            bail!("{what}: {e}");
+        }
+        self.check_fault()?;
+        Ok(out)
+    }
+
+    fn pipeline(&mut self, kernel: Kernel) -> anyhow::Result<&Pipeline> {
+        if !self.pipelines.contains_key(&kernel) {
+            let p = self.scoped(kernel.name(), |e| e.build_pipeline(kernel))?;
+            self.pipelines.insert(kernel, p);
+        }
+        Ok(&self.pipelines[&kernel])
+    }
+
+    fn build_pipeline(&self, kernel: Kernel) -> Pipeline {
+        let source = kernel.source(&self.dims);
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(kernel.name()),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = kernel
+            .bindings()
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupLayoutEntry {
+                binding: i as u32,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: match b {
+                        Binding::Uniform => wgpu::BufferBindingType::Uniform,
+                        Binding::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
+                        Binding::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+                    },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            })
+            .collect();
+        let layout = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(kernel.name()), entries: &entries });
+        let pipeline_layout = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(kernel.name()),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(kernel.name()),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        Pipeline { pipeline, layout }
+    }
+
+    fn buffer(&self, id: BufferId) -> anyhow::Result<&wgpu::Buffer> {
+        self.buffers.get(id.0).and_then(Option::as_ref).map(|(b, _)| b).ok_or_else(|| anyhow!("buffer {} was released", id.0))
+    }
+
+    fn bind_group(&mut self, kernel: Kernel, bindings: &[BufferId]) -> anyhow::Result<wgpu::BindGroup> {
+        let key = (kernel, bindings.iter().map(|b| b.0).collect::<Vec<_>>());
+        if let Some(bg) = self.bind_groups.get(&key) {
+            return Ok(bg.clone());
+        }
+        let layout = self.pipeline(kernel)?.layout.clone();
+        let mut entries = Vec::with_capacity(bindings.len());
+        for (i, id) in bindings.iter().enumerate() {
+            entries.push(wgpu::BindGroupEntry { binding: i as u32, resource: self.buffer(*id)?.as_entire_binding() });
+        }
+        let bg = self.scoped(kernel.name(), |e| {
+            e.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel.name()), layout: &layout, entries: &entries })
+        })?;
+        self.bind_groups.insert(key, bg.clone());
+        Ok(bg)
+    }
+}
+
+impl Engine for GpuEngine {
+    fn create_buffer(&mut self, label: &str, bytes: u64, kind: BufferKind) -> anyhow::Result<BufferId> {
+        let size = bytes.div_ceil(16).max(1) * 16;
+        let limits = self.device.limits();
+        let max = match kind {
+            BufferKind::Uniform => limits.max_uniform_buffer_binding_size as u64,
+            BufferKind::Storage => limits.max_storage_buffer_binding_size as u64,
+        };
+        if size > max {
+            bail!("buffer '{label}' needs {size} bytes, more than the {max} this adapter can bind");
+        }
+        let usage = match kind {
+            BufferKind::Uniform => wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            BufferKind::Storage => wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+        };
+        let buffer = self.scoped(label, |e| {
+            e.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
+        })?;
+        self.buffers.push(Some((buffer, kind)));
+        Ok(BufferId(self.buffers.len() - 1))
+    }
+
+    fn release(&mut self, buffer: BufferId) {
+        if let Some(slot) = self.buffers.get_mut(buffer.0) {
+            if let Some((b, _)) = slot.take() {
+                b.destroy();
+            }
+        }
+        self.bind_groups.retain(|(_, ids), _| !ids.contains(&buffer.0));
+        self.staging.retain(|(id, _), _| *id != buffer.0);
+    }
+
+    fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
+        self.check_fault()?;
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let result = self.run_steps(rec);
+        let scope_error = pollster::block_on(scope.pop());
+        if let Some(e) = scope_error {
+            bail!("wgpu validation error: {e}");
+        }
+        self.check_fault()?;
+        result
+    }
+
+    fn describe(&self) -> String {
+        self.label.clone()
+    }
+
+    fn max_storage_bytes(&self) -> u64 {
+        let l = self.device.limits();
+        (l.max_storage_buffer_binding_size as u64).min(l.max_buffer_size)
+    }
+}
+
+impl GpuEngine {
+    fn run_steps(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
+        let new_encoder = |d: &wgpu::Device| d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gridnav") });
+        let mut encoder = new_encoder(&self.device);
+        let mut encoded = false;
+        let mut downloads: Vec<(usize, usize)> = Vec::new();
+        for step in &rec.steps {
+            match step {
+                Step::Upload { buffer, data } => {
+                    // write_buffer lands before the next submit's commands, so
+                    // commands already encoded must go first.
+                    if encoded {
+                        let done = std::mem::replace(&mut encoder, new_encoder(&self.device));
+                        self.queue.submit([done.finish()]);
+                        encoded = false;
+                    }
+                    self.queue.write_buffer(self.buffer(*buffer)?, 0, data);
+                }
+                Step::Dispatch { kernel, workgroups, bindings } => {
+                    let bg = self.bind_group(*kernel, bindings)?;
+                    let pipeline = &self.pipeline(*kernel)?.pipeline;
+                    let (x, y) = split_workgroups(*workgroups);
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.name()), timestamp_writes: None });
+                    pass.set_pipeline(pipeline);
+                    pass.set_bind_group(0, &bg, &[]);
+                    pass.dispatch_workgroups(x, y, 1);
+                    drop(pass);
+                    encoded = true;
+                }
+                Step::Download { buffer } => {
+                    let nth = downloads.iter().filter(|(id, _)| *id == buffer.0).count();
+                    let src = self.buffer(*buffer)?.clone();
+                    let staging = self
+                        .staging
+                        .entry((buffer.0, nth))
+                        .or_insert_with(|| {
+                            self.device.create_buffer(&wgpu::BufferDescriptor {
+                                label: Some("staging"),
+                                size: src.size(),
+                                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                                mapped_at_creation: false,
+                            })
+                        })
+                        .clone();
+                    encoder.copy_buffer_to_buffer(&src, 0, &staging, 0, src.size());
+                    downloads.push((buffer.0, nth));
+                    encoded = true;
+                }
+            }
+        }
+        self.queue.submit([encoder.finish()]);
+        let staged: Vec<wgpu::Buffer> = downloads.iter().map(|k| self.staging[k].clone()).collect();
+        for b in &staged {
+            b.slice(..).map_async(wgpu::MapMode::Read, |_| {});
+        }
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow!("waiting for the GPU: {e}"))?;
+        let mut out = Vec::with_capacity(staged.len());
+        for b in &staged {
+            let bytes = b.slice(..).get_mapped_range().map_err(|e| anyhow!("reading back a buffer: {e}"))?.to_vec();
+            b.unmap();
+            out.push(bytes);
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,196 @@
+//! Each kernel on its own, from host slices, on either backend: for RL code
+//! that wants one piece (GAE, say) and for the tests that hold the GPU
+//! against the CPU twins. Every call makes its buffers, runs one recording
+//! and frees them.
+
+use crate::layout::*;
+use crate::recording::{BufferId, BufferKind, Engine, Recording};
+use crate::shaders::{Kernel, ShaderDims, N_STATS};
+use bytemuck::Pod;
+
+struct Scratch<'a> {
+    engine: &'a mut dyn Engine,
+    ids: Vec<BufferId>,
+    rec: Recording,
+}
+
+impl<'a> Scratch<'a> {
+    fn new(engine: &'a mut dyn Engine) -> Self {
+        Scratch { engine, ids: Vec::new(), rec: Recording::default() }
+    }
+
+    fn buffer<T: Pod>(&mut self, label: &str, kind: BufferKind, data: &[T]) -> anyhow::Result<BufferId> {
+        let id = self.engine.create_buffer(label, std::mem::size_of_val(data) as u64, kind)?;
+        self.ids.push(id);
+        if !data.is_empty() {
+            self.rec.upload(id, data);
+        }
+        Ok(id)
+    }
+
+    fn zeroed(&mut self, label: &str, bytes: usize) -> anyhow::Result<BufferId> {
+        let id = self.engine.create_buffer(label, bytes as u64, BufferKind::Storage)?;
+        self.ids.push(id);
+        Ok(id)
+    }
+
+    fn run(mut self) -> anyhow::Result<Vec<Vec<u8>>> {
+        let rec = std::mem::take(&mut self.rec);
+        let out = self.engine.run(&rec);
+        for id in self.ids.drain(..) {
+            self.engine.release(id);
+        }
+        out
+    }
+}
+
+fn cast<T: Pod>(bytes: &[u8], n: usize) -> Vec<T> {
+    bytemuck::pod_collect_to_vec(&bytes[..n * std::mem::size_of::<T>()])
+}
+
+/// Env state and maps `[N][2][map_words]` of every env.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Envs {
+    pub states: Vec<EnvState>,
+    pub maps: Vec<u32>,
+}
+
+/// Starts `p.n_envs` envs (map, target, random step offset).
+pub fn env_reset(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams) -> anyhow::Result<Envs> {
+    let n = p.n_envs as usize;
+    let mw = 2 * d.map_words() as usize;
+    let mut s = Scratch::new(engine);
+    let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
+    let state = s.zeroed("env_state", n * std::mem::size_of::<EnvState>())?;
+    let maps = s.zeroed("maps", n * mw * 4)?;
+    s.rec.dispatch(Kernel::EnvReset, (n as u32).div_ceil(64), &[envp, state, maps]);
+    s.rec.download(state);
+    s.rec.download(maps);
+    let out = s.run()?;
+    Ok(Envs { states: cast(&out[0], n), maps: cast(&out[1], n * mw) })
+}
+
+/// What a rollout or an env-only run of T steps gives back.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rollout {
+    /// The envs after the last step.
+    pub envs: Envs,
+    /// [N] episodes that ended.
+    pub ep_stats: Vec<EpisodeStats>,
+    /// [T][N][obs_dim] observations.
+    pub obs: Vec<f32>,
+    /// [T][N] transitions.
+    pub transitions: Vec<Transition>,
+    /// [N] value after the last step (0 for `env_step`).
+    pub last_value: Vec<f32>,
+}
+
+fn steps(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, envs: &Envs, policy: Result<&[f32], &[u32]>) -> anyhow::Result<Rollout> {
+    let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
+    let od = d.obs_dim() as usize;
+    let mut s = Scratch::new(engine);
+    let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
+    let state = s.buffer("env_state", BufferKind::Storage, &envs.states)?;
+    let maps = s.buffer("maps", BufferKind::Storage, &envs.maps)?;
+    let stats = s.zeroed("ep_stats", n * std::mem::size_of::<EpisodeStats>())?;
+    let obs = s.zeroed("obs", t * n * od * 4)?;
+    let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
+    let wg = (n as u32).div_ceil(64);
+    let last = match policy {
+        Ok(params) => {
+            let params = s.buffer("params", BufferKind::Storage, params)?;
+            let last = s.zeroed("last_value", n * 4)?;
+            s.rec.dispatch(Kernel::Rollout, wg, &[envp, params, state, maps, stats, obs, trans, last]);
+            Some(last)
+        }
+        Err(actions) => {
+            let actions = s.buffer("actions", BufferKind::Storage, actions)?;
+            s.rec.dispatch(Kernel::EnvStep, wg, &[envp, state, maps, stats, actions, obs, trans]);
+            None
+        }
+    };
+    for b in [state, maps, stats, obs, trans] {
+        s.rec.download(b);
+    }
+    if let Some(l) = last {
+        s.rec.download(l);
+    }
+    let out = s.run()?;
+    Ok(Rollout {
+        envs: Envs { states: cast(&out[0], n), maps: cast(&out[1], envs.maps.len()) },
+        ep_stats: cast(&out[2], n),
+        obs: cast(&out[3], t * n * od),
+        transitions: cast(&out[4], t * n),
+        last_value: if last.is_some() { cast(&out[5], n) } else { vec![0.0; n] },
+    })
+}
+
+/// The fused rollout: T steps of every env under the policy in `params` ([K][agent_params]).
+pub fn rollout(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, params: &[f32], envs: &Envs) -> anyhow::Result<Rollout> {
+    steps(engine, d, p, envs, Ok(params))
+}
+
+/// The environment alone: T steps of every env with `actions` ([T][N]).
+pub fn env_step(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, envs: &Envs, actions: &[u32]) -> anyhow::Result<Rollout> {
+    steps(engine, d, p, envs, Err(actions))
+}
+
+/// GAE over [T][N] transitions: (advantage, return) per sample, by the loop or the scan kernel.
+pub fn gae(engine: &mut dyn Engine, scan: bool, p: &GaeParams, transitions: &[Transition], last_value: &[f32]) -> anyhow::Result<Vec<[f32; 2]>> {
+    let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
+    let mut s = Scratch::new(engine);
+    let gaep = s.buffer("gaep", BufferKind::Uniform, std::slice::from_ref(p))?;
+    let trans = s.buffer("transitions", BufferKind::Storage, transitions)?;
+    let last = s.buffer("last_value", BufferKind::Storage, last_value)?;
+    let out = s.zeroed("adv_ret", n * t * 8)?;
+    let (kernel, wg) = if scan { (Kernel::GaeScan, n as u32) } else { (Kernel::GaeLoop, (n as u32).div_ceil(64)) };
+    s.rec.dispatch(kernel, wg, &[gaep, trans, last, out]);
+    s.rec.download(out);
+    Ok(cast(&s.run()?[0], n * t))
+}
+
+/// The samples of one minibatch gradient call.
+pub struct GradBatch<'a> {
+    /// [K][agent_params] parameters.
+    pub params: &'a [f32],
+    /// [batch][obs_dim] observations.
+    pub obs: &'a [f32],
+    /// [batch] transitions (action, old log-prob, old value).
+    pub transitions: &'a [Transition],
+    /// [batch] (advantage, return).
+    pub adv_ret: &'a [[f32; 2]],
+    /// Sample indices; the minibatch is `perm[mb_start..mb_start + mb_size]`.
+    pub perm: &'a [u32],
+}
+
+/// Per-minibatch advantage (mean, 1/(std + 1e-8)) for `minibatches` minibatches of `p.mb_size`.
+pub fn adv_stats(engine: &mut dyn Engine, p: &GradParams, minibatches: u32, perm: &[u32], adv_ret: &[[f32; 2]]) -> anyhow::Result<Vec<[f32; 2]>> {
+    let mut s = Scratch::new(engine);
+    let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
+    let perm = s.buffer("perm", BufferKind::Storage, perm)?;
+    let ar = s.buffer("adv_ret", BufferKind::Storage, adv_ret)?;
+    let out = s.zeroed("adv_norm", minibatches as usize * 8)?;
+    s.rec.dispatch(Kernel::AdvStats, minibatches, &[gradp, perm, ar, out]);
+    s.rec.download(out);
+    Ok(cast(&s.run()?[0], minibatches as usize))
+}
+
+/// The gradient of the loss over one minibatch (`p.n_blocks` must be
+/// `mb_size.div_ceil(grad_block)`), followed by the N_STATS loss statistics.
+pub fn grad(engine: &mut dyn Engine, d: &ShaderDims, p: &GradParams, b: &GradBatch, adv_norm: &[[f32; 2]]) -> anyhow::Result<Vec<f32>> {
+    let row = d.agent_params() as usize + N_STATS;
+    let mut s = Scratch::new(engine);
+    let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
+    let params = s.buffer("params", BufferKind::Storage, b.params)?;
+    let obs = s.buffer("obs", BufferKind::Storage, b.obs)?;
+    let trans = s.buffer("transitions", BufferKind::Storage, b.transitions)?;
+    let ar = s.buffer("adv_ret", BufferKind::Storage, b.adv_ret)?;
+    let perm = s.buffer("perm", BufferKind::Storage, b.perm)?;
+    let norm = s.buffer("adv_norm", BufferKind::Storage, if adv_norm.is_empty() { &[[0.0f32, 1.0]][..] } else { adv_norm })?;
+    let partials = s.zeroed("partials", p.n_blocks as usize * row * 4)?;
+    let out = s.zeroed("grad", row * 4)?;
+    s.rec.dispatch(Kernel::Grad, p.n_blocks, &[gradp, params, obs, trans, ar, perm, norm, partials]);
+    s.rec.dispatch(Kernel::GradReduce, row as u32, &[gradp, partials, out]);
+    s.rec.download(out);
+    Ok(cast(&s.run()?[0], row))
+}

@@ -1,0 +1,112 @@
+//! Host twins of the WGSL structs in `shaders/shared/types.wgsl`. Field for
+//! field the same; `tests/layout.rs` checks sizes and offsets against naga.
+
+use bytemuck::{Pod, Zeroable};
+
+/// WGSL twin: `EnvParams` (shaders/shared/types.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct EnvParams {
+    pub n_envs: u32,
+    pub envs_per_agent: u32,
+    pub rollout_len: u32,
+    pub seed: u32,
+    pub generator: u32,
+    pub max_steps: u32,
+    pub density: f32,
+    pub progress: f32,
+    pub step_cost: f32,
+    pub collision: f32,
+    pub goal: f32,
+    pub inv_w1: f32,
+    pub inv_h1: f32,
+    pub inv_ray: f32,
+    pub ray_steps: u32,
+    pub _pad0: u32,
+    pub ray_dir: [[i32; 4]; 16],
+}
+
+/// WGSL twin: `EnvState`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct EnvState {
+    pub x: i32,
+    pub y: i32,
+    pub tx: i32,
+    pub ty: i32,
+    pub episode: u32,
+    pub step: u32,
+    pub counted: u32,
+    pub targets: u32,
+    pub collisions: u32,
+    pub ret: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+}
+
+/// WGSL twin: `EpisodeStats`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct EpisodeStats {
+    pub episodes: u32,
+    pub targets: u32,
+    pub collisions: u32,
+    pub ret: f32,
+}
+
+/// WGSL twin: `Transition`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct Transition {
+    pub action: u32,
+    pub logp: f32,
+    pub value: f32,
+    pub reward: f32,
+    pub flags: u32,
+    pub boot_value: f32,
+}
+
+/// WGSL twin: `GaeParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct GaeParams {
+    pub n_envs: u32,
+    pub rollout_len: u32,
+    pub gamma: f32,
+    pub lambda: f32,
+    pub bootstrap_truncation: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+}
+
+/// WGSL twin: `GradParams`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct GradParams {
+    pub agent: u32,
+    pub mb_start: u32,
+    pub mb_size: u32,
+    pub mb_index: u32,
+    pub n_blocks: u32,
+    pub loss: u32,
+    pub norm_adv: u32,
+    pub clip_vloss: u32,
+    pub clip_coef: f32,
+    pub vf_coef: f32,
+    pub ent_coef: f32,
+    pub inv_mb: f32,
+}
+
+/// `Transition::flags` bits (FLAG_* in types.wgsl).
+pub const FLAG_TERMINATED: u32 = 1;
+pub const FLAG_TRUNCATED: u32 = 2;
+/// `GradParams::loss` values (LOSS_* in types.wgsl).
+pub const LOSS_A2C: u32 = 0;
+pub const LOSS_PPO: u32 = 1;
+/// Loss statistics after the gradient (STAT_* in types.wgsl).
+pub const STAT_ACTOR_LOSS: usize = 0;
+pub const STAT_CRITIC_LOSS: usize = 1;
+pub const STAT_ENTROPY: usize = 2;
+pub const STAT_APPROX_KL: usize = 3;
+pub const STAT_CLIP_FRAC: usize = 4;

@@ -1,0 +1,25 @@
+//! gridnav: massively parallel actor-critic training with Generalized
+//! Advantage Estimation on 2D grid-navigation environments.
+//!
+//! Environments, the policy's forward pass, GAE and the loss gradients run
+//! as WGSL compute shaders through wgpu ([`gpu::GpuEngine`]); every kernel
+//! has a CPU twin in [`cpu`] that is both the tests' reference and a backend
+//! of its own ([`cpu_engine::CpuEngine`]). The host runs Adam ([`adam`]).
+//!
+//! - [`config::Config`]: every setting, one doc line each.
+//! - [`trainer::Trainer`]: one update at a time, returning [`metrics::Metrics`].
+//! - [`kernels`]: each kernel on its own from host slices, on either backend.
+
+pub mod adam;
+pub mod backend;
+pub mod config;
+pub mod cpu;
+pub mod cpu_engine;
+pub mod gpu;
+pub mod kernels;
+pub mod layout;
+pub mod metrics;
+pub mod model;
+pub mod recording;
+pub mod shaders;
+pub mod trainer;

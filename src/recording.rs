@@ -1,0 +1,71 @@
+//! An update recorded as a plain list of steps (upload, dispatch, download)
+//! that either backend runs: [`crate::gpu::GpuEngine`] on a wgpu device, or
+//! [`crate::cpu_engine::CpuEngine`] on the CPU twins.
+
+use crate::shaders::Kernel;
+use bytemuck::Pod;
+
+/// A buffer owned by an engine.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct BufferId(pub(crate) usize);
+
+/// What a buffer is bound as.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BufferKind {
+    Uniform,
+    Storage,
+}
+
+#[derive(Debug)]
+pub enum Step {
+    /// Write `data` at the start of `buffer`.
+    Upload { buffer: BufferId, data: Vec<u8> },
+    /// Run `kernel` over `workgroups` workgroups with `bindings` in `@binding` order.
+    Dispatch { kernel: Kernel, workgroups: u32, bindings: Vec<BufferId> },
+    /// Read the whole buffer back; results come back in recording order.
+    Download { buffer: BufferId },
+}
+
+#[derive(Debug, Default)]
+pub struct Recording {
+    pub steps: Vec<Step>,
+}
+
+impl Recording {
+    pub fn upload<T: Pod>(&mut self, buffer: BufferId, data: &[T]) {
+        self.steps.push(Step::Upload { buffer, data: bytemuck::cast_slice(data).to_vec() });
+    }
+
+    pub fn dispatch(&mut self, kernel: Kernel, workgroups: u32, bindings: &[BufferId]) {
+        debug_assert_eq!(bindings.len(), kernel.bindings().len(), "{} binding count", kernel.name());
+        self.steps.push(Step::Dispatch { kernel, workgroups, bindings: bindings.to_vec() });
+    }
+
+    pub fn download(&mut self, buffer: BufferId) {
+        self.steps.push(Step::Download { buffer });
+    }
+}
+
+/// A backend that owns buffers and runs recordings.
+pub trait Engine {
+    /// A zeroed buffer of `bytes` bytes (rounded up to a multiple of 16).
+    fn create_buffer(&mut self, label: &str, bytes: u64, kind: BufferKind) -> anyhow::Result<BufferId>;
+    /// Frees a buffer; its id must not be used again.
+    fn release(&mut self, buffer: BufferId);
+    /// Runs every step in order and returns the downloads in order.
+    fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>>;
+    /// One line naming the backend and device, for logs and summaries.
+    fn describe(&self) -> String;
+    /// The largest storage buffer this engine can bind, in bytes.
+    fn max_storage_bytes(&self) -> u64;
+}
+
+/// Workgroup counts over x, then y, when one dimension's 65535 is not enough;
+/// kernels rebuild the linear index with `linear_workgroup`.
+pub fn split_workgroups(n: u32) -> (u32, u32) {
+    if n <= 65535 {
+        (n.max(1), 1)
+    } else {
+        (65535, n.div_ceil(65535))
+    }
+}

@@ -1,0 +1,205 @@
+//! WGSL sources: one kernel per file in `shaders/`, shared code in
+//! `shaders/shared/`, assembled by `// #import NAME` lines behind a prelude of
+//! the sizes that shape a network and a map ([`ShaderDims`]).
+
+use std::fmt::Write as _;
+
+/// Every compute kernel; each has a CPU twin of the same name in `src/cpu/`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Kernel {
+    EnvReset,
+    EnvStep,
+    Rollout,
+    GaeLoop,
+    GaeScan,
+    AdvStats,
+    Grad,
+    GradReduce,
+    EvPartials,
+}
+
+/// How a kernel binds one buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Binding {
+    Uniform,
+    ReadOnly,
+    ReadWrite,
+}
+
+impl Kernel {
+    pub const ALL: [Kernel; 9] = [
+        Kernel::EnvReset,
+        Kernel::EnvStep,
+        Kernel::Rollout,
+        Kernel::GaeLoop,
+        Kernel::GaeScan,
+        Kernel::AdvStats,
+        Kernel::Grad,
+        Kernel::GradReduce,
+        Kernel::EvPartials,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::EnvReset => "env_reset",
+            Kernel::EnvStep => "env_step",
+            Kernel::Rollout => "rollout",
+            Kernel::GaeLoop => "gae_loop",
+            Kernel::GaeScan => "gae_scan",
+            Kernel::AdvStats => "adv_stats",
+            Kernel::Grad => "grad",
+            Kernel::GradReduce => "grad_reduce",
+            Kernel::EvPartials => "ev_partials",
+        }
+    }
+
+    fn file(self) -> &'static str {
+        match self {
+            Kernel::EnvReset => include_str!("../shaders/env_reset.wgsl"),
+            Kernel::EnvStep => include_str!("../shaders/env_step.wgsl"),
+            Kernel::Rollout => include_str!("../shaders/rollout.wgsl"),
+            Kernel::GaeLoop => include_str!("../shaders/gae_loop.wgsl"),
+            Kernel::GaeScan => include_str!("../shaders/gae_scan.wgsl"),
+            Kernel::AdvStats => include_str!("../shaders/adv_stats.wgsl"),
+            Kernel::Grad => include_str!("../shaders/grad.wgsl"),
+            Kernel::GradReduce => include_str!("../shaders/grad_reduce.wgsl"),
+            Kernel::EvPartials => include_str!("../shaders/ev_partials.wgsl"),
+        }
+    }
+
+    /// Bindings in `@binding` order (all in group 0), as the WGSL declares them.
+    pub fn bindings(self) -> &'static [Binding] {
+        use Binding::*;
+        match self {
+            Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite],
+            Kernel::EnvStep => &[Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite],
+            Kernel::Rollout => &[Uniform, ReadOnly, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite],
+            Kernel::GaeLoop | Kernel::GaeScan | Kernel::EvPartials => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
+            Kernel::AdvStats => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
+            Kernel::Grad => &[Uniform, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite],
+            Kernel::GradReduce => &[Uniform, ReadOnly, ReadWrite],
+        }
+    }
+
+    /// Invocations per workgroup, as in the kernel's `@workgroup_size`.
+    pub fn workgroup_size(self) -> u32 {
+        match self {
+            Kernel::GaeScan | Kernel::AdvStats | Kernel::EvPartials => 256,
+            _ => 64,
+        }
+    }
+
+    /// The kernel's WGSL with its imports and the prelude for `dims` in place.
+    pub fn source(self, dims: &ShaderDims) -> String {
+        let mut out = dims.prelude();
+        let mut seen = Vec::new();
+        expand(self.file(), &mut out, &mut seen);
+        out
+    }
+}
+
+fn shared_file(name: &str) -> &'static str {
+    match name {
+        "shared/types" => include_str!("../shaders/shared/types.wgsl"),
+        "shared/layout" => include_str!("../shaders/shared/layout.wgsl"),
+        "shared/rng" => include_str!("../shaders/shared/rng.wgsl"),
+        "shared/env" => include_str!("../shaders/shared/env.wgsl"),
+        "shared/mlp" => include_str!("../shaders/shared/mlp.wgsl"),
+        "shared/gae" => include_str!("../shaders/shared/gae.wgsl"),
+        other => panic!("unknown WGSL import {other}: add it to shaders::shared_file"),
+    }
+}
+
+fn expand(src: &str, out: &mut String, seen: &mut Vec<String>) {
+    for line in src.lines() {
+        if let Some(name) = line.trim().strip_prefix("// #import ") {
+            let name = name.trim();
+            if !seen.iter().any(|s| s == name) {
+                seen.push(name.to_string());
+                expand(shared_file(name), out, seen);
+            }
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+}
+
+/// Sizes compiled into the kernels: they fix buffer shapes and let the
+/// compiler unroll the small matrix products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ShaderDims {
+    /// Range sensors; the observation has 4 + rays features.
+    pub rays: u32,
+    /// Units of the first hidden layer.
+    pub h1: u32,
+    /// Units of the second hidden layer.
+    pub h2: u32,
+    /// Actions of the categorical policy.
+    pub n_actions: u32,
+    /// Map width in cells.
+    pub map_w: u32,
+    /// Map height in cells.
+    pub map_h: u32,
+}
+
+/// Workgroup memory the grad kernel may use: WebGPU's guaranteed minimum, so
+/// every backend sums a minibatch in the same blocks.
+pub const GRAD_WORKGROUP_BYTES: u32 = 16384;
+/// Loss statistics reduced after the gradient (shared/types.wgsl N_STATS).
+pub const N_STATS: usize = 5;
+
+impl ShaderDims {
+    pub fn obs_dim(&self) -> u32 {
+        4 + self.rays
+    }
+    pub fn row_words(&self) -> u32 {
+        self.map_w.div_ceil(32)
+    }
+    /// u32 words of one map mask (free or reachable cells).
+    pub fn map_words(&self) -> u32 {
+        self.map_h * self.row_words()
+    }
+    fn trunk_params(&self) -> u32 {
+        self.h1 * self.obs_dim() + self.h1 + self.h2 * self.h1 + self.h2
+    }
+    pub fn actor_params(&self) -> u32 {
+        self.trunk_params() + self.n_actions * self.h2 + self.n_actions
+    }
+    pub fn critic_params(&self) -> u32 {
+        self.trunk_params() + self.h2 + 1
+    }
+    /// Parameters of one agent: actor, then critic.
+    pub fn agent_params(&self) -> u32 {
+        self.actor_params() + self.critic_params()
+    }
+    /// Samples per grad workgroup: the largest power of two up to 64 whose
+    /// activations, output gradients and statistics fit the workgroup memory.
+    pub fn grad_block(&self) -> u32 {
+        let act = self.obs_dim() + 2 * (self.h1 + self.h2);
+        let del = 2 * (self.h1 + self.h2) + self.n_actions + 1;
+        let per_sample = 4 * (act + del + N_STATS as u32);
+        let mut b = 64;
+        while b > 1 && b * per_sample > GRAD_WORKGROUP_BYTES {
+            b /= 2;
+        }
+        b
+    }
+
+    fn prelude(&self) -> String {
+        let mut s = String::from("// Generated by src/shaders.rs for this network and map.\n");
+        for (name, v) in [
+            ("OBS_DIM", self.obs_dim()),
+            ("RAYS", self.rays),
+            ("H1", self.h1),
+            ("H2", self.h2),
+            ("N_ACT", self.n_actions),
+            ("MAP_W", self.map_w),
+            ("MAP_H", self.map_h),
+            ("GRAD_BLOCK", self.grad_block()),
+        ] {
+            let _ = writeln!(s, "const {name}: u32 = {v}u;");
+        }
+        s
+    }
+}
