@@ -27,10 +27,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let chunk = (gaep.rollout_len + SCAN_THREADS - 1u) / SCAN_THREADS;
     let begin = min(j * chunk, gaep.rollout_len);
     let end = min(begin + chunk, gaep.rollout_len);
-    let active = env < gaep.n_envs;
+    let in_range = env < gaep.n_envs;
     // Fold this chunk: F = f_begin o ... o f_{end-1}.
     var fold = vec2<f32>(1.0, 0.0);
-    if active {
+    if in_range {
         for (var t = end; t > begin; t--) {
             let ab = gae_coefficients(env, t - 1u);
             fold = vec2<f32>(ab.x * fold.x, ab.x * fold.y + ab.y);
@@ -49,7 +49,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         folds[j] = combined;
         workgroupBarrier();
     }
-    if !active {
+    if !in_range {
         return;
     }
     // The advantage entering this chunk from the newer side is S_{j+1} applied to A_T = 0.
