@@ -47,13 +47,13 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, env_state, maps, ep_stats, actions, obs, transitions] = b else {
         panic!("env_step takes 7 bindings")
     };
-    let p: EnvParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&envp[..]));
+    let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
-    let states: &mut [EnvState] = bytemuck::cast_slice_mut(env_state);
-    let stats: &mut [EpisodeStats] = bytemuck::cast_slice_mut(ep_stats);
+    let states: &mut [EnvState] = super::view_mut(env_state);
+    let stats: &mut [EpisodeStats] = super::view_mut(ep_stats);
     let actions: &[u32] = actions;
-    let obs = Shared::new(bytemuck::cast_slice_mut::<u32, f32>(obs));
-    let transitions = Shared::new(bytemuck::cast_slice_mut::<u32, Transition>(transitions));
+    let obs = Shared::new(super::view_mut::<f32>(obs));
+    let transitions = Shared::new(super::view_mut::<Transition>(transitions));
     let mw = 2 * d.map_words() as usize;
     states[..n]
         .par_iter_mut()

@@ -35,9 +35,9 @@ pub fn workgroup(p: &GaeParams, transitions: &[Transition], adv_ret: &[[f32; 2]]
 /// Bindings as in the WGSL: gaep, transitions, adv_ret, ev_out.
 pub fn run(b: &mut [&mut [u32]]) {
     let [gaep, transitions, adv_ret, ev_out] = b else { panic!("ev_partials takes 4 bindings") };
-    let p: GaeParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gaep[..]));
-    let transitions: &[Transition] = bytemuck::cast_slice(transitions);
-    let adv_ret: &[[f32; 2]] = bytemuck::cast_slice(adv_ret);
-    let out: &mut [[f32; 4]] = bytemuck::cast_slice_mut(ev_out);
+    let p: GaeParams = super::uniform(gaep);
+    let transitions: &[Transition] = super::view(transitions);
+    let adv_ret: &[[f32; 2]] = super::view(adv_ret);
+    let out: &mut [[f32; 4]] = super::view_mut(ev_out);
     out[..EV_GROUPS].par_iter_mut().enumerate().for_each(|(g, o)| *o = workgroup(&p, transitions, adv_ret, g));
 }

@@ -20,9 +20,9 @@ pub fn main(p: &GaeParams, transitions: &[Transition], last_value: &[f32], adv_r
 /// Bindings as in the WGSL: gaep, transitions, last_value, adv_ret.
 pub fn run(b: &mut [&mut [u32]]) {
     let [gaep, transitions, last_value, adv_ret] = b else { panic!("gae_loop takes 4 bindings") };
-    let p: GaeParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gaep[..]));
-    let transitions: &[Transition] = bytemuck::cast_slice(transitions);
-    let last_value: &[f32] = bytemuck::cast_slice(last_value);
-    let out = Shared::new(bytemuck::cast_slice_mut::<u32, [f32; 2]>(adv_ret));
+    let p: GaeParams = super::uniform(gaep);
+    let transitions: &[Transition] = super::view(transitions);
+    let last_value: &[f32] = super::view(last_value);
+    let out = Shared::new(super::view_mut::<[f32; 2]>(adv_ret));
     (0..p.n_envs as usize).into_par_iter().for_each(|env| main(&p, transitions, last_value, &out, env));
 }

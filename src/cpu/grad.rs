@@ -215,17 +215,17 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials] = b else {
         panic!("grad takes 8 bindings")
     };
-    let p: GradParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&gradp[..]));
+    let p: GradParams = super::uniform(gradp);
     let inp = GradInputs {
-        params: bytemuck::cast_slice(params),
-        obs: bytemuck::cast_slice(obs),
-        transitions: bytemuck::cast_slice(transitions),
-        adv_ret: bytemuck::cast_slice(adv_ret),
+        params: super::view(params),
+        obs: super::view(obs),
+        transitions: super::view(transitions),
+        adv_ret: super::view(adv_ret),
         perm,
-        adv_norm: bytemuck::cast_slice(adv_norm),
+        adv_norm: super::view(adv_norm),
     };
     let row = d.agent_params() as usize + N_STATS;
-    let partials: &mut [f32] = bytemuck::cast_slice_mut(partials);
+    let partials: &mut [f32] = super::view_mut(partials);
     partials[..p.n_blocks as usize * row]
         .par_chunks_mut(row)
         .enumerate()

@@ -60,3 +60,22 @@ pub fn dispatch(kernel: Kernel, dims: &ShaderDims, workgroups: u32, bindings: &m
         Kernel::EvPartials => ev_partials::run(bindings),
     }
 }
+
+/// A buffer's words as whole elements of `T` (buffers are rounded up to 16 bytes).
+pub fn view<T: bytemuck::Pod>(words: &[u32]) -> &[T] {
+    let bytes: &[u8] = bytemuck::cast_slice(words);
+    let n = bytes.len() / std::mem::size_of::<T>();
+    bytemuck::cast_slice(&bytes[..n * std::mem::size_of::<T>()])
+}
+
+/// Mutable [`view`].
+pub fn view_mut<T: bytemuck::Pod>(words: &mut [u32]) -> &mut [T] {
+    let bytes: &mut [u8] = bytemuck::cast_slice_mut(words);
+    let n = bytes.len() / std::mem::size_of::<T>();
+    bytemuck::cast_slice_mut(&mut bytes[..n * std::mem::size_of::<T>()])
+}
+
+/// A uniform buffer's struct.
+pub fn uniform<T: bytemuck::Pod>(words: &[u32]) -> T {
+    bytemuck::pod_read_unaligned(&bytemuck::cast_slice::<u32, u8>(words)[..std::mem::size_of::<T>()])
+}

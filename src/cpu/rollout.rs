@@ -66,14 +66,14 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value] = b else {
         panic!("rollout takes 8 bindings")
     };
-    let p: EnvParams = bytemuck::pod_read_unaligned(bytemuck::cast_slice(&envp[..]));
+    let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
-    let params: &[f32] = bytemuck::cast_slice(params);
-    let states: &mut [EnvState] = bytemuck::cast_slice_mut(env_state);
-    let stats: &mut [EpisodeStats] = bytemuck::cast_slice_mut(ep_stats);
-    let last: &mut [f32] = bytemuck::cast_slice_mut(last_value);
-    let obs = Shared::new(bytemuck::cast_slice_mut::<u32, f32>(obs));
-    let transitions = Shared::new(bytemuck::cast_slice_mut::<u32, Transition>(transitions));
+    let params: &[f32] = super::view(params);
+    let states: &mut [EnvState] = super::view_mut(env_state);
+    let stats: &mut [EpisodeStats] = super::view_mut(ep_stats);
+    let last: &mut [f32] = super::view_mut(last_value);
+    let obs = Shared::new(super::view_mut::<f32>(obs));
+    let transitions = Shared::new(super::view_mut::<Transition>(transitions));
     let mw = 2 * d.map_words() as usize;
     states[..n]
         .par_iter_mut()

@@ -1,0 +1,64 @@
+//! Engines for the tests. GPU tests take the adapter the environment names
+//! (WGPU_BACKEND / WGPU_ADAPTER_NAME, as the CLI does) and fail, never skip,
+//! when there is none: CI installs lavapipe so that every kernel runs.
+#![allow(dead_code)]
+
+use gridnav::cpu_engine::CpuEngine;
+use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
+use gridnav::gpu::GpuEngine;
+use gridnav::recording::Engine;
+use gridnav::shaders::ShaderDims;
+
+pub fn cpu(dims: ShaderDims) -> Box<dyn Engine> {
+    Box::new(CpuEngine::new(dims))
+}
+
+pub fn gpu(dims: ShaderDims) -> Box<dyn Engine> {
+    let req = AdapterRequest::from_flags_and_env(None, None).expect("adapter request");
+    let req = if req.backend == BackendChoice::Cpu { AdapterRequest { backend: BackendChoice::Auto, ..req } } else { req };
+    let a = adapter::select(&req)
+        .expect("adapter selection")
+        .expect("GPU tests need a wgpu adapter: install Mesa's lavapipe (apt-get install mesa-vulkan-drivers libvulkan1)");
+    let info = a.get_info();
+    let (device, queue) = adapter::open_device(&a).expect("device");
+    Box::new(GpuEngine::new(device, queue, dims, info.name))
+}
+
+/// |a - b| <= tol * max(1, |a|, |b|): relative for large values, absolute near zero.
+pub fn close(a: f32, b: f32, tol: f32) -> bool {
+    (a - b).abs() <= tol * 1f32.max(a.abs()).max(b.abs())
+}
+
+pub fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    let mut worst = (0usize, 0.0f32);
+    for i in 0..a.len() {
+        let err = (a[i] - b[i]).abs() / 1f32.max(a[i].abs()).max(b[i].abs());
+        if err > worst.1 || err.is_nan() {
+            worst = (i, err);
+        }
+    }
+    assert!(worst.1 <= tol, "{what}: element {} differs: {} vs {} (relative error {}, tolerance {tol})", worst.0, a[worst.0], b[worst.0], worst.1);
+}
+
+/// A small deterministic stream for test data.
+pub struct TestRng(u64);
+
+impl TestRng {
+    pub fn new(seed: u64) -> Self {
+        TestRng(seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407))
+    }
+    pub fn next_u32(&mut self) -> u32 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (self.0 >> 33) as u32
+    }
+    pub fn unit(&mut self) -> f32 {
+        (self.next_u32() >> 7) as f32 / (1u32 << 24) as f32
+    }
+    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+    pub fn below(&mut self, n: u32) -> u32 {
+        self.next_u32() % n
+    }
+}
