@@ -19,6 +19,8 @@
 @group(0) @binding(5) var<storage, read_write> obs_buf: array<f32>;
 // [T][N] action, reward and flags, written (log-prob and values are 0).
 @group(0) @binding(6) var<storage, read_write> transitions: array<Transition>;
+// The steps of this dispatch.
+@group(0) @binding(7) var<uniform> range: StepRange;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -27,8 +29,11 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         return;
     }
     var s = env_state[env];
-    var stats = EpisodeStats(0u, 0u, 0u, 0.0);
-    for (var t = 0u; t < envp.rollout_len; t++) {
+    var stats = ep_stats[env];
+    if range.t_begin == 0u {
+        stats = EpisodeStats(0u, 0u, 0u, 0.0, 0u, 0u, 0u, 0u);
+    }
+    for (var t = range.t_begin; t < range.t_end; t++) {
         let i = t * envp.n_envs + env;
         var obs: array<f32, OBS_DIM>;
         observe(s, env, &obs);
@@ -42,6 +47,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
             flags = FLAG_TRUNCATED;
             env_finish_episode(&s, env, &stats);
         }
+        stats.steps += 1u;
         transitions[i] = Transition(action, 0.0, 0.0, r.reward, flags, 0.0);
     }
     env_state[env] = s;

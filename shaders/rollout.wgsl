@@ -24,6 +24,8 @@
 @group(0) @binding(6) var<storage, read_write> transitions: array<Transition>;
 // [N] value of the observation after the last step, written.
 @group(0) @binding(7) var<storage, read_write> last_value: array<f32>;
+// The steps of this dispatch.
+@group(0) @binding(8) var<uniform> range: StepRange;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -34,12 +36,15 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let actor = (env / envp.envs_per_agent) * AGENT_P;
     let critic = actor + ACTOR_P;
     var s = env_state[env];
-    var stats = EpisodeStats(0u, 0u, 0u, 0.0);
+    var stats = ep_stats[env];
+    if range.t_begin == 0u {
+        stats = EpisodeStats(0u, 0u, 0u, 0.0, 0u, 0u, 0u, 0u);
+    }
     var obs: array<f32, OBS_DIM>;
     var h1: array<f32, H1>;
     var h2: array<f32, H2>;
     var logp: array<f32, N_ACT>;
-    for (var t = 0u; t < envp.rollout_len; t++) {
+    for (var t = range.t_begin; t < range.t_end; t++) {
         let i = t * envp.n_envs + env;
         observe(s, env, &obs);
         for (var k = 0u; k < OBS_DIM; k++) {
@@ -60,10 +65,13 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
             boot_value = critic_value(critic, &obs);
             env_finish_episode(&s, env, &stats);
         }
+        stats.steps += 1u;
         transitions[i] = Transition(action, logp[action], value, r.reward, flags, boot_value);
     }
-    observe(s, env, &obs);
-    last_value[env] = critic_value(critic, &obs);
+    if range.t_end == envp.rollout_len {
+        observe(s, env, &obs);
+        last_value[env] = critic_value(critic, &obs);
+    }
     env_state[env] = s;
     ep_stats[env] = stats;
 }

@@ -5,7 +5,7 @@
 
 use crate::layout::*;
 use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::{Kernel, ShaderDims, N_STATS};
+use crate::shaders::{step_ranges, Kernel, ShaderDims, N_STATS};
 use bytemuck::Pod;
 
 struct Scratch<'a> {
@@ -96,16 +96,24 @@ fn steps(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, envs: &Envs, po
     let obs = s.zeroed("obs", t * n * od * 4)?;
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
     let wg = (n as u32).div_ceil(64);
+    let mut ranges = Vec::new();
+    for r in step_ranges(p.rollout_len) {
+        ranges.push(s.buffer("range", BufferKind::Uniform, &[r])?);
+    }
     let last = match policy {
         Ok(params) => {
             let params = s.buffer("params", BufferKind::Storage, params)?;
             let last = s.zeroed("last_value", n * 4)?;
-            s.rec.dispatch(Kernel::Rollout, wg, &[envp, params, state, maps, stats, obs, trans, last]);
+            for r in ranges {
+                s.rec.dispatch(Kernel::Rollout, wg, &[envp, params, state, maps, stats, obs, trans, last, r]);
+            }
             Some(last)
         }
         Err(actions) => {
             let actions = s.buffer("actions", BufferKind::Storage, actions)?;
-            s.rec.dispatch(Kernel::EnvStep, wg, &[envp, state, maps, stats, actions, obs, trans]);
+            for r in ranges {
+                s.rec.dispatch(Kernel::EnvStep, wg, &[envp, state, maps, stats, actions, obs, trans, r]);
+            }
             None
         }
     };

@@ -52,6 +52,20 @@ pub struct EpisodeStats {
     pub targets: u32,
     pub collisions: u32,
     pub ret: f32,
+    pub steps: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+}
+
+/// WGSL twin: `StepRange`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct StepRange {
+    pub t_begin: u32,
+    pub t_end: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
 }
 
 /// WGSL twin: `Transition`.

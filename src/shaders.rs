@@ -72,8 +72,8 @@ impl Kernel {
         use Binding::*;
         match self {
             Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite],
-            Kernel::EnvStep => &[Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite],
-            Kernel::Rollout => &[Uniform, ReadOnly, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite],
+            Kernel::EnvStep => &[Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite, Uniform],
+            Kernel::Rollout => &[Uniform, ReadOnly, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, Uniform],
             Kernel::GaeLoop | Kernel::GaeScan | Kernel::EvPartials => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
             Kernel::AdvStats => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
             Kernel::Grad => &[Uniform, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite],
@@ -146,6 +146,16 @@ pub struct ShaderDims {
 /// Workgroup memory the grad kernel may use: WebGPU's guaranteed minimum, so
 /// every backend sums a minibatch in the same blocks.
 pub const GRAD_WORKGROUP_BYTES: u32 = 16384;
+/// Steps per rollout (or env_step) dispatch; see `StepRange` in types.wgsl.
+pub const ROLLOUT_CHUNK: u32 = 16;
+
+/// The step ranges a rollout of `t` steps is dispatched in.
+pub fn step_ranges(t: u32) -> Vec<crate::layout::StepRange> {
+    (0..t.div_ceil(ROLLOUT_CHUNK))
+        .map(|c| crate::layout::StepRange { t_begin: c * ROLLOUT_CHUNK, t_end: ((c + 1) * ROLLOUT_CHUNK).min(t), _pad0: 0, _pad1: 0 })
+        .collect()
+}
+
 /// Loss statistics reduced after the gradient (shared/types.wgsl N_STATS).
 pub const N_STATS: usize = 5;
 

@@ -43,6 +43,8 @@ struct Buffers {
     gradp: BufferId,
     /// [n_blocks][agent_params + N_STATS]
     partials: BufferId,
+    /// One StepRange uniform per rollout dispatch.
+    ranges: Vec<BufferId>,
     /// [agent_params + N_STATS]
     grad: BufferId,
 }
@@ -104,7 +106,13 @@ impl Trainer {
             gradp: e.create_buffer("gradp", std::mem::size_of::<GradParams>() as u64, BufferKind::Uniform)?,
             partials: storage(e, "partials", n_blocks * row * 4)?,
             grad: storage(e, "grad", row * 4)?,
+            ranges: Vec::new(),
         };
+        let mut b = b;
+        let step_ranges = crate::shaders::step_ranges(t.rollout_len);
+        for _ in &step_ranges {
+            b.ranges.push(engine.create_buffer("range", std::mem::size_of::<StepRange>() as u64, BufferKind::Uniform)?);
+        }
         let params = init_params(&dims, cfg.agent.init, t.seed);
         let adam = Adam::new(params.len(), t.adam_beta1, t.adam_beta2, t.adam_eps);
         let use_scan = match t.gae {
@@ -117,6 +125,9 @@ impl Trainer {
         let mut rec = Recording::default();
         rec.upload(b.envp, &[cfg.env_params(t.num_envs, t.num_envs)]);
         rec.upload(b.gaep, &[cfg.gae_params()]);
+        for (id, r) in b.ranges.iter().zip(&step_ranges) {
+            rec.upload(*id, &[*r]);
+        }
         rec.dispatch(Kernel::EnvReset, t.num_envs.div_ceil(64), &[b.envp, b.env_state, b.maps]);
         engine.run(&rec).context("starting the environments")?;
         Ok(Trainer {
@@ -171,7 +182,9 @@ impl Trainer {
         if self.params_dirty {
             rec.upload(b.params, &self.params);
         }
-        rec.dispatch(Kernel::Rollout, n.div_ceil(64), &[b.envp, b.params, b.env_state, b.maps, b.ep_stats, b.obs, b.transitions, b.last_value]);
+        for r in &b.ranges {
+            rec.dispatch(Kernel::Rollout, n.div_ceil(64), &[b.envp, b.params, b.env_state, b.maps, b.ep_stats, b.obs, b.transitions, b.last_value, *r]);
+        }
         rec.download(b.ep_stats);
 
         // ADVANTAGE: GAE newest to oldest, and the explained variance's sums.
@@ -247,6 +260,14 @@ impl Trainer {
         let first = first_out.expect("at least one minibatch");
         let ep: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(&first[0][..n as usize * std::mem::size_of::<EpisodeStats>()]);
         let ev: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&first[1][..EV_GROUPS * 16]);
+        if let Some(short) = ep.iter().position(|s| s.steps != tl) {
+            bail!(
+                "update {}: env {short} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",
+                self.update,
+                ep[short].steps,
+                self.engine.describe()
+            );
+        }
         let (mut episodes, mut ret, mut targets, mut collisions) = (0u64, 0.0f64, 0u64, 0u64);
         for s in &ep {
             episodes += s.episodes as u64;

@@ -84,7 +84,8 @@ fn host_structs_match_naga_layout() {
     let module = parse(Kernel::Rollout, &d);
     check_struct!(&module, EnvParams, [n_envs, envs_per_agent, rollout_len, seed, generator, max_steps, density, progress, step_cost, collision, goal, inv_w1, inv_h1, inv_ray, ray_steps, _pad0, ray_dir]);
     check_struct!(&module, EnvState, [x, y, tx, ty, episode, step, counted, targets, collisions, ret, _pad0, _pad1]);
-    check_struct!(&module, EpisodeStats, [episodes, targets, collisions, ret]);
+    check_struct!(&module, EpisodeStats, [episodes, targets, collisions, ret, steps, _pad0, _pad1, _pad2]);
+    check_struct!(&module, StepRange, [t_begin, t_end, _pad0, _pad1]);
     check_struct!(&module, Transition, [action, logp, value, reward, flags, boot_value]);
     check_struct!(&module, GaeParams, [n_envs, rollout_len, gamma, lambda, bootstrap_truncation, _pad0, _pad1, _pad2]);
     check_struct!(&module, GradParams, [agent, mb_start, mb_size, mb_index, n_blocks, loss, norm_adv, clip_vloss, clip_coef, vf_coef, ent_coef, inv_mb]);

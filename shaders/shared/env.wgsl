@@ -32,11 +32,12 @@ fn reach_base(env: u32) -> u32 {
 }
 
 fn cell_free(env: u32, x: i32, y: i32) -> bool {
-    if x < 0 || y < 0 || x >= i32(MAP_W) || y >= i32(MAP_H) {
-        return false;
+    var free = false;
+    if x >= 0 && y >= 0 && x < i32(MAP_W) && y < i32(MAP_H) {
+        let word = maps[free_base(env) + u32(y) * ROW_WORDS + (u32(x) >> 5u)];
+        free = ((word >> (u32(x) & 31u)) & 1u) == 1u;
     }
-    let word = maps[free_base(env) + u32(y) * ROW_WORDS + (u32(x) >> 5u)];
-    return ((word >> (u32(x) & 31u)) & 1u) == 1u;
+    return free;
 }
 
 // A row as (low 32 cells, high 32 cells); the high word is 0 when MAP_W <= 32.
@@ -111,11 +112,10 @@ fn flood_reach(env: u32) -> u32 {
                 row |= load_row(rb, y + 1u);
             }
             row &= free;
-            for (var k = 0u; k < MAP_W; k++) {
+            var stable = false;
+            for (var k = 0u; k < MAP_W && !stable; k++) {
                 let next = spread_row(row) & free;
-                if all(next == row) {
-                    break;
-                }
+                stable = all(next == row);
                 row = next;
             }
             if any(row != old) {
@@ -142,7 +142,8 @@ fn draw_target(s: ptr<function, EnvState>, env: u32, key_step: u32) {
     let u = unit_f32(env_rand(env, (*s).episode, key_step, DRAW_TARGET));
     var k = min(u32(u * f32(count)), count - 1u);
     let robot_word = u32((*s).y) * ROW_WORDS + (u32((*s).x) >> 5u);
-    for (var i = 0u; i < MAP_WORDS; i++) {
+    var found = false;
+    for (var i = 0u; i < MAP_WORDS && !found; i++) {
         var bits = maps[rb + i];
         if i == robot_word {
             bits &= ~(1u << (u32((*s).x) & 31u));
@@ -155,9 +156,10 @@ fn draw_target(s: ptr<function, EnvState>, env: u32, key_step: u32) {
             let x = (i % ROW_WORDS) * 32u + firstTrailingBit(bits);
             (*s).tx = i32(x);
             (*s).ty = i32(i / ROW_WORDS);
-            return;
+            found = true;
+        } else {
+            k -= c;
         }
-        k -= c;
     }
 }
 
@@ -170,11 +172,10 @@ fn env_reset(s: ptr<function, EnvState>, env: u32, episode: u32) {
     (*s).targets = 0u;
     (*s).collisions = 0u;
     (*s).ret = 0.0;
-    for (var attempt = 0u; attempt <= MAX_MAP_ATTEMPTS; attempt++) {
+    var has_target = false;
+    for (var attempt = 0u; attempt <= MAX_MAP_ATTEMPTS && !has_target; attempt++) {
         generate_free(env, episode, attempt);
-        if flood_reach(env) > 1u {
-            break;
-        }
+        has_target = flood_reach(env) > 1u;
     }
     draw_target(s, env, 0u);
 }
@@ -191,13 +192,12 @@ fn observe(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
     for (var r = 0u; r < RAYS; r++) {
         let d = envp.ray_dir[r];
         var hit = envp.ray_steps;
-        for (var k = 1u; k <= envp.ray_steps; k++) {
+        var blocked = false;
+        for (var k = 1u; k <= envp.ray_steps && !blocked; k++) {
             let px = cx + i32(k) * d.x;
             let py = cy + i32(k) * d.y;
-            if !cell_free(env, px >> 16u, py >> 16u) {
-                hit = k;
-                break;
-            }
+            blocked = !cell_free(env, px >> 16u, py >> 16u);
+            hit = select(hit, k, blocked);
         }
         (*obs)[4u + r] = f32(hit) * envp.inv_ray;
     }

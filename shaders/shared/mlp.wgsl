@@ -64,11 +64,12 @@ fn log_softmax(z: ptr<function, array<f32, N_ACT>>) {
 // Inverse CDF of the categorical distribution at u in [0, 1).
 fn sample_action(logp: ptr<function, array<f32, N_ACT>>, u: f32) -> u32 {
     var cdf = 0.0;
-    for (var j = 0u; j < N_ACT - 1u; j++) {
+    var action = N_ACT - 1u;
+    var found = false;
+    for (var j = 0u; j < N_ACT - 1u && !found; j++) {
         cdf += exp((*logp)[j]);
-        if u < cdf {
-            return j;
-        }
+        found = u < cdf;
+        action = select(action, j, found);
     }
-    return N_ACT - 1u;
+    return action;
 }

@@ -45,6 +45,21 @@ struct EpisodeStats {
     targets: u32,
     collisions: u32,
     ret: f32,
+    // Steps this env ran in the rollout: the host checks it equals T.
+    steps: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+// Host twin: layout::StepRange. The steps [t_begin, t_end) of one rollout
+// dispatch: a rollout runs as several short dispatches because some drivers
+// (Mesa's llvmpipe) cut a shader off after 65535 loop iterations in all.
+struct StepRange {
+    t_begin: u32,
+    t_end: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 // Host twin: layout::Transition

@@ -42,12 +42,13 @@ impl Env<'_> {
     }
 
     pub fn cell_free(&self, x: i32, y: i32) -> bool {
-        if x < 0 || y < 0 || x >= self.d.map_w as i32 || y >= self.d.map_h as i32 {
-            return false;
+        let mut free = false;
+        if x >= 0 && y >= 0 && x < self.d.map_w as i32 && y < self.d.map_h as i32 {
+            let rw = self.d.row_words() as usize;
+            let word = self.map[self.free_base() + y as usize * rw + (x as usize >> 5)];
+            free = (word >> (x as u32 & 31)) & 1 == 1;
         }
-        let rw = self.d.row_words() as usize;
-        let word = self.map[self.free_base() + y as usize * rw + (x as usize >> 5)];
-        (word >> (x as u32 & 31)) & 1 == 1
+        free
     }
 
     fn load_row(&self, base: usize, y: u32) -> [u32; 2] {
@@ -116,12 +117,13 @@ impl Env<'_> {
                     row = or(row, self.load_row(rb, y + 1));
                 }
                 row = and(row, free);
-                for _ in 0..map_w {
+                let mut stable = false;
+                let mut k = 0;
+                while k < map_w && !stable {
                     let next = and(spread_row(row), free);
-                    if next == row {
-                        break;
-                    }
+                    stable = next == row;
                     row = next;
+                    k += 1;
                 }
                 if row != old {
                     self.store_row(rb, y, row);
@@ -145,7 +147,9 @@ impl Env<'_> {
         let u = unit_f32(self.env_rand(s.episode, key_step, DRAW_TARGET));
         let mut k = ((u * count as f32) as u32).min(count - 1);
         let robot_word = s.y as u32 * rw + (s.x as u32 >> 5);
-        for i in 0..self.d.map_words() {
+        let mut found = false;
+        let mut i = 0;
+        while i < self.d.map_words() && !found {
             let mut bits = self.map[rb + i as usize];
             if i == robot_word {
                 bits &= !(1 << (s.x as u32 & 31));
@@ -157,9 +161,11 @@ impl Env<'_> {
                 }
                 s.tx = ((i % rw) * 32 + bits.trailing_zeros()) as i32;
                 s.ty = (i / rw) as i32;
-                return;
+                found = true;
+            } else {
+                k -= c;
             }
-            k -= c;
+            i += 1;
         }
     }
 
@@ -171,11 +177,12 @@ impl Env<'_> {
         s.targets = 0;
         s.collisions = 0;
         s.ret = 0.0;
-        for attempt in 0..=MAX_MAP_ATTEMPTS {
+        let mut has_target = false;
+        let mut attempt = 0;
+        while attempt <= MAX_MAP_ATTEMPTS && !has_target {
             self.generate_free(episode, attempt);
-            if self.flood_reach() > 1 {
-                break;
-            }
+            has_target = self.flood_reach() > 1;
+            attempt += 1;
         }
         self.draw_target(s, 0);
     }
@@ -190,13 +197,16 @@ impl Env<'_> {
         for r in 0..self.d.rays as usize {
             let d = self.p.ray_dir[r];
             let mut hit = self.p.ray_steps;
-            for k in 1..=self.p.ray_steps {
+            let mut blocked = false;
+            let mut k = 1;
+            while k <= self.p.ray_steps && !blocked {
                 let px = cx + k as i32 * d[0];
                 let py = cy + k as i32 * d[1];
-                if !self.cell_free(px >> 16, py >> 16) {
+                blocked = !self.cell_free(px >> 16, py >> 16);
+                if blocked {
                     hit = k;
-                    break;
                 }
+                k += 1;
             }
             obs[4 + r] = hit as f32 * self.p.inv_ray;
         }

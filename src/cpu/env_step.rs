@@ -2,7 +2,7 @@
 
 use super::env::Env;
 use super::Shared;
-use crate::layout::{EnvParams, EnvState, EpisodeStats, Transition, FLAG_TRUNCATED};
+use crate::layout::{EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
@@ -10,6 +10,7 @@ use rayon::prelude::*;
 pub fn main(
     d: &ShaderDims,
     p: &EnvParams,
+    range: &StepRange,
     env: u32,
     state: &mut EnvState,
     map: &mut [u32],
@@ -21,9 +22,9 @@ pub fn main(
     let mut e = Env { p, d, env, map };
     let od = d.obs_dim() as usize;
     let mut s = *state;
-    let mut stats = EpisodeStats::default();
+    let mut stats = if range.t_begin == 0 { EpisodeStats::default() } else { *ep_stats };
     let mut obs = [0.0f32; 20];
-    for t in 0..p.rollout_len as usize {
+    for t in range.t_begin as usize..range.t_end as usize {
         let i = t * p.n_envs as usize + env as usize;
         e.observe(&s, &mut obs);
         for k in 0..od {
@@ -36,17 +37,19 @@ pub fn main(
             flags = FLAG_TRUNCATED;
             e.env_finish_episode(&mut s, &mut stats);
         }
+        stats.steps += 1;
         transitions.set(i, Transition { action, logp: 0.0, value: 0.0, reward: r.reward, flags, boot_value: 0.0 });
     }
     *state = s;
     *ep_stats = stats;
 }
 
-/// Bindings as in the WGSL: envp, env_state, maps, ep_stats, actions, obs, transitions.
+/// Bindings as in the WGSL: envp, env_state, maps, ep_stats, actions, obs, transitions, range.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, env_state, maps, ep_stats, actions, obs, transitions] = b else {
-        panic!("env_step takes 7 bindings")
+    let [envp, env_state, maps, ep_stats, actions, obs, transitions, range] = b else {
+        panic!("env_step takes 8 bindings")
     };
+    let range: StepRange = super::uniform(range);
     let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
     let states: &mut [EnvState] = super::view_mut(env_state);
@@ -60,5 +63,5 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         .zip(maps.par_chunks_mut(mw))
         .zip(stats.par_iter_mut())
         .enumerate()
-        .for_each(|(env, ((s, map), st))| main(d, &p, env as u32, s, map, st, actions, &obs, &transitions));
+        .for_each(|(env, ((s, map), st))| main(d, &p, &range, env as u32, s, map, st, actions, &obs, &transitions));
 }

@@ -92,11 +92,16 @@ pub fn log_softmax(z: &mut [f32]) {
 /// Inverse CDF of the categorical distribution at u in [0, 1).
 pub fn sample_action(logp: &[f32], u: f32) -> u32 {
     let mut cdf = 0.0f32;
-    for (j, &lp) in logp[..logp.len() - 1].iter().enumerate() {
-        cdf += lp.exp();
-        if u < cdf {
-            return j as u32;
+    let mut action = logp.len() as u32 - 1;
+    let mut found = false;
+    let mut j = 0;
+    while j < logp.len() - 1 && !found {
+        cdf += logp[j].exp();
+        found = u < cdf;
+        if found {
+            action = j as u32;
         }
+        j += 1;
     }
-    logp.len() as u32 - 1
+    action
 }

@@ -4,7 +4,7 @@ use super::env::{Env, DRAW_ACTION};
 use super::mlp::{actor_head, critic_value, log_softmax, sample_action, trunk_forward};
 use super::rng::unit_f32;
 use super::Shared;
-use crate::layout::{EnvParams, EnvState, EpisodeStats, Transition, FLAG_TRUNCATED};
+use crate::layout::{EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
@@ -12,6 +12,7 @@ use rayon::prelude::*;
 pub fn main(
     d: &ShaderDims,
     p: &EnvParams,
+    range: &StepRange,
     params: &[f32],
     env: u32,
     state: &mut EnvState,
@@ -26,12 +27,12 @@ pub fn main(
     let (od, na) = (d.obs_dim() as usize, d.n_actions as usize);
     let mut e = Env { p, d, env, map };
     let mut s = *state;
-    let mut stats = EpisodeStats::default();
+    let mut stats = if range.t_begin == 0 { EpisodeStats::default() } else { *ep_stats };
     let mut obs = [0.0f32; 20];
     let mut h1 = [0.0f32; 64];
     let mut h2 = [0.0f32; 64];
     let mut logp = [0.0f32; 4];
-    for t in 0..p.rollout_len as usize {
+    for t in range.t_begin as usize..range.t_end as usize {
         let i = t * p.n_envs as usize + env as usize;
         e.observe(&s, &mut obs);
         for k in 0..od {
@@ -53,19 +54,23 @@ pub fn main(
             e.env_finish_episode(&mut s, &mut stats);
         }
         let logp_a = logp[action as usize];
+        stats.steps += 1;
         transitions.set(i, Transition { action, logp: logp_a, value, reward: r.reward, flags, boot_value });
     }
-    e.observe(&s, &mut obs);
-    *last_value = critic_value(d, params, critic, &obs);
+    if range.t_end == p.rollout_len {
+        e.observe(&s, &mut obs);
+        *last_value = critic_value(d, params, critic, &obs);
+    }
     *state = s;
     *ep_stats = stats;
 }
 
-/// Bindings as in the WGSL: envp, params, env_state, maps, ep_stats, obs, transitions, last_value.
+/// Bindings as in the WGSL: envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value] = b else {
-        panic!("rollout takes 8 bindings")
+    let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range] = b else {
+        panic!("rollout takes 9 bindings")
     };
+    let range: StepRange = super::uniform(range);
     let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
     let params: &[f32] = super::view(params);
@@ -81,5 +86,5 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         .zip(stats.par_iter_mut())
         .zip(last.par_iter_mut())
         .enumerate()
-        .for_each(|(env, (((s, map), st), lv))| main(d, &p, params, env as u32, s, map, st, &obs, &transitions, lv));
+        .for_each(|(env, (((s, map), st), lv))| main(d, &p, &range, params, env as u32, s, map, st, &obs, &transitions, lv));
 }

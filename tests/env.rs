@@ -1,0 +1,237 @@
+//! The `grid` environment: hand-written trajectories on the CPU twin, map
+//! generator statistics, and GPU kernels bit-exact against the twins.
+
+mod common;
+use common::*;
+use gridnav::config::{Config, MapKind};
+use gridnav::kernels::{self, Envs};
+use gridnav::layout::*;
+use gridnav::shaders::ShaderDims;
+
+fn config(w: u32, h: u32, rays: u32, ray_range: u32, max_steps: u32, t: u32) -> Config {
+    let s = [
+        format!("env.width={w}"),
+        format!("env.height={h}"),
+        format!("env.rays={rays}"),
+        format!("env.ray_range={ray_range}"),
+        format!("env.max_steps={max_steps}"),
+        format!("train.rollout_len={t}"),
+        "train.num_envs=1".into(),
+        "train.minibatches=1".into(),
+    ];
+    Config::default().with_overrides(&s).unwrap()
+}
+
+/// Free cells from a picture whose first line is the top row (y = H - 1).
+fn free_mask(d: &ShaderDims, picture: &[&str]) -> Vec<u32> {
+    let rw = d.row_words() as usize;
+    let mut words = vec![0u32; d.map_words() as usize];
+    for (r, line) in picture.iter().enumerate() {
+        let y = picture.len() - 1 - r;
+        for (x, ch) in line.chars().filter(|c| !c.is_whitespace()).enumerate() {
+            if ch == '.' {
+                words[y * rw + x / 32] |= 1 << (x % 32);
+            }
+        }
+    }
+    words
+}
+
+fn is_set(d: &ShaderDims, mask: &[u32], x: usize, y: usize) -> bool {
+    mask[y * d.row_words() as usize + x / 32] >> (x % 32) & 1 == 1
+}
+
+/// Breadth-first search from (0,0), independent of the kernel's row sweeps.
+fn bfs(d: &ShaderDims, free: &[u32]) -> Vec<u32> {
+    let (w, h) = (d.map_w as usize, d.map_h as usize);
+    let mut seen = vec![false; w * h];
+    let mut out = vec![0u32; free.len()];
+    let mut queue = std::collections::VecDeque::new();
+    if is_set(d, free, 0, 0) {
+        seen[0] = true;
+        queue.push_back((0usize, 0usize));
+    }
+    while let Some((x, y)) = queue.pop_front() {
+        out[y * d.row_words() as usize + x / 32] |= 1 << (x % 32);
+        for (dx, dy) in [(1i32, 0i32), (-1, 0), (0, 1), (0, -1)] {
+            let (nx, ny) = (x as i32 + dx, y as i32 + dy);
+            if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && is_set(d, free, nx as usize, ny as usize) && !seen[ny as usize * w + nx as usize] {
+                seen[ny as usize * w + nx as usize] = true;
+                queue.push_back((nx as usize, ny as usize));
+            }
+        }
+    }
+    out
+}
+
+fn one_env(d: &ShaderDims, free: Vec<u32>, s: EnvState) -> Envs {
+    let reach = bfs(d, &free);
+    let mut maps = free;
+    maps.extend(reach);
+    Envs { states: vec![s], maps }
+}
+
+/// The RNG spec written out again: PCG hash chained over the key.
+fn pcg(v: u32) -> u32 {
+    let state = v.wrapping_mul(747796405).wrapping_add(2891336453);
+    let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277803737);
+    (word >> 22) ^ word
+}
+
+fn expected_target(d: &ShaderDims, reach: &[u32], seed: u32, episode: u32, step: u32, robot: (usize, usize)) -> (i32, i32) {
+    let key = pcg(pcg(pcg(pcg(pcg(seed) ^ 0) ^ episode) ^ step) ^ 0x0200_0000);
+    let u = (key >> 8) as f32 / 16777216.0;
+    let mut cells = Vec::new();
+    for y in 0..d.map_h as usize {
+        for x in 0..d.map_w as usize {
+            if is_set(d, reach, x, y) && (x, y) != robot {
+                cells.push((x as i32, y as i32));
+            }
+        }
+    }
+    cells[((u * cells.len() as f32) as usize).min(cells.len() - 1)]
+}
+
+fn pos(d: &ShaderDims, obs: &[f32], t: usize) -> (i32, i32, i32, i32) {
+    let od = d.obs_dim() as usize;
+    let o = &obs[t * od..t * od + 4];
+    let (w1, h1) = ((d.map_w - 1) as f32, (d.map_h - 1) as f32);
+    ((o[0] * w1).round() as i32, (o[1] * h1).round() as i32, (o[2] * w1).round() as i32, (o[3] * h1).round() as i32)
+}
+
+const PICTURE: [&str; 4] = ["....", ".#..", ".#..", "...."];
+
+#[test]
+fn walls_obstacles_and_target_redraw() {
+    let cfg = config(4, 4, 0, 4, 1000, 10);
+    let d = cfg.shader_dims();
+    let p = cfg.env_params(1, 1);
+    let s = EnvState { tx: 3, ty: 3, counted: 1, ..Default::default() };
+    let envs = one_env(&d, free_mask(&d, &PICTURE), s);
+    // left (border), down (border), right, up (obstacle), right, up, up, up, right (target), up (border).
+    let actions = [2, 1, 3, 0, 3, 0, 0, 0, 3, 0];
+    let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &actions).unwrap();
+    let path: Vec<(i32, i32)> = (0..10).map(|t| {
+        let (x, y, _, _) = pos(&d, &out.obs, t);
+        (x, y)
+    }).collect();
+    assert_eq!(path, vec![(0, 0), (0, 0), (0, 0), (1, 0), (1, 0), (2, 0), (2, 1), (2, 2), (2, 3), (3, 3)]);
+    let dist = |x: f32, y: f32| ((3.0 - x).powi(2) + (3.0 - y).powi(2)).sqrt();
+    let r: Vec<f32> = out.transitions.iter().map(|t| t.reward).collect();
+    assert!((r[0] - (-0.01 - 0.1)).abs() < 1e-6, "border collision reward {}", r[0]);
+    assert!((r[1] - (-0.11)).abs() < 1e-6);
+    assert!((r[2] - (dist(0.0, 0.0) - dist(1.0, 0.0) - 0.01)).abs() < 1e-6, "progress reward {}", r[2]);
+    assert!((r[3] - (-0.11)).abs() < 1e-6, "obstacle collision reward {}", r[3]);
+    assert!((r[8] - (dist(2.0, 3.0) - 0.01 + 10.0)).abs() < 1e-5, "goal reward {}", r[8]);
+    // The new target: drawn with key step 9 (steps taken) among reachable cells but the robot's.
+    let want = expected_target(&d, &envs.maps[d.map_words() as usize..], p.seed, 0, 9, (3, 3));
+    let (_, _, tx, ty) = pos(&d, &out.obs, 9);
+    assert_eq!((tx, ty), want);
+    let fin = out.envs.states[0];
+    assert_eq!((fin.x, fin.y, fin.step, fin.targets, fin.collisions), (3, 3, 10, 1, 4));
+    assert!(out.transitions.iter().all(|t| t.flags == 0));
+    assert_eq!(out.ep_stats[0], EpisodeStats { steps: 10, ..Default::default() });
+}
+
+#[test]
+fn truncation_counts_the_episode_and_resets() {
+    for counted in [1, 0] {
+        let mut cfg = config(4, 4, 0, 4, 3, 4);
+        cfg.env.map = MapKind::Open;
+        let d = cfg.shader_dims();
+        let p = cfg.env_params(1, 1);
+        let s = EnvState { tx: 3, ty: 0, counted, ..Default::default() };
+        let envs = one_env(&d, free_mask(&d, &["....", "....", "....", "...."]), s);
+        let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &[3, 3, 1, 0]).unwrap();
+        let flags: Vec<u32> = out.transitions.iter().map(|t| t.flags).collect();
+        assert_eq!(flags, vec![0, 0, FLAG_TRUNCATED, 0]);
+        let fin = out.envs.states[0];
+        assert_eq!((fin.episode, fin.step, fin.counted), (1, 1, 1));
+        assert_eq!((fin.x, fin.y), (0, 1), "reset to the start, then one step up");
+        assert_eq!(pos(&d, &out.obs, 3).0, 0);
+        let new_target = expected_target(&d, &out.envs.maps[d.map_words() as usize..], p.seed, 1, 0, (0, 0));
+        assert_eq!(pos(&d, &out.obs, 3).2..pos(&d, &out.obs, 3).2 + 1, new_target.0..new_target.0 + 1);
+        let ret: f32 = out.transitions[..3].iter().map(|t| t.reward).sum();
+        let want = if counted == 1 { EpisodeStats { episodes: 1, targets: 0, collisions: 1, ret, ..Default::default() } } else { EpisodeStats::default() };
+        assert_eq!(out.ep_stats[0].episodes, want.episodes);
+        assert_eq!(out.ep_stats[0].collisions, want.collisions);
+        assert!((out.ep_stats[0].ret - want.ret).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn rays_measure_distance_to_obstacles_and_borders() {
+    let cfg = config(4, 4, 4, 2, 1000, 1);
+    let d = cfg.shader_dims();
+    let p = cfg.env_params(1, 1);
+    // Robot at (0,1): +x hits the obstacle at (1,1) after one half-step... (0.5 + 0.5 = 1.0 is cell 1).
+    let s = EnvState { x: 0, y: 1, tx: 3, ty: 3, counted: 1, ..Default::default() };
+    let envs = one_env(&d, free_mask(&d, &PICTURE), s);
+    let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &[0]).unwrap();
+    let rays = &out.obs[4..8];
+    // +x: blocked at the first half step; +y: free for the whole range; -x: border at the second; -y: free.
+    assert_eq!(rays, &[0.25, 1.0, 0.5, 1.0]);
+}
+
+#[test]
+fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
+    let mut cfg = config(16, 16, 0, 4, 1000, 1);
+    cfg.env.density = 0.3;
+    cfg.train.num_envs = 512;
+    let d = cfg.shader_dims();
+    let p = cfg.env_params(512, 512);
+    let envs = kernels::env_reset(&mut *cpu(d), &d, &p).unwrap();
+    let mw = d.map_words() as usize;
+    let (mut blocked, mut cells) = (0usize, 0usize);
+    for e in 0..512 {
+        let free = &envs.maps[e * 2 * mw..e * 2 * mw + mw];
+        let reach = &envs.maps[e * 2 * mw + mw..(e + 1) * 2 * mw];
+        assert!(is_set(&d, free, 0, 0), "env {e}: start blocked");
+        assert_eq!(reach, &bfs(&d, free)[..], "env {e}: reachable cells differ from BFS");
+        let s = envs.states[e];
+        assert!(is_set(&d, reach, s.tx as usize, s.ty as usize) && (s.tx, s.ty) != (0, 0), "env {e}: bad target");
+        assert!(s.step < 1000 && s.counted == 0);
+        for y in 0..16 {
+            for x in 0..16 {
+                if (x, y) != (0, 0) {
+                    cells += 1;
+                    blocked += !is_set(&d, free, x, y) as usize;
+                }
+            }
+        }
+    }
+    let density = blocked as f64 / cells as f64;
+    // 130k Bernoulli(0.3) cells, less the few maps redrawn for lack of a target: within 0.01.
+    assert!((density - 0.3).abs() < 0.01, "density {density}");
+    // Step offsets spread over the episode.
+    let mean_offset = envs.states.iter().map(|s| s.step as f64).sum::<f64>() / 512.0;
+    assert!((mean_offset - 500.0).abs() < 50.0, "mean offset {mean_offset}");
+}
+
+fn random_actions(n: usize, seed: u64) -> Vec<u32> {
+    let mut rng = TestRng::new(seed);
+    (0..n).map(|_| rng.below(4)).collect()
+}
+
+#[test]
+fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
+    for (w, h, rays, n, density) in [(16, 16, 8, 67, 0.25), (64, 64, 16, 5, 0.35), (33, 5, 3, 130, 0.2), (4, 4, 0, 1, 0.0)] {
+        let mut cfg = config(w, h, rays, 3, 37, 101);
+        cfg.env.density = density;
+        let d = cfg.shader_dims();
+        let p = cfg.env_params(n, n);
+        let mut g = gpu(d);
+        let mut c = cpu(d);
+        let start_c = kernels::env_reset(&mut *c, &d, &p).unwrap();
+        let start_g = kernels::env_reset(&mut *g, &d, &p).unwrap();
+        assert_eq!(start_g, start_c, "env_reset {w}x{h}");
+        let actions = random_actions(101 * n as usize, w as u64);
+        let oc = kernels::env_step(&mut *c, &d, &p, &start_c, &actions).unwrap();
+        let og = kernels::env_step(&mut *g, &d, &p, &start_c, &actions).unwrap();
+        assert_eq!(og.envs, oc.envs, "states and maps {w}x{h}");
+        assert_eq!(og.obs, oc.obs, "observations {w}x{h}");
+        assert_eq!(og.transitions, oc.transitions, "rewards and flags {w}x{h}");
+        assert_eq!(og.ep_stats, oc.ep_stats, "episode statistics {w}x{h}");
+        assert!(oc.ep_stats.iter().map(|s| s.episodes).sum::<u32>() > 0, "episodes ended");
+    }
+}
