@@ -1,0 +1,103 @@
+//! The real binary: happy paths and bad input (one line, exit code 2).
+
+use std::process::Command;
+
+fn gridnav(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_gridnav")).args(args).output().expect("run gridnav")
+}
+
+fn stderr_lines(o: &std::process::Output) -> Vec<String> {
+    String::from_utf8_lossy(&o.stderr).lines().filter(|l| !l.contains("XDG_RUNTIME_DIR")).map(String::from).collect()
+}
+
+const SMALL: [&str; 8] = ["--set", "train.num_envs=64", "--set", "train.rollout_len=16", "--set", "env.width=8", "--set", "env.height=8"];
+
+#[test]
+fn train_json_prints_one_object_per_update_with_the_metric_names() {
+    for backend in ["cpu", "vulkan"] {
+        let mut args = vec!["train", "--backend", backend, "--updates", "3", "--json"];
+        args.extend(SMALL);
+        let o = gridnav(&args);
+        assert!(o.status.success(), "{backend}: {:?}", stderr_lines(&o));
+        let out = String::from_utf8(o.stdout).unwrap();
+        let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        assert_eq!(rows.len(), 3);
+        for (i, r) in rows.iter().enumerate() {
+            let keys: Vec<&String> = r.as_object().unwrap().keys().collect();
+            assert_eq!(keys.len(), gridnav::metrics::Metrics::NAMES.len());
+            for name in gridnav::metrics::Metrics::NAMES {
+                assert!(r.get(name).is_some(), "missing {name}");
+            }
+            assert_eq!(r["update"], i as u64 + 1);
+            assert_eq!(r["env_steps"], 64 * 16 * (i as u64 + 1));
+        }
+    }
+}
+
+#[test]
+fn train_prints_a_line_per_update() {
+    let mut args = vec!["train", "--backend", "cpu", "--updates", "2"];
+    args.extend(SMALL);
+    let o = gridnav(&args);
+    assert!(o.status.success());
+    let out = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(out.lines().filter(|l| l.starts_with("update")).count(), 2, "{out}");
+}
+
+fn assert_input_error(args: &[&str], needle: &str) {
+    let o = gridnav(args);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {:?}", stderr_lines(&o));
+    let lines = stderr_lines(&o);
+    assert_eq!(lines.len(), 1, "{args:?}: expected one line, got {lines:?}");
+    assert!(lines[0].starts_with("error: ") && lines[0].contains(needle), "{args:?}: {lines:?}");
+    assert!(!lines[0].contains("panicked"));
+}
+
+#[test]
+fn bad_input_gets_one_line_and_exit_code_2() {
+    assert_input_error(&["train", "--adapter", "no-such-gpu-anywhere"], "no adapter matches 'no-such-gpu-anywhere'");
+    assert_input_error(&["train", "--set", "train.lr=-1"], "train.lr");
+    assert_input_error(&["train", "--set", "env.width=100"], "env.width = 100 is out of range");
+    assert_input_error(&["train", "--set", "train.no_such_key=1"], "no_such_key");
+    assert_input_error(&["train", "--set", "train.minibatches=7"], "does not divide the batch");
+    assert_input_error(&["train", "--set", "train.num_envs=\"many\""], "num_envs");
+    assert_input_error(&["train", "--config", "/no/such/file.toml"], "cannot read config");
+    let dir = std::env::temp_dir().join(format!("gridnav-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[env]\nwidth = 8\nheigth = 8\n").unwrap();
+    assert_input_error(&["train", "--config", bad.to_str().unwrap()], "heigth");
+}
+
+#[test]
+fn config_output_is_accepted_back_unchanged() {
+    let o = gridnav(&["config", "--set", "train.num_envs=512", "--set", "env.map=open"]);
+    assert!(o.status.success());
+    let text = String::from_utf8(o.stdout).unwrap();
+    let dir = std::env::temp_dir().join(format!("gridnav-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("resolved.toml");
+    std::fs::write(&path, &text).unwrap();
+    let again = gridnav(&["config", "--config", path.to_str().unwrap()]);
+    assert!(again.status.success());
+    assert_eq!(String::from_utf8(again.stdout).unwrap(), text);
+    assert!(text.contains("num_envs = 512") && text.contains("map = \"open\""));
+}
+
+#[test]
+fn embedded_default_is_the_documented_default() {
+    let cfg = gridnav::config::Config::default();
+    assert_eq!((cfg.env.width, cfg.env.height, cfg.env.rays), (16, 16, 8));
+    assert_eq!((cfg.train.num_envs, cfg.train.rollout_len), (4096, 128));
+    assert_eq!(cfg.env.density, 0.1);
+    assert_eq!(cfg.train.algo, gridnav::config::Algo::Ppo);
+}
+
+#[test]
+fn adapters_lists_the_cpu_backend_and_any_adapter() {
+    let o = gridnav(&["adapters"]);
+    assert!(o.status.success());
+    let out = String::from_utf8(o.stdout).unwrap();
+    assert!(out.contains("cpu: gridnav CPU backend"));
+    assert!(out.lines().count() >= 2, "an adapter should be listed (CI installs lavapipe): {out}");
+}
