@@ -19,7 +19,14 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(n: usize, beta1: f64, beta2: f64, eps: f64) -> Self {
-        Adam { beta1, beta2, eps, step: 0, m: vec![0.0; n], v: vec![0.0; n] }
+        Adam {
+            beta1,
+            beta2,
+            eps,
+            step: 0,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+        }
     }
 
     /// One step of `params -= lr * m_hat / (sqrt(v_hat) + eps)` in PyTorch's operation order.
@@ -31,7 +38,12 @@ impl Adam {
         let bias_correction2 = 1.0 - self.beta2.powi(t);
         let step_size = (lr / bias_correction1) as f32;
         let bc2_sqrt = bias_correction2.sqrt() as f32;
-        let (w1, b2, w2, eps) = ((1.0 - self.beta1) as f32, self.beta2 as f32, (1.0 - self.beta2) as f32, self.eps as f32);
+        let (w1, b2, w2, eps) = (
+            (1.0 - self.beta1) as f32,
+            self.beta2 as f32,
+            (1.0 - self.beta2) as f32,
+            self.eps as f32,
+        );
         for i in 0..params.len() {
             let g = grad[i];
             // exp_avg.lerp_(grad, 1 - beta1)
@@ -47,7 +59,11 @@ impl Adam {
 /// The gradient's global L2 norm before clipping; scales `grad` in place to
 /// at most `max_norm` as `torch.nn.utils.clip_grad_norm_` does (no clipping when 0).
 pub fn clip_grad_norm(grad: &mut [f32], max_norm: f32) -> f64 {
-    let norm = grad.iter().map(|&g| (g as f64) * (g as f64)).sum::<f64>().sqrt();
+    let norm = grad
+        .iter()
+        .map(|&g| (g as f64) * (g as f64))
+        .sum::<f64>()
+        .sqrt();
     if max_norm > 0.0 {
         let coef = (max_norm as f64 / (norm + 1e-6)).min(1.0) as f32;
         if coef < 1.0 {

@@ -19,11 +19,18 @@ pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
             let info = a.get_info();
             let (device, queue) = adapter::open_device(&a)?;
             let label = format!("{} ({:?})", info.name, info.backend);
-            Ok(Opened { engine: Box::new(GpuEngine::new(device, queue, dims, label)), fallback_note: None })
+            Ok(Opened {
+                engine: Box::new(GpuEngine::new(device, queue, dims, label)),
+                fallback_note: None,
+            })
         }
         None => {
-            let note = (req.backend != adapter::BackendChoice::Cpu).then(|| "no GPU adapter found: training on the CPU backend".to_string());
-            Ok(Opened { engine: Box::new(CpuEngine::new(dims)), fallback_note: note })
+            let note = (req.backend != adapter::BackendChoice::Cpu)
+                .then(|| "no GPU adapter found: training on the CPU backend".to_string());
+            Ok(Opened {
+                engine: Box::new(CpuEngine::new(dims)),
+                fallback_note: note,
+            })
         }
     }
 }

@@ -165,7 +165,9 @@ impl Config {
     /// Parses TOML over the default: keys not given keep their default value.
     pub fn from_toml(text: &str) -> anyhow::Result<Self> {
         let mut base = toml::Table::from_str_default();
-        let user: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
+        let user: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
         merge(&mut base, user);
         Self::from_table(base)
     }
@@ -174,21 +176,32 @@ impl Config {
     pub fn with_overrides(&self, sets: &[String]) -> anyhow::Result<Self> {
         let mut table = toml::Table::try_from(self).context("serialising the config")?;
         for set in sets {
-            let (key, value) = set.split_once('=').with_context(|| format!("--set {set}: expected section.key=value"))?;
-            let (section, field) = key.trim().split_once('.').with_context(|| format!("--set {set}: the key must be section.key, e.g. train.lr"))?;
+            let (key, value) = set
+                .split_once('=')
+                .with_context(|| format!("--set {set}: expected section.key=value"))?;
+            let (section, field) = key.trim().split_once('.').with_context(|| {
+                format!("--set {set}: the key must be section.key, e.g. train.lr")
+            })?;
             let value = value.trim();
             let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
                 Ok(mut t) => t.remove("v").expect("parsed key"),
                 Err(_) => toml::Value::String(value.to_string()),
             };
-            let sec = table.get_mut(section.trim()).and_then(|v| v.as_table_mut()).with_context(|| format!("--set {set}: no section '{section}' (env, agent, train)"))?;
+            let sec = table
+                .get_mut(section.trim())
+                .and_then(|v| v.as_table_mut())
+                .with_context(|| {
+                    format!("--set {set}: no section '{section}' (env, agent, train)")
+                })?;
             sec.insert(field.trim().to_string(), parsed);
         }
         Self::from_table(table)
     }
 
     fn from_table(table: toml::Table) -> anyhow::Result<Self> {
-        let cfg: Config = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
+        let cfg: Config = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -209,13 +222,21 @@ impl Config {
         if !(0.0..=0.9).contains(&e.density) {
             bail!("env.density = {} is out of range: use 0..=0.9", e.density);
         }
-        for (name, v) in [("env.progress", e.progress), ("env.step_cost", e.step_cost), ("env.collision", e.collision), ("env.goal", e.goal)] {
+        for (name, v) in [
+            ("env.progress", e.progress),
+            ("env.step_cost", e.step_cost),
+            ("env.collision", e.collision),
+            ("env.goal", e.goal),
+        ] {
             if !v.is_finite() {
                 bail!("{name} = {v} must be a finite number");
             }
         }
         if self.agent.hidden.len() != 2 {
-            bail!("agent.hidden = {:?}: give exactly two hidden layer sizes, e.g. [8, 8]", self.agent.hidden);
+            bail!(
+                "agent.hidden = {:?}: give exactly two hidden layer sizes, e.g. [8, 8]",
+                self.agent.hidden
+            );
         }
         for &h in &self.agent.hidden {
             range("agent.hidden[i]", h, 1, 64)?;
@@ -224,7 +245,10 @@ impl Config {
         range("train.rollout_len", t.rollout_len, 1, 1 << 16)?;
         range("train.epochs", t.epochs, 1, 1000)?;
         if (t.num_envs as u64) * (t.rollout_len as u64) > (1u64 << 31) {
-            bail!("train.num_envs * train.rollout_len = {} samples is too many: keep it under 2^31", t.num_envs as u64 * t.rollout_len as u64);
+            bail!(
+                "train.num_envs * train.rollout_len = {} samples is too many: keep it under 2^31",
+                t.num_envs as u64 * t.rollout_len as u64
+            );
         }
         if !(t.lr > 0.0 && t.lr.is_finite()) {
             bail!("train.lr = {} must be a positive number", t.lr);
@@ -234,17 +258,25 @@ impl Config {
                 bail!("{name} = {v} is out of range: use 0..=1");
             }
         }
-        for (name, v) in [("train.clip_coef", t.clip_coef), ("train.vf_coef", t.vf_coef), ("train.ent_coef", t.ent_coef), ("train.max_grad_norm", t.max_grad_norm)] {
+        for (name, v) in [
+            ("train.clip_coef", t.clip_coef),
+            ("train.vf_coef", t.vf_coef),
+            ("train.ent_coef", t.ent_coef),
+            ("train.max_grad_norm", t.max_grad_norm),
+        ] {
             if !(v >= 0.0 && v.is_finite()) {
                 bail!("{name} = {v} must be a number >= 0");
             }
         }
-        for (name, v) in [("train.adam_beta1", t.adam_beta1), ("train.adam_beta2", t.adam_beta2)] {
+        for (name, v) in [
+            ("train.adam_beta1", t.adam_beta1),
+            ("train.adam_beta2", t.adam_beta2),
+        ] {
             if !(0.0..1.0).contains(&v) {
                 bail!("{name} = {v} is out of range: use 0..1");
             }
         }
-        if !(t.adam_eps > 0.0) {
+        if t.adam_eps.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             bail!("train.adam_eps = {} must be > 0", t.adam_eps);
         }
         self.sizes_checked().map(|_| ())
@@ -267,7 +299,11 @@ impl Config {
                 (batch / t.minibatches, t.minibatches)
             }
         };
-        Ok(Sizes { batch, minibatch, minibatches })
+        Ok(Sizes {
+            batch,
+            minibatch,
+            minibatches,
+        })
     }
 
     /// Batch and minibatch sizes of a validated config.
@@ -329,7 +365,12 @@ impl Config {
         for (r, d) in ray_dir.iter_mut().enumerate().take(e.rays as usize) {
             let theta = std::f64::consts::TAU * r as f64 / e.rays as f64;
             // A half-cell step in 16.16 fixed point.
-            *d = [(theta.cos() * 32768.0).round() as i32, (theta.sin() * 32768.0).round() as i32, 0, 0];
+            *d = [
+                (theta.cos() * 32768.0).round() as i32,
+                (theta.sin() * 32768.0).round() as i32,
+                0,
+                0,
+            ];
         }
         crate::layout::EnvParams {
             n_envs,

@@ -12,16 +12,27 @@ pub struct CpuEngine {
 
 impl CpuEngine {
     pub fn new(dims: ShaderDims) -> Self {
-        CpuEngine { dims, buffers: Vec::new() }
+        CpuEngine {
+            dims,
+            buffers: Vec::new(),
+        }
     }
 
     fn buffer_mut(&mut self, id: BufferId) -> anyhow::Result<&mut Vec<u32>> {
-        self.buffers.get_mut(id.0).and_then(Option::as_mut).with_context(|| format!("buffer {} was released", id.0))
+        self.buffers
+            .get_mut(id.0)
+            .and_then(Option::as_mut)
+            .with_context(|| format!("buffer {} was released", id.0))
     }
 }
 
 impl Engine for CpuEngine {
-    fn create_buffer(&mut self, _label: &str, bytes: u64, _kind: BufferKind) -> anyhow::Result<BufferId> {
+    fn create_buffer(
+        &mut self,
+        _label: &str,
+        bytes: u64,
+        _kind: BufferKind,
+    ) -> anyhow::Result<BufferId> {
         let words = bytes.div_ceil(16) as usize * 4;
         self.buffers.push(Some(vec![0; words.max(4)]));
         Ok(BufferId(self.buffers.len() - 1))
@@ -41,11 +52,19 @@ impl Engine for CpuEngine {
                     let buf = self.buffer_mut(*buffer)?;
                     let bytes: &mut [u8] = bytemuck::cast_slice_mut(buf);
                     if data.len() > bytes.len() {
-                        bail!("upload of {} bytes into a {}-byte buffer", data.len(), bytes.len());
+                        bail!(
+                            "upload of {} bytes into a {}-byte buffer",
+                            data.len(),
+                            bytes.len()
+                        );
                     }
                     bytes[..data.len()].copy_from_slice(data);
                 }
-                Step::Dispatch { kernel, workgroups, bindings } => {
+                Step::Dispatch {
+                    kernel,
+                    workgroups,
+                    bindings,
+                } => {
                     let mut taken = Vec::with_capacity(bindings.len());
                     for id in bindings {
                         match self.buffers.get_mut(id.0).and_then(Option::take) {
@@ -54,11 +73,16 @@ impl Engine for CpuEngine {
                                 for (id, b) in taken {
                                     self.buffers[id.0] = Some(b);
                                 }
-                                bail!("{}: buffer {} is bound twice or was released", kernel.name(), id.0);
+                                bail!(
+                                    "{}: buffer {} is bound twice or was released",
+                                    kernel.name(),
+                                    id.0
+                                );
                             }
                         }
                     }
-                    let mut views: Vec<&mut [u32]> = taken.iter_mut().map(|(_, b)| b.as_mut_slice()).collect();
+                    let mut views: Vec<&mut [u32]> =
+                        taken.iter_mut().map(|(_, b)| b.as_mut_slice()).collect();
                     crate::cpu::dispatch(*kernel, &self.dims, *workgroups, &mut views);
                     for (id, b) in taken {
                         self.buffers[id.0] = Some(b);

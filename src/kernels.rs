@@ -16,11 +16,22 @@ struct Scratch<'a> {
 
 impl<'a> Scratch<'a> {
     fn new(engine: &'a mut dyn Engine) -> Self {
-        Scratch { engine, ids: Vec::new(), rec: Recording::default() }
+        Scratch {
+            engine,
+            ids: Vec::new(),
+            rec: Recording::default(),
+        }
     }
 
-    fn buffer<T: Pod>(&mut self, label: &str, kind: BufferKind, data: &[T]) -> anyhow::Result<BufferId> {
-        let id = self.engine.create_buffer(label, std::mem::size_of_val(data) as u64, kind)?;
+    fn buffer<T: Pod>(
+        &mut self,
+        label: &str,
+        kind: BufferKind,
+        data: &[T],
+    ) -> anyhow::Result<BufferId> {
+        let id = self
+            .engine
+            .create_buffer(label, std::mem::size_of_val(data) as u64, kind)?;
         self.ids.push(id);
         if !data.is_empty() {
             self.rec.upload(id, data);
@@ -29,7 +40,9 @@ impl<'a> Scratch<'a> {
     }
 
     fn zeroed(&mut self, label: &str, bytes: usize) -> anyhow::Result<BufferId> {
-        let id = self.engine.create_buffer(label, bytes as u64, BufferKind::Storage)?;
+        let id = self
+            .engine
+            .create_buffer(label, bytes as u64, BufferKind::Storage)?;
         self.ids.push(id);
         Ok(id)
     }
@@ -63,11 +76,18 @@ pub fn env_reset(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams) -> anyh
     let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let state = s.zeroed("env_state", n * std::mem::size_of::<EnvState>())?;
     let maps = s.zeroed("maps", n * mw * 4)?;
-    s.rec.dispatch(Kernel::EnvReset, (n as u32).div_ceil(64), &[envp, state, maps]);
+    s.rec.dispatch(
+        Kernel::EnvReset,
+        (n as u32).div_ceil(64),
+        &[envp, state, maps],
+    );
     s.rec.download(state);
     s.rec.download(maps);
     let out = s.run()?;
-    Ok(Envs { states: cast(&out[0], n), maps: cast(&out[1], n * mw) })
+    Ok(Envs {
+        states: cast(&out[0], n),
+        maps: cast(&out[1], n * mw),
+    })
 }
 
 /// What a rollout or an env-only run of T steps gives back.
@@ -85,7 +105,13 @@ pub struct Rollout {
     pub last_value: Vec<f32>,
 }
 
-fn steps(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, envs: &Envs, policy: Result<&[f32], &[u32]>) -> anyhow::Result<Rollout> {
+fn steps(
+    engine: &mut dyn Engine,
+    d: &ShaderDims,
+    p: &EnvParams,
+    envs: &Envs,
+    policy: Result<&[f32], &[u32]>,
+) -> anyhow::Result<Rollout> {
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
     let od = d.obs_dim() as usize;
     let mut s = Scratch::new(engine);
@@ -105,14 +131,22 @@ fn steps(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, envs: &Envs, po
             let params = s.buffer("params", BufferKind::Storage, params)?;
             let last = s.zeroed("last_value", n * 4)?;
             for r in ranges {
-                s.rec.dispatch(Kernel::Rollout, wg, &[envp, params, state, maps, stats, obs, trans, last, r]);
+                s.rec.dispatch(
+                    Kernel::Rollout,
+                    wg,
+                    &[envp, params, state, maps, stats, obs, trans, last, r],
+                );
             }
             Some(last)
         }
         Err(actions) => {
             let actions = s.buffer("actions", BufferKind::Storage, actions)?;
             for r in ranges {
-                s.rec.dispatch(Kernel::EnvStep, wg, &[envp, state, maps, stats, actions, obs, trans, r]);
+                s.rec.dispatch(
+                    Kernel::EnvStep,
+                    wg,
+                    &[envp, state, maps, stats, actions, obs, trans, r],
+                );
             }
             None
         }
@@ -125,33 +159,62 @@ fn steps(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, envs: &Envs, po
     }
     let out = s.run()?;
     Ok(Rollout {
-        envs: Envs { states: cast(&out[0], n), maps: cast(&out[1], envs.maps.len()) },
+        envs: Envs {
+            states: cast(&out[0], n),
+            maps: cast(&out[1], envs.maps.len()),
+        },
         ep_stats: cast(&out[2], n),
         obs: cast(&out[3], t * n * od),
         transitions: cast(&out[4], t * n),
-        last_value: if last.is_some() { cast(&out[5], n) } else { vec![0.0; n] },
+        last_value: if last.is_some() {
+            cast(&out[5], n)
+        } else {
+            vec![0.0; n]
+        },
     })
 }
 
 /// The fused rollout: T steps of every env under the policy in `params` ([K][agent_params]).
-pub fn rollout(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, params: &[f32], envs: &Envs) -> anyhow::Result<Rollout> {
+pub fn rollout(
+    engine: &mut dyn Engine,
+    d: &ShaderDims,
+    p: &EnvParams,
+    params: &[f32],
+    envs: &Envs,
+) -> anyhow::Result<Rollout> {
     steps(engine, d, p, envs, Ok(params))
 }
 
 /// The environment alone: T steps of every env with `actions` ([T][N]).
-pub fn env_step(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams, envs: &Envs, actions: &[u32]) -> anyhow::Result<Rollout> {
+pub fn env_step(
+    engine: &mut dyn Engine,
+    d: &ShaderDims,
+    p: &EnvParams,
+    envs: &Envs,
+    actions: &[u32],
+) -> anyhow::Result<Rollout> {
     steps(engine, d, p, envs, Err(actions))
 }
 
 /// GAE over [T][N] transitions: (advantage, return) per sample, by the loop or the scan kernel.
-pub fn gae(engine: &mut dyn Engine, scan: bool, p: &GaeParams, transitions: &[Transition], last_value: &[f32]) -> anyhow::Result<Vec<[f32; 2]>> {
+pub fn gae(
+    engine: &mut dyn Engine,
+    scan: bool,
+    p: &GaeParams,
+    transitions: &[Transition],
+    last_value: &[f32],
+) -> anyhow::Result<Vec<[f32; 2]>> {
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
     let mut s = Scratch::new(engine);
     let gaep = s.buffer("gaep", BufferKind::Uniform, std::slice::from_ref(p))?;
     let trans = s.buffer("transitions", BufferKind::Storage, transitions)?;
     let last = s.buffer("last_value", BufferKind::Storage, last_value)?;
     let out = s.zeroed("adv_ret", n * t * 8)?;
-    let (kernel, wg) = if scan { (Kernel::GaeScan, n as u32) } else { (Kernel::GaeLoop, (n as u32).div_ceil(64)) };
+    let (kernel, wg) = if scan {
+        (Kernel::GaeScan, n as u32)
+    } else {
+        (Kernel::GaeLoop, (n as u32).div_ceil(64))
+    };
     s.rec.dispatch(kernel, wg, &[gaep, trans, last, out]);
     s.rec.download(out);
     Ok(cast(&s.run()?[0], n * t))
@@ -172,20 +235,33 @@ pub struct GradBatch<'a> {
 }
 
 /// Per-minibatch advantage (mean, 1/(std + 1e-8)) for `minibatches` minibatches of `p.mb_size`.
-pub fn adv_stats(engine: &mut dyn Engine, p: &GradParams, minibatches: u32, perm: &[u32], adv_ret: &[[f32; 2]]) -> anyhow::Result<Vec<[f32; 2]>> {
+pub fn adv_stats(
+    engine: &mut dyn Engine,
+    p: &GradParams,
+    minibatches: u32,
+    perm: &[u32],
+    adv_ret: &[[f32; 2]],
+) -> anyhow::Result<Vec<[f32; 2]>> {
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let perm = s.buffer("perm", BufferKind::Storage, perm)?;
     let ar = s.buffer("adv_ret", BufferKind::Storage, adv_ret)?;
     let out = s.zeroed("adv_norm", minibatches as usize * 8)?;
-    s.rec.dispatch(Kernel::AdvStats, minibatches, &[gradp, perm, ar, out]);
+    s.rec
+        .dispatch(Kernel::AdvStats, minibatches, &[gradp, perm, ar, out]);
     s.rec.download(out);
     Ok(cast(&s.run()?[0], minibatches as usize))
 }
 
 /// The gradient of the loss over one minibatch (`p.n_blocks` must be
 /// `mb_size.div_ceil(grad_block)`), followed by the N_STATS loss statistics.
-pub fn grad(engine: &mut dyn Engine, d: &ShaderDims, p: &GradParams, b: &GradBatch, adv_norm: &[[f32; 2]]) -> anyhow::Result<Vec<f32>> {
+pub fn grad(
+    engine: &mut dyn Engine,
+    d: &ShaderDims,
+    p: &GradParams,
+    b: &GradBatch,
+    adv_norm: &[[f32; 2]],
+) -> anyhow::Result<Vec<f32>> {
     let row = d.agent_params() as usize + N_STATS;
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
@@ -194,11 +270,24 @@ pub fn grad(engine: &mut dyn Engine, d: &ShaderDims, p: &GradParams, b: &GradBat
     let trans = s.buffer("transitions", BufferKind::Storage, b.transitions)?;
     let ar = s.buffer("adv_ret", BufferKind::Storage, b.adv_ret)?;
     let perm = s.buffer("perm", BufferKind::Storage, b.perm)?;
-    let norm = s.buffer("adv_norm", BufferKind::Storage, if adv_norm.is_empty() { &[[0.0f32, 1.0]][..] } else { adv_norm })?;
+    let norm = s.buffer(
+        "adv_norm",
+        BufferKind::Storage,
+        if adv_norm.is_empty() {
+            &[[0.0f32, 1.0]][..]
+        } else {
+            adv_norm
+        },
+    )?;
     let partials = s.zeroed("partials", p.n_blocks as usize * row * 4)?;
     let out = s.zeroed("grad", row * 4)?;
-    s.rec.dispatch(Kernel::Grad, p.n_blocks, &[gradp, params, obs, trans, ar, perm, norm, partials]);
-    s.rec.dispatch(Kernel::GradReduce, row as u32, &[gradp, partials, out]);
+    s.rec.dispatch(
+        Kernel::Grad,
+        p.n_blocks,
+        &[gradp, params, obs, trans, ar, perm, norm, partials],
+    );
+    s.rec
+        .dispatch(Kernel::GradReduce, row as u32, &[gradp, partials, out]);
     s.rec.download(out);
     Ok(cast(&s.run()?[0], row))
 }

@@ -10,7 +10,11 @@ use std::io::Write;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "gridnav", version, about = "Massively parallel actor-critic (GAE) training on grid-navigation environments, on any GPU or the CPU")]
+#[command(
+    name = "gridnav",
+    version,
+    about = "Massively parallel actor-critic (GAE) training on grid-navigation environments, on any GPU or the CPU"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -83,7 +87,8 @@ fn run<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
 fn load_config(args: &ConfigArgs) -> anyhow::Result<Config> {
     let base = match &args.config {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read config {}", path.display()))?;
             Config::from_toml(&text).with_context(|| format!("config {}", path.display()))?
         }
         None => Config::default(),
@@ -94,7 +99,14 @@ fn load_config(args: &ConfigArgs) -> anyhow::Result<Config> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Train { cfg, device, updates, seed, json, quiet } => train(&cfg, &device, updates, seed, json, quiet),
+        Command::Train {
+            cfg,
+            device,
+            updates,
+            seed,
+            json,
+            quiet,
+        } => train(&cfg, &device, updates, seed, json, quiet),
         Command::Adapters => {
             list_adapters();
             Ok(())
@@ -123,10 +135,20 @@ fn list_adapters() {
     for (i, a) in adapters.iter().enumerate() {
         println!("{i}: {}", adapter::describe(&a.get_info()));
     }
-    println!("cpu: gridnav CPU backend ({} threads), --backend cpu", rayon::current_num_threads());
+    println!(
+        "cpu: gridnav CPU backend ({} threads), --backend cpu",
+        rayon::current_num_threads()
+    );
 }
 
-fn train(args: &ConfigArgs, device: &DeviceArgs, updates: Option<u32>, seed: Option<u32>, json: bool, quiet: bool) -> Result<(), Failure> {
+fn train(
+    args: &ConfigArgs,
+    device: &DeviceArgs,
+    updates: Option<u32>,
+    seed: Option<u32>,
+    json: bool,
+    quiet: bool,
+) -> Result<(), Failure> {
     let mut sets = args.sets.clone();
     if let Some(u) = updates {
         sets.push(format!("train.updates={u}"));
@@ -134,8 +156,14 @@ fn train(args: &ConfigArgs, device: &DeviceArgs, updates: Option<u32>, seed: Opt
     if let Some(s) = seed {
         sets.push(format!("train.seed={s}"));
     }
-    let cfg = input(load_config(&ConfigArgs { config: args.config.clone(), sets }))?;
-    let req = input(AdapterRequest::from_flags_and_env(device.backend, device.adapter.clone()))?;
+    let cfg = input(load_config(&ConfigArgs {
+        config: args.config.clone(),
+        sets,
+    }))?;
+    let req = input(AdapterRequest::from_flags_and_env(
+        device.backend,
+        device.adapter.clone(),
+    ))?;
     let opened = input(backend::open(&req, cfg.shader_dims()))?;
     if let Some(note) = &opened.fallback_note {
         eprintln!("{note}");
@@ -161,7 +189,11 @@ fn train(args: &ConfigArgs, device: &DeviceArgs, updates: Option<u32>, seed: Opt
         let m = run(trainer.update())?;
         let last = u + 1 == updates;
         if json {
-            let _ = writeln!(out, "{}", serde_json::to_string(&m).expect("metrics serialise"));
+            let _ = writeln!(
+                out,
+                "{}",
+                serde_json::to_string(&m).expect("metrics serialise")
+            );
         } else if !quiet || last {
             let _ = writeln!(out, "{}", m.line());
         }

@@ -58,7 +58,8 @@ impl Metrics {
 
     /// One human-readable line.
     pub fn line(&self) -> String {
-        let opt = |v: Option<f64>, prec: usize| v.map_or("-".to_string(), |v| format!("{v:.prec$}"));
+        let opt =
+            |v: Option<f64>, prec: usize| v.map_or("-".to_string(), |v| format!("{v:.prec$}"));
         format!(
             "update {:>4}  steps {:>11}  sps {:>9.0}  episodes {:>5}  return {:>8}  targets/ep {:>6}  collisions/ep {:>6}  actor {:>7.4}  critic {:>8.4}  entropy {:.3}  kl {:.4}  ev {}",
             self.update,

@@ -27,14 +27,27 @@ impl Tensor {
 
 /// The agent's tensors in storage order: actor, then critic.
 pub fn tensors(d: &ShaderDims) -> Vec<Tensor> {
-    let (obs, h1, h2, na) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize, d.n_actions as usize);
+    let (obs, h1, h2, na) = (
+        d.obs_dim() as usize,
+        d.h1 as usize,
+        d.h2 as usize,
+        d.n_actions as usize,
+    );
     let mut out = Vec::new();
     let mut offset = 0;
     for (net, head) in [("actor", na), ("critic", 1)] {
         for (idx, (o, i)) in [(0, (h1, obs)), (2, (h2, h1)), (4, (head, h2))] {
-            out.push(Tensor { name: format!("{net}.{idx}.weight"), shape: vec![o, i], offset });
+            out.push(Tensor {
+                name: format!("{net}.{idx}.weight"),
+                shape: vec![o, i],
+                offset,
+            });
             offset += o * i;
-            out.push(Tensor { name: format!("{net}.{idx}.bias"), shape: vec![o], offset });
+            out.push(Tensor {
+                name: format!("{net}.{idx}.bias"),
+                shape: vec![o],
+                offset,
+            });
             offset += o;
         }
     }
@@ -65,7 +78,7 @@ impl HostRng {
     }
     /// Uniform in 0..n.
     pub fn below(&mut self, n: u32) -> u32 {
-        ((self.next_u64() >> 32) * n as u64 >> 32) as u32
+        (((self.next_u64() >> 32) * n as u64) >> 32) as u32
     }
     pub fn gaussian(&mut self) -> f64 {
         let u1 = 1.0 - self.unit();
@@ -113,12 +126,15 @@ pub fn init_params(d: &ShaderDims, init: Init, seed: u32) -> Vec<f32> {
 fn orthogonal(rows: usize, cols: usize, rng: &mut HostRng) -> Vec<f64> {
     let (long, short) = (rows.max(cols), rows.min(cols));
     // `short` vectors of length `long`.
-    let mut q: Vec<Vec<f64>> = (0..short).map(|_| (0..long).map(|_| rng.gaussian()).collect()).collect();
+    let mut q: Vec<Vec<f64>> = (0..short)
+        .map(|_| (0..long).map(|_| rng.gaussian()).collect())
+        .collect();
     for k in 0..short {
         for j in 0..k {
             let dot: f64 = (0..long).map(|i| q[k][i] * q[j][i]).sum();
-            for i in 0..long {
-                q[k][i] -= dot * q[j][i];
+            let qj = q[j].clone();
+            for (v, w) in q[k].iter_mut().zip(&qj) {
+                *v -= dot * w;
             }
         }
         let norm = q[k].iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);

@@ -21,7 +21,11 @@ pub enum Step {
     /// Write `data` at the start of `buffer`.
     Upload { buffer: BufferId, data: Vec<u8> },
     /// Run `kernel` over `workgroups` workgroups with `bindings` in `@binding` order.
-    Dispatch { kernel: Kernel, workgroups: u32, bindings: Vec<BufferId> },
+    Dispatch {
+        kernel: Kernel,
+        workgroups: u32,
+        bindings: Vec<BufferId>,
+    },
     /// Read the whole buffer back; results come back in recording order.
     Download { buffer: BufferId },
 }
@@ -33,12 +37,24 @@ pub struct Recording {
 
 impl Recording {
     pub fn upload<T: Pod>(&mut self, buffer: BufferId, data: &[T]) {
-        self.steps.push(Step::Upload { buffer, data: bytemuck::cast_slice(data).to_vec() });
+        self.steps.push(Step::Upload {
+            buffer,
+            data: bytemuck::cast_slice(data).to_vec(),
+        });
     }
 
     pub fn dispatch(&mut self, kernel: Kernel, workgroups: u32, bindings: &[BufferId]) {
-        debug_assert_eq!(bindings.len(), kernel.bindings().len(), "{} binding count", kernel.name());
-        self.steps.push(Step::Dispatch { kernel, workgroups, bindings: bindings.to_vec() });
+        debug_assert_eq!(
+            bindings.len(),
+            kernel.bindings().len(),
+            "{} binding count",
+            kernel.name()
+        );
+        self.steps.push(Step::Dispatch {
+            kernel,
+            workgroups,
+            bindings: bindings.to_vec(),
+        });
     }
 
     pub fn download(&mut self, buffer: BufferId) {
@@ -49,7 +65,12 @@ impl Recording {
 /// A backend that owns buffers and runs recordings.
 pub trait Engine {
     /// A zeroed buffer of `bytes` bytes (rounded up to a multiple of 16).
-    fn create_buffer(&mut self, label: &str, bytes: u64, kind: BufferKind) -> anyhow::Result<BufferId>;
+    fn create_buffer(
+        &mut self,
+        label: &str,
+        bytes: u64,
+        kind: BufferKind,
+    ) -> anyhow::Result<BufferId>;
     /// Frees a buffer; its id must not be used again.
     fn release(&mut self, buffer: BufferId);
     /// Runs every step in order and returns the downloads in order.

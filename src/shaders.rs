@@ -72,11 +72,20 @@ impl Kernel {
         use Binding::*;
         match self {
             Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite],
-            Kernel::EnvStep => &[Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite, Uniform],
-            Kernel::Rollout => &[Uniform, ReadOnly, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, Uniform],
-            Kernel::GaeLoop | Kernel::GaeScan | Kernel::EvPartials => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
+            Kernel::EnvStep => &[
+                Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite, Uniform,
+            ],
+            Kernel::Rollout => &[
+                Uniform, ReadOnly, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
+                ReadWrite, Uniform,
+            ],
+            Kernel::GaeLoop | Kernel::GaeScan | Kernel::EvPartials => {
+                &[Uniform, ReadOnly, ReadOnly, ReadWrite]
+            }
             Kernel::AdvStats => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
-            Kernel::Grad => &[Uniform, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite],
+            Kernel::Grad => &[
+                Uniform, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite,
+            ],
             Kernel::GradReduce => &[Uniform, ReadOnly, ReadWrite],
         }
     }
@@ -152,7 +161,12 @@ pub const ROLLOUT_CHUNK: u32 = 16;
 /// The step ranges a rollout of `t` steps is dispatched in.
 pub fn step_ranges(t: u32) -> Vec<crate::layout::StepRange> {
     (0..t.div_ceil(ROLLOUT_CHUNK))
-        .map(|c| crate::layout::StepRange { t_begin: c * ROLLOUT_CHUNK, t_end: ((c + 1) * ROLLOUT_CHUNK).min(t), _pad0: 0, _pad1: 0 })
+        .map(|c| crate::layout::StepRange {
+            t_begin: c * ROLLOUT_CHUNK,
+            t_end: ((c + 1) * ROLLOUT_CHUNK).min(t),
+            _pad0: 0,
+            _pad1: 0,
+        })
         .collect()
 }
 

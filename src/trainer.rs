@@ -79,7 +79,11 @@ impl Trainer {
         let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
         let obs_bytes = tl * n * dims.obs_dim() as u64 * 4;
         let max = engine.max_storage_bytes();
-        for (what, bytes) in [("observations", obs_bytes), ("transitions", tl * n * 24), ("gradient partials", n_blocks * row * 4)] {
+        for (what, bytes) in [
+            ("observations", obs_bytes),
+            ("transitions", tl * n * 24),
+            ("gradient partials", n_blocks * row * 4),
+        ] {
             if bytes > max {
                 bail!(
                     "the {what} buffer needs {bytes} bytes but {} binds at most {max}: lower train.num_envs, train.rollout_len or the minibatch size",
@@ -88,22 +92,44 @@ impl Trainer {
             }
         }
         let e = &mut *engine;
-        let storage = |e: &mut dyn Engine, label: &str, bytes: u64| e.create_buffer(label, bytes, BufferKind::Storage);
+        let storage = |e: &mut dyn Engine, label: &str, bytes: u64| {
+            e.create_buffer(label, bytes, BufferKind::Storage)
+        };
         let b = Buffers {
-            envp: e.create_buffer("envp", std::mem::size_of::<EnvParams>() as u64, BufferKind::Uniform)?,
+            envp: e.create_buffer(
+                "envp",
+                std::mem::size_of::<EnvParams>() as u64,
+                BufferKind::Uniform,
+            )?,
             params: storage(e, "params", p * 4)?,
             env_state: storage(e, "env_state", n * std::mem::size_of::<EnvState>() as u64)?,
             maps: storage(e, "maps", n * 2 * dims.map_words() as u64 * 4)?,
-            ep_stats: storage(e, "ep_stats", n * std::mem::size_of::<EpisodeStats>() as u64)?,
+            ep_stats: storage(
+                e,
+                "ep_stats",
+                n * std::mem::size_of::<EpisodeStats>() as u64,
+            )?,
             obs: storage(e, "obs", obs_bytes)?,
-            transitions: storage(e, "transitions", tl * n * std::mem::size_of::<Transition>() as u64)?,
+            transitions: storage(
+                e,
+                "transitions",
+                tl * n * std::mem::size_of::<Transition>() as u64,
+            )?,
             last_value: storage(e, "last_value", n * 4)?,
-            gaep: e.create_buffer("gaep", std::mem::size_of::<GaeParams>() as u64, BufferKind::Uniform)?,
+            gaep: e.create_buffer(
+                "gaep",
+                std::mem::size_of::<GaeParams>() as u64,
+                BufferKind::Uniform,
+            )?,
             adv_ret: storage(e, "adv_ret", tl * n * 8)?,
             ev_out: storage(e, "ev_out", EV_GROUPS as u64 * 16)?,
             perm: storage(e, "perm", sizes.batch as u64 * 4)?,
             adv_norm: storage(e, "adv_norm", sizes.minibatches as u64 * 8)?,
-            gradp: e.create_buffer("gradp", std::mem::size_of::<GradParams>() as u64, BufferKind::Uniform)?,
+            gradp: e.create_buffer(
+                "gradp",
+                std::mem::size_of::<GradParams>() as u64,
+                BufferKind::Uniform,
+            )?,
             partials: storage(e, "partials", n_blocks * row * 4)?,
             grad: storage(e, "grad", row * 4)?,
             ranges: Vec::new(),
@@ -111,7 +137,11 @@ impl Trainer {
         let mut b = b;
         let step_ranges = crate::shaders::step_ranges(t.rollout_len);
         for _ in &step_ranges {
-            b.ranges.push(engine.create_buffer("range", std::mem::size_of::<StepRange>() as u64, BufferKind::Uniform)?);
+            b.ranges.push(engine.create_buffer(
+                "range",
+                std::mem::size_of::<StepRange>() as u64,
+                BufferKind::Uniform,
+            )?);
         }
         let params = init_params(&dims, cfg.agent.init, t.seed);
         let adam = Adam::new(params.len(), t.adam_beta1, t.adam_beta2, t.adam_eps);
@@ -128,7 +158,11 @@ impl Trainer {
         for (id, r) in b.ranges.iter().zip(&step_ranges) {
             rec.upload(*id, &[*r]);
         }
-        rec.dispatch(Kernel::EnvReset, t.num_envs.div_ceil(64), &[b.envp, b.env_state, b.maps]);
+        rec.dispatch(
+            Kernel::EnvReset,
+            t.num_envs.div_ceil(64),
+            &[b.envp, b.env_state, b.maps],
+        );
         engine.run(&rec).context("starting the environments")?;
         Ok(Trainer {
             cfg,
@@ -174,7 +208,11 @@ impl Trainer {
         let t = self.cfg.train.clone();
         let b = &self.b;
         self.update += 1;
-        let lr = if t.anneal_lr { annealed_lr(t.lr, self.update, t.updates) } else { t.lr };
+        let lr = if t.anneal_lr {
+            annealed_lr(t.lr, self.update, t.updates)
+        } else {
+            t.lr
+        };
         let (n, tl) = (t.num_envs, t.rollout_len);
 
         // ROLLOUT: every env runs T steps under the current policy.
@@ -183,17 +221,43 @@ impl Trainer {
             rec.upload(b.params, &self.params);
         }
         for r in &b.ranges {
-            rec.dispatch(Kernel::Rollout, n.div_ceil(64), &[b.envp, b.params, b.env_state, b.maps, b.ep_stats, b.obs, b.transitions, b.last_value, *r]);
+            rec.dispatch(
+                Kernel::Rollout,
+                n.div_ceil(64),
+                &[
+                    b.envp,
+                    b.params,
+                    b.env_state,
+                    b.maps,
+                    b.ep_stats,
+                    b.obs,
+                    b.transitions,
+                    b.last_value,
+                    *r,
+                ],
+            );
         }
         rec.download(b.ep_stats);
 
         // ADVANTAGE: GAE newest to oldest, and the explained variance's sums.
         if self.use_scan {
-            rec.dispatch(Kernel::GaeScan, n, &[b.gaep, b.transitions, b.last_value, b.adv_ret]);
+            rec.dispatch(
+                Kernel::GaeScan,
+                n,
+                &[b.gaep, b.transitions, b.last_value, b.adv_ret],
+            );
         } else {
-            rec.dispatch(Kernel::GaeLoop, n.div_ceil(64), &[b.gaep, b.transitions, b.last_value, b.adv_ret]);
+            rec.dispatch(
+                Kernel::GaeLoop,
+                n.div_ceil(64),
+                &[b.gaep, b.transitions, b.last_value, b.adv_ret],
+            );
         }
-        rec.dispatch(Kernel::EvPartials, EV_GROUPS as u32, &[b.gaep, b.transitions, b.adv_ret, b.ev_out]);
+        rec.dispatch(
+            Kernel::EvPartials,
+            EV_GROUPS as u32,
+            &[b.gaep, b.transitions, b.adv_ret, b.ev_out],
+        );
         rec.download(b.ev_out);
 
         // LEARN: epochs x minibatches of gradient on the device, Adam here.
@@ -224,14 +288,35 @@ impl Trainer {
             rec.upload(b.perm, &perm);
             if gradp.norm_adv == 1 {
                 rec.upload(b.gradp, &[gradp]);
-                rec.dispatch(Kernel::AdvStats, self.sizes.minibatches, &[b.gradp, b.perm, b.adv_ret, b.adv_norm]);
+                rec.dispatch(
+                    Kernel::AdvStats,
+                    self.sizes.minibatches,
+                    &[b.gradp, b.perm, b.adv_ret, b.adv_norm],
+                );
             }
             for m in 0..self.sizes.minibatches {
                 gradp.mb_start = m * mb;
                 gradp.mb_index = m;
                 rec.upload(b.gradp, &[gradp]);
-                rec.dispatch(Kernel::Grad, n_blocks, &[b.gradp, b.params, b.obs, b.transitions, b.adv_ret, b.perm, b.adv_norm, b.partials]);
-                rec.dispatch(Kernel::GradReduce, row as u32, &[b.gradp, b.partials, b.grad]);
+                rec.dispatch(
+                    Kernel::Grad,
+                    n_blocks,
+                    &[
+                        b.gradp,
+                        b.params,
+                        b.obs,
+                        b.transitions,
+                        b.adv_ret,
+                        b.perm,
+                        b.adv_norm,
+                        b.partials,
+                    ],
+                );
+                rec.dispatch(
+                    Kernel::GradReduce,
+                    row as u32,
+                    &[b.gradp, b.partials, b.grad],
+                );
                 rec.download(b.grad);
                 let mut out = self.engine.run(&rec)?;
                 rec = Recording::default();
@@ -258,7 +343,9 @@ impl Trainer {
         self.params_dirty = true;
 
         let first = first_out.expect("at least one minibatch");
-        let ep: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(&first[0][..n as usize * std::mem::size_of::<EpisodeStats>()]);
+        let ep: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
+            &first[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
+        );
         let ev: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&first[1][..EV_GROUPS * 16]);
         if let Some(short) = ep.iter().position(|s| s.steps != tl) {
             bail!(
@@ -277,7 +364,11 @@ impl Trainer {
         }
         if episodes > 0 {
             let e = episodes as f64;
-            self.last_episode_stats = (Some(ret / e), Some(targets as f64 / e), Some(collisions as f64 / e));
+            self.last_episode_stats = (
+                Some(ret / e),
+                Some(targets as f64 / e),
+                Some(collisions as f64 / e),
+            );
         }
         let batch = self.sizes.batch as f64;
         let sum = |k: usize| ev.iter().map(|r| r[k] as f64).sum::<f64>();
@@ -308,7 +399,10 @@ impl Trainer {
 
 /// The epoch's sample order: a Fisher-Yates shuffle seeded by (seed, update, epoch).
 pub fn permutation(batch: u32, seed: u32, update: u32, epoch: u32) -> Vec<u32> {
-    let mut rng = HostRng::new(seed as u64, 0x5EED_0000_0000 | ((update as u64) << 16) | epoch as u64);
+    let mut rng = HostRng::new(
+        seed as u64,
+        0x5EED_0000_0000 | ((update as u64) << 16) | epoch as u64,
+    );
     let mut perm: Vec<u32> = (0..batch).collect();
     for i in (1..batch as usize).rev() {
         let j = rng.below(i as u32 + 1) as usize;

@@ -21,7 +21,13 @@ fn torch_adam(p0: f64, grads: &[f64], lr: f64) -> Vec<f64> {
 
 #[test]
 fn adam_matches_pytorch_formula_over_several_steps() {
-    let grads = [[0.5f32, -1.0, 1e-3], [0.25, 2.0, -1e-3], [-0.75, 0.5, 0.0], [0.1, -0.1, 5.0], [1.0, 1.0, 1.0]];
+    let grads = [
+        [0.5f32, -1.0, 1e-3],
+        [0.25, 2.0, -1e-3],
+        [-0.75, 0.5, 0.0],
+        [0.1, -0.1, 5.0],
+        [1.0, 1.0, 1.0],
+    ];
     let p0 = [0.3f32, -0.7, 0.0];
     let lr = 1e-3;
     let mut adam = Adam::new(3, 0.9, 0.999, 1e-8);
@@ -38,7 +44,11 @@ fn adam_matches_pytorch_formula_over_several_steps() {
         let g: Vec<f64> = grads.iter().map(|g| g[i] as f64).collect();
         let want = torch_adam(p0[i] as f64, &g, lr);
         for (k, (a, b)) in got[i].iter().zip(&want).enumerate() {
-            assert!((*a as f64 - b).abs() < 1e-7, "param {i} step {}: {a} vs {b}", k + 1);
+            assert!(
+                (*a as f64 - b).abs() < 1e-7,
+                "param {i} step {}: {a} vs {b}",
+                k + 1
+            );
         }
     }
     // First step moves each parameter by lr against the gradient's sign (bias correction).
@@ -51,7 +61,10 @@ fn grad_norm_clipping_matches_torch() {
     let norm = clip_grad_norm(&mut g, 0.5);
     assert!((norm - 5.0).abs() < 1e-12);
     let coef = 0.5 / (5.0 + 1e-6);
-    assert!((g[0] as f64 - 3.0 * coef).abs() < 1e-6 && (g[1] as f64 - 4.0 * coef).abs() < 1e-6, "{g:?}");
+    assert!(
+        (g[0] as f64 - 3.0 * coef).abs() < 1e-6 && (g[1] as f64 - 4.0 * coef).abs() < 1e-6,
+        "{g:?}"
+    );
     let mut small = vec![0.1f32, 0.1];
     clip_grad_norm(&mut small, 0.5);
     assert_eq!(small, vec![0.1, 0.1]);

@@ -3,14 +3,30 @@
 use std::process::Command;
 
 fn gridnav(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_gridnav")).args(args).output().expect("run gridnav")
+    Command::new(env!("CARGO_BIN_EXE_gridnav"))
+        .args(args)
+        .output()
+        .expect("run gridnav")
 }
 
 fn stderr_lines(o: &std::process::Output) -> Vec<String> {
-    String::from_utf8_lossy(&o.stderr).lines().filter(|l| !l.contains("XDG_RUNTIME_DIR")).map(String::from).collect()
+    String::from_utf8_lossy(&o.stderr)
+        .lines()
+        .filter(|l| !l.contains("XDG_RUNTIME_DIR"))
+        .map(String::from)
+        .collect()
 }
 
-const SMALL: [&str; 8] = ["--set", "train.num_envs=64", "--set", "train.rollout_len=16", "--set", "env.width=8", "--set", "env.height=8"];
+const SMALL: [&str; 8] = [
+    "--set",
+    "train.num_envs=64",
+    "--set",
+    "train.rollout_len=16",
+    "--set",
+    "env.width=8",
+    "--set",
+    "env.height=8",
+];
 
 #[test]
 fn train_json_prints_one_object_per_update_with_the_metric_names() {
@@ -20,7 +36,10 @@ fn train_json_prints_one_object_per_update_with_the_metric_names() {
         let o = gridnav(&args);
         assert!(o.status.success(), "{backend}: {:?}", stderr_lines(&o));
         let out = String::from_utf8(o.stdout).unwrap();
-        let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let rows: Vec<serde_json::Value> = out
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
         assert_eq!(rows.len(), 3);
         for (i, r) in rows.iter().enumerate() {
             let keys: Vec<&String> = r.as_object().unwrap().keys().collect();
@@ -41,7 +60,11 @@ fn train_prints_a_line_per_update() {
     let o = gridnav(&args);
     assert!(o.status.success());
     let out = String::from_utf8(o.stdout).unwrap();
-    assert_eq!(out.lines().filter(|l| l.starts_with("update")).count(), 2, "{out}");
+    assert_eq!(
+        out.lines().filter(|l| l.starts_with("update")).count(),
+        2,
+        "{out}"
+    );
 }
 
 fn assert_input_error(args: &[&str], needle: &str) {
@@ -49,19 +72,34 @@ fn assert_input_error(args: &[&str], needle: &str) {
     assert_eq!(o.status.code(), Some(2), "{args:?}: {:?}", stderr_lines(&o));
     let lines = stderr_lines(&o);
     assert_eq!(lines.len(), 1, "{args:?}: expected one line, got {lines:?}");
-    assert!(lines[0].starts_with("error: ") && lines[0].contains(needle), "{args:?}: {lines:?}");
+    assert!(
+        lines[0].starts_with("error: ") && lines[0].contains(needle),
+        "{args:?}: {lines:?}"
+    );
     assert!(!lines[0].contains("panicked"));
 }
 
 #[test]
 fn bad_input_gets_one_line_and_exit_code_2() {
-    assert_input_error(&["train", "--adapter", "no-such-gpu-anywhere"], "no adapter matches 'no-such-gpu-anywhere'");
+    assert_input_error(
+        &["train", "--adapter", "no-such-gpu-anywhere"],
+        "no adapter matches 'no-such-gpu-anywhere'",
+    );
     assert_input_error(&["train", "--set", "train.lr=-1"], "train.lr");
-    assert_input_error(&["train", "--set", "env.width=100"], "env.width = 100 is out of range");
+    assert_input_error(
+        &["train", "--set", "env.width=100"],
+        "env.width = 100 is out of range",
+    );
     assert_input_error(&["train", "--set", "train.no_such_key=1"], "no_such_key");
-    assert_input_error(&["train", "--set", "train.minibatches=7"], "does not divide the batch");
+    assert_input_error(
+        &["train", "--set", "train.minibatches=7"],
+        "does not divide the batch",
+    );
     assert_input_error(&["train", "--set", "train.num_envs=\"many\""], "num_envs");
-    assert_input_error(&["train", "--config", "/no/such/file.toml"], "cannot read config");
+    assert_input_error(
+        &["train", "--config", "/no/such/file.toml"],
+        "cannot read config",
+    );
     let dir = std::env::temp_dir().join(format!("gridnav-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("bad.toml");
@@ -71,7 +109,13 @@ fn bad_input_gets_one_line_and_exit_code_2() {
 
 #[test]
 fn config_output_is_accepted_back_unchanged() {
-    let o = gridnav(&["config", "--set", "train.num_envs=512", "--set", "env.map=open"]);
+    let o = gridnav(&[
+        "config",
+        "--set",
+        "train.num_envs=512",
+        "--set",
+        "env.map=open",
+    ]);
     assert!(o.status.success());
     let text = String::from_utf8(o.stdout).unwrap();
     let dir = std::env::temp_dir().join(format!("gridnav-cfg-{}", std::process::id()));
@@ -99,5 +143,8 @@ fn adapters_lists_the_cpu_backend_and_any_adapter() {
     assert!(o.status.success());
     let out = String::from_utf8(o.stdout).unwrap();
     assert!(out.contains("cpu: gridnav CPU backend"));
-    assert!(out.lines().count() >= 2, "an adapter should be listed (CI installs lavapipe): {out}");
+    assert!(
+        out.lines().count() >= 2,
+        "an adapter should be listed (CI installs lavapipe): {out}"
+    );
 }

@@ -55,7 +55,13 @@ fn bfs(d: &ShaderDims, free: &[u32]) -> Vec<u32> {
         out[y * d.row_words() as usize + x / 32] |= 1 << (x % 32);
         for (dx, dy) in [(1i32, 0i32), (-1, 0), (0, 1), (0, -1)] {
             let (nx, ny) = (x as i32 + dx, y as i32 + dy);
-            if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && is_set(d, free, nx as usize, ny as usize) && !seen[ny as usize * w + nx as usize] {
+            if nx >= 0
+                && ny >= 0
+                && (nx as usize) < w
+                && (ny as usize) < h
+                && is_set(d, free, nx as usize, ny as usize)
+                && !seen[ny as usize * w + nx as usize]
+            {
                 seen[ny as usize * w + nx as usize] = true;
                 queue.push_back((nx as usize, ny as usize));
             }
@@ -68,7 +74,10 @@ fn one_env(d: &ShaderDims, free: Vec<u32>, s: EnvState) -> Envs {
     let reach = bfs(d, &free);
     let mut maps = free;
     maps.extend(reach);
-    Envs { states: vec![s], maps }
+    Envs {
+        states: vec![s],
+        maps,
+    }
 }
 
 /// The RNG spec written out again: PCG hash chained over the key.
@@ -78,8 +87,16 @@ fn pcg(v: u32) -> u32 {
     (word >> 22) ^ word
 }
 
-fn expected_target(d: &ShaderDims, reach: &[u32], seed: u32, episode: u32, step: u32, robot: (usize, usize)) -> (i32, i32) {
-    let key = pcg(pcg(pcg(pcg(pcg(seed) ^ 0) ^ episode) ^ step) ^ 0x0200_0000);
+fn expected_target(
+    d: &ShaderDims,
+    reach: &[u32],
+    seed: u32,
+    episode: u32,
+    step: u32,
+    robot: (usize, usize),
+) -> (i32, i32) {
+    let env_index = 0u32;
+    let key = pcg(pcg(pcg(pcg(pcg(seed) ^ env_index) ^ episode) ^ step) ^ 0x0200_0000);
     let u = (key >> 8) as f32 / 16777216.0;
     let mut cells = Vec::new();
     for y in 0..d.map_h as usize {
@@ -96,7 +113,12 @@ fn pos(d: &ShaderDims, obs: &[f32], t: usize) -> (i32, i32, i32, i32) {
     let od = d.obs_dim() as usize;
     let o = &obs[t * od..t * od + 4];
     let (w1, h1) = ((d.map_w - 1) as f32, (d.map_h - 1) as f32);
-    ((o[0] * w1).round() as i32, (o[1] * h1).round() as i32, (o[2] * w1).round() as i32, (o[3] * h1).round() as i32)
+    (
+        (o[0] * w1).round() as i32,
+        (o[1] * h1).round() as i32,
+        (o[2] * w1).round() as i32,
+        (o[3] * h1).round() as i32,
+    )
 }
 
 const PICTURE: [&str; 4] = ["....", ".#..", ".#..", "...."];
@@ -106,31 +128,84 @@ fn walls_obstacles_and_target_redraw() {
     let cfg = config(4, 4, 0, 4, 1000, 10);
     let d = cfg.shader_dims();
     let p = cfg.env_params(1, 1);
-    let s = EnvState { tx: 3, ty: 3, counted: 1, ..Default::default() };
+    let s = EnvState {
+        tx: 3,
+        ty: 3,
+        counted: 1,
+        ..Default::default()
+    };
     let envs = one_env(&d, free_mask(&d, &PICTURE), s);
     // left (border), down (border), right, up (obstacle), right, up, up, up, right (target), up (border).
     let actions = [2, 1, 3, 0, 3, 0, 0, 0, 3, 0];
     let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &actions).unwrap();
-    let path: Vec<(i32, i32)> = (0..10).map(|t| {
-        let (x, y, _, _) = pos(&d, &out.obs, t);
-        (x, y)
-    }).collect();
-    assert_eq!(path, vec![(0, 0), (0, 0), (0, 0), (1, 0), (1, 0), (2, 0), (2, 1), (2, 2), (2, 3), (3, 3)]);
+    let path: Vec<(i32, i32)> = (0..10)
+        .map(|t| {
+            let (x, y, _, _) = pos(&d, &out.obs, t);
+            (x, y)
+        })
+        .collect();
+    assert_eq!(
+        path,
+        vec![
+            (0, 0),
+            (0, 0),
+            (0, 0),
+            (1, 0),
+            (1, 0),
+            (2, 0),
+            (2, 1),
+            (2, 2),
+            (2, 3),
+            (3, 3)
+        ]
+    );
     let dist = |x: f32, y: f32| ((3.0 - x).powi(2) + (3.0 - y).powi(2)).sqrt();
     let r: Vec<f32> = out.transitions.iter().map(|t| t.reward).collect();
-    assert!((r[0] - (-0.01 - 0.1)).abs() < 1e-6, "border collision reward {}", r[0]);
+    assert!(
+        (r[0] - (-0.01 - 0.1)).abs() < 1e-6,
+        "border collision reward {}",
+        r[0]
+    );
     assert!((r[1] - (-0.11)).abs() < 1e-6);
-    assert!((r[2] - (dist(0.0, 0.0) - dist(1.0, 0.0) - 0.01)).abs() < 1e-6, "progress reward {}", r[2]);
-    assert!((r[3] - (-0.11)).abs() < 1e-6, "obstacle collision reward {}", r[3]);
-    assert!((r[8] - (dist(2.0, 3.0) - 0.01 + 10.0)).abs() < 1e-5, "goal reward {}", r[8]);
+    assert!(
+        (r[2] - (dist(0.0, 0.0) - dist(1.0, 0.0) - 0.01)).abs() < 1e-6,
+        "progress reward {}",
+        r[2]
+    );
+    assert!(
+        (r[3] - (-0.11)).abs() < 1e-6,
+        "obstacle collision reward {}",
+        r[3]
+    );
+    assert!(
+        (r[8] - (dist(2.0, 3.0) - 0.01 + 10.0)).abs() < 1e-5,
+        "goal reward {}",
+        r[8]
+    );
     // The new target: drawn with key step 9 (steps taken) among reachable cells but the robot's.
-    let want = expected_target(&d, &envs.maps[d.map_words() as usize..], p.seed, 0, 9, (3, 3));
+    let want = expected_target(
+        &d,
+        &envs.maps[d.map_words() as usize..],
+        p.seed,
+        0,
+        9,
+        (3, 3),
+    );
     let (_, _, tx, ty) = pos(&d, &out.obs, 9);
     assert_eq!((tx, ty), want);
     let fin = out.envs.states[0];
-    assert_eq!((fin.x, fin.y, fin.step, fin.targets, fin.collisions), (3, 3, 10, 1, 4));
+    assert_eq!(
+        (fin.x, fin.y, fin.step, fin.targets, fin.collisions),
+        (3, 3, 10, 1, 4)
+    );
     assert!(out.transitions.iter().all(|t| t.flags == 0));
-    assert_eq!(out.ep_stats[0], EpisodeStats { steps: 10, ..Default::default() });
+    assert_eq!(
+        out.ep_stats[0],
+        EpisodeStats {
+            steps: 10,
+            ..Default::default()
+        }
+    );
 }
 
 #[test]
@@ -140,19 +215,48 @@ fn truncation_counts_the_episode_and_resets() {
         cfg.env.map = MapKind::Open;
         let d = cfg.shader_dims();
         let p = cfg.env_params(1, 1);
-        let s = EnvState { tx: 3, ty: 0, counted, ..Default::default() };
+        let s = EnvState {
+            tx: 3,
+            ty: 0,
+            counted,
+            ..Default::default()
+        };
         let envs = one_env(&d, free_mask(&d, &["....", "....", "....", "...."]), s);
         let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &[3, 3, 1, 0]).unwrap();
         let flags: Vec<u32> = out.transitions.iter().map(|t| t.flags).collect();
         assert_eq!(flags, vec![0, 0, FLAG_TRUNCATED, 0]);
         let fin = out.envs.states[0];
         assert_eq!((fin.episode, fin.step, fin.counted), (1, 1, 1));
-        assert_eq!((fin.x, fin.y), (0, 1), "reset to the start, then one step up");
+        assert_eq!(
+            (fin.x, fin.y),
+            (0, 1),
+            "reset to the start, then one step up"
+        );
         assert_eq!(pos(&d, &out.obs, 3).0, 0);
-        let new_target = expected_target(&d, &out.envs.maps[d.map_words() as usize..], p.seed, 1, 0, (0, 0));
-        assert_eq!(pos(&d, &out.obs, 3).2..pos(&d, &out.obs, 3).2 + 1, new_target.0..new_target.0 + 1);
+        let new_target = expected_target(
+            &d,
+            &out.envs.maps[d.map_words() as usize..],
+            p.seed,
+            1,
+            0,
+            (0, 0),
+        );
+        assert_eq!(
+            pos(&d, &out.obs, 3).2..pos(&d, &out.obs, 3).2 + 1,
+            new_target.0..new_target.0 + 1
+        );
         let ret: f32 = out.transitions[..3].iter().map(|t| t.reward).sum();
-        let want = if counted == 1 { EpisodeStats { episodes: 1, targets: 0, collisions: 1, ret, ..Default::default() } } else { EpisodeStats::default() };
+        let want = if counted == 1 {
+            EpisodeStats {
+                episodes: 1,
+                targets: 0,
+                collisions: 1,
+                ret,
+                ..Default::default()
+            }
+        } else {
+            EpisodeStats::default()
+        };
         assert_eq!(out.ep_stats[0].episodes, want.episodes);
         assert_eq!(out.ep_stats[0].collisions, want.collisions);
         assert!((out.ep_stats[0].ret - want.ret).abs() < 1e-6);
@@ -165,7 +269,14 @@ fn rays_measure_distance_to_obstacles_and_borders() {
     let d = cfg.shader_dims();
     let p = cfg.env_params(1, 1);
     // Robot at (0,1): +x hits the obstacle at (1,1) after one half-step... (0.5 + 0.5 = 1.0 is cell 1).
-    let s = EnvState { x: 0, y: 1, tx: 3, ty: 3, counted: 1, ..Default::default() };
+    let s = EnvState {
+        x: 0,
+        y: 1,
+        tx: 3,
+        ty: 3,
+        counted: 1,
+        ..Default::default()
+    };
     let envs = one_env(&d, free_mask(&d, &PICTURE), s);
     let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &[0]).unwrap();
     let rays = &out.obs[4..8];
@@ -187,9 +298,16 @@ fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
         let free = &envs.maps[e * 2 * mw..e * 2 * mw + mw];
         let reach = &envs.maps[e * 2 * mw + mw..(e + 1) * 2 * mw];
         assert!(is_set(&d, free, 0, 0), "env {e}: start blocked");
-        assert_eq!(reach, &bfs(&d, free)[..], "env {e}: reachable cells differ from BFS");
+        assert_eq!(
+            reach,
+            &bfs(&d, free)[..],
+            "env {e}: reachable cells differ from BFS"
+        );
         let s = envs.states[e];
-        assert!(is_set(&d, reach, s.tx as usize, s.ty as usize) && (s.tx, s.ty) != (0, 0), "env {e}: bad target");
+        assert!(
+            is_set(&d, reach, s.tx as usize, s.ty as usize) && (s.tx, s.ty) != (0, 0),
+            "env {e}: bad target"
+        );
         assert!(s.step < 1000 && s.counted == 0);
         for y in 0..16 {
             for x in 0..16 {
@@ -205,7 +323,10 @@ fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
     assert!((density - 0.3).abs() < 0.01, "density {density}");
     // Step offsets spread over the episode.
     let mean_offset = envs.states.iter().map(|s| s.step as f64).sum::<f64>() / 512.0;
-    assert!((mean_offset - 500.0).abs() < 50.0, "mean offset {mean_offset}");
+    assert!(
+        (mean_offset - 500.0).abs() < 50.0,
+        "mean offset {mean_offset}"
+    );
 }
 
 fn random_actions(n: usize, seed: u64) -> Vec<u32> {
@@ -215,7 +336,12 @@ fn random_actions(n: usize, seed: u64) -> Vec<u32> {
 
 #[test]
 fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
-    for (w, h, rays, n, density) in [(16, 16, 8, 67, 0.25), (64, 64, 16, 5, 0.35), (33, 5, 3, 130, 0.2), (4, 4, 0, 1, 0.0)] {
+    for (w, h, rays, n, density) in [
+        (16, 16, 8, 67, 0.25),
+        (64, 64, 16, 5, 0.35),
+        (33, 5, 3, 130, 0.2),
+        (4, 4, 0, 1, 0.0),
+    ] {
         let mut cfg = config(w, h, rays, 3, 37, 101);
         cfg.env.density = density;
         let d = cfg.shader_dims();
@@ -232,6 +358,9 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
         assert_eq!(og.obs, oc.obs, "observations {w}x{h}");
         assert_eq!(og.transitions, oc.transitions, "rewards and flags {w}x{h}");
         assert_eq!(og.ep_stats, oc.ep_stats, "episode statistics {w}x{h}");
-        assert!(oc.ep_stats.iter().map(|s| s.episodes).sum::<u32>() > 0, "episodes ended");
+        assert!(
+            oc.ep_stats.iter().map(|s| s.episodes).sum::<u32>() > 0,
+            "episodes ended"
+        );
     }
 }

@@ -8,7 +8,14 @@ use gridnav::layout::*;
 use gridnav::shaders::ShaderDims;
 
 fn dims() -> ShaderDims {
-    ShaderDims { rays: 0, h1: 8, h2: 8, n_actions: 4, map_w: 8, map_h: 8 }
+    ShaderDims {
+        rays: 0,
+        h1: 8,
+        h2: 8,
+        n_actions: 4,
+        map_w: 8,
+        map_h: 8,
+    }
 }
 
 struct Case {
@@ -22,20 +29,43 @@ fn case(n: u32, t: u32, seed: u64, bootstrap: bool) -> Case {
     let transitions = (0..n * t)
         .map(|_| {
             let r = rng.unit();
-            let flags = if r < 0.05 { FLAG_TERMINATED } else if r < 0.10 { FLAG_TRUNCATED } else { 0 };
+            let flags = if r < 0.05 {
+                FLAG_TERMINATED
+            } else if r < 0.10 {
+                FLAG_TRUNCATED
+            } else {
+                0
+            };
             Transition {
                 action: 0,
                 logp: 0.0,
                 value: rng.range(-2.0, 2.0),
                 reward: rng.range(-1.0, 1.0),
                 flags,
-                boot_value: if flags == FLAG_TRUNCATED { rng.range(-2.0, 2.0) } else { 0.0 },
+                boot_value: if flags == FLAG_TRUNCATED {
+                    rng.range(-2.0, 2.0)
+                } else {
+                    0.0
+                },
             }
         })
         .collect();
     let last_value = (0..n).map(|_| rng.range(-2.0, 2.0)).collect();
-    let p = GaeParams { n_envs: n, rollout_len: t, gamma: 0.99, lambda: 0.95, bootstrap_truncation: bootstrap as u32, _pad0: 0, _pad1: 0, _pad2: 0 };
-    Case { p, transitions, last_value }
+    let p = GaeParams {
+        n_envs: n,
+        rollout_len: t,
+        gamma: 0.99,
+        lambda: 0.95,
+        bootstrap_truncation: bootstrap as u32,
+        _pad0: 0,
+        _pad1: 0,
+        _pad2: 0,
+    };
+    Case {
+        p,
+        transitions,
+        last_value,
+    }
 }
 
 /// CleanRL's ppo.py loop, written for [T][N] buffers with a truncation
@@ -79,12 +109,28 @@ fn run(engine: &mut dyn gridnav::recording::Engine, scan: bool, c: &Case) -> Vec
 
 #[test]
 fn cpu_twins_match_cleanrl_reference() {
-    for (n, t, seed, boot) in [(7, 123, 1, true), (7, 123, 2, false), (1, 1, 3, true), (3, 1000, 4, true), (5, 257, 5, true)] {
+    for (n, t, seed, boot) in [
+        (7, 123, 1, true),
+        (7, 123, 2, false),
+        (1, 1, 3, true),
+        (3, 1000, 4, true),
+        (5, 257, 5, true),
+    ] {
         let c = case(n, t, seed, boot);
         let want = flat(&reference(&c));
         let mut e = cpu(dims());
-        assert_close(&format!("loop N={n} T={t}"), &run(&mut *e, false, &c), &want, 1e-5);
-        assert_close(&format!("scan N={n} T={t}"), &run(&mut *e, true, &c), &want, 1e-5);
+        assert_close(
+            &format!("loop N={n} T={t}"),
+            &run(&mut *e, false, &c),
+            &want,
+            1e-5,
+        );
+        assert_close(
+            &format!("scan N={n} T={t}"),
+            &run(&mut *e, true, &c),
+            &want,
+            1e-5,
+        );
     }
 }
 
@@ -97,8 +143,18 @@ fn gpu_kernels_match_cpu_twins() {
         let want = flat(&reference(&c));
         for scan in [false, true] {
             let got = run(&mut *g, scan, &c);
-            assert_close(&format!("gpu scan={scan} N={n} T={t} vs twin"), &got, &run(&mut *c_engine, scan, &c), 1e-5);
-            assert_close(&format!("gpu scan={scan} N={n} T={t} vs reference"), &got, &want, 1e-5);
+            assert_close(
+                &format!("gpu scan={scan} N={n} T={t} vs twin"),
+                &got,
+                &run(&mut *c_engine, scan, &c),
+                1e-5,
+            );
+            assert_close(
+                &format!("gpu scan={scan} N={n} T={t} vs reference"),
+                &got,
+                &want,
+                1e-5,
+            );
         }
     }
 }

@@ -8,7 +8,14 @@ use gridnav::layout::*;
 use gridnav::model::tensors;
 use gridnav::shaders::{ShaderDims, N_STATS};
 
-const DIMS: ShaderDims = ShaderDims { rays: 3, h1: 5, h2: 6, n_actions: 4, map_w: 8, map_h: 8 };
+const DIMS: ShaderDims = ShaderDims {
+    rays: 3,
+    h1: 5,
+    h2: 6,
+    n_actions: 4,
+    map_w: 8,
+    map_h: 8,
+};
 
 struct Data {
     params: Vec<f32>,
@@ -21,7 +28,9 @@ struct Data {
 fn data(batch: usize, seed: u64) -> Data {
     let mut rng = TestRng::new(seed);
     let od = DIMS.obs_dim() as usize;
-    let params = (0..DIMS.agent_params()).map(|_| rng.range(-0.8, 0.8)).collect();
+    let params = (0..DIMS.agent_params())
+        .map(|_| rng.range(-0.8, 0.8))
+        .collect();
     let obs = (0..batch * od).map(|_| rng.range(0.0, 1.0)).collect();
     let transitions = (0..batch)
         .map(|_| Transition {
@@ -34,12 +43,20 @@ fn data(batch: usize, seed: u64) -> Data {
             boot_value: 0.0,
         })
         .collect();
-    let adv_ret = (0..batch).map(|_| [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)]).collect();
+    let adv_ret = (0..batch)
+        .map(|_| [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)])
+        .collect();
     let mut perm: Vec<u32> = (0..batch as u32).collect();
     for i in (1..batch).rev() {
         perm.swap(i, rng.below(i as u32 + 1) as usize);
     }
-    Data { params, obs, transitions, adv_ret, perm }
+    Data {
+        params,
+        obs,
+        transitions,
+        adv_ret,
+        perm,
+    }
 }
 
 fn grad_params(loss: u32, mb_start: u32, mb_size: u32) -> GradParams {
@@ -62,7 +79,12 @@ fn grad_params(loss: u32, mb_start: u32, mb_size: u32) -> GradParams {
 /// Forward of one network in f64: returns the head's outputs.
 fn forward(p: &[f64], net: &str, x: &[f64]) -> Vec<f64> {
     let ts = tensors(&DIMS);
-    let get = |name: &str| ts.iter().find(|t| t.name == format!("{net}.{name}")).unwrap().clone();
+    let get = |name: &str| {
+        ts.iter()
+            .find(|t| t.name == format!("{net}.{name}"))
+            .unwrap()
+            .clone()
+    };
     let mut a: Vec<f64> = x.to_vec();
     for (k, layer) in ["0", "2", "4"].iter().enumerate() {
         let w = get(&format!("{layer}.weight"));
@@ -84,14 +106,19 @@ fn forward(p: &[f64], net: &str, x: &[f64]) -> Vec<f64> {
 /// The minibatch loss as CleanRL writes it (ppo) or as the paper states it (a2c), in f64.
 fn loss(p: &[f64], d: &Data, g: &GradParams) -> f64 {
     let od = DIMS.obs_dim() as usize;
-    let idx: Vec<usize> = (0..g.mb_size as usize).map(|i| d.perm[g.mb_start as usize + i] as usize).collect();
+    let idx: Vec<usize> = (0..g.mb_size as usize)
+        .map(|i| d.perm[g.mb_start as usize + i] as usize)
+        .collect();
     let advs: Vec<f64> = idx.iter().map(|&s| d.adv_ret[s][0] as f64).collect();
     let m = advs.len() as f64;
     let mean = advs.iter().sum::<f64>() / m;
     let std = (advs.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (m - 1.0)).sqrt();
     let (mut pg, mut vl, mut ent) = (0.0, 0.0, 0.0);
     for (k, &s) in idx.iter().enumerate() {
-        let x: Vec<f64> = d.obs[s * od..(s + 1) * od].iter().map(|&v| v as f64).collect();
+        let x: Vec<f64> = d.obs[s * od..(s + 1) * od]
+            .iter()
+            .map(|&v| v as f64)
+            .collect();
         let z = forward(p, "actor", &x);
         let mx = z.iter().cloned().fold(f64::MIN, f64::max);
         let lse = mx + z.iter().map(|v| (v - mx).exp()).sum::<f64>().ln();
@@ -122,10 +149,20 @@ fn loss(p: &[f64], d: &Data, g: &GradParams) -> f64 {
 }
 
 fn batch(d: &Data) -> GradBatch<'_> {
-    GradBatch { params: &d.params, obs: &d.obs, transitions: &d.transitions, adv_ret: &d.adv_ret, perm: &d.perm }
+    GradBatch {
+        params: &d.params,
+        obs: &d.obs,
+        transitions: &d.transitions,
+        adv_ret: &d.adv_ret,
+        perm: &d.perm,
+    }
 }
 
-fn adv_norm(engine: &mut dyn gridnav::recording::Engine, d: &Data, g: &GradParams) -> Vec<[f32; 2]> {
+fn adv_norm(
+    engine: &mut dyn gridnav::recording::Engine,
+    d: &Data,
+    g: &GradParams,
+) -> Vec<[f32; 2]> {
     // adv_stats reads minibatch m at m * mb_size; shift the permutation so minibatch 0 starts at mb_start.
     let perm: Vec<u32> = d.perm[g.mb_start as usize..].to_vec();
     kernels::adv_stats(engine, g, 1, &perm, &d.adv_ret).unwrap()
@@ -136,11 +173,22 @@ fn adv_stats_match_direct_mean_and_std() {
     let d = data(100, 7);
     let g = grad_params(LOSS_PPO, 13, 37);
     let got = adv_norm(&mut *cpu(DIMS), &d, &g)[0];
-    let advs: Vec<f64> = (0..37).map(|i| d.adv_ret[d.perm[13 + i] as usize][0] as f64).collect();
+    let advs: Vec<f64> = (0..37)
+        .map(|i| d.adv_ret[d.perm[13 + i] as usize][0] as f64)
+        .collect();
     let mean = advs.iter().sum::<f64>() / 37.0;
     let std = (advs.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / 36.0).sqrt();
-    assert!(close(got[0], mean as f32, 1e-5), "mean {} vs {mean}", got[0]);
-    assert!(close(got[1], (1.0 / (std + 1e-8)) as f32, 1e-5), "1/std {} vs {}", got[1], 1.0 / std);
+    assert!(
+        close(got[0], mean as f32, 1e-5),
+        "mean {} vs {mean}",
+        got[0]
+    );
+    assert!(
+        close(got[1], (1.0 / (std + 1e-8)) as f32, 1e-5),
+        "1/std {} vs {}",
+        got[1],
+        1.0 / std
+    );
     let gpu_got = adv_norm(&mut *gpu(DIMS), &d, &g)[0];
     assert_close("adv_stats gpu vs cpu", &gpu_got, &got, 1e-5);
 }
@@ -164,7 +212,11 @@ fn cpu_gradient_matches_finite_differences() {
             let fd = (loss(&up, &d, &g) - loss(&down, &d, &g)) / (2.0 * h);
             let err = (got[i] as f64 - fd).abs() / fd.abs().max(1.0);
             worst = worst.max(err);
-            assert!(err < 1e-4, "loss {loss_kind} seed {seed}: d/dp[{i}] = {} but finite differences give {fd}", got[i]);
+            assert!(
+                err < 1e-4,
+                "loss {loss_kind} seed {seed}: d/dp[{i}] = {} but finite differences give {fd}",
+                got[i]
+            );
         }
         // The gradient is not trivially zero.
         assert!(got[..n].iter().map(|g| g.abs()).sum::<f32>() > 1e-2);
@@ -183,7 +235,14 @@ fn loss_statistics_match_reference() {
     let g0 = GradParams { ent_coef: 0.0, ..g };
     let p64: Vec<f64> = d.params.iter().map(|&v| v as f64).collect();
     let total = loss(&p64, &d, &g0);
-    assert!(close(stats[STAT_ACTOR_LOSS] + stats[STAT_CRITIC_LOSS], total as f32, 1e-5), "{stats:?} vs {total}");
+    assert!(
+        close(
+            stats[STAT_ACTOR_LOSS] + stats[STAT_CRITIC_LOSS],
+            total as f32,
+            1e-5
+        ),
+        "{stats:?} vs {total}"
+    );
     assert!(stats[STAT_ENTROPY] > 0.0 && stats[STAT_ENTROPY] <= 4f32.ln() + 1e-6);
 }
 
@@ -191,12 +250,21 @@ fn loss_statistics_match_reference() {
 fn gpu_gradient_matches_cpu_twin() {
     let mut g_engine = gpu(DIMS);
     let mut c_engine = cpu(DIMS);
-    for (loss_kind, seed, start, size) in [(LOSS_A2C, 4, 13, 37), (LOSS_PPO, 5, 0, 100), (LOSS_PPO, 6, 99, 1)] {
+    for (loss_kind, seed, start, size) in [
+        (LOSS_A2C, 4, 13, 37),
+        (LOSS_PPO, 5, 0, 100),
+        (LOSS_PPO, 6, 99, 1),
+    ] {
         let d = data(100, seed);
         let g = grad_params(loss_kind, start, size);
         let norm = adv_norm(&mut *c_engine, &d, &g);
         let want = kernels::grad(&mut *c_engine, &DIMS, &g, &batch(&d), &norm).unwrap();
         let got = kernels::grad(&mut *g_engine, &DIMS, &g, &batch(&d), &norm).unwrap();
-        assert_close(&format!("gradient loss {loss_kind} mb {start}+{size}"), &got, &want, 1e-4);
+        assert_close(
+            &format!("gradient loss {loss_kind} mb {start}+{size}"),
+            &got,
+            &want,
+            1e-4,
+        );
     }
 }

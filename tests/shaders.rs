@@ -8,16 +8,50 @@ use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn dims_cases() -> Vec<ShaderDims> {
     vec![
-        ShaderDims { rays: 8, h1: 8, h2: 8, n_actions: 4, map_w: 16, map_h: 16 },
-        ShaderDims { rays: 0, h1: 1, h2: 3, n_actions: 4, map_w: 4, map_h: 7 },
-        ShaderDims { rays: 16, h1: 64, h2: 64, n_actions: 4, map_w: 64, map_h: 64 },
-        ShaderDims { rays: 5, h1: 33, h2: 17, n_actions: 4, map_w: 33, map_h: 5 },
+        ShaderDims {
+            rays: 8,
+            h1: 8,
+            h2: 8,
+            n_actions: 4,
+            map_w: 16,
+            map_h: 16,
+        },
+        ShaderDims {
+            rays: 0,
+            h1: 1,
+            h2: 3,
+            n_actions: 4,
+            map_w: 4,
+            map_h: 7,
+        },
+        ShaderDims {
+            rays: 16,
+            h1: 64,
+            h2: 64,
+            n_actions: 4,
+            map_w: 64,
+            map_h: 64,
+        },
+        ShaderDims {
+            rays: 5,
+            h1: 33,
+            h2: 17,
+            n_actions: 4,
+            map_w: 33,
+            map_h: 5,
+        },
     ]
 }
 
 fn parse(kernel: Kernel, d: &ShaderDims) -> naga::Module {
     let src = kernel.source(d);
-    naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| panic!("{} ({d:?}) does not parse:\n{}", kernel.name(), e.emit_to_string(&src)))
+    naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| {
+        panic!(
+            "{} ({d:?}) does not parse:\n{}",
+            kernel.name(),
+            e.emit_to_string(&src)
+        )
+    })
 }
 
 #[test]
@@ -29,10 +63,28 @@ fn every_kernel_validates() {
                 .validate(&module)
                 .unwrap_or_else(|e| panic!("{} ({d:?}) does not validate: {e:?}", kernel.name()));
             drop(info);
-            let ep = module.entry_points.iter().find(|e| e.name == "main").expect("entry point main");
-            assert_eq!(ep.workgroup_size[0], kernel.workgroup_size(), "{} workgroup size", kernel.name());
-            let n_bindings = module.global_variables.iter().filter(|(_, g)| g.binding.is_some()).count();
-            assert_eq!(n_bindings, kernel.bindings().len(), "{} binding count", kernel.name());
+            let ep = module
+                .entry_points
+                .iter()
+                .find(|e| e.name == "main")
+                .expect("entry point main");
+            assert_eq!(
+                ep.workgroup_size[0],
+                kernel.workgroup_size(),
+                "{} workgroup size",
+                kernel.name()
+            );
+            let n_bindings = module
+                .global_variables
+                .iter()
+                .filter(|(_, g)| g.binding.is_some())
+                .count();
+            assert_eq!(
+                n_bindings,
+                kernel.bindings().len(),
+                "{} binding count",
+                kernel.name()
+            );
         }
     }
 }
@@ -49,7 +101,10 @@ fn grad_workgroup_memory_fits_the_webgpu_minimum() {
             .filter(|(_, g)| g.space == naga::AddressSpace::WorkGroup)
             .map(|(_, g)| layouter[g.ty].size)
             .sum();
-        assert!(bytes <= gridnav::shaders::GRAD_WORKGROUP_BYTES, "{d:?}: {bytes} bytes of workgroup memory");
+        assert!(
+            bytes <= gridnav::shaders::GRAD_WORKGROUP_BYTES,
+            "{d:?}: {bytes} bytes of workgroup memory"
+        );
         assert!(d.grad_block() >= 1);
     }
 }
@@ -62,7 +117,13 @@ fn wgsl_struct(module: &naga::Module, name: &str) -> (u32, Vec<(String, u32)>) {
         if ty.name.as_deref() == Some(name) {
             if let naga::TypeInner::Struct { members, span } = &ty.inner {
                 assert_eq!(*span, layouter[handle].size);
-                return (*span, members.iter().map(|m| (m.name.clone().unwrap(), m.offset)).collect());
+                return (
+                    *span,
+                    members
+                        .iter()
+                        .map(|m| (m.name.clone().unwrap(), m.offset))
+                        .collect(),
+                );
             }
         }
     }
@@ -82,11 +143,65 @@ macro_rules! check_struct {
 fn host_structs_match_naga_layout() {
     let d = dims_cases()[0];
     let module = parse(Kernel::Rollout, &d);
-    check_struct!(&module, EnvParams, [n_envs, envs_per_agent, rollout_len, seed, generator, max_steps, density, progress, step_cost, collision, goal, inv_w1, inv_h1, inv_ray, ray_steps, _pad0, ray_dir]);
-    check_struct!(&module, EnvState, [x, y, tx, ty, episode, step, counted, targets, collisions, ret, _pad0, _pad1]);
-    check_struct!(&module, EpisodeStats, [episodes, targets, collisions, ret, steps, _pad0, _pad1, _pad2]);
+    check_struct!(
+        &module,
+        EnvParams,
+        [
+            n_envs,
+            envs_per_agent,
+            rollout_len,
+            seed,
+            generator,
+            max_steps,
+            density,
+            progress,
+            step_cost,
+            collision,
+            goal,
+            inv_w1,
+            inv_h1,
+            inv_ray,
+            ray_steps,
+            _pad0,
+            ray_dir
+        ]
+    );
+    check_struct!(
+        &module,
+        EnvState,
+        [x, y, tx, ty, episode, step, counted, targets, collisions, ret, _pad0, _pad1]
+    );
+    check_struct!(
+        &module,
+        EpisodeStats,
+        [episodes, targets, collisions, ret, steps, _pad0, _pad1, _pad2]
+    );
     check_struct!(&module, StepRange, [t_begin, t_end, _pad0, _pad1]);
-    check_struct!(&module, Transition, [action, logp, value, reward, flags, boot_value]);
-    check_struct!(&module, GaeParams, [n_envs, rollout_len, gamma, lambda, bootstrap_truncation, _pad0, _pad1, _pad2]);
-    check_struct!(&module, GradParams, [agent, mb_start, mb_size, mb_index, n_blocks, loss, norm_adv, clip_vloss, clip_coef, vf_coef, ent_coef, inv_mb]);
+    check_struct!(
+        &module,
+        Transition,
+        [action, logp, value, reward, flags, boot_value]
+    );
+    check_struct!(
+        &module,
+        GaeParams,
+        [
+            n_envs,
+            rollout_len,
+            gamma,
+            lambda,
+            bootstrap_truncation,
+            _pad0,
+            _pad1,
+            _pad2
+        ]
+    );
+    check_struct!(
+        &module,
+        GradParams,
+        [
+            agent, mb_start, mb_size, mb_index, n_blocks, loss, norm_adv, clip_vloss, clip_coef,
+            vf_coef, ent_coef, inv_mb
+        ]
+    );
 }

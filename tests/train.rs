@@ -7,10 +7,19 @@ use gridnav::config::Config;
 use gridnav::trainer::Trainer;
 
 fn small(sets: &[&str]) -> Config {
-    let mut all: Vec<String> = ["env.width=8", "env.height=8", "env.map=\"open\"", "env.rays=4", "train.num_envs=67", "train.rollout_len=33", "train.minibatches=3", "train.updates=20"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let mut all: Vec<String> = [
+        "env.width=8",
+        "env.height=8",
+        "env.map=\"open\"",
+        "env.rays=4",
+        "train.num_envs=67",
+        "train.rollout_len=33",
+        "train.minibatches=3",
+        "train.updates=20",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     all.extend(sets.iter().map(|s| s.to_string()));
     Config::default().with_overrides(&all).unwrap()
 }
@@ -27,11 +36,24 @@ fn gpu_update_matches_cpu_backend() {
         let (mut g, mut c) = (trainer(&cfg, true), trainer(&cfg, false));
         assert_close("initial parameters", g.params(), c.params(), 0.0);
         let (mg, mc) = (g.update().unwrap(), c.update().unwrap());
-        assert_close(&format!("{algo} parameters after one update"), g.params(), c.params(), 1e-4);
-        assert!(close(mg.actor_loss as f32, mc.actor_loss as f32, 1e-4) && close(mg.critic_loss as f32, mc.critic_loss as f32, 1e-4));
+        assert_close(
+            &format!("{algo} parameters after one update"),
+            g.params(),
+            c.params(),
+            1e-4,
+        );
+        assert!(
+            close(mg.actor_loss as f32, mc.actor_loss as f32, 1e-4)
+                && close(mg.critic_loss as f32, mc.critic_loss as f32, 1e-4)
+        );
         assert_eq!(mg.episodes, mc.episodes);
         // The update moved the parameters.
-        let moved: f32 = g.params().iter().zip(trainer(&cfg, false).params()).map(|(a, b)| (a - b).abs()).sum();
+        let moved: f32 = g
+            .params()
+            .iter()
+            .zip(trainer(&cfg, false).params())
+            .map(|(a, b)| (a - b).abs())
+            .sum();
         assert!(moved > 1e-3, "{algo}: parameters did not move");
     }
 }
@@ -42,16 +64,22 @@ fn one_seed_gives_bit_identical_runs() {
         let cfg = small(&["env.map=\"random\"", "env.max_steps=40"]);
         let run = || {
             let mut t = trainer(&cfg, on_gpu);
-            let metrics: Vec<_> = (0..3).map(|_| {
-                let mut m = t.update().unwrap();
-                m.sps = 0.0;
-                m
-            }).collect();
+            let metrics: Vec<_> = (0..3)
+                .map(|_| {
+                    let mut m = t.update().unwrap();
+                    m.sps = 0.0;
+                    m
+                })
+                .collect();
             (metrics, t.params().to_vec())
         };
         let (a, b) = (run(), run());
         assert_eq!(a.0, b.0, "metrics differ (gpu = {on_gpu})");
-        assert_eq!(a.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "parameters differ");
+        assert_eq!(
+            a.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            b.1.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            "parameters differ"
+        );
         assert!(a.0.iter().any(|m| m.episodes > 0));
     }
 }
@@ -59,9 +87,21 @@ fn one_seed_gives_bit_identical_runs() {
 #[test]
 fn odd_sizes_train_on_both_backends() {
     for sets in [
-        &["train.num_envs=1", "train.rollout_len=1", "train.minibatches=1"][..],
-        &["train.num_envs=1", "train.rollout_len=300", "train.gae=\"scan\""][..],
-        &["train.num_envs=65", "train.rollout_len=1", "train.minibatches=5"][..],
+        &[
+            "train.num_envs=1",
+            "train.rollout_len=1",
+            "train.minibatches=1",
+        ][..],
+        &[
+            "train.num_envs=1",
+            "train.rollout_len=300",
+            "train.gae=\"scan\"",
+        ][..],
+        &[
+            "train.num_envs=65",
+            "train.rollout_len=1",
+            "train.minibatches=5",
+        ][..],
     ] {
         let cfg = small(sets);
         let (mut g, mut c) = (trainer(&cfg, true), trainer(&cfg, false));
@@ -77,13 +117,29 @@ fn odd_sizes_train_on_both_backends() {
 fn learns(on_gpu: bool) {
     // The small config: N = 256, T = 64, 8x8 open map.
     let cfg = Config::default()
-        .with_overrides(&["env.width=8", "env.height=8", "env.map=\"open\"", "env.max_steps=200", "train.num_envs=256", "train.rollout_len=64", "train.updates=40"].map(String::from))
+        .with_overrides(
+            &[
+                "env.width=8",
+                "env.height=8",
+                "env.map=\"open\"",
+                "env.max_steps=200",
+                "train.num_envs=256",
+                "train.rollout_len=64",
+                "train.updates=40",
+            ]
+            .map(String::from),
+        )
         .unwrap();
     let mut t = trainer(&cfg, on_gpu);
-    let returns: Vec<f64> = (0..40).filter_map(|_| t.update().unwrap().mean_return).collect();
+    let returns: Vec<f64> = (0..40)
+        .filter_map(|_| t.update().unwrap().mean_return)
+        .collect();
     let early = returns[..3].iter().sum::<f64>() / 3.0;
     let late = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
-    assert!(late > early + 20.0, "gpu = {on_gpu}: mean return went from {early:.1} to {late:.1} in 40 updates");
+    assert!(
+        late > early + 20.0,
+        "gpu = {on_gpu}: mean return went from {early:.1} to {late:.1} in 40 updates"
+    );
 }
 
 #[test]

@@ -44,10 +44,15 @@ pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], m: usize) -
 
 /// Bindings as in the WGSL: gradp, perm, adv_ret, adv_norm. One workgroup per minibatch.
 pub fn run(workgroups: u32, b: &mut [&mut [u32]]) {
-    let [gradp, perm, adv_ret, adv_norm] = b else { panic!("adv_stats takes 4 bindings") };
+    let [gradp, perm, adv_ret, adv_norm] = b else {
+        panic!("adv_stats takes 4 bindings")
+    };
     let p: GradParams = super::uniform(gradp);
     let perm: &[u32] = perm;
     let adv_ret: &[[f32; 2]] = super::view(adv_ret);
     let out: &mut [[f32; 2]] = super::view_mut(adv_norm);
-    out[..workgroups as usize].par_iter_mut().enumerate().for_each(|(m, o)| *o = workgroup(&p, perm, adv_ret, m));
+    out[..workgroups as usize]
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(m, o)| *o = workgroup(&p, perm, adv_ret, m));
 }

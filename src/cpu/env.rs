@@ -30,7 +30,13 @@ impl Env<'_> {
     pub fn env_rand(&self, episode: u32, step: u32, draw: u32) -> u32 {
         let agent = self.env / self.p.envs_per_agent;
         let local = self.env - agent * self.p.envs_per_agent;
-        rng_u32(self.p.seed.wrapping_add(agent.wrapping_mul(0x9E37_79B9)), local, episode, step, draw)
+        rng_u32(
+            self.p.seed.wrapping_add(agent.wrapping_mul(0x9E37_79B9)),
+            local,
+            episode,
+            step,
+            draw,
+        )
     }
 
     fn free_base(&self) -> usize {
@@ -80,7 +86,8 @@ impl Env<'_> {
                     let cell = y * map_w + x;
                     let mut blocked = false;
                     if random && cell != 0 && x < map_w {
-                        let u = unit_f32(self.env_rand(episode, 0, DRAW_MAP | (attempt << 12) | cell));
+                        let u =
+                            unit_f32(self.env_rand(episode, 0, DRAW_MAP | (attempt << 12) | cell));
                         blocked = u < self.p.density;
                     }
                     if x < map_w && !blocked {
@@ -137,7 +144,10 @@ impl Env<'_> {
 
     fn reach_count(&self) -> u32 {
         let rb = self.reach_base();
-        self.map[rb..rb + self.d.map_words() as usize].iter().map(|w| w.count_ones()).sum()
+        self.map[rb..rb + self.d.map_words() as usize]
+            .iter()
+            .map(|w| w.count_ones())
+            .sum()
     }
 
     pub fn draw_target(&self, s: &mut EnvState, key_step: u32) {
@@ -215,8 +225,24 @@ impl Env<'_> {
     /// One step of `grid` dynamics: 0 up, 1 down, 2 left, 3 right.
     pub fn env_step(&self, s: &mut EnvState, action: u32) -> StepResult {
         let (x0, y0) = (s.x, s.y);
-        let dx = if action >= 2 { if action == 3 { 1 } else { -1 } } else { 0 };
-        let dy = if action < 2 { if action == 0 { 1 } else { -1 } } else { 0 };
+        let dx = if action >= 2 {
+            if action == 3 {
+                1
+            } else {
+                -1
+            }
+        } else {
+            0
+        };
+        let dy = if action < 2 {
+            if action == 0 {
+                1
+            } else {
+                -1
+            }
+        } else {
+            0
+        };
         let moved = self.cell_free(x0 + dx, y0 + dy);
         if moved {
             s.x = x0 + dx;
@@ -235,7 +261,10 @@ impl Env<'_> {
         if reached {
             self.draw_target(s, s.step);
         }
-        StepResult { reward, truncated: s.step >= self.p.max_steps }
+        StepResult {
+            reward,
+            truncated: s.step >= self.p.max_steps,
+        }
     }
 
     pub fn env_finish_episode(&mut self, s: &mut EnvState, stats: &mut EpisodeStats) {

@@ -16,12 +16,18 @@ pub fn main(d: &ShaderDims, p: &EnvParams, env: u32, state: &mut EnvState, map: 
 
 /// Bindings as in the WGSL: envp, env_state, maps.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, env_state, maps] = b else { panic!("env_reset takes 3 bindings") };
+    let [envp, env_state, maps] = b else {
+        panic!("env_reset takes 3 bindings")
+    };
     let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
     let states: &mut [EnvState] = super::view_mut(env_state);
     let mw = 2 * d.map_words() as usize;
-    states[..n].par_iter_mut().zip(maps.par_chunks_mut(mw)).enumerate().for_each(|(env, (s, map))| {
-        main(d, &p, env as u32, s, map);
-    });
+    states[..n]
+        .par_iter_mut()
+        .zip(maps.par_chunks_mut(mw))
+        .enumerate()
+        .for_each(|(env, (s, map))| {
+            main(d, &p, env as u32, s, map);
+        });
 }

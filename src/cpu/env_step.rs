@@ -22,7 +22,11 @@ pub fn main(
     let mut e = Env { p, d, env, map };
     let od = d.obs_dim() as usize;
     let mut s = *state;
-    let mut stats = if range.t_begin == 0 { EpisodeStats::default() } else { *ep_stats };
+    let mut stats = if range.t_begin == 0 {
+        EpisodeStats::default()
+    } else {
+        *ep_stats
+    };
     let mut obs = [0.0f32; 20];
     for t in range.t_begin as usize..range.t_end as usize {
         let i = t * p.n_envs as usize + env as usize;
@@ -38,7 +42,17 @@ pub fn main(
             e.env_finish_episode(&mut s, &mut stats);
         }
         stats.steps += 1;
-        transitions.set(i, Transition { action, logp: 0.0, value: 0.0, reward: r.reward, flags, boot_value: 0.0 });
+        transitions.set(
+            i,
+            Transition {
+                action,
+                logp: 0.0,
+                value: 0.0,
+                reward: r.reward,
+                flags,
+                boot_value: 0.0,
+            },
+        );
     }
     *state = s;
     *ep_stats = stats;
@@ -63,5 +77,18 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         .zip(maps.par_chunks_mut(mw))
         .zip(stats.par_iter_mut())
         .enumerate()
-        .for_each(|(env, ((s, map), st))| main(d, &p, &range, env as u32, s, map, st, actions, &obs, &transitions));
+        .for_each(|(env, ((s, map), st))| {
+            main(
+                d,
+                &p,
+                &range,
+                env as u32,
+                s,
+                map,
+                st,
+                actions,
+                &obs,
+                &transitions,
+            )
+        });
 }

@@ -6,7 +6,12 @@ use rayon::prelude::*;
 pub const EV_GROUPS: usize = 64;
 pub const EV_THREADS: usize = 256;
 
-pub fn workgroup(p: &GaeParams, transitions: &[Transition], adv_ret: &[[f32; 2]], g: usize) -> [f32; 4] {
+pub fn workgroup(
+    p: &GaeParams,
+    transitions: &[Transition],
+    adv_ret: &[[f32; 2]],
+    g: usize,
+) -> [f32; 4] {
     let n = (p.n_envs * p.rollout_len) as usize;
     let mut sums = [[0.0f32; 4]; EV_THREADS];
     for (j, s) in sums.iter_mut().enumerate() {
@@ -34,10 +39,15 @@ pub fn workgroup(p: &GaeParams, transitions: &[Transition], adv_ret: &[[f32; 2]]
 
 /// Bindings as in the WGSL: gaep, transitions, adv_ret, ev_out.
 pub fn run(b: &mut [&mut [u32]]) {
-    let [gaep, transitions, adv_ret, ev_out] = b else { panic!("ev_partials takes 4 bindings") };
+    let [gaep, transitions, adv_ret, ev_out] = b else {
+        panic!("ev_partials takes 4 bindings")
+    };
     let p: GaeParams = super::uniform(gaep);
     let transitions: &[Transition] = super::view(transitions);
     let adv_ret: &[[f32; 2]] = super::view(adv_ret);
     let out: &mut [[f32; 4]] = super::view_mut(ev_out);
-    out[..EV_GROUPS].par_iter_mut().enumerate().for_each(|(g, o)| *o = workgroup(&p, transitions, adv_ret, g));
+    out[..EV_GROUPS]
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(g, o)| *o = workgroup(&p, transitions, adv_ret, g));
 }

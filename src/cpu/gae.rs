@@ -3,7 +3,13 @@
 
 use crate::layout::{GaeParams, Transition, FLAG_TERMINATED, FLAG_TRUNCATED};
 
-pub fn gae_coefficients(p: &GaeParams, transitions: &[Transition], last_value: &[f32], env: usize, t: usize) -> (f32, f32) {
+pub fn gae_coefficients(
+    p: &GaeParams,
+    transitions: &[Transition],
+    last_value: &[f32],
+    env: usize,
+    t: usize,
+) -> (f32, f32) {
     let n = p.n_envs as usize;
     let tr = transitions[t * n + env];
     let terminated = tr.flags & FLAG_TERMINATED != 0;
@@ -23,6 +29,10 @@ pub fn gae_coefficients(p: &GaeParams, transitions: &[Transition], last_value: &
         next_value = 0.0;
     }
     let delta = tr.reward + p.gamma * next_value - tr.value;
-    let a = if terminated || truncated { 0.0 } else { p.gamma * p.lambda };
+    let a = if terminated || truncated {
+        0.0
+    } else {
+        p.gamma * p.lambda
+    };
     (a, delta)
 }

@@ -9,7 +9,13 @@ use rayon::prelude::*;
 
 pub const SCAN_THREADS: usize = 256;
 
-pub fn workgroup(p: &GaeParams, transitions: &[Transition], last_value: &[f32], adv_ret: &Shared<[f32; 2]>, env: usize) {
+pub fn workgroup(
+    p: &GaeParams,
+    transitions: &[Transition],
+    last_value: &[f32],
+    adv_ret: &Shared<[f32; 2]>,
+    env: usize,
+) {
     let (n, t_len) = (p.n_envs as usize, p.rollout_len as usize);
     let chunk = t_len.div_ceil(SCAN_THREADS);
     let range = |j: usize| {
@@ -36,7 +42,11 @@ pub fn workgroup(p: &GaeParams, transitions: &[Transition], last_value: &[f32], 
         d *= 2;
     }
     for j in 0..SCAN_THREADS {
-        let mut adv = if j + 1 < SCAN_THREADS { folds[j + 1].1 } else { 0.0 };
+        let mut adv = if j + 1 < SCAN_THREADS {
+            folds[j + 1].1
+        } else {
+            0.0
+        };
         let (begin, end) = range(j);
         for t in (begin..end).rev() {
             let (a, b) = gae_coefficients(p, transitions, last_value, env, t);
@@ -49,10 +59,14 @@ pub fn workgroup(p: &GaeParams, transitions: &[Transition], last_value: &[f32], 
 
 /// Bindings as in the WGSL: gaep, transitions, last_value, adv_ret.
 pub fn run(b: &mut [&mut [u32]]) {
-    let [gaep, transitions, last_value, adv_ret] = b else { panic!("gae_scan takes 4 bindings") };
+    let [gaep, transitions, last_value, adv_ret] = b else {
+        panic!("gae_scan takes 4 bindings")
+    };
     let p: GaeParams = super::uniform(gaep);
     let transitions: &[Transition] = super::view(transitions);
     let last_value: &[f32] = super::view(last_value);
     let out = Shared::new(super::view_mut::<[f32; 2]>(adv_ret));
-    (0..p.n_envs as usize).into_par_iter().for_each(|env| workgroup(&p, transitions, last_value, &out, env));
+    (0..p.n_envs as usize)
+        .into_par_iter()
+        .for_each(|env| workgroup(&p, transitions, last_value, &out, env));
 }

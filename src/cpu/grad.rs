@@ -24,7 +24,12 @@ struct BlockLayout {
 
 impl BlockLayout {
     fn new(d: &ShaderDims) -> Self {
-        let (obs, h1, h2, na) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize, d.n_actions as usize);
+        let (obs, h1, h2, na) = (
+            d.obs_dim() as usize,
+            d.h1 as usize,
+            d.h2 as usize,
+            d.n_actions as usize,
+        );
         let act_a1 = obs;
         let act_a2 = act_a1 + h1;
         let act_c1 = act_a2 + h2;
@@ -66,9 +71,22 @@ struct Block {
     stats: Vec<f32>,
 }
 
-fn sample_backward(d: &ShaderDims, l: &BlockLayout, p: &GradParams, inp: &GradInputs, blk: &mut Block, j: usize, sample: usize) {
+fn sample_backward(
+    d: &ShaderDims,
+    l: &BlockLayout,
+    p: &GradParams,
+    inp: &GradInputs,
+    blk: &mut Block,
+    j: usize,
+    sample: usize,
+) {
     let net = NetLayout::new(d);
-    let (od, n1, n2, na) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize, d.n_actions as usize);
+    let (od, n1, n2, na) = (
+        d.obs_dim() as usize,
+        d.h1 as usize,
+        d.h2 as usize,
+        d.n_actions as usize,
+    );
     let actor = (p.agent * d.agent_params()) as usize;
     let critic = actor + d.actor_params() as usize;
     let params = inp.params;
@@ -98,13 +116,24 @@ fn sample_backward(d: &ShaderDims, l: &BlockLayout, p: &GradParams, inp: &GradIn
     } else {
         let pg1 = -adv * ratio;
         let pg2 = -adv * ratio.clamp(1.0 - p.clip_coef, 1.0 + p.clip_coef);
-        (if pg1 >= pg2 { -adv * ratio * p.inv_mb } else { 0.0 }, pg1.max(pg2))
+        (
+            if pg1 >= pg2 {
+                -adv * ratio * p.inv_mb
+            } else {
+                0.0
+            },
+            pg1.max(pg2),
+        )
     };
     let st = &mut blk.stats[j * N_STATS..(j + 1) * N_STATS];
     st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
     st[STAT_ENTROPY] = entropy * p.inv_mb;
     st[STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * p.inv_mb;
-    st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > p.clip_coef { p.inv_mb } else { 0.0 };
+    st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > p.clip_coef {
+        p.inv_mb
+    } else {
+        0.0
+    };
     let dl = &mut blk.dels[j * l.del_stride..(j + 1) * l.del_stride];
     let ent_scale = p.ent_coef * p.inv_mb;
     for k in 0..na {
@@ -142,13 +171,21 @@ fn sample_backward(d: &ShaderDims, l: &BlockLayout, p: &GradParams, inp: &GradIn
             let vc = tr.value + (v - tr.value).clamp(-p.clip_coef, p.clip_coef);
             clipped = (vc - ar[1]) * (vc - ar[1]);
         }
-        let dv = if unclipped >= clipped { p.vf_coef * (v - ar[1]) * p.inv_mb } else { 0.0 };
+        let dv = if unclipped >= clipped {
+            p.vf_coef * (v - ar[1]) * p.inv_mb
+        } else {
+            0.0
+        };
         (dv, 0.5 * unclipped.max(clipped))
     };
     blk.stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * p.inv_mb;
     dl[l.del_dv] = dv;
     for i in 0..n2 {
-        dl[l.del_e2 + i] = if h2[i] > 0.0 { dv * params[critic + net.wh + i] } else { 0.0 };
+        dl[l.del_e2 + i] = if h2[i] > 0.0 {
+            dv * params[critic + net.wh + i]
+        } else {
+            0.0
+        };
     }
     for i in 0..n1 {
         let mut acc = 0.0f32;
@@ -162,7 +199,16 @@ fn sample_backward(d: &ShaderDims, l: &BlockLayout, p: &GradParams, inp: &GradIn
 }
 
 /// One layer's weight [n_out][n_in] then bias [n_out], summed over the block.
-fn layer_grad(l: &BlockLayout, blk: &Block, nb: usize, out: &mut [f32], n_out: usize, n_in: usize, del: usize, act: usize) {
+fn layer_grad(
+    l: &BlockLayout,
+    blk: &Block,
+    nb: usize,
+    out: &mut [f32],
+    n_out: usize,
+    n_in: usize,
+    del: usize,
+    act: usize,
+) {
     for (q, o_ref) in out[..n_out * (n_in + 1)].iter_mut().enumerate() {
         let mut acc = 0.0f32;
         if q < n_out * n_in {
@@ -184,22 +230,57 @@ fn layer_grad(l: &BlockLayout, blk: &Block, nb: usize, out: &mut [f32], n_out: u
 pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize, row: &mut [f32]) {
     let l = BlockLayout::new(d);
     let nb = d.grad_block() as usize;
-    let mut blk = Block { acts: vec![0.0; nb * l.act_stride], dels: vec![0.0; nb * l.del_stride], stats: vec![0.0; nb * N_STATS] };
+    let mut blk = Block {
+        acts: vec![0.0; nb * l.act_stride],
+        dels: vec![0.0; nb * l.del_stride],
+        stats: vec![0.0; nb * N_STATS],
+    };
     for j in 0..nb {
         let q = block * nb + j;
         if q < p.mb_size as usize {
-            sample_backward(d, &l, p, inp, &mut blk, j, inp.perm[p.mb_start as usize + q] as usize);
+            sample_backward(
+                d,
+                &l,
+                p,
+                inp,
+                &mut blk,
+                j,
+                inp.perm[p.mb_start as usize + q] as usize,
+            );
         }
     }
     let net = NetLayout::new(d);
-    let (od, n1, n2, na) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize, d.n_actions as usize);
+    let (od, n1, n2, na) = (
+        d.obs_dim() as usize,
+        d.h1 as usize,
+        d.h2 as usize,
+        d.n_actions as usize,
+    );
     let ap = d.actor_params() as usize;
     layer_grad(&l, &blk, nb, &mut row[net.w1..], n1, od, 0, 0);
     layer_grad(&l, &blk, nb, &mut row[net.w2..], n2, n1, l.del_d2, l.act_a1);
     layer_grad(&l, &blk, nb, &mut row[net.wh..], na, n2, l.del_dz, l.act_a2);
     layer_grad(&l, &blk, nb, &mut row[ap + net.w1..], n1, od, l.del_e1, 0);
-    layer_grad(&l, &blk, nb, &mut row[ap + net.w2..], n2, n1, l.del_e2, l.act_c1);
-    layer_grad(&l, &blk, nb, &mut row[ap + net.wh..], 1, n2, l.del_dv, l.act_c2);
+    layer_grad(
+        &l,
+        &blk,
+        nb,
+        &mut row[ap + net.w2..],
+        n2,
+        n1,
+        l.del_e2,
+        l.act_c1,
+    );
+    layer_grad(
+        &l,
+        &blk,
+        nb,
+        &mut row[ap + net.wh..],
+        1,
+        n2,
+        l.del_dv,
+        l.act_c2,
+    );
     let agent_p = d.agent_params() as usize;
     for k in 0..N_STATS {
         let mut acc = 0.0f32;

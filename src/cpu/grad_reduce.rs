@@ -28,10 +28,15 @@ pub fn workgroup(p: &GradParams, partials: &[f32], row: usize, e: usize) -> f32 
 
 /// Bindings as in the WGSL: gradp, partials, grad_out.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [gradp, partials, grad_out] = b else { panic!("grad_reduce takes 3 bindings") };
+    let [gradp, partials, grad_out] = b else {
+        panic!("grad_reduce takes 3 bindings")
+    };
     let p: GradParams = super::uniform(gradp);
     let row = d.agent_params() as usize + N_STATS;
     let partials: &[f32] = super::view(partials);
     let out: &mut [f32] = super::view_mut(grad_out);
-    out[..row].par_iter_mut().enumerate().for_each(|(e, o)| *o = workgroup(&p, partials, row, e));
+    out[..row]
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(e, o)| *o = workgroup(&p, partials, row, e));
 }

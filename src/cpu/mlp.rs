@@ -25,7 +25,14 @@ impl NetLayout {
     }
 }
 
-pub fn trunk_forward(d: &ShaderDims, params: &[f32], base: usize, x: &[f32], h1: &mut [f32], h2: &mut [f32]) {
+pub fn trunk_forward(
+    d: &ShaderDims,
+    params: &[f32],
+    base: usize,
+    x: &[f32],
+    h1: &mut [f32],
+    h2: &mut [f32],
+) {
     let l = NetLayout::new(d);
     let (obs, n1, n2) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize);
     for o in 0..n1 {

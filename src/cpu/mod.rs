@@ -2,6 +2,9 @@
 //! written to mirror its WGSL loop for loop. Together with [`dispatch`] they
 //! form the CPU backend; the tests use them as the reference for the GPU.
 
+// The twins index arrays in the WGSL's loop order on purpose.
+#![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+
 pub mod adv_stats;
 pub mod env;
 pub mod env_reset;
@@ -36,7 +39,11 @@ unsafe impl<T: Send> Send for Shared<'_, T> {}
 
 impl<'a, T: Copy> Shared<'a, T> {
     pub fn new(slice: &'a mut [T]) -> Self {
-        Shared { ptr: slice.as_mut_ptr(), len: slice.len(), _life: PhantomData }
+        Shared {
+            ptr: slice.as_mut_ptr(),
+            len: slice.len(),
+            _life: PhantomData,
+        }
     }
 
     pub fn set(&self, i: usize, v: T) {
@@ -77,5 +84,7 @@ pub fn view_mut<T: bytemuck::Pod>(words: &mut [u32]) -> &mut [T] {
 
 /// A uniform buffer's struct.
 pub fn uniform<T: bytemuck::Pod>(words: &[u32]) -> T {
-    bytemuck::pod_read_unaligned(&bytemuck::cast_slice::<u32, u8>(words)[..std::mem::size_of::<T>()])
+    bytemuck::pod_read_unaligned(
+        &bytemuck::cast_slice::<u32, u8>(words)[..std::mem::size_of::<T>()],
+    )
 }

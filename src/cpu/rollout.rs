@@ -27,7 +27,11 @@ pub fn main(
     let (od, na) = (d.obs_dim() as usize, d.n_actions as usize);
     let mut e = Env { p, d, env, map };
     let mut s = *state;
-    let mut stats = if range.t_begin == 0 { EpisodeStats::default() } else { *ep_stats };
+    let mut stats = if range.t_begin == 0 {
+        EpisodeStats::default()
+    } else {
+        *ep_stats
+    };
     let mut obs = [0.0f32; 20];
     let mut h1 = [0.0f32; 64];
     let mut h2 = [0.0f32; 64];
@@ -55,7 +59,17 @@ pub fn main(
         }
         let logp_a = logp[action as usize];
         stats.steps += 1;
-        transitions.set(i, Transition { action, logp: logp_a, value, reward: r.reward, flags, boot_value });
+        transitions.set(
+            i,
+            Transition {
+                action,
+                logp: logp_a,
+                value,
+                reward: r.reward,
+                flags,
+                boot_value,
+            },
+        );
     }
     if range.t_end == p.rollout_len {
         e.observe(&s, &mut obs);
@@ -86,5 +100,19 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         .zip(stats.par_iter_mut())
         .zip(last.par_iter_mut())
         .enumerate()
-        .for_each(|(env, (((s, map), st), lv))| main(d, &p, &range, params, env as u32, s, map, st, &obs, &transitions, lv));
+        .for_each(|(env, (((s, map), st), lv))| {
+            main(
+                d,
+                &p,
+                &range,
+                params,
+                env as u32,
+                s,
+                map,
+                st,
+                &obs,
+                &transitions,
+                lv,
+            )
+        });
 }

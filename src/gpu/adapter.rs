@@ -39,7 +39,10 @@ pub struct AdapterRequest {
 
 impl AdapterRequest {
     /// `backend` and `name` from flags, falling back to `WGPU_BACKEND` and `WGPU_ADAPTER_NAME`.
-    pub fn from_flags_and_env(backend: Option<BackendChoice>, name: Option<String>) -> anyhow::Result<Self> {
+    pub fn from_flags_and_env(
+        backend: Option<BackendChoice>,
+        name: Option<String>,
+    ) -> anyhow::Result<Self> {
         let backend = match backend {
             Some(b) => b,
             None => match std::env::var("WGPU_BACKEND") {
@@ -47,7 +50,11 @@ impl AdapterRequest {
                 _ => BackendChoice::Auto,
             },
         };
-        let name = name.or_else(|| std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.trim().is_empty()));
+        let name = name.or_else(|| {
+            std::env::var("WGPU_ADAPTER_NAME")
+                .ok()
+                .filter(|s| !s.trim().is_empty())
+        });
         Ok(AdapterRequest { backend, name })
     }
 }
@@ -93,8 +100,23 @@ fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
 
 /// One line per adapter: name, backend, type, driver.
 pub fn describe(info: &wgpu::AdapterInfo) -> String {
-    let driver = [info.driver.as_str(), info.driver_info.as_str()].iter().filter(|s| !s.is_empty()).cloned().collect::<Vec<_>>().join(" ");
-    format!("{} ({:?}, {:?}, driver: {})", info.name, info.backend, info.device_type, if driver.is_empty() { "unknown" } else { &driver })
+    let driver = [info.driver.as_str(), info.driver_info.as_str()]
+        .iter()
+        .filter(|s| !s.is_empty())
+        .cloned()
+        .collect::<Vec<_>>()
+        .join(" ");
+    format!(
+        "{} ({:?}, {:?}, driver: {})",
+        info.name,
+        info.backend,
+        info.device_type,
+        if driver.is_empty() {
+            "unknown"
+        } else {
+            &driver
+        }
+    )
 }
 
 /// The adapter to run on, or `None` for the CPU backend (asked for, or no adapter at all).
@@ -108,18 +130,32 @@ pub fn select(req: &AdapterRequest) -> anyhow::Result<Option<wgpu::Adapter>> {
     let matching: Vec<wgpu::Adapter> = match &req.name {
         Some(name) => {
             let needle = name.to_lowercase();
-            all.iter().filter(|a| a.get_info().name.to_lowercase().contains(&needle)).cloned().collect()
+            all.iter()
+                .filter(|a| a.get_info().name.to_lowercase().contains(&needle))
+                .cloned()
+                .collect()
         }
         None => all.clone(),
     };
     if let Some(a) = matching.into_iter().next() {
         return Ok(Some(a));
     }
-    let seen = if all.is_empty() { "none".to_string() } else { all.iter().map(|a| a.get_info().name).collect::<Vec<_>>().join(", ") };
+    let seen = if all.is_empty() {
+        "none".to_string()
+    } else {
+        all.iter()
+            .map(|a| a.get_info().name)
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     match (&req.name, req.backend) {
-        (Some(name), _) => Err(anyhow!("no adapter matches '{name}' (adapters: {seen}); see `gridnav adapters`")),
+        (Some(name), _) => Err(anyhow!(
+            "no adapter matches '{name}' (adapters: {seen}); see `gridnav adapters`"
+        )),
         (None, BackendChoice::Auto) => Ok(None),
-        (None, b) => Err(anyhow!("no {b:?} adapter found (adapters: {seen}); see `gridnav adapters`")),
+        (None, b) => Err(anyhow!(
+            "no {b:?} adapter found (adapters: {seen}); see `gridnav adapters`"
+        )),
     }
 }
 
@@ -134,5 +170,6 @@ pub fn open_device(adapter: &wgpu::Adapter) -> anyhow::Result<(wgpu::Device, wgp
         memory_hints: wgpu::MemoryHints::Performance,
         trace: Default::default(),
     };
-    pollster::block_on(adapter.request_device(&desc)).map_err(|e| anyhow!("could not open {}: {e}", adapter.get_info().name))
+    pollster::block_on(adapter.request_device(&desc))
+        .map_err(|e| anyhow!("could not open {}: {e}", adapter.get_info().name))
 }

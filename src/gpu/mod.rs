@@ -33,11 +33,15 @@ impl GpuEngine {
         let fault = Arc::new(Mutex::new(None::<String>));
         let f = fault.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-            f.lock().unwrap().get_or_insert_with(|| format!("wgpu error: {e}"));
+            f.lock()
+                .unwrap()
+                .get_or_insert_with(|| format!("wgpu error: {e}"));
         }));
         let f = fault.clone();
         device.set_device_lost_callback(move |reason, msg| {
-            f.lock().unwrap().get_or_insert_with(|| format!("GPU device lost ({reason:?}): {msg}"));
+            f.lock()
+                .unwrap()
+                .get_or_insert_with(|| format!("GPU device lost ({reason:?}): {msg}"));
         });
         GpuEngine {
             device,
@@ -79,10 +83,12 @@ impl GpuEngine {
 
     fn build_pipeline(&self, kernel: Kernel) -> Pipeline {
         let source = kernel.source(&self.dims);
-        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(kernel.name()),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
-        });
+        let module = self
+            .device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(kernel.name()),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
         let entries: Vec<wgpu::BindGroupLayoutEntry> = kernel
             .bindings()
             .iter()
@@ -102,28 +108,45 @@ impl GpuEngine {
                 count: None,
             })
             .collect();
-        let layout = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(kernel.name()), entries: &entries });
-        let pipeline_layout = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some(kernel.name()),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(kernel.name()),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let layout = self
+            .device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(kernel.name()),
+                entries: &entries,
+            });
+        let pipeline_layout = self
+            .device
+            .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(kernel.name()),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(kernel.name()),
+                layout: Some(&pipeline_layout),
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            });
         Pipeline { pipeline, layout }
     }
 
     fn buffer(&self, id: BufferId) -> anyhow::Result<&wgpu::Buffer> {
-        self.buffers.get(id.0).and_then(Option::as_ref).map(|(b, _)| b).ok_or_else(|| anyhow!("buffer {} was released", id.0))
+        self.buffers
+            .get(id.0)
+            .and_then(Option::as_ref)
+            .map(|(b, _)| b)
+            .ok_or_else(|| anyhow!("buffer {} was released", id.0))
     }
 
-    fn bind_group(&mut self, kernel: Kernel, bindings: &[BufferId]) -> anyhow::Result<wgpu::BindGroup> {
+    fn bind_group(
+        &mut self,
+        kernel: Kernel,
+        bindings: &[BufferId],
+    ) -> anyhow::Result<wgpu::BindGroup> {
         let key = (kernel, bindings.iter().map(|b| b.0).collect::<Vec<_>>());
         if let Some(bg) = self.bind_groups.get(&key) {
             return Ok(bg.clone());
@@ -131,10 +154,17 @@ impl GpuEngine {
         let layout = self.pipeline(kernel)?.layout.clone();
         let mut entries = Vec::with_capacity(bindings.len());
         for (i, id) in bindings.iter().enumerate() {
-            entries.push(wgpu::BindGroupEntry { binding: i as u32, resource: self.buffer(*id)?.as_entire_binding() });
+            entries.push(wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: self.buffer(*id)?.as_entire_binding(),
+            });
         }
         let bg = self.scoped(kernel.name(), |e| {
-            e.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel.name()), layout: &layout, entries: &entries })
+            e.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(kernel.name()),
+                layout: &layout,
+                entries: &entries,
+            })
         })?;
         self.bind_groups.insert(key, bg.clone());
         Ok(bg)
@@ -142,22 +172,36 @@ impl GpuEngine {
 }
 
 impl Engine for GpuEngine {
-    fn create_buffer(&mut self, label: &str, bytes: u64, kind: BufferKind) -> anyhow::Result<BufferId> {
+    fn create_buffer(
+        &mut self,
+        label: &str,
+        bytes: u64,
+        kind: BufferKind,
+    ) -> anyhow::Result<BufferId> {
         let size = bytes.div_ceil(16).max(1) * 16;
         let limits = self.device.limits();
         let max = match kind {
-            BufferKind::Uniform => limits.max_uniform_buffer_binding_size as u64,
-            BufferKind::Storage => limits.max_storage_buffer_binding_size as u64,
+            BufferKind::Uniform => limits.max_uniform_buffer_binding_size,
+            BufferKind::Storage => limits.max_storage_buffer_binding_size,
         };
         if size > max {
             bail!("buffer '{label}' needs {size} bytes, more than the {max} this adapter can bind");
         }
         let usage = match kind {
             BufferKind::Uniform => wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            BufferKind::Storage => wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+            BufferKind::Storage => {
+                wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_DST
+                    | wgpu::BufferUsages::COPY_SRC
+            }
         };
         let buffer = self.scoped(label, |e| {
-            e.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size, usage, mapped_at_creation: false })
+            e.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
         })?;
         self.buffers.push(Some((buffer, kind)));
         Ok(BufferId(self.buffers.len() - 1))
@@ -169,7 +213,8 @@ impl Engine for GpuEngine {
                 b.destroy();
             }
         }
-        self.bind_groups.retain(|(_, ids), _| !ids.contains(&buffer.0));
+        self.bind_groups
+            .retain(|(_, ids), _| !ids.contains(&buffer.0));
         self.staging.retain(|(id, _), _| *id != buffer.0);
     }
 
@@ -191,13 +236,17 @@ impl Engine for GpuEngine {
 
     fn max_storage_bytes(&self) -> u64 {
         let l = self.device.limits();
-        (l.max_storage_buffer_binding_size as u64).min(l.max_buffer_size)
+        l.max_storage_buffer_binding_size.min(l.max_buffer_size)
     }
 }
 
 impl GpuEngine {
     fn run_steps(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
-        let new_encoder = |d: &wgpu::Device| d.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("gridnav") });
+        let new_encoder = |d: &wgpu::Device| {
+            d.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("gridnav"),
+            })
+        };
         let mut encoder = new_encoder(&self.device);
         let mut encoded = false;
         let mut downloads: Vec<(usize, usize)> = Vec::new();
@@ -213,11 +262,18 @@ impl GpuEngine {
                     }
                     self.queue.write_buffer(self.buffer(*buffer)?, 0, data);
                 }
-                Step::Dispatch { kernel, workgroups, bindings } => {
+                Step::Dispatch {
+                    kernel,
+                    workgroups,
+                    bindings,
+                } => {
                     let bg = self.bind_group(*kernel, bindings)?;
                     let pipeline = &self.pipeline(*kernel)?.pipeline;
                     let (x, y) = split_workgroups(*workgroups);
-                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel.name()), timestamp_writes: None });
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some(kernel.name()),
+                        timestamp_writes: None,
+                    });
                     pass.set_pipeline(pipeline);
                     pass.set_bind_group(0, &bg, &[]);
                     pass.dispatch_workgroups(x, y, 1);
@@ -250,10 +306,16 @@ impl GpuEngine {
         for b in &staged {
             b.slice(..).map_async(wgpu::MapMode::Read, |_| {});
         }
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow!("waiting for the GPU: {e}"))?;
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| anyhow!("waiting for the GPU: {e}"))?;
         let mut out = Vec::with_capacity(staged.len());
         for b in &staged {
-            let bytes = b.slice(..).get_mapped_range().map_err(|e| anyhow!("reading back a buffer: {e}"))?.to_vec();
+            let bytes = b
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| anyhow!("reading back a buffer: {e}"))?
+                .to_vec();
             b.unmap();
             out.push(bytes);
         }

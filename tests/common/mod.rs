@@ -15,7 +15,14 @@ pub fn cpu(dims: ShaderDims) -> Box<dyn Engine> {
 
 pub fn gpu(dims: ShaderDims) -> Box<dyn Engine> {
     let req = AdapterRequest::from_flags_and_env(None, None).expect("adapter request");
-    let req = if req.backend == BackendChoice::Cpu { AdapterRequest { backend: BackendChoice::Auto, ..req } } else { req };
+    let req = if req.backend == BackendChoice::Cpu {
+        AdapterRequest {
+            backend: BackendChoice::Auto,
+            ..req
+        }
+    } else {
+        req
+    };
     let a = adapter::select(&req)
         .expect("adapter selection")
         .expect("GPU tests need a wgpu adapter: install Mesa's lavapipe (apt-get install mesa-vulkan-drivers libvulkan1)");
@@ -38,7 +45,14 @@ pub fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
             worst = (i, err);
         }
     }
-    assert!(worst.1 <= tol, "{what}: element {} differs: {} vs {} (relative error {}, tolerance {tol})", worst.0, a[worst.0], b[worst.0], worst.1);
+    assert!(
+        worst.1 <= tol,
+        "{what}: element {} differs: {} vs {} (relative error {}, tolerance {tol})",
+        worst.0,
+        a[worst.0],
+        b[worst.0],
+        worst.1
+    );
 }
 
 /// A small deterministic stream for test data.
@@ -46,10 +60,16 @@ pub struct TestRng(u64);
 
 impl TestRng {
     pub fn new(seed: u64) -> Self {
-        TestRng(seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407))
+        TestRng(
+            seed.wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407),
+        )
     }
     pub fn next_u32(&mut self) -> u32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (self.0 >> 33) as u32
     }
     pub fn unit(&mut self) -> f32 {
