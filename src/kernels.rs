@@ -123,7 +123,7 @@ fn steps(
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
     let wg = (n as u32).div_ceil(64);
     let mut ranges = Vec::new();
-    for r in step_ranges(p.rollout_len) {
+    for r in step_ranges(p.rollout_len, d.rollout_chunk(p.ray_steps)) {
         ranges.push(s.buffer("range", BufferKind::Uniform, &[r])?);
     }
     let last = match policy {

@@ -155,15 +155,32 @@ pub struct ShaderDims {
 /// Workgroup memory the grad kernel may use: WebGPU's guaranteed minimum, so
 /// every backend sums a minibatch in the same blocks.
 pub const GRAD_WORKGROUP_BYTES: u32 = 16384;
-/// Steps per rollout (or env_step) dispatch; see `StepRange` in types.wgsl.
+/// Steps per rollout (or env_step) dispatch at most; see `StepRange` in types.wgsl.
 pub const ROLLOUT_CHUNK: u32 = 16;
 
-/// The step ranges a rollout of `t` steps is dispatched in.
-pub fn step_ranges(t: u32) -> Vec<crate::layout::StepRange> {
-    (0..t.div_ceil(ROLLOUT_CHUNK))
+/// Loop iterations a rollout dispatch may spend per invocation: well under
+/// llvmpipe's 65535, leaving room for env resets.
+const LOOP_BUDGET: u32 = 20_000;
+
+impl ShaderDims {
+    /// Steps per rollout dispatch: up to [`ROLLOUT_CHUNK`], fewer when one
+    /// step's loops (three MLP passes and the rays, counted as if the
+    /// compiler unrolled nothing) would spend the loop budget.
+    pub fn rollout_chunk(&self, ray_steps: u32) -> u32 {
+        let trunk = self.h1 * (self.obs_dim() + 1) + self.h2 * (self.h1 + 1);
+        let per_step = 3 * (trunk + self.n_actions * (self.h2 + 1))
+            + self.rays * ray_steps
+            + 2 * self.obs_dim();
+        (LOOP_BUDGET / per_step).clamp(1, ROLLOUT_CHUNK)
+    }
+}
+
+/// The step ranges a rollout of `t` steps is dispatched in, `chunk` steps each.
+pub fn step_ranges(t: u32, chunk: u32) -> Vec<crate::layout::StepRange> {
+    (0..t.div_ceil(chunk))
         .map(|c| crate::layout::StepRange {
-            t_begin: c * ROLLOUT_CHUNK,
-            t_end: ((c + 1) * ROLLOUT_CHUNK).min(t),
+            t_begin: c * chunk,
+            t_end: ((c + 1) * chunk).min(t),
             _pad0: 0,
             _pad1: 0,
         })

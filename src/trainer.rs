@@ -135,7 +135,8 @@ impl Trainer {
             ranges: Vec::new(),
         };
         let mut b = b;
-        let step_ranges = crate::shaders::step_ranges(t.rollout_len);
+        let step_ranges =
+            crate::shaders::step_ranges(t.rollout_len, dims.rollout_chunk(2 * cfg.env.ray_range));
         for _ in &step_ranges {
             b.ranges.push(engine.create_buffer(
                 "range",

@@ -1,0 +1,92 @@
+//! The fused rollout on the GPU against its CPU twin: same actions and
+//! observations, log-probs and values within 1e-5, truncation bootstraps.
+
+mod common;
+use common::*;
+use gridnav::config::Config;
+use gridnav::kernels;
+use gridnav::layout::FLAG_TRUNCATED;
+use gridnav::model::init_params;
+
+#[test]
+fn gpu_rollout_matches_cpu_twin() {
+    for (sets, n) in [
+        (&["env.rays=8", "env.max_steps=50"][..], 67u32),
+        (
+            &[
+                "env.width=64",
+                "env.height=64",
+                "env.rays=16",
+                "env.max_steps=30",
+                "agent.hidden=[64, 33]",
+            ][..],
+            9,
+        ),
+    ] {
+        let mut all: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        all.push("train.rollout_len=70".into());
+        let cfg = Config::default().with_overrides(&all).unwrap();
+        let d = cfg.shader_dims();
+        let p = cfg.env_params(n, n);
+        let params = init_params(&d, cfg.agent.init, 3);
+        let (mut g, mut c) = (gpu(d), cpu(d));
+        let envs = kernels::env_reset(&mut *c, &d, &p).unwrap();
+        let rc = kernels::rollout(&mut *c, &d, &p, &params, &envs).unwrap();
+        let rg = kernels::rollout(&mut *g, &d, &p, &params, &envs).unwrap();
+        let actions =
+            |r: &kernels::Rollout| r.transitions.iter().map(|t| t.action).collect::<Vec<_>>();
+        assert_eq!(actions(&rg), actions(&rc), "sampled actions");
+        assert_eq!(rg.obs, rc.obs, "observations");
+        assert_eq!(
+            rg.envs
+                .states
+                .iter()
+                .map(|s| (s.x, s.y, s.tx, s.ty, s.episode, s.step))
+                .collect::<Vec<_>>(),
+            rc.envs
+                .states
+                .iter()
+                .map(|s| (s.x, s.y, s.tx, s.ty, s.episode, s.step))
+                .collect::<Vec<_>>()
+        );
+        let field = |r: &kernels::Rollout, f: fn(&gridnav::layout::Transition) -> f32| {
+            r.transitions.iter().map(f).collect::<Vec<f32>>()
+        };
+        assert_close(
+            "log-probs",
+            &field(&rg, |t| t.logp),
+            &field(&rc, |t| t.logp),
+            1e-5,
+        );
+        assert_close(
+            "values",
+            &field(&rg, |t| t.value),
+            &field(&rc, |t| t.value),
+            1e-5,
+        );
+        assert_close(
+            "rewards",
+            &field(&rg, |t| t.reward),
+            &field(&rc, |t| t.reward),
+            1e-6,
+        );
+        assert_close(
+            "bootstrap values",
+            &field(&rg, |t| t.boot_value),
+            &field(&rc, |t| t.boot_value),
+            1e-5,
+        );
+        assert_close("last values", &rg.last_value, &rc.last_value, 1e-5);
+        assert!(
+            rc.transitions
+                .iter()
+                .any(|t| t.flags == FLAG_TRUNCATED && t.boot_value != 0.0),
+            "truncations carry a bootstrap value"
+        );
+        assert!(rc
+            .transitions
+            .iter()
+            .all(|t| t.logp <= 0.0 && t.logp.is_finite()));
+        assert!(rc.ep_stats.iter().all(|s| s.steps == 70));
+    }
+}
