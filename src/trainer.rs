@@ -95,7 +95,7 @@ impl Trainer {
         let storage = |e: &mut dyn Engine, label: &str, bytes: u64| {
             e.create_buffer(label, bytes, BufferKind::Storage)
         };
-        let b = Buffers {
+        let mut b = Buffers {
             envp: e.create_buffer(
                 "envp",
                 std::mem::size_of::<EnvParams>() as u64,
@@ -134,7 +134,6 @@ impl Trainer {
             grad: storage(e, "grad", row * 4)?,
             ranges: Vec::new(),
         };
-        let mut b = b;
         let step_ranges =
             crate::shaders::step_ranges(t.rollout_len, dims.rollout_chunk(2 * cfg.env.ray_range));
         for _ in &step_ranges {

@@ -1,6 +1,7 @@
 //! Twin of `shaders/shared/gae.wgsl`: one GAE step as an affine map
 //! A_t = b_t + a_t * A_{t+1}; returns (a_t, b_t).
 
+use super::Shared;
 use crate::layout::{GaeParams, Transition, FLAG_TERMINATED, FLAG_TRUNCATED};
 
 pub fn gae_coefficients(
@@ -35,4 +36,26 @@ pub fn gae_coefficients(
         p.gamma * p.lambda
     };
     (a, delta)
+}
+
+/// The bindings both GAE kernels declare: gaep, transitions, last_value, adv_ret.
+pub struct GaeBindings<'a> {
+    pub p: GaeParams,
+    pub transitions: &'a [Transition],
+    pub last_value: &'a [f32],
+    pub out: Shared<'a, [f32; 2]>,
+}
+
+impl<'a> GaeBindings<'a> {
+    pub fn new(b: &'a mut [&mut [u32]]) -> Self {
+        let [gaep, transitions, last_value, adv_ret] = b else {
+            panic!("the GAE kernels take 4 bindings")
+        };
+        GaeBindings {
+            p: super::uniform(gaep),
+            transitions: super::view(transitions),
+            last_value: super::view(last_value),
+            out: Shared::new(super::view_mut::<[f32; 2]>(adv_ret)),
+        }
+    }
 }

@@ -1,6 +1,6 @@
 //! Twin of `shaders/gae_loop.wgsl`: the per-env reverse loop.
 
-use super::gae::gae_coefficients;
+use super::gae::{gae_coefficients, GaeBindings};
 use super::Shared;
 use crate::layout::{GaeParams, Transition};
 use rayon::prelude::*;
@@ -25,14 +25,8 @@ pub fn main(
 
 /// Bindings as in the WGSL: gaep, transitions, last_value, adv_ret.
 pub fn run(b: &mut [&mut [u32]]) {
-    let [gaep, transitions, last_value, adv_ret] = b else {
-        panic!("gae_loop takes 4 bindings")
-    };
-    let p: GaeParams = super::uniform(gaep);
-    let transitions: &[Transition] = super::view(transitions);
-    let last_value: &[f32] = super::view(last_value);
-    let out = Shared::new(super::view_mut::<[f32; 2]>(adv_ret));
-    (0..p.n_envs as usize)
+    let g = GaeBindings::new(b);
+    (0..g.p.n_envs as usize)
         .into_par_iter()
-        .for_each(|env| main(&p, transitions, last_value, &out, env));
+        .for_each(|env| main(&g.p, g.transitions, g.last_value, &g.out, env));
 }
