@@ -11,7 +11,6 @@
 // #import shared/mlp
 
 const GRAD_THREADS: u32 = 64u;
-const ROW: u32 = AGENT_P + N_STATS;
 // Per sample in workgroup memory: activations [x | a1 | a2 | c1 | c2] and
 // output gradients [d1 | d2 | dz | e1 | e2 | dv] (a = actor, c/e = critic).
 const ACT_X: u32 = 0u;
@@ -208,7 +207,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     if block >= gradp.n_blocks {
         return;
     }
-    let row = block * ROW;
+    let row = block * GRAD_ROW;
     layer_grad(j, row + L_W1, H1, OBS_DIM, DEL_D1, ACT_X);
     layer_grad(j, row + L_W2, H2, H1, DEL_D2, ACT_A1);
     layer_grad(j, row + L_WH, N_ACT, H2, DEL_DZ, ACT_A2);

@@ -6,7 +6,6 @@
 // #import shared/layout
 
 const REDUCE_THREADS: u32 = 64u;
-const ROW: u32 = AGENT_P + N_STATS;
 
 @group(0) @binding(0) var<uniform> gradp: GradParams;
 // [n_blocks][AGENT_P + N_STATS] per-block sums from the grad kernel.
@@ -21,9 +20,9 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let e = linear_workgroup(wid, nwg);
     let j = lid.x;
     var acc = 0.0;
-    if e < ROW {
+    if e < GRAD_ROW {
         for (var b = j; b < gradp.n_blocks; b += REDUCE_THREADS) {
-            acc += partials[b * ROW + e];
+            acc += partials[b * GRAD_ROW + e];
         }
     }
     sums[j] = acc;
@@ -33,7 +32,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
             sums[j] += sums[j + stride];
         }
     }
-    if j == 0u && e < ROW {
+    if j == 0u && e < GRAD_ROW {
         grad_out[e] = sums[0];
     }
 }

@@ -5,7 +5,7 @@
 
 use crate::layout::*;
 use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::{step_ranges, Kernel, ShaderDims, N_STATS};
+use crate::shaders::{step_ranges, Kernel, ShaderDims};
 use bytemuck::Pod;
 
 struct Scratch<'a> {
@@ -262,7 +262,7 @@ pub fn grad(
     b: &GradBatch,
     adv_norm: &[[f32; 2]],
 ) -> anyhow::Result<Vec<f32>> {
-    let row = d.agent_params() as usize + N_STATS;
+    let row = d.grad_row();
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let params = s.buffer("params", BufferKind::Storage, b.params)?;

@@ -214,6 +214,10 @@ impl ShaderDims {
     pub fn agent_params(&self) -> u32 {
         self.actor_params() + self.critic_params()
     }
+    /// Floats in a row of gradient partials: the agent's gradient, then its loss statistics.
+    pub fn grad_row(&self) -> usize {
+        self.agent_params() as usize + N_STATS
+    }
     /// Samples per grad workgroup: the largest power of two up to 64 whose
     /// activations, output gradients and statistics fit the workgroup memory.
     pub fn grad_block(&self) -> u32 {

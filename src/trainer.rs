@@ -278,7 +278,7 @@ impl Trainer {
             ent_coef: t.ent_coef,
             inv_mb: 1.0 / mb as f32,
         };
-        let row = self.dims.agent_params() as usize + N_STATS;
+        let row = self.dims.grad_row();
         let mut stat_sums = [0.0f64; N_STATS];
         let mut grad_norm_sum = 0.0;
         let mut first_out: Option<Vec<Vec<u8>>> = None;

@@ -268,7 +268,7 @@ fn rays_measure_distance_to_obstacles_and_borders() {
     let cfg = config(4, 4, 4, 2, 1000, 1);
     let d = cfg.shader_dims();
     let p = cfg.env_params(1, 1);
-    // Robot at (0,1): +x hits the obstacle at (1,1) after one half-step... (0.5 + 0.5 = 1.0 is cell 1).
+    // Robot at (0,1), next to the obstacle at (1,1): the first half step along +x lands at x = 1.0, in cell 1.
     let s = EnvState {
         x: 0,
         y: 1,

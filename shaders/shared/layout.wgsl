@@ -17,3 +17,5 @@ const ACTOR_P: u32 = TRUNK_P + N_ACT * H2 + N_ACT;
 const CRITIC_P: u32 = TRUNK_P + H2 + 1u;
 // An agent's parameters: actor, then critic.
 const AGENT_P: u32 = ACTOR_P + CRITIC_P;
+// A row of gradient partials: the agent's gradient, then its loss statistics (N_STATS, types.wgsl).
+const GRAD_ROW: u32 = AGENT_P + N_STATS;

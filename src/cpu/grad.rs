@@ -305,7 +305,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         perm,
         adv_norm: super::view(adv_norm),
     };
-    let row = d.agent_params() as usize + N_STATS;
+    let row = d.grad_row();
     let partials: &mut [f32] = super::view_mut(partials);
     partials[..p.n_blocks as usize * row]
         .par_chunks_mut(row)

@@ -2,7 +2,7 @@
 //! partial rows in the kernel's order (strided partials, then a tree).
 
 use crate::layout::GradParams;
-use crate::shaders::{ShaderDims, N_STATS};
+use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
 pub const REDUCE_THREADS: usize = 64;
@@ -32,7 +32,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         panic!("grad_reduce takes 3 bindings")
     };
     let p: GradParams = super::uniform(gradp);
-    let row = d.agent_params() as usize + N_STATS;
+    let row = d.grad_row();
     let partials: &[f32] = super::view(partials);
     let out: &mut [f32] = super::view_mut(grad_out);
     out[..row]
