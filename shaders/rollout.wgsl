@@ -54,7 +54,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         actor_head(actor, &h2, &logp);
         log_softmax(&logp);
         let u = unit_f32(env_rand(env, s.episode, s.step, DRAW_ACTION));
-        let action = sample_action(&logp, u);
+        var action = sample_action(&logp, u);
+        if range.greedy == 1u {
+            action = greedy_action(&logp);
+        }
         let value = critic_value(critic, &obs);
         let r = env_step(&s, env, action);
         var flags = 0u;

@@ -11,6 +11,10 @@ pub struct Opened {
     pub engine: Box<dyn Engine>,
     /// Set when the CPU backend was chosen because no adapter exists.
     pub fallback_note: Option<String>,
+    /// The adapter's name ("CPU backend" for the CPU twins).
+    pub adapter: String,
+    /// The wgpu backend ("Vulkan", ...) or "cpu".
+    pub backend: String,
 }
 
 pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
@@ -22,6 +26,8 @@ pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
             Ok(Opened {
                 engine: Box::new(GpuEngine::new(device, queue, dims, label)),
                 fallback_note: None,
+                adapter: info.name.clone(),
+                backend: format!("{:?}", info.backend),
             })
         }
         None => {
@@ -30,6 +36,8 @@ pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
             Ok(Opened {
                 engine: Box::new(CpuEngine::new(dims)),
                 fallback_note: note,
+                adapter: "CPU backend".to_string(),
+                backend: "cpu".to_string(),
             })
         }
     }

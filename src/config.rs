@@ -7,6 +7,26 @@ use serde::{Deserialize, Serialize};
 /// The embedded default config, as shipped in `configs/default.toml`.
 pub const DEFAULT_TOML: &str = include_str!("../configs/default.toml");
 
+/// The presets built into the binary (`--preset NAME`), each a partial TOML
+/// over the default: name, file text, one-line description.
+pub const PRESETS: [(&str, &str, &str); 3] = [
+    (
+        "default",
+        DEFAULT_TOML,
+        "16x16 random map, 8 rays, 4096 envs x 128 steps, ppo, 50 updates",
+    ),
+    (
+        "paper",
+        include_str!("../configs/paper.toml"),
+        "the paper's setup: one env, a2c, 8-8 nets, minibatch 256, 1000 episodes of 1000 steps",
+    ),
+    (
+        "smoke",
+        include_str!("../configs/smoke.toml"),
+        "seconds on any backend: 8x8 map, 64 envs x 32 steps, 6 updates",
+    ),
+];
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
@@ -16,6 +36,17 @@ pub struct Config {
     pub agent: AgentConfig,
     /// Rollout, advantage and learning settings.
     pub train: TrainConfig,
+    /// Checkpointing of a run.
+    pub run: RunConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Write a checkpoint every this many updates (0: only at the end); one is always written at the end.
+    pub checkpoint_every: u32,
+    /// Checkpoints kept in the run directory, the newest ones (1..=1000).
+    pub keep_checkpoints: u32,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -164,37 +195,51 @@ impl Default for Config {
 impl Config {
     /// Parses TOML over the default: keys not given keep their default value.
     pub fn from_toml(text: &str) -> anyhow::Result<Self> {
-        let mut base = toml::Table::from_str_default();
-        let user: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
-        merge(&mut base, user);
-        Self::from_table(base)
+        Self::resolve(None, Some(text), &[])
+    }
+
+    /// The preset `name` (see [`PRESETS`]).
+    pub fn preset(name: &str) -> anyhow::Result<Self> {
+        Self::resolve(Some(name), None, &[])
+    }
+
+    /// The embedded default, then the preset, then the TOML file's text, then
+    /// each `section.key=value`, each layer replacing the keys it names.
+    pub fn resolve(
+        preset: Option<&str>,
+        file: Option<&str>,
+        sets: &[String],
+    ) -> anyhow::Result<Self> {
+        let mut table = parse_table(DEFAULT_TOML).expect("configs/default.toml is valid");
+        if let Some(name) = preset {
+            let text = PRESETS
+                .iter()
+                .find(|p| p.0 == name)
+                .map(|p| p.1)
+                .with_context(|| {
+                    format!(
+                        "unknown preset '{name}': use one of {}",
+                        PRESETS.map(|p| p.0).join(", ")
+                    )
+                })?;
+            merge(
+                &mut table,
+                parse_table(text).expect("embedded presets are valid"),
+            );
+        }
+        if let Some(text) = file {
+            let user = parse_table(text)?;
+            check_keys(&user)?;
+            merge(&mut table, user);
+        }
+        apply_sets(&mut table, sets)?;
+        Self::from_table(table)
     }
 
     /// Applies `section.key=value` overrides; the value is read as TOML, or as a string if that fails.
     pub fn with_overrides(&self, sets: &[String]) -> anyhow::Result<Self> {
         let mut table = toml::Table::try_from(self).context("serialising the config")?;
-        for set in sets {
-            let (key, value) = set
-                .split_once('=')
-                .with_context(|| format!("--set {set}: expected section.key=value"))?;
-            let (section, field) = key.trim().split_once('.').with_context(|| {
-                format!("--set {set}: the key must be section.key, e.g. train.lr")
-            })?;
-            let value = value.trim();
-            let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
-                Ok(mut t) => t.remove("v").expect("parsed key"),
-                Err(_) => toml::Value::String(value.to_string()),
-            };
-            let sec = table
-                .get_mut(section.trim())
-                .and_then(|v| v.as_table_mut())
-                .with_context(|| {
-                    format!("--set {set}: no section '{section}' (env, agent, train)")
-                })?;
-            sec.insert(field.trim().to_string(), parsed);
-        }
+        apply_sets(&mut table, sets)?;
         Self::from_table(table)
     }
 
@@ -279,6 +324,7 @@ impl Config {
         if t.adam_eps.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             bail!("train.adam_eps = {} must be > 0", t.adam_eps);
         }
+        range("run.keep_checkpoints", self.run.keep_checkpoints, 1, 1000)?;
         self.sizes_checked().map(|_| ())
     }
 
@@ -312,14 +358,100 @@ impl Config {
     }
 }
 
-trait DefaultTable {
-    fn from_str_default() -> toml::Table;
+fn parse_table(text: &str) -> anyhow::Result<toml::Table> {
+    text.parse()
+        .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))
 }
 
-impl DefaultTable for toml::Table {
-    fn from_str_default() -> toml::Table {
-        DEFAULT_TOML.parse().expect("configs/default.toml is valid")
+fn apply_sets(table: &mut toml::Table, sets: &[String]) -> anyhow::Result<()> {
+    for set in sets {
+        let (key, value) = set.split_once('=').with_context(|| {
+            format!("--set {set}: expected section.key=value, e.g. train.lr=3e-4")
+        })?;
+        let (section, field) = key
+            .trim()
+            .split_once('.')
+            .with_context(|| format!("--set {set}: the key must be section.key, e.g. train.lr"))?;
+        let (section, field) = (section.trim(), field.trim());
+        check_key(section, field).with_context(|| format!("--set {set}"))?;
+        let value = value.trim();
+        let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
+            Ok(mut t) => t.remove("v").expect("parsed key"),
+            Err(_) => toml::Value::String(value.to_string()),
+        };
+        let sec = table
+            .entry(section)
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let Some(sec) = sec.as_table_mut() {
+            sec.insert(field.to_string(), parsed);
+        }
     }
+    Ok(())
+}
+
+/// Every `section.key` the schema knows, optional keys included.
+fn known_keys() -> Vec<(String, String)> {
+    let mut cfg = Config::default();
+    cfg.train.minibatch_size = Some(1);
+    let table = toml::Table::try_from(&cfg).expect("a config always serialises");
+    let mut keys = Vec::new();
+    for (section, v) in table {
+        for key in v.as_table().expect("sections are tables").keys() {
+            keys.push((section.clone(), key.clone()));
+        }
+    }
+    keys
+}
+
+/// Rejects a key the schema does not have, naming the closest one it does.
+fn check_key(section: &str, key: &str) -> anyhow::Result<()> {
+    let known = known_keys();
+    if known.iter().any(|(s, k)| s == section && k == key) {
+        return Ok(());
+    }
+    let wanted = format!("{section}.{key}");
+    let nearest = known
+        .iter()
+        .map(|(s, k)| {
+            let name = format!("{s}.{k}");
+            // A key in the wrong section is the likeliest mistake, then a typo.
+            let d = if k == key {
+                0
+            } else {
+                strsim::levenshtein(&wanted, &name)
+            };
+            (d, name)
+        })
+        .min()
+        .expect("the schema has keys");
+    let sections = ["env", "agent", "train", "run"];
+    if !sections.contains(&section) && nearest.0 > 0 {
+        bail!(
+            "unknown section '{section}': the sections are {}",
+            sections.join(", ")
+        );
+    }
+    if nearest.0 <= 4 {
+        bail!(
+            "unknown config key '{wanted}': did you mean '{}'?",
+            nearest.1
+        );
+    }
+    bail!("unknown config key '{wanted}' (`gridnav config` lists every key)");
+}
+
+fn check_keys(user: &toml::Table) -> anyhow::Result<()> {
+    for (section, v) in user {
+        match v.as_table() {
+            Some(t) => {
+                for key in t.keys() {
+                    check_key(section, key)?;
+                }
+            }
+            None => bail!("'{section}' must be a [section] table (env, agent, train, run)"),
+        }
+    }
+    Ok(())
 }
 
 /// Recursive merge: tables merge key by key, anything else replaces.
@@ -408,5 +540,14 @@ impl Config {
             _pad1: 0,
             _pad2: 0,
         }
+    }
+}
+
+/// The name a setting's value has in the TOML ("ppo", "random", ...).
+pub fn value_name<T: Serialize>(v: &T) -> String {
+    match toml::Value::try_from(v) {
+        Ok(toml::Value::String(s)) => s,
+        Ok(other) => other.to_string(),
+        Err(_) => String::new(),
     }
 }

@@ -64,7 +64,8 @@ pub struct EpisodeStats {
 pub struct StepRange {
     pub t_begin: u32,
     pub t_end: u32,
-    pub _pad0: u32,
+    /// 1: take the most likely action instead of sampling (evaluation).
+    pub greedy: u32,
     pub _pad1: u32,
 }
 

@@ -11,15 +11,21 @@
 //! - [`kernels`]: each kernel on its own from host slices, on either backend.
 
 pub mod adam;
+pub mod atomic;
 pub mod backend;
+pub mod checkpoint;
 pub mod config;
 pub mod cpu;
 pub mod cpu_engine;
+pub mod evaluate;
 pub mod gpu;
 pub mod kernels;
 pub mod layout;
 pub mod metrics;
 pub mod model;
+pub mod plot;
 pub mod recording;
+pub mod render;
+pub mod run_dir;
 pub mod shaders;
 pub mod trainer;

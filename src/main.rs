@@ -1,65 +1,75 @@
-//! The `gridnav` command line.
+//! The `gridnav` command line: `train`, `eval`, `render`, `adapters`, `config`.
 
-use anyhow::Context;
+mod cli;
+
 use clap::{Parser, Subcommand};
-use gridnav::backend;
-use gridnav::config::Config;
-use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
-use gridnav::trainer::Trainer;
-use std::io::Write;
+use cli::{ConfigArgs, DeviceArgs, Failure, Output};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(
     name = "gridnav",
     version,
-    about = "Massively parallel actor-critic (GAE) training on grid-navigation environments, on any GPU or the CPU"
+    about = "Massively parallel actor-critic (GAE) training on grid-navigation environments, on any GPU or the CPU",
+    after_help = "Presets (--preset): default, paper, smoke. `gridnav config --preset NAME` prints one in full."
 )]
 struct Cli {
+    #[command(flatten)]
+    device: DeviceArgs,
+    /// Print no progress, only the final result
+    #[arg(long, global = true)]
+    quiet: bool,
+    /// Machine-readable output: one JSON object per update (train) or per result (eval, render)
+    #[arg(long, global = true)]
+    json: bool,
     #[command(subcommand)]
     command: Command,
 }
 
-#[derive(clap::Args, Clone)]
-struct DeviceArgs {
-    /// Backend to run on [default: the best adapter, the CPU backend if there is none; also WGPU_BACKEND]
-    #[arg(long, value_enum)]
-    backend: Option<BackendChoice>,
-    /// Adapter whose name contains NAME, case-insensitive [also WGPU_ADAPTER_NAME]
-    #[arg(long, value_name = "NAME")]
-    adapter: Option<String>,
-}
-
-#[derive(clap::Args, Clone)]
-struct ConfigArgs {
-    /// TOML config; keys it leaves out keep the embedded default
-    #[arg(long, value_name = "FILE")]
-    config: Option<std::path::PathBuf>,
-    /// Override one setting, e.g. --set train.num_envs=256 (repeatable, applied last)
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    sets: Vec<String>,
-}
-
 #[derive(Subcommand)]
 enum Command {
-    /// Train an agent (the embedded default config unless --config/--set say otherwise)
+    /// Train an agent and write a run directory (config, metrics, curve, summary, checkpoints)
     Train {
         #[command(flatten)]
         cfg: ConfigArgs,
-        #[command(flatten)]
-        device: DeviceArgs,
-        /// Number of updates (overrides train.updates)
+        /// Number of updates (overrides train.updates; with --resume, the run's new total)
         #[arg(long)]
         updates: Option<u32>,
         /// Seed (overrides train.seed)
         #[arg(long)]
         seed: Option<u32>,
-        /// One JSON object per update on stdout, keys as the metric names
+        /// Run directory [default: runs/<preset>-<UTC timestamp>]
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Continue the run in DIR (from its newest checkpoint) or from checkpoint FILE
+        #[arg(long, value_name = "DIR_OR_FILE")]
+        resume: Option<PathBuf>,
+    },
+    /// Run full episodes of a trained agent on fresh seeds and report return, targets and collisions
+    Eval {
+        #[command(flatten)]
+        ck: cli::CheckpointArgs,
+        /// Episodes to run
+        #[arg(long, default_value_t = 100)]
+        episodes: u32,
+    },
+    /// Draw a trained agent's episodes: PNG of the paths, animated GIF, or text
+    Render {
+        #[command(flatten)]
+        ck: cli::CheckpointArgs,
+        /// Image to write: FILE.png (paths) or FILE.gif (animation); optional with --ascii
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// Episodes to draw, side by side
+        #[arg(long, default_value_t = 1)]
+        episodes: u32,
+        /// Draw only the first S steps of each episode [default: the whole episode]
+        #[arg(long, value_name = "S")]
+        steps: Option<u32>,
+        /// Print the map and path in the terminal
         #[arg(long)]
-        json: bool,
-        /// Print only the final update
-        #[arg(long)]
-        quiet: bool,
+        ascii: bool,
     },
     /// List every adapter wgpu can see, with backend, type and driver
     Adapters,
@@ -70,48 +80,38 @@ enum Command {
     },
 }
 
-/// Bad input (exit 2) or a failure while running (exit 1).
-enum Failure {
-    Input(anyhow::Error),
-    Run(anyhow::Error),
-}
-
-fn input<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(Failure::Input)
-}
-
-fn run<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(Failure::Run)
-}
-
-fn load_config(args: &ConfigArgs) -> anyhow::Result<Config> {
-    let base = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read config {}", path.display()))?;
-            Config::from_toml(&text).with_context(|| format!("config {}", path.display()))?
-        }
-        None => Config::default(),
-    };
-    base.with_overrides(&args.sets)
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let out = Output::new(cli.quiet, cli.json);
     let result = match cli.command {
         Command::Train {
             cfg,
-            device,
             updates,
             seed,
-            json,
-            quiet,
-        } => train(&cfg, &device, updates, seed, json, quiet),
+            out: dir,
+            resume,
+        } => cli::train::train(cli::train::TrainArgs {
+            cfg,
+            device: cli.device,
+            updates,
+            seed,
+            out: dir,
+            resume,
+            output: out,
+        }),
+        Command::Eval { ck, episodes } => cli::eval::eval(&ck, &cli.device, episodes, out),
+        Command::Render {
+            ck,
+            out: file,
+            episodes,
+            steps,
+            ascii,
+        } => cli::eval::render(&ck, &cli.device, file, episodes, steps, ascii, out),
         Command::Adapters => {
-            list_adapters();
+            cli::list_adapters();
             Ok(())
         }
-        Command::Config { cfg } => input(load_config(&cfg)).map(|c| print!("{}", c.to_toml())),
+        Command::Config { cfg } => cli::input(cfg.load()).map(|c| print!("{}", c.to_toml())),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -123,80 +123,9 @@ fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             ExitCode::from(1)
         }
-    }
-}
-
-fn list_adapters() {
-    let instance = adapter::instance();
-    let adapters = adapter::enumerate(&instance, wgpu::Backends::all());
-    if adapters.is_empty() {
-        println!("no GPU adapters (train runs on the CPU backend)");
-    }
-    for (i, a) in adapters.iter().enumerate() {
-        println!("{i}: {}", adapter::describe(&a.get_info()));
-    }
-    println!(
-        "cpu: gridnav CPU backend ({} threads), --backend cpu",
-        rayon::current_num_threads()
-    );
-}
-
-fn train(
-    args: &ConfigArgs,
-    device: &DeviceArgs,
-    updates: Option<u32>,
-    seed: Option<u32>,
-    json: bool,
-    quiet: bool,
-) -> Result<(), Failure> {
-    let mut sets = args.sets.clone();
-    if let Some(u) = updates {
-        sets.push(format!("train.updates={u}"));
-    }
-    if let Some(s) = seed {
-        sets.push(format!("train.seed={s}"));
-    }
-    let cfg = input(load_config(&ConfigArgs {
-        config: args.config.clone(),
-        sets,
-    }))?;
-    let req = input(AdapterRequest::from_flags_and_env(
-        device.backend,
-        device.adapter.clone(),
-    ))?;
-    let opened = input(backend::open(&req, cfg.shader_dims()))?;
-    if let Some(note) = &opened.fallback_note {
-        eprintln!("{note}");
-    }
-    let e = &cfg.env;
-    let t = &cfg.train;
-    eprintln!(
-        "gridnav {}: {:?} on {}, {} envs x {} steps, {}x{} {:?} map, {} updates",
-        env!("CARGO_PKG_VERSION"),
-        t.algo,
-        opened.engine.describe(),
-        t.num_envs,
-        t.rollout_len,
-        e.width,
-        e.height,
-        e.map,
-        t.updates
-    );
-    let updates = t.updates;
-    let mut trainer = run(Trainer::new(cfg, opened.engine))?;
-    let mut out = std::io::stdout().lock();
-    for u in 0..updates {
-        let m = run(trainer.update())?;
-        let last = u + 1 == updates;
-        if json {
-            let _ = writeln!(
-                out,
-                "{}",
-                serde_json::to_string(&m).expect("metrics serialise")
-            );
-        } else if !quiet || last {
-            let _ = writeln!(out, "{}", m.line());
+        Err(Failure::Interrupted(msg)) => {
+            eprintln!("{msg}");
+            ExitCode::from(130)
         }
     }
-    Ok(())
 }

@@ -181,7 +181,7 @@ pub fn step_ranges(t: u32, chunk: u32) -> Vec<crate::layout::StepRange> {
         .map(|c| crate::layout::StepRange {
             t_begin: c * chunk,
             t_end: ((c + 1) * chunk).min(t),
-            _pad0: 0,
+            greedy: 0,
             _pad1: 0,
         })
         .collect()

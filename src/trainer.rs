@@ -2,6 +2,7 @@
 //! recordings that run on either engine; Adam on the host.
 
 use crate::adam::{annealed_lr, clip_grad_norm, Adam};
+use crate::checkpoint::Checkpoint;
 use crate::config::{Algo, Config, GaeKernel, Sizes};
 use crate::layout::*;
 use crate::metrics::Metrics;
@@ -62,13 +63,78 @@ pub struct Trainer {
     adam: Adam,
     update: u32,
     env_steps: u64,
-    last_episode_stats: (Option<f64>, Option<f64>, Option<f64>),
+    episodes: u64,
+    last_episode_stats: [Option<f64>; 3],
     use_scan: bool,
 }
 
 impl Trainer {
     /// Sets up buffers, initial parameters and every env on `engine`.
-    pub fn new(cfg: Config, mut engine: Box<dyn Engine>) -> anyhow::Result<Self> {
+    pub fn new(cfg: Config, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
+        let mut trainer = Self::with_buffers(cfg, engine)?;
+        let n = trainer.cfg.train.num_envs;
+        let b = &trainer.b;
+        let mut rec = Recording::default();
+        rec.dispatch(
+            Kernel::EnvReset,
+            n.div_ceil(64),
+            &[b.envp, b.env_state, b.maps],
+        );
+        trainer
+            .engine
+            .run(&rec)
+            .context("starting the environments")?;
+        Ok(trainer)
+    }
+
+    /// Continues the run a checkpoint holds, on `engine`; with the engine that
+    /// wrote it, the run goes on bit for bit as if it had never stopped.
+    pub fn from_checkpoint(ck: &Checkpoint, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
+        let mut trainer = Self::with_buffers(ck.config.clone(), engine)?;
+        trainer.params = ck.params.clone();
+        trainer.adam = ck.adam.clone();
+        trainer.update = ck.update;
+        trainer.env_steps = ck.env_steps;
+        trainer.episodes = ck.episodes;
+        trainer.last_episode_stats = ck.last_episode_stats;
+        let b = &trainer.b;
+        let mut rec = Recording::default();
+        rec.upload(b.env_state, &ck.env_state);
+        rec.upload(b.maps, &ck.maps);
+        trainer
+            .engine
+            .run(&rec)
+            .context("restoring the environments")?;
+        Ok(trainer)
+    }
+
+    /// The run's state now, env states read back from the engine.
+    pub fn checkpoint(&mut self) -> anyhow::Result<Checkpoint> {
+        let mut rec = Recording::default();
+        rec.download(self.b.env_state);
+        rec.download(self.b.maps);
+        let out = self
+            .engine
+            .run(&rec)
+            .context("reading the env state back")?;
+        let n = self.cfg.train.num_envs as usize;
+        let maps_len = n * 2 * self.dims.map_words() as usize;
+        Ok(Checkpoint {
+            config: self.cfg.clone(),
+            update: self.update,
+            env_steps: self.env_steps,
+            episodes: self.episodes,
+            last_episode_stats: self.last_episode_stats,
+            params: self.params.clone(),
+            adam: self.adam.clone(),
+            env_state: bytemuck::pod_collect_to_vec(&out[0][..n * std::mem::size_of::<EnvState>()]),
+            maps: bytemuck::pod_collect_to_vec(&out[1][..maps_len * 4]),
+            engine: self.engine.describe(),
+        })
+    }
+
+    /// Buffers, uniforms and initial parameters; the envs are not started.
+    fn with_buffers(cfg: Config, mut engine: Box<dyn Engine>) -> anyhow::Result<Self> {
         cfg.validate()?;
         let dims = cfg.shader_dims();
         let sizes = cfg.sizes();
@@ -77,20 +143,8 @@ impl Trainer {
         let p = dims.agent_params() as u64;
         let row = p + N_STATS as u64;
         let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
+        check_fits(&cfg, &*engine)?;
         let obs_bytes = tl * n * dims.obs_dim() as u64 * 4;
-        let max = engine.max_storage_bytes();
-        for (what, bytes) in [
-            ("observations", obs_bytes),
-            ("transitions", tl * n * 24),
-            ("gradient partials", n_blocks * row * 4),
-        ] {
-            if bytes > max {
-                bail!(
-                    "the {what} buffer needs {bytes} bytes but {} binds at most {max}: lower train.num_envs, train.rollout_len or the minibatch size",
-                    engine.describe()
-                );
-            }
-        }
         let e = &mut *engine;
         let storage = |e: &mut dyn Engine, label: &str, bytes: u64| {
             e.create_buffer(label, bytes, BufferKind::Storage)
@@ -158,12 +212,7 @@ impl Trainer {
         for (id, r) in b.ranges.iter().zip(&step_ranges) {
             rec.upload(*id, &[*r]);
         }
-        rec.dispatch(
-            Kernel::EnvReset,
-            t.num_envs.div_ceil(64),
-            &[b.envp, b.env_state, b.maps],
-        );
-        engine.run(&rec).context("starting the environments")?;
+        engine.run(&rec).context("uploading the run's uniforms")?;
         Ok(Trainer {
             cfg,
             dims,
@@ -175,7 +224,8 @@ impl Trainer {
             adam,
             update: 0,
             env_steps: 0,
-            last_episode_stats: (None, None, None),
+            episodes: 0,
+            last_episode_stats: [None; 3],
             use_scan,
         })
     }
@@ -200,6 +250,16 @@ impl Trainer {
     /// Updates done so far.
     pub fn updates_done(&self) -> u32 {
         self.update
+    }
+
+    /// Env steps so far, all envs together.
+    pub fn env_steps_done(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// Episodes finished so far, all envs together.
+    pub fn episodes_done(&self) -> u64 {
+        self.episodes
     }
 
     /// Runs one update and returns its metrics.
@@ -334,7 +394,13 @@ impl Trainer {
                 for (s, v) in stat_sums.iter_mut().zip(stats) {
                     *s += *v as f64;
                 }
-                self.adam.step(&mut self.params, &grad, lr);
+                let mut next = self.params.clone();
+                let mut adam = self.adam.clone();
+                adam.step(&mut next, &grad, lr);
+                if let Some(i) = next.iter().position(|p| !p.is_finite()) {
+                    bail!("update {}: Adam made parameter {i} non-finite; parameters kept from update {}", self.update, self.update - 1);
+                }
+                (self.params, self.adam) = (next, adam);
                 rec.upload(b.params, &self.params);
                 steps_taken += 1;
             }
@@ -364,12 +430,13 @@ impl Trainer {
         }
         if episodes > 0 {
             let e = episodes as f64;
-            self.last_episode_stats = (
+            self.last_episode_stats = [
                 Some(ret / e),
                 Some(targets as f64 / e),
                 Some(collisions as f64 / e),
-            );
+            ];
         }
+        self.episodes += episodes;
         let batch = self.sizes.batch as f64;
         let sum = |k: usize| ev.iter().map(|r| r[k] as f64).sum::<f64>();
         let var_y = sum(1) / batch - (sum(0) / batch).powi(2);
@@ -382,9 +449,9 @@ impl Trainer {
             env_steps: self.env_steps,
             sps: (n as f64 * tl as f64) / elapsed.max(1e-9),
             episodes: episodes as u32,
-            mean_return: self.last_episode_stats.0,
-            targets_per_episode: self.last_episode_stats.1,
-            collisions_per_episode: self.last_episode_stats.2,
+            mean_return: self.last_episode_stats[0],
+            targets_per_episode: self.last_episode_stats[1],
+            collisions_per_episode: self.last_episode_stats[2],
             actor_loss: stat_sums[STAT_ACTOR_LOSS] / k,
             critic_loss: stat_sums[STAT_CRITIC_LOSS] / k,
             entropy: stat_sums[STAT_ENTROPY] / k,
@@ -395,6 +462,44 @@ impl Trainer {
             lr,
         })
     }
+}
+
+/// Fails, naming the largest `train.num_envs` that would fit, when a
+/// buffer of `cfg` exceeds what `engine` can bind.
+pub fn check_fits(cfg: &Config, engine: &dyn Engine) -> anyhow::Result<()> {
+    let dims = cfg.shader_dims();
+    let sizes = cfg.sizes();
+    let t = &cfg.train;
+    let (n, tl) = (t.num_envs as u64, t.rollout_len as u64);
+    let row = dims.agent_params() as u64 + N_STATS as u64;
+    let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
+    let obs_bytes = tl * n * dims.obs_dim() as u64 * 4;
+    let max = engine.max_storage_bytes();
+    let per_env = tl * (dims.obs_dim() as u64 * 4).max(std::mem::size_of::<Transition>() as u64);
+    for (what, bytes) in [
+        ("observations", obs_bytes),
+        (
+            "transitions",
+            tl * n * std::mem::size_of::<Transition>() as u64,
+        ),
+    ] {
+        if bytes > max {
+            bail!(
+                "the {what} buffer needs {bytes} bytes but {} binds at most {max}: the largest train.num_envs that fits at rollout_len {tl} is {}",
+                engine.describe(),
+                max / per_env
+            );
+        }
+    }
+    if n_blocks * row * 4 > max {
+        bail!(
+            "the gradient partials of a {}-sample minibatch need {} bytes but {} binds at most {max}: use more minibatches",
+            sizes.minibatch,
+            n_blocks * row * 4,
+            engine.describe()
+        );
+    }
+    Ok(())
 }
 
 /// The epoch's sample order: a Fisher-Yates shuffle seeded by (seed, update, epoch).

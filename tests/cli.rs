@@ -2,6 +2,12 @@
 
 use std::process::Command;
 
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("gridnav-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
 fn gridnav(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_gridnav"))
         .args(args)
@@ -31,7 +37,9 @@ const SMALL: [&str; 8] = [
 #[test]
 fn train_json_prints_one_object_per_update_with_the_metric_names() {
     for backend in ["cpu", "vulkan"] {
+        let out = tmp(&format!("json-{backend}"));
         let mut args = vec!["train", "--backend", backend, "--updates", "3", "--json"];
+        args.extend(["--out", out.to_str().unwrap()]);
         args.extend(SMALL);
         let o = gridnav(&args);
         assert!(o.status.success(), "{backend}: {:?}", stderr_lines(&o));
@@ -55,7 +63,9 @@ fn train_json_prints_one_object_per_update_with_the_metric_names() {
 
 #[test]
 fn train_prints_a_line_per_update() {
+    let out = tmp("lines");
     let mut args = vec!["train", "--backend", "cpu", "--updates", "2"];
+    args.extend(["--out", out.to_str().unwrap()]);
     args.extend(SMALL);
     let o = gridnav(&args);
     assert!(o.status.success());
@@ -90,21 +100,66 @@ fn bad_input_gets_one_line_and_exit_code_2() {
         &["train", "--set", "env.width=100"],
         "env.width = 100 is out of range",
     );
-    assert_input_error(&["train", "--set", "train.no_such_key=1"], "no_such_key");
+    assert_input_error(
+        &["train", "--set", "train.lrr=1e-3"],
+        "unknown config key 'train.lrr': did you mean 'train.lr'?",
+    );
+    assert_input_error(
+        &["train", "--set", "env.lr=1e-3"],
+        "did you mean 'train.lr'?",
+    );
     assert_input_error(
         &["train", "--set", "train.minibatches=7"],
         "does not divide the batch",
     );
     assert_input_error(&["train", "--set", "train.num_envs=\"many\""], "num_envs");
     assert_input_error(
+        &["train", "--preset", "fast"],
+        "unknown preset 'fast': use one of default, paper, smoke",
+    );
+    assert_input_error(
         &["train", "--config", "/no/such/file.toml"],
         "cannot read config",
     );
-    let dir = std::env::temp_dir().join(format!("gridnav-cli-{}", std::process::id()));
+    let dir = tmp("bad-input");
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, "[env]\nwidth = 8\nheigth = 8\n").unwrap();
-    assert_input_error(&["train", "--config", bad.to_str().unwrap()], "heigth");
+    assert_input_error(
+        &["train", "--config", bad.to_str().unwrap()],
+        "unknown config key 'env.heigth': did you mean 'env.height'?",
+    );
+    std::fs::write(&bad, "[train]\nnum_envs = \"lots\"\n").unwrap();
+    assert_input_error(&["train", "--config", bad.to_str().unwrap()], "num_envs");
+    // A run directory under a regular file cannot be made.
+    let file = dir.join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let under = file.join("run");
+    assert_input_error(
+        &[
+            "train",
+            "--preset",
+            "smoke",
+            "--backend",
+            "cpu",
+            "--out",
+            under.to_str().unwrap(),
+        ],
+        "cannot create the run directory",
+    );
+    // Buffers past the adapter's binding limit: the message names the largest N that fits.
+    assert_input_error(
+        &[
+            "train",
+            "--backend",
+            "vulkan",
+            "--set",
+            "train.num_envs=4000000",
+            "--set",
+            "train.rollout_len=128",
+        ],
+        "the largest train.num_envs that fits",
+    );
 }
 
 #[test]
@@ -126,6 +181,35 @@ fn config_output_is_accepted_back_unchanged() {
     assert!(again.status.success());
     assert_eq!(String::from_utf8(again.stdout).unwrap(), text);
     assert!(text.contains("num_envs = 512") && text.contains("map = \"open\""));
+}
+
+#[test]
+fn every_preset_prints_a_config_that_reads_back_the_same() {
+    let dir = tmp("presets");
+    std::fs::create_dir_all(&dir).unwrap();
+    for preset in ["default", "paper", "smoke"] {
+        let o = gridnav(&["config", "--preset", preset]);
+        assert!(o.status.success(), "{preset}: {:?}", stderr_lines(&o));
+        let text = String::from_utf8(o.stdout).unwrap();
+        let path = dir.join(format!("{preset}.toml"));
+        std::fs::write(&path, &text).unwrap();
+        let again = gridnav(&["config", "--config", path.to_str().unwrap()]);
+        assert!(again.status.success());
+        assert_eq!(String::from_utf8(again.stdout).unwrap(), text, "{preset}");
+    }
+    let paper = gridnav::config::Config::preset("paper").unwrap();
+    let (t, sizes) = (&paper.train, paper.sizes());
+    assert_eq!(t.algo, gridnav::config::Algo::A2c);
+    assert_eq!(paper.agent.hidden, vec![8, 8]);
+    assert_eq!((t.lr, t.gamma, t.gae_lambda), (1e-3, 0.99, 0.95));
+    assert_eq!((t.num_envs, sizes.minibatch, t.epochs), (1, 256, 1));
+    assert_eq!(paper.env.max_steps, 1000);
+    // The paper's 1000 episodes of 1000 steps, to within one rollout.
+    let steps = t.updates as u64 * t.rollout_len as u64;
+    assert!(
+        (1_000_000..1_000_000 + t.rollout_len as u64).contains(&steps),
+        "{steps}"
+    );
 }
 
 #[test]

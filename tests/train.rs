@@ -151,3 +151,35 @@ fn learning_raises_return_on_cpu_backend() {
 fn learning_raises_return_on_gpu() {
     learns(true);
 }
+
+#[test]
+fn a_run_restored_from_checkpoint_bytes_continues_bit_for_bit() {
+    use gridnav::checkpoint::Checkpoint;
+    for on_gpu in [false, true] {
+        let cfg = small(&["env.map=\"random\"", "train.updates=6"]);
+        let mut whole = trainer(&cfg, on_gpu);
+        let mut first = trainer(&cfg, on_gpu);
+        for _ in 0..3 {
+            whole.update().unwrap();
+            first.update().unwrap();
+        }
+        let bytes = first.checkpoint().unwrap().to_bytes().unwrap();
+        drop(first);
+        let ck = Checkpoint::from_bytes(&bytes).unwrap();
+        assert_eq!(ck.update, 3);
+        let d = cfg.shader_dims();
+        let mut resumed =
+            Trainer::from_checkpoint(&ck, if on_gpu { gpu(d) } else { cpu(d) }).unwrap();
+        for _ in 0..3 {
+            let (a, b) = (whole.update().unwrap(), resumed.update().unwrap());
+            assert_eq!(
+                (a.update, a.env_steps, a.episodes),
+                (b.update, b.env_steps, b.episodes)
+            );
+            assert_eq!(a.mean_return, b.mean_return, "gpu {on_gpu}");
+            assert_eq!(a.actor_loss, b.actor_loss, "gpu {on_gpu}");
+        }
+        assert_eq!(whole.params(), resumed.params(), "gpu {on_gpu}");
+        assert_eq!(whole.checkpoint().unwrap(), resumed.checkpoint().unwrap());
+    }
+}

@@ -62,6 +62,15 @@ fn log_softmax(z: ptr<function, array<f32, N_ACT>>) {
 }
 
 // Inverse CDF of the categorical distribution at u in [0, 1).
+// The most likely action, the lowest index on ties.
+fn greedy_action(logp: ptr<function, array<f32, N_ACT>>) -> u32 {
+    var action = 0u;
+    for (var j = 1u; j < N_ACT; j++) {
+        action = select(action, j, (*logp)[j] > (*logp)[action]);
+    }
+    return action;
+}
+
 fn sample_action(logp: ptr<function, array<f32, N_ACT>>, u: f32) -> u32 {
     var cdf = 0.0;
     var action = N_ACT - 1u;

@@ -58,7 +58,8 @@ struct EpisodeStats {
 struct StepRange {
     t_begin: u32,
     t_end: u32,
-    _pad0: u32,
+    // 1: take the most likely action instead of sampling (evaluation).
+    greedy: u32,
     _pad1: u32,
 }
 

@@ -97,6 +97,17 @@ pub fn log_softmax(z: &mut [f32]) {
 }
 
 /// Inverse CDF of the categorical distribution at u in [0, 1).
+/// WGSL: `greedy_action`. The most likely action, the lowest index on ties.
+pub fn greedy_action(logp: &[f32]) -> u32 {
+    let mut action = 0;
+    for j in 1..logp.len() {
+        if logp[j] > logp[action] {
+            action = j;
+        }
+    }
+    action as u32
+}
+
 pub fn sample_action(logp: &[f32], u: f32) -> u32 {
     let mut cdf = 0.0f32;
     let mut action = logp.len() as u32 - 1;

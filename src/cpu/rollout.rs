@@ -1,7 +1,9 @@
 //! Twin of `shaders/rollout.wgsl`: the fused rollout, one env per invocation.
 
 use super::env::{Env, DRAW_ACTION};
-use super::mlp::{actor_head, critic_value, log_softmax, sample_action, trunk_forward};
+use super::mlp::{
+    actor_head, critic_value, greedy_action, log_softmax, sample_action, trunk_forward,
+};
 use super::rng::unit_f32;
 use super::Shared;
 use crate::layout::{EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED};
@@ -46,7 +48,11 @@ pub fn main(
         actor_head(d, params, actor, &h2, &mut logp);
         log_softmax(&mut logp[..na]);
         let u = unit_f32(e.env_rand(s.episode, s.step, DRAW_ACTION));
-        let action = sample_action(&logp[..na], u);
+        let action = if range.greedy == 1 {
+            greedy_action(&logp[..na])
+        } else {
+            sample_action(&logp[..na], u)
+        };
         let value = critic_value(d, params, critic, &obs);
         let r = e.env_step(&mut s, action);
         let mut flags = 0;

@@ -1,0 +1,230 @@
+//! Checkpoints as safetensors files. The network tensors are named and shaped
+//! as PyTorch's `nn.Sequential(Linear, ReLU, Linear, ReLU, Linear)` for the
+//! actor and the critic (`actor.0.weight` [out, in], `actor.0.bias`, ...), so
+//! PyTorch loads them directly; beside them sit what an exact resume needs:
+//! Adam's moments (`optim.exp_avg.<tensor>`, `optim.exp_avg_sq.<tensor>`),
+//! every env's state and maps (`env.state`, `env.maps`), and in the metadata
+//! the resolved config, the update index, Adam's step and the episode
+//! statistics carried between updates.
+
+use crate::adam::Adam;
+use crate::config::Config;
+use crate::layout::EnvState;
+use crate::model::tensors;
+use anyhow::{bail, Context};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// The `format` metadata value; other values are foreign files.
+pub const FORMAT: &str = "gridnav-checkpoint-1";
+
+/// Everything a run needs to continue exactly where it stopped.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Checkpoint {
+    /// The resolved config of the run.
+    pub config: Config,
+    /// Updates done.
+    pub update: u32,
+    /// Env steps done, all envs together.
+    pub env_steps: u64,
+    /// Episodes finished so far, all envs together.
+    pub episodes: u64,
+    /// The last mean return, targets and collisions per episode (repeated while no episode ends).
+    pub last_episode_stats: [Option<f64>; 3],
+    /// The agent's parameters (layout of [`crate::model::tensors`]).
+    pub params: Vec<f32>,
+    /// Adam's moments and step.
+    pub adam: Adam,
+    /// [N] env states.
+    pub env_state: Vec<EnvState>,
+    /// [N][2][map_words] free and reachable cells.
+    pub maps: Vec<u32>,
+    /// The engine that wrote it (bit-identical resumes need the same one).
+    pub engine: String,
+}
+
+impl Checkpoint {
+    /// The safetensors bytes of this checkpoint.
+    pub fn to_bytes(&self) -> anyhow::Result<Vec<u8>> {
+        let dims = self.config.shader_dims();
+        let f32s = |v: &[f32]| bytemuck::cast_slice::<f32, u8>(v).to_vec();
+        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        for t in tensors(&dims) {
+            let range = t.offset..t.offset + t.len();
+            owned.push((
+                t.name.clone(),
+                Dtype::F32,
+                t.shape.clone(),
+                f32s(&self.params[range.clone()]),
+            ));
+            owned.push((
+                format!("optim.exp_avg.{}", t.name),
+                Dtype::F32,
+                t.shape.clone(),
+                f32s(&self.adam.m[range.clone()]),
+            ));
+            owned.push((
+                format!("optim.exp_avg_sq.{}", t.name),
+                Dtype::F32,
+                t.shape.clone(),
+                f32s(&self.adam.v[range]),
+            ));
+        }
+        let n = self.env_state.len();
+        owned.push((
+            "env.state".into(),
+            Dtype::U8,
+            vec![n, std::mem::size_of::<EnvState>()],
+            bytemuck::cast_slice(&self.env_state).to_vec(),
+        ));
+        owned.push((
+            "env.maps".into(),
+            Dtype::U32,
+            vec![n, 2, dims.map_words() as usize],
+            bytemuck::cast_slice(&self.maps).to_vec(),
+        ));
+        let views = owned
+            .iter()
+            .map(|(name, dtype, shape, data)| {
+                Ok((name.clone(), TensorView::new(*dtype, shape.clone(), data)?))
+            })
+            .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()?;
+        let meta: HashMap<String, String> = [
+            ("format", FORMAT.to_string()),
+            ("gridnav_version", env!("CARGO_PKG_VERSION").to_string()),
+            ("config", self.config.to_toml()),
+            ("update", self.update.to_string()),
+            ("env_steps", self.env_steps.to_string()),
+            ("episodes", self.episodes.to_string()),
+            ("adam_step", self.adam.step.to_string()),
+            (
+                "last_episode_stats",
+                serde_json::to_string(&self.last_episode_stats)?,
+            ),
+            ("engine", self.engine.clone()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        Ok(safetensors::serialize(views, Some(meta))?)
+    }
+
+    /// Reads a checkpoint; every problem is one line naming the file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
+        Self::from_bytes(&bytes).with_context(|| format!("checkpoint {}", path.display()))
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> anyhow::Result<Self> {
+        let st = SafeTensors::deserialize(bytes).map_err(|e| {
+            anyhow::anyhow!("not a readable safetensors file ({e}); truncated or not a checkpoint?")
+        })?;
+        let (_, header) = SafeTensors::read_metadata(bytes)?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let get = |k: &str| {
+            meta.get(k)
+                .map(String::as_str)
+                .with_context(|| format!("metadata has no '{k}': not a gridnav checkpoint"))
+        };
+        let format = get("format")?;
+        if format != FORMAT {
+            bail!("format '{format}' is not {FORMAT}");
+        }
+        let config = Config::from_toml(get("config")?).context("its config")?;
+        let num = |k: &str| -> anyhow::Result<u64> {
+            get(k)?
+                .parse()
+                .with_context(|| format!("metadata '{k}' is not a number"))
+        };
+        let dims = config.shader_dims();
+        let p = dims.agent_params() as usize;
+        let (mut params, mut m, mut v) = (vec![0.0; p], vec![0.0; p], vec![0.0; p]);
+        for t in tensors(&dims) {
+            let range = t.offset..t.offset + t.len();
+            for (name, dst) in [
+                (t.name.clone(), &mut params),
+                (format!("optim.exp_avg.{}", t.name), &mut m),
+                (format!("optim.exp_avg_sq.{}", t.name), &mut v),
+            ] {
+                let data = tensor(&st, &name, Dtype::F32, &t.shape)?;
+                dst[range.clone()].copy_from_slice(&bytemuck::pod_collect_to_vec::<u8, f32>(data));
+            }
+        }
+        let n = config.train.num_envs as usize;
+        let state = tensor(
+            &st,
+            "env.state",
+            Dtype::U8,
+            &[n, std::mem::size_of::<EnvState>()],
+        )?;
+        let maps = tensor(
+            &st,
+            "env.maps",
+            Dtype::U32,
+            &[n, 2, dims.map_words() as usize],
+        )?;
+        let mut adam = Adam::new(
+            p,
+            config.train.adam_beta1,
+            config.train.adam_beta2,
+            config.train.adam_eps,
+        );
+        adam.m = m;
+        adam.v = v;
+        adam.step = num("adam_step")?;
+        let last_episode_stats = serde_json::from_str(get("last_episode_stats")?)
+            .context("metadata 'last_episode_stats'")?;
+        Ok(Checkpoint {
+            update: num("update")? as u32,
+            env_steps: num("env_steps")?,
+            episodes: num("episodes")?,
+            last_episode_stats,
+            params,
+            adam,
+            env_state: bytemuck::pod_collect_to_vec(state),
+            maps: bytemuck::pod_collect_to_vec(maps),
+            engine: get("engine")?.to_string(),
+            config,
+        })
+    }
+
+    /// Writes the checkpoint atomically: the old file stays whole if this fails.
+    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+        crate::atomic::write_bytes(path, &self.to_bytes()?)
+    }
+
+    /// Fails unless the checkpoint's network is the one `cfg` describes.
+    pub fn check_network(&self, cfg: &Config) -> anyhow::Result<()> {
+        let (a, b) = (self.config.shader_dims(), cfg.shader_dims());
+        if (a.obs_dim(), a.h1, a.h2, a.n_actions) != (b.obs_dim(), b.h1, b.h2, b.n_actions) {
+            bail!(
+                "its network (obs {}, hidden [{}, {}], {} actions) does not match the config's (obs {}, hidden [{}, {}], {} actions): keep agent.hidden and env.rays as trained",
+                a.obs_dim(), a.h1, a.h2, a.n_actions, b.obs_dim(), b.h1, b.h2, b.n_actions
+            );
+        }
+        Ok(())
+    }
+}
+
+fn tensor<'a>(
+    st: &SafeTensors<'a>,
+    name: &str,
+    dtype: Dtype,
+    shape: &[usize],
+) -> anyhow::Result<&'a [u8]> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| anyhow::anyhow!("tensor '{name}' is missing"))?;
+    if t.dtype() != dtype || t.shape() != shape {
+        bail!(
+            "tensor '{name}' is {:?} {:?}, expected {:?} {:?}: the checkpoint does not match its config",
+            t.dtype(),
+            t.shape(),
+            dtype,
+            shape
+        );
+    }
+    Ok(t.data())
+}

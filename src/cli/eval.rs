@@ -1,0 +1,222 @@
+//! `gridnav eval` and `gridnav render`: full episodes of a checkpoint's agent
+//! on seeds it never trained on.
+
+use super::{input, open_engine, run, CheckpointArgs, DeviceArgs, Failure, Output};
+use anyhow::{bail, Context};
+use gridnav::checkpoint::Checkpoint;
+use gridnav::config::Config;
+use gridnav::evaluate::{run_episodes, summarise, EvalOptions, Trace};
+use gridnav::render::{render_ascii, render_gif, render_png, EpisodeTrace};
+use gridnav::run_dir::RunDir;
+use std::path::{Path, PathBuf};
+
+/// Default evaluation seed offset from the training seed: the training envs
+/// used seed s, so s + this draws maps and targets the agent never saw.
+const EVAL_SEED_OFFSET: u32 = 1_000_003;
+
+/// The checkpoint (a file, or a run directory's newest) and the config to evaluate it under.
+fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
+    let path = if ck.checkpoint.is_dir() {
+        let dir = RunDir::open(&ck.checkpoint)?;
+        dir.checkpoints()
+            .pop()
+            .map(|c| c.1)
+            .with_context(|| format!("{} has no checkpoints", ck.checkpoint.display()))?
+    } else {
+        ck.checkpoint.clone()
+    };
+    let checkpoint = Checkpoint::load(&path)?;
+    let cfg = checkpoint
+        .config
+        .with_overrides(&ck.sets)
+        .context("--set")?;
+    checkpoint
+        .check_network(&cfg)
+        .with_context(|| format!("checkpoint {}", path.display()))?;
+    Ok((checkpoint, path, cfg))
+}
+
+fn options(ck: &CheckpointArgs, cfg: &Config, episodes: u32, traced: u32) -> EvalOptions {
+    EvalOptions {
+        episodes,
+        greedy: ck.greedy,
+        seed: ck
+            .seed
+            .unwrap_or(cfg.train.seed.wrapping_add(EVAL_SEED_OFFSET)),
+        traced,
+    }
+}
+
+pub fn eval(
+    ck: &CheckpointArgs,
+    device: &DeviceArgs,
+    episodes: u32,
+    out: Output,
+) -> Result<(), Failure> {
+    if episodes == 0 {
+        return Err(Failure::Input(anyhow::anyhow!(
+            "--episodes must be at least 1"
+        )));
+    }
+    let (checkpoint, path, cfg) = input(load(ck))?;
+    let mut opened = open_engine(device, cfg.shader_dims(), out)?;
+    let opts = options(ck, &cfg, episodes, 0);
+    let pb = out.progress(episodes as u64, "episodes");
+    let (eps, _) = run(run_episodes(
+        &cfg,
+        &checkpoint.params,
+        &mut *opened.engine,
+        &opts,
+        |done, _| pb.set_position(done as u64),
+    ))?;
+    pb.finish_and_clear();
+    let s = summarise(&eps);
+    if out.json {
+        let v = serde_json::json!({
+            "checkpoint": path.display().to_string(),
+            "update": checkpoint.update,
+            "engine": opened.engine.describe(),
+            "seed": opts.seed,
+            "greedy": opts.greedy,
+            "map": cfg.env.map,
+            "density": cfg.env.density,
+            "max_steps": cfg.env.max_steps,
+            "summary": s,
+        });
+        println!("{v}");
+    } else {
+        if !out.quiet {
+            eprintln!(
+                "eval: {episodes} episodes of {} steps, {} actions, seed {}, on {}",
+                cfg.env.max_steps,
+                if opts.greedy { "greedy" } else { "sampled" },
+                opts.seed,
+                opened.engine.describe()
+            );
+        }
+        println!(
+            "{} (update {}): mean return {:.2} ± {:.2} (95% CI, sd {:.2}), targets/episode {:.2}, collisions/episode {:.2}",
+            path.display(),
+            checkpoint.update,
+            s.mean_return,
+            s.return_ci95,
+            s.std_return,
+            s.targets_per_episode,
+            s.collisions_per_episode
+        );
+    }
+    Ok(())
+}
+
+fn to_picture(t: &Trace, index: usize, steps: usize) -> EpisodeTrace {
+    let n = steps.min(t.path.len()).max(1);
+    EpisodeTrace {
+        width: t.width,
+        height: t.height,
+        free: t.free.clone(),
+        path: t.path[..n].to_vec(),
+        targets: t.targets[..n].to_vec(),
+        caption: format!(
+            "episode {}: return {:.1}, {} targets, {} collisions{}",
+            index + 1,
+            t.episode.ret,
+            t.episode.targets,
+            t.episode.collisions,
+            if n < t.path.len() {
+                format!(" (first {n} steps shown)")
+            } else {
+                String::new()
+            }
+        ),
+    }
+}
+
+fn image_kind(file: &Path) -> anyhow::Result<&'static str> {
+    match file
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("png") => Ok("png"),
+        Some("gif") => Ok("gif"),
+        _ => bail!(
+            "--out {}: the file must end in .png or .gif",
+            file.display()
+        ),
+    }
+}
+
+pub fn render(
+    ck: &CheckpointArgs,
+    device: &DeviceArgs,
+    file: Option<PathBuf>,
+    episodes: u32,
+    steps: Option<u32>,
+    ascii: bool,
+    out: Output,
+) -> Result<(), Failure> {
+    if episodes == 0 || episodes > 16 {
+        return Err(Failure::Input(anyhow::anyhow!(
+            "--episodes {episodes}: draw 1..=16 episodes"
+        )));
+    }
+    if steps == Some(0) {
+        return Err(Failure::Input(anyhow::anyhow!(
+            "--steps must be at least 1"
+        )));
+    }
+    let kind = match &file {
+        Some(f) => Some(input(image_kind(f))?),
+        None if ascii => None,
+        None => {
+            return Err(Failure::Input(anyhow::anyhow!(
+                "give --out FILE.png or FILE.gif, or --ascii"
+            )))
+        }
+    };
+    let (checkpoint, path, cfg) = input(load(ck))?;
+    let mut opened = open_engine(device, cfg.shader_dims(), out)?;
+    let opts = options(ck, &cfg, episodes, episodes);
+    let (_, traces) = run(run_episodes(
+        &cfg,
+        &checkpoint.params,
+        &mut *opened.engine,
+        &opts,
+        |_, _| {},
+    ))?;
+    let steps = steps.unwrap_or(cfg.env.max_steps) as usize;
+    let pictures: Vec<EpisodeTrace> = traces
+        .iter()
+        .enumerate()
+        .map(|(i, t)| to_picture(t, i, steps))
+        .collect();
+    if ascii {
+        for p in &pictures {
+            println!("{}", render_ascii(p));
+        }
+    }
+    if let (Some(file), Some(kind)) = (&file, kind) {
+        let (w, h, frames) = if kind == "png" {
+            let (w, h) = run(render_png(file, &pictures, 0))?;
+            (w, h, 1)
+        } else {
+            // About 200 frames whatever the episode length.
+            let stride = (steps as u32).div_ceil(200).max(1);
+            run(render_gif(file, &pictures, 0, stride))?
+        };
+        if out.json {
+            println!(
+                "{}",
+                serde_json::json!({"checkpoint": path.display().to_string(), "out": file.display().to_string(), "width": w, "height": h, "frames": frames, "episodes": episodes})
+            );
+        } else if !out.quiet {
+            eprintln!(
+                "wrote {} ({w}x{h} px, {frames} frame{})",
+                file.display(),
+                if frames == 1 { "" } else { "s" }
+            );
+        }
+    }
+    Ok(())
+}

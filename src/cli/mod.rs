@@ -1,0 +1,173 @@
+//! What the subcommands share: config and device flags, exit-code classes,
+//! the output mode and the progress bar.
+
+pub mod eval;
+pub mod train;
+
+use anyhow::Context;
+use gridnav::backend::{self, Opened};
+use gridnav::config::Config;
+use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
+use gridnav::shaders::ShaderDims;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Clone)]
+pub struct DeviceArgs {
+    /// Backend to run on [default: the best adapter, the CPU backend if there is none; also WGPU_BACKEND]
+    #[arg(long, value_enum, global = true)]
+    pub backend: Option<BackendChoice>,
+    /// Adapter whose name contains NAME, case-insensitive [also WGPU_ADAPTER_NAME]
+    #[arg(long, value_name = "NAME", global = true)]
+    pub adapter: Option<String>,
+}
+
+#[derive(clap::Args, Clone, Default)]
+pub struct ConfigArgs {
+    /// Start from a built-in preset: default, paper, smoke
+    #[arg(long, value_name = "NAME")]
+    pub preset: Option<String>,
+    /// TOML config over the preset; keys it leaves out keep their value
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one setting, e.g. --set train.num_envs=256 (typed TOML value, repeatable, applied last)
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+impl ConfigArgs {
+    /// Default, then preset, then file, then the `--set`s.
+    pub fn load(&self) -> anyhow::Result<Config> {
+        let text = match &self.config {
+            Some(path) => Some(
+                std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read config {}", path.display()))?,
+            ),
+            None => None,
+        };
+        Config::resolve(self.preset.as_deref(), text.as_deref(), &self.sets).with_context(|| {
+            match &self.config {
+                Some(p) => format!("config {}", p.display()),
+                None => "config".to_string(),
+            }
+        })
+    }
+
+    /// The run's name in default output paths: the preset, the config file's stem, or "default".
+    pub fn name(&self) -> String {
+        match (&self.preset, &self.config) {
+            (_, Some(p)) => p
+                .file_stem()
+                .map_or("custom".into(), |s| s.to_string_lossy().into_owned()),
+            (Some(p), None) => p.clone(),
+            (None, None) => "default".into(),
+        }
+    }
+}
+
+#[derive(clap::Args, Clone)]
+pub struct CheckpointArgs {
+    /// Checkpoint file, or a run directory (its newest checkpoint)
+    #[arg(long, value_name = "FILE_OR_DIR")]
+    pub checkpoint: PathBuf,
+    /// Take the most likely action instead of sampling
+    #[arg(long)]
+    pub greedy: bool,
+    /// Seed of the evaluation maps and targets [default: one the run did not train on]
+    #[arg(long)]
+    pub seed: Option<u32>,
+    /// Change the env for evaluation, e.g. --set env.density=0.2 (the network must stay the same)
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+/// Bad input (exit 2), a failure while running (exit 1), or Ctrl-C (exit 130).
+pub enum Failure {
+    Input(anyhow::Error),
+    Run(anyhow::Error),
+    Interrupted(String),
+}
+
+pub fn input<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
+    r.map_err(Failure::Input)
+}
+
+pub fn run<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
+    r.map_err(Failure::Run)
+}
+
+/// How results reach the user.
+#[derive(Clone, Copy)]
+pub struct Output {
+    pub quiet: bool,
+    pub json: bool,
+    /// A progress bar: stdout is a terminal and neither --quiet nor --json.
+    pub bar: bool,
+}
+
+impl Output {
+    pub fn new(quiet: bool, json: bool) -> Self {
+        Output {
+            quiet,
+            json,
+            bar: !quiet && !json && std::io::stdout().is_terminal(),
+        }
+    }
+
+    /// A bar of `total` `unit`s, hidden unless [`Output::bar`].
+    pub fn progress(&self, total: u64, unit: &str) -> ProgressBar {
+        if !self.bar {
+            return ProgressBar::hidden();
+        }
+        let pb = ProgressBar::new(total);
+        pb.set_style(
+            ProgressStyle::with_template(&format!(
+                "{{bar:30.cyan/blue}} {{pos}}/{{len}} {unit}  {{msg}}  [{{elapsed_precise}}, ETA {{eta}}]"
+            ))
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        pb
+    }
+}
+
+/// The engine for `dims` on the requested adapter, saying so on stderr.
+pub fn open_engine(device: &DeviceArgs, dims: ShaderDims, out: Output) -> Result<Opened, Failure> {
+    let req = input(AdapterRequest::from_flags_and_env(
+        device.backend,
+        device.adapter.clone(),
+    ))?;
+    let opened = input(backend::open(&req, dims))?;
+    if let Some(note) = &opened.fallback_note {
+        if !out.quiet {
+            eprintln!("{note}");
+        }
+    }
+    Ok(opened)
+}
+
+pub fn list_adapters() {
+    let instance = adapter::instance();
+    let adapters = adapter::enumerate(&instance, wgpu::Backends::all());
+    if adapters.is_empty() {
+        println!("no GPU adapters (train runs on the CPU backend)");
+    }
+    for (i, a) in adapters.iter().enumerate() {
+        println!("{i}: {}", adapter::describe(&a.get_info()));
+    }
+    println!(
+        "cpu: gridnav CPU backend ({} threads), --backend cpu",
+        rayon::current_num_threads()
+    );
+}
+
+/// "12.3M", "456k", "789".
+pub fn compact(v: f64) -> String {
+    match v.abs() {
+        a if a >= 1e9 => format!("{:.2}G", v / 1e9),
+        a if a >= 1e6 => format!("{:.2}M", v / 1e6),
+        a if a >= 1e4 => format!("{:.0}k", v / 1e3),
+        _ => format!("{v:.0}"),
+    }
+}

@@ -1,0 +1,278 @@
+//! Full episodes of a trained agent on fresh seeds, for `gridnav eval` and
+//! `gridnav render`: every env starts a whole episode at step 0 (no random
+//! offset), runs `max_steps` steps through the same rollout kernel as
+//! training, and reports that one episode.
+
+use crate::config::Config;
+use crate::layout::*;
+use crate::recording::{BufferId, BufferKind, Engine, Recording};
+use crate::shaders::{step_ranges, Kernel};
+use anyhow::{bail, Context};
+
+/// Episodes run side by side. Fixed, so that episode i gets the same seed
+/// (and the same result) on every adapter whatever its memory.
+pub const EVAL_BATCH: u32 = 256;
+/// Steps per rollout call; an episode longer than this runs in several.
+const TIME_CHUNK: u32 = 1024;
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Episodes to run.
+    pub episodes: u32,
+    /// Take the most likely action instead of sampling.
+    pub greedy: bool,
+    /// Seed of the maps, targets and sampled actions.
+    pub seed: u32,
+    /// Record the path of the first this many episodes.
+    pub traced: u32,
+}
+
+/// One finished episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Episode {
+    pub ret: f64,
+    pub targets: u32,
+    pub collisions: u32,
+}
+
+/// The map and the robot's path in one traced episode (cell coordinates).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trace {
+    pub width: u32,
+    pub height: u32,
+    /// free[y * width + x]
+    pub free: Vec<bool>,
+    /// Robot cell before each step.
+    pub path: Vec<(i32, i32)>,
+    /// Target cell before each step.
+    pub targets: Vec<(i32, i32)>,
+    pub episode: Episode,
+}
+
+/// Summary statistics of a set of episodes.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Summary {
+    pub episodes: u32,
+    pub mean_return: f64,
+    /// Half-width of the 95% confidence interval of the mean return (normal approximation).
+    pub return_ci95: f64,
+    pub std_return: f64,
+    pub targets_per_episode: f64,
+    pub collisions_per_episode: f64,
+}
+
+pub fn summarise(eps: &[Episode]) -> Summary {
+    let n = eps.len().max(1) as f64;
+    let mean = eps.iter().map(|e| e.ret).sum::<f64>() / n;
+    let var = if eps.len() > 1 {
+        eps.iter().map(|e| (e.ret - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    Summary {
+        episodes: eps.len() as u32,
+        mean_return: mean,
+        return_ci95: 1.96 * var.sqrt() / n.sqrt(),
+        std_return: var.sqrt(),
+        targets_per_episode: eps.iter().map(|e| e.targets as f64).sum::<f64>() / n,
+        collisions_per_episode: eps.iter().map(|e| e.collisions as f64).sum::<f64>() / n,
+    }
+}
+
+/// Runs `opts.episodes` episodes of the agent `params` under `cfg`'s env;
+/// `progress(done, total)` is called after each batch.
+pub fn run_episodes(
+    cfg: &Config,
+    params: &[f32],
+    engine: &mut dyn Engine,
+    opts: &EvalOptions,
+    mut progress: impl FnMut(u32, u32),
+) -> anyhow::Result<(Vec<Episode>, Vec<Trace>)> {
+    let dims = cfg.shader_dims();
+    if params.len() != dims.agent_params() as usize {
+        bail!("the parameters do not match the network of the config");
+    }
+    if opts.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let batch = opts.episodes.min(EVAL_BATCH);
+    let max_steps = cfg.env.max_steps;
+    let chunk = max_steps.min(TIME_CHUNK);
+    let (nb, tc) = (batch as u64, chunk as u64);
+    let obs_bytes = tc * nb * dims.obs_dim() as u64 * 4;
+    if obs_bytes > engine.max_storage_bytes() {
+        bail!(
+            "{} cannot bind the {obs_bytes}-byte observation buffer of {batch} episodes",
+            engine.describe()
+        );
+    }
+    let mw = 2 * dims.map_words() as usize;
+    let storage = |e: &mut dyn Engine, label: &str, bytes: u64| {
+        e.create_buffer(label, bytes, BufferKind::Storage)
+    };
+    let e = &mut *engine;
+    let envp = e.create_buffer(
+        "envp",
+        std::mem::size_of::<EnvParams>() as u64,
+        BufferKind::Uniform,
+    )?;
+    let pbuf = storage(e, "params", params.len() as u64 * 4)?;
+    let state = storage(e, "env_state", nb * std::mem::size_of::<EnvState>() as u64)?;
+    let maps = storage(e, "maps", nb * mw as u64 * 4)?;
+    let stats = storage(
+        e,
+        "ep_stats",
+        nb * std::mem::size_of::<EpisodeStats>() as u64,
+    )?;
+    let obs = storage(e, "obs", obs_bytes)?;
+    let trans = storage(
+        e,
+        "transitions",
+        tc * nb * std::mem::size_of::<Transition>() as u64,
+    )?;
+    let last_value = storage(e, "last_value", nb * 4)?;
+    let step_chunk = dims.rollout_chunk(2 * cfg.env.ray_range);
+    let mut ranges: Vec<BufferId> = Vec::new();
+    for _ in 0..chunk.div_ceil(step_chunk) {
+        ranges.push(e.create_buffer(
+            "range",
+            std::mem::size_of::<StepRange>() as u64,
+            BufferKind::Uniform,
+        )?);
+    }
+    let mut rec = Recording::default();
+    rec.upload(pbuf, params);
+    let mut episodes = Vec::with_capacity(opts.episodes as usize);
+    let mut traces = Vec::new();
+    let mut b = 0u32;
+    while (episodes.len() as u32) < opts.episodes {
+        let n = (opts.episodes - episodes.len() as u32).min(batch);
+        let mut p = cfg.env_params(n, n);
+        // Each batch its own seed, as each agent of a population has.
+        p.seed = opts.seed.wrapping_add(b.wrapping_mul(0x9E37_79B9));
+        p.rollout_len = chunk;
+        rec.upload(envp, &[p]);
+        rec.dispatch(Kernel::EnvReset, n.div_ceil(64), &[envp, state, maps]);
+        rec.download(state);
+        rec.download(maps);
+        let out = engine
+            .run(&rec)
+            .context("starting the evaluation episodes")?;
+        rec = Recording::default();
+        let mut states: Vec<EnvState> =
+            bytemuck::pod_collect_to_vec(&out[0][..n as usize * std::mem::size_of::<EnvState>()]);
+        // Whole episodes from step 0, each one counted.
+        for s in &mut states {
+            s.step = 0;
+            s.counted = 1;
+        }
+        rec.upload(state, &states);
+        let map_words: Vec<u32> = bytemuck::pod_collect_to_vec(&out[1][..n as usize * mw * 4]);
+        let tracing = if b == 0 {
+            opts.traced.min(n) as usize
+        } else {
+            0
+        };
+        let mut paths = vec![(Vec::new(), Vec::new()); tracing];
+        let mut sums = vec![EpisodeStats::default(); n as usize];
+        let mut done = 0;
+        while done < max_steps {
+            let len = (max_steps - done).min(chunk);
+            p.rollout_len = len;
+            rec.upload(envp, &[p]);
+            for (id, mut r) in ranges.iter().zip(step_ranges(len, step_chunk)) {
+                r.greedy = opts.greedy as u32;
+                rec.upload(*id, &[r]);
+                rec.dispatch(
+                    Kernel::Rollout,
+                    n.div_ceil(64),
+                    &[envp, pbuf, state, maps, stats, obs, trans, last_value, *id],
+                );
+            }
+            rec.download(stats);
+            if tracing > 0 {
+                rec.download(obs);
+            }
+            let out = engine
+                .run(&rec)
+                .context("running the evaluation episodes")?;
+            rec = Recording::default();
+            let st: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
+                &out[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
+            );
+            for (sum, s) in sums.iter_mut().zip(&st) {
+                if s.steps != len {
+                    bail!(
+                        "{} stopped the rollout after {} of {len} steps (a driver loop limit?)",
+                        engine.describe(),
+                        s.steps
+                    );
+                }
+                sum.episodes += s.episodes;
+                sum.ret += s.ret;
+                sum.targets += s.targets;
+                sum.collisions += s.collisions;
+            }
+            if tracing > 0 {
+                let od = dims.obs_dim() as usize;
+                let o: Vec<f32> =
+                    bytemuck::pod_collect_to_vec(&out[1][..len as usize * n as usize * od * 4]);
+                let (w1, h1) = ((cfg.env.width - 1) as f32, (cfg.env.height - 1) as f32);
+                for t in 0..len as usize {
+                    for (env, (path, targets)) in paths.iter_mut().enumerate() {
+                        let f = &o[(t * n as usize + env) * od..];
+                        path.push(((f[0] * w1).round() as i32, (f[1] * h1).round() as i32));
+                        targets.push(((f[2] * w1).round() as i32, (f[3] * h1).round() as i32));
+                    }
+                }
+            }
+            done += len;
+        }
+        for (env, s) in sums.iter().enumerate() {
+            if s.episodes != 1 {
+                bail!(
+                    "evaluation env {env} finished {} episodes in {max_steps} steps, expected 1",
+                    s.episodes
+                );
+            }
+            episodes.push(Episode {
+                ret: s.ret as f64,
+                targets: s.targets,
+                collisions: s.collisions,
+            });
+        }
+        for (env, (path, targets)) in paths.into_iter().enumerate() {
+            let words = &map_words[env * mw..env * mw + mw / 2];
+            traces.push(Trace {
+                width: cfg.env.width,
+                height: cfg.env.height,
+                free: free_cells(words, cfg.env.width, cfg.env.height, dims.row_words()),
+                path,
+                targets,
+                episode: episodes[env],
+            });
+        }
+        b += 1;
+        progress(episodes.len() as u32, opts.episodes);
+    }
+    for id in [envp, pbuf, state, maps, stats, obs, trans, last_value]
+        .into_iter()
+        .chain(ranges)
+    {
+        engine.release(id);
+    }
+    Ok((episodes, traces))
+}
+
+/// Unpacks a map's free-cell bitmask (rows of `row_words` words, bit x & 31).
+fn free_cells(words: &[u32], w: u32, h: u32, row_words: u32) -> Vec<bool> {
+    let mut free = Vec::with_capacity((w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let word = words[(y * row_words + (x >> 5)) as usize];
+            free.push((word >> (x & 31)) & 1 == 1);
+        }
+    }
+    free
+}

@@ -1,0 +1,524 @@
+//! Training-curve plots: mean episode return against episodes and against
+//! environment steps, side by side, written as a PNG.
+//!
+//! Drawing goes through plotters into an in-memory RGB buffer (no system
+//! fonts, no image crate); the buffer is encoded with `png` and written
+//! atomically so a crash or a full disk never leaves a truncated file where
+//! a previous good plot used to be. The DejaVu Sans font is embedded so the
+//! output looks the same on every machine, including headless ones.
+//!
+//! `ensure_font`, `write_atomic` and `write_png_rgb` are shared with `render`.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::OnceLock;
+
+use anyhow::{anyhow, bail, Context, Result};
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters::style::{register_font, FontStyle};
+
+/// One labelled training curve.
+pub struct Series {
+    pub label: String,
+    pub points: Vec<CurvePoint>,
+}
+
+/// One evaluation point of a training curve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CurvePoint {
+    /// Cumulative episodes finished so far.
+    pub episodes: f64,
+    /// Cumulative environment steps so far.
+    pub env_steps: f64,
+    pub mean_return: f64,
+}
+
+const WIDTH: u32 = 1200;
+const HEIGHT: u32 = 450;
+const FONT: &str = "sans-serif";
+static DEJAVU_SANS: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+
+/// Colour-blind-friendly qualitative palette (Okabe–Ito, without yellow,
+/// which vanishes on white).
+const SERIES_COLOURS: [RGBColor; 7] = [
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(86, 180, 233),
+    RGBColor(230, 159, 0),
+    RGBColor(0, 0, 0),
+];
+
+/// Registers the embedded font as "sans-serif" for plotters' ab_glyph text
+/// path. plotters keeps fonts in a process-wide table, so once is enough.
+pub(crate) fn ensure_font() -> Result<()> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok =
+        *REGISTERED.get_or_init(|| register_font(FONT, FontStyle::Normal, DEJAVU_SANS).is_ok());
+    if ok {
+        Ok(())
+    } else {
+        bail!("embedded DejaVuSans.ttf could not be parsed as a font")
+    }
+}
+
+/// Writes the two-panel training curve to `path` as a ~1200x450 PNG.
+pub fn curve_png(path: &Path, title: &str, series: &[Series]) -> Result<()> {
+    ensure_font()?;
+    let mut rgb = vec![255u8; (WIDTH * HEIGHT * 3) as usize];
+    draw_curves(&mut rgb, title, series)
+        .with_context(|| format!("drawing training curve for {}", path.display()))?;
+    write_png_rgb(path, WIDTH, HEIGHT, &rgb)
+}
+
+/// plotters' errors borrow the backend, so they cannot travel inside anyhow.
+fn plot_err(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("plotting failed: {e}")
+}
+
+fn draw_curves(rgb: &mut [u8], title: &str, series: &[Series]) -> Result<()> {
+    let root = BitMapBackend::with_buffer(rgb, (WIDTH, HEIGHT)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let body = if title.is_empty() {
+        root.clone()
+    } else {
+        root.titled(title, (FONT, 24).into_font().color(&BLACK))
+            .map_err(plot_err)?
+    };
+    let (left, right) = body.split_horizontally(WIDTH / 2);
+    let legend = series.len() > 1;
+    draw_panel(&left, series, |p| p.episodes, "episodes", legend)?;
+    draw_panel(&right, series, |p| p.env_steps, "env steps", legend)?;
+    root.present().map_err(plot_err)
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+fn draw_panel(
+    area: &Area<'_>,
+    series: &[Series],
+    x_of: fn(&CurvePoint) -> f64,
+    x_desc: &str,
+    legend: bool,
+) -> Result<()> {
+    let curves: Vec<Vec<(f64, f64)>> = series.iter().map(|s| finite_points(s, x_of)).collect();
+    let all = || curves.iter().flatten();
+    let x_range = x_axis_range(all().map(|p| p.0));
+    let y_range = y_axis_range(all().map(|p| p.1));
+    let x_step = nice_step(x_range.end - x_range.start, 6);
+    let y_step = nice_step(y_range.end - y_range.start, 6);
+    let x_fmt = move |v: &f64| compact(*v, x_step);
+    let y_fmt = move |v: &f64| compact(*v, y_step);
+
+    let mut chart = ChartBuilder::on(area)
+        .margin(14)
+        .margin_right(28)
+        .x_label_area_size(50)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x_range.clone(), y_range.clone())
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc("mean episode return")
+        .x_labels(7)
+        .y_labels(7)
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .light_line_style(RGBColor(242, 242, 242))
+        .max_light_lines(1)
+        .draw()
+        .map_err(plot_err)?;
+    if curves.iter().all(Vec::is_empty) {
+        draw_no_data(&chart, &x_range, &y_range)?;
+    }
+
+    for (i, (s, pts)) in series.iter().zip(&curves).enumerate() {
+        let colour = SERIES_COLOURS[i % SERIES_COLOURS.len()];
+        let style = colour.stroke_width(2);
+        let drawn = chart
+            .draw_series(LineSeries::new(pts.iter().copied(), style))
+            .map_err(plot_err)?;
+        if legend {
+            drawn
+                .label(s.label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+        }
+        // A lone point draws no line segment; a dot keeps it visible.
+        if pts.len() == 1 {
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))
+                .map_err(plot_err)?;
+        }
+    }
+    if legend {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .margin(12)
+            .label_font((FONT, 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(170, 170, 170))
+            .draw()
+            .map_err(plot_err)?;
+    }
+    Ok(())
+}
+
+/// Empty axes alone look like a rendering bug; say why they are empty.
+fn draw_no_data(
+    chart: &ChartContext<'_, BitMapBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    x: &Range<f64>,
+    y: &Range<f64>,
+) -> Result<()> {
+    let centre = ((x.start + x.end) / 2.0, (y.start + y.end) / 2.0);
+    let style = (FONT, 18)
+        .into_font()
+        .color(&RGBColor(130, 130, 130))
+        .pos(Pos::new(HPos::Center, VPos::Center));
+    chart
+        .plotting_area()
+        .draw(&Text::new("no data yet", centre, style))
+        .map_err(plot_err)
+}
+
+fn finite_points(s: &Series, x_of: fn(&CurvePoint) -> f64) -> Vec<(f64, f64)> {
+    s.points
+        .iter()
+        .map(|p| (x_of(p), p.mean_return))
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect()
+}
+
+/// Counts start at zero, so the x axis does too unless data goes negative.
+fn x_axis_range(xs: impl Iterator<Item = f64>) -> Range<f64> {
+    let (lo, hi) = min_max(xs).unwrap_or((0.0, 1.0));
+    let lo = lo.min(0.0);
+    if hi - lo > 0.0 {
+        lo..hi
+    } else {
+        lo..lo + 1.0
+    }
+}
+
+/// Data range plus a margin so curves never sit on the frame; a flat curve
+/// gets a symmetric band so it is drawn mid-panel instead of on an edge.
+fn y_axis_range(ys: impl Iterator<Item = f64>) -> Range<f64> {
+    let Some((lo, hi)) = min_max(ys) else {
+        return 0.0..1.0;
+    };
+    let span = hi - lo;
+    if span <= 1e-12 * hi.abs().max(1.0) {
+        let pad = (hi.abs() * 0.1).max(0.5);
+        return lo - pad..hi + pad;
+    }
+    lo - 0.06 * span..hi + 0.06 * span
+}
+
+fn min_max(vals: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    vals.fold(None, |acc, v| match acc {
+        None => Some((v, v)),
+        Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
+    })
+}
+
+/// Approximates the 1-2-5 tick spacing plotters picks, which is all the label
+/// formatter needs to choose a number of decimals.
+fn nice_step(span: f64, ticks: u32) -> f64 {
+    if !(span.is_finite() && span > 0.0) {
+        return 1.0;
+    }
+    let raw = span / f64::from(ticks);
+    let mag = 10f64.powf(raw.log10().floor());
+    let norm = raw / mag;
+    let nice = if norm < 1.5 {
+        1.0
+    } else if norm < 3.5 {
+        2.0
+    } else if norm < 7.5 {
+        5.0
+    } else {
+        10.0
+    };
+    nice * mag
+}
+
+/// Short tick label such as `350k`, `1.25M`, `-0.5` or `12`.
+pub(crate) fn compact(v: f64, step: f64) -> String {
+    let a = v.abs();
+    let (scale, suffix) = if a >= 1e9 {
+        (1e9, "G")
+    } else if a >= 1e6 {
+        (1e6, "M")
+    } else if a >= 1e3 {
+        (1e3, "k")
+    } else {
+        (1.0, "")
+    };
+    let rel = step.abs() / scale;
+    // One decimal beyond the tick spacing keeps 2.5-style steps exact;
+    // trailing zeros are trimmed below.
+    let decimals = if rel.is_finite() && rel > 0.0 {
+        ((-rel.log10()).ceil() + 1.0).clamp(0.0, 6.0) as usize
+    } else {
+        2
+    };
+    let mut s = format!("{:.*}", decimals, v / scale);
+    if s.contains('.') {
+        s.truncate(s.trim_end_matches('0').trim_end_matches('.').len());
+    }
+    if s == "-0" {
+        s = "0".to_string();
+    }
+    s + suffix
+}
+
+/// Encodes an 8-bit RGB buffer as PNG at `path`, atomically.
+pub(crate) fn write_png_rgb(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+    write_atomic(path, |w| {
+        let mut enc = png::Encoder::new(w, width, height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut writer = enc.write_header()?;
+        writer.write_image_data(rgb)?;
+        writer.finish()?;
+        Ok(())
+    })
+}
+
+/// Writes through a sibling temp file and renames it over `path`, so readers
+/// see either the old file or the complete new one, never a partial write.
+pub(crate) fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> Result<()>,
+) -> Result<()> {
+    let tmp = temp_sibling(path).with_context(|| format!("writing {}", path.display()))?;
+    let result = (|| -> Result<()> {
+        let mut out = BufWriter::new(File::create(&tmp)?);
+        write(&mut out)?;
+        out.flush()?;
+        out.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        fs::rename(&tmp, path)?;
+        Ok(())
+    })();
+    if result.is_err() {
+        // Best effort: the temp file may not even exist.
+        let _ = fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("writing {}", path.display()))
+}
+
+fn temp_sibling(path: &Path) -> Result<PathBuf> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let name = path
+        .file_name()
+        .ok_or_else(|| anyhow!("path has no file name"))?
+        .to_string_lossy();
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let tmp_name = format!(".{name}.{}.{n}.tmp", std::process::id());
+    Ok(match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir.join(tmp_name),
+        _ => PathBuf::from(tmp_name),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp_path(tag: &str) -> PathBuf {
+        static N: AtomicU64 = AtomicU64::new(0);
+        let n = N.fetch_add(1, Ordering::Relaxed);
+        std::env::temp_dir().join(format!(
+            "gridnav-plot-test-{}-{tag}-{n}.png",
+            std::process::id()
+        ))
+    }
+
+    /// Decodes a PNG and returns (width, height, rgb bytes).
+    fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
+        let file = std::io::BufReader::new(File::open(path).expect("open png"));
+        let mut reader = png::Decoder::new(file).read_info().expect("png header");
+        let mut buf = vec![0; reader.output_buffer_size().expect("buffer size")];
+        let info = reader.next_frame(&mut buf).expect("png data");
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        buf.truncate(info.buffer_size());
+        (info.width, info.height, buf)
+    }
+
+    fn pt(episodes: f64, env_steps: f64, mean_return: f64) -> CurvePoint {
+        CurvePoint {
+            episodes,
+            env_steps,
+            mean_return,
+        }
+    }
+
+    fn rising(label: &str, n: usize, scale: f64) -> Series {
+        let points = (0..n)
+            .map(|i| {
+                let t = i as f64;
+                pt(t * 64.0, t * 25_000.0, scale * (1.0 - (-t / 10.0).exp()))
+            })
+            .collect();
+        Series {
+            label: label.to_string(),
+            points,
+        }
+    }
+
+    /// Counts pixels that are clearly a given series colour, i.e. the curve
+    /// really was drawn and not just the axes.
+    fn count_colour(rgb: &[u8], c: RGBColor) -> usize {
+        rgb.chunks_exact(3)
+            .filter(|p| p[0] == c.0 && p[1] == c.1 && p[2] == c.2)
+            .count()
+    }
+
+    #[test]
+    fn curve_png_has_expected_size_and_draws_lines() {
+        let path = temp_path("two");
+        let series = [rising("run A", 60, 40.0), rising("run B", 40, 25.0)];
+        curve_png(&path, "Grid navigation: mean return", &series).expect("curve");
+        let (w, h, rgb) = decode_png(&path);
+        assert_eq!((w, h), (WIDTH, HEIGHT));
+        assert!(count_colour(&rgb, SERIES_COLOURS[0]) > 500);
+        assert!(count_colour(&rgb, SERIES_COLOURS[1]) > 500);
+        // Text and axes are dark; a blank picture would have none.
+        let dark = rgb
+            .chunks_exact(3)
+            .filter(|p| p.iter().all(|&c| c < 60))
+            .count();
+        assert!(dark > 2000, "only {dark} dark pixels");
+        fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn curve_png_handles_degenerate_series() {
+        let cases: Vec<(&str, Vec<Series>)> = vec![
+            ("none", vec![]),
+            (
+                "empty",
+                vec![Series {
+                    label: "empty".into(),
+                    points: vec![],
+                }],
+            ),
+            (
+                "one",
+                vec![Series {
+                    label: "one".into(),
+                    points: vec![pt(10.0, 1000.0, 3.5)],
+                }],
+            ),
+            (
+                "flat",
+                vec![Series {
+                    label: "flat".into(),
+                    points: (0..5).map(|i| pt(i as f64, i as f64 * 9.0, 7.0)).collect(),
+                }],
+            ),
+            (
+                "nan",
+                vec![Series {
+                    label: "nan".into(),
+                    points: vec![
+                        pt(0.0, 0.0, f64::NAN),
+                        pt(1.0, f64::NAN, 2.0),
+                        pt(2.0, 200.0, f64::INFINITY),
+                        pt(3.0, 300.0, 4.0),
+                    ],
+                }],
+            ),
+            (
+                "all-nan",
+                vec![Series {
+                    label: "all-nan".into(),
+                    points: vec![pt(f64::NAN, f64::NAN, f64::NAN)],
+                }],
+            ),
+        ];
+        for (tag, series) in cases {
+            let path = temp_path(tag);
+            curve_png(&path, tag, &series).unwrap_or_else(|e| panic!("{tag}: {e:#}"));
+            assert_eq!(decode_png(&path).0, WIDTH, "{tag}");
+            fs::remove_file(&path).ok();
+        }
+    }
+
+    #[test]
+    fn single_point_is_visible() {
+        let path = temp_path("dot");
+        let series = [Series {
+            label: "dot".into(),
+            points: vec![pt(5.0, 500.0, 1.0)],
+        }];
+        curve_png(&path, "", &series).expect("curve");
+        let (_, _, rgb) = decode_png(&path);
+        assert!(count_colour(&rgb, SERIES_COLOURS[0]) > 20);
+        fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn unwritable_path_names_the_path() {
+        let path = std::env::temp_dir()
+            .join("gridnav-no-such-dir-for-plot-test")
+            .join("x.png");
+        let err = curve_png(&path, "t", &[]).expect_err("must fail");
+        assert!(format!("{err:#}").contains("gridnav-no-such-dir-for-plot-test"));
+    }
+
+    #[test]
+    fn failed_write_leaves_no_temp_file() {
+        // A directory where the file should go makes the final rename fail.
+        let path = temp_path("isdir");
+        fs::create_dir_all(path.join("occupied")).expect("mkdir");
+        assert!(curve_png(&path, "t", &[]).is_err());
+        let dir = path.parent().expect("parent");
+        let stem = path
+            .file_name()
+            .expect("name")
+            .to_string_lossy()
+            .into_owned();
+        let leftovers = fs::read_dir(dir)
+            .expect("read dir")
+            .filter_map(|e| e.ok())
+            .filter(|e| {
+                let n = e.file_name().to_string_lossy().into_owned();
+                n.starts_with(&format!(".{stem}")) && n.ends_with(".tmp")
+            })
+            .count();
+        assert_eq!(leftovers, 0);
+        fs::remove_dir_all(&path).ok();
+    }
+
+    #[test]
+    fn compact_labels() {
+        assert_eq!(compact(1_200_000.0, 200_000.0), "1.2M");
+        assert_eq!(compact(1_250_000.0, 250_000.0), "1.25M");
+        assert_eq!(compact(350_000.0, 50_000.0), "350k");
+        assert_eq!(compact(0.0, 50_000.0), "0");
+        assert_eq!(compact(12.0, 2.0), "12");
+        assert_eq!(compact(2.5, 2.5), "2.5");
+        assert_eq!(compact(-0.25, 0.05), "-0.25");
+        assert_eq!(compact(3_000_000_000.0, 1e9), "3G");
+    }
+
+    #[test]
+    fn ranges_are_never_empty() {
+        assert_eq!(y_axis_range(std::iter::empty()), 0.0..1.0);
+        let flat = y_axis_range([5.0, 5.0].into_iter());
+        assert!(flat.start < 5.0 && flat.end > 5.0);
+        let x = x_axis_range([0.0].into_iter());
+        assert!(x.end > x.start);
+    }
+}
