@@ -18,7 +18,28 @@ pub struct Opened {
 }
 
 pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
-    match adapter::select(req)? {
+    let adapter = adapter::select(req)?;
+    // Left to choose, prefer the CPU twins to a software rasterizer: on
+    // lavapipe whole training runs several times slower than on the twins.
+    let software = adapter
+        .as_ref()
+        .filter(|a| {
+            req.backend == adapter::BackendChoice::Auto
+                && req.name.is_none()
+                && a.get_info().device_type == wgpu::DeviceType::Cpu
+        })
+        .map(|a| a.get_info().name);
+    if let Some(name) = software {
+        return Ok(Opened {
+            engine: Box::new(CpuEngine::new(dims)),
+            fallback_note: Some(format!(
+                "the best adapter, {name}, is a software rasterizer: running on the CPU backend, which is faster (--backend vulkan or --adapter NAME runs on the adapter anyway)"
+            )),
+            adapter: "CPU backend".to_string(),
+            backend: "cpu".to_string(),
+        });
+    }
+    match adapter {
         Some(a) => {
             let info = a.get_info();
             let (device, queue) = adapter::open_device(&a)?;

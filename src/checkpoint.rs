@@ -152,6 +152,17 @@ impl Checkpoint {
                 dst[range.clone()].copy_from_slice(&bytemuck::pod_collect_to_vec::<u8, f32>(data));
             }
         }
+        for t in tensors(&dims) {
+            if let Some(i) = params[t.offset..t.offset + t.len()]
+                .iter()
+                .position(|p| !p.is_finite())
+            {
+                bail!(
+                    "tensor '{}' holds a non-finite value at index {i}: the run had diverged",
+                    t.name
+                );
+            }
+        }
         let n = config.train.num_envs as usize;
         let state = tensor(
             &st,

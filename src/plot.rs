@@ -145,8 +145,23 @@ fn draw_panel(
     for (i, (s, pts)) in series.iter().zip(&curves).enumerate() {
         let colour = SERIES_COLOURS[i % SERIES_COLOURS.len()];
         let style = colour.stroke_width(2);
+        // Per-update returns of few envs are noisy (one episode per update in
+        // the paper's setup): the raw curve stays, faint and thin, under a
+        // moving average that shows the trend at a glance.
+        let window = pts.len() / 40;
+        let trend = if window >= 2 {
+            chart
+                .draw_series(LineSeries::new(
+                    pts.iter().copied(),
+                    colour.mix(0.3).stroke_width(1),
+                ))
+                .map_err(plot_err)?;
+            moving_average(pts, window)
+        } else {
+            pts.clone()
+        };
         let drawn = chart
-            .draw_series(LineSeries::new(pts.iter().copied(), style))
+            .draw_series(LineSeries::new(trend, style))
             .map_err(plot_err)?;
         if legend {
             drawn
@@ -189,6 +204,21 @@ fn draw_no_data(
         .plotting_area()
         .draw(&Text::new("no data yet", centre, style))
         .map_err(plot_err)
+}
+
+/// Centred moving average over `window` points (shorter at the ends).
+fn moving_average(pts: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+    let half = window / 2;
+    let mut prefix = vec![0.0; pts.len() + 1];
+    for (i, p) in pts.iter().enumerate() {
+        prefix[i + 1] = prefix[i] + p.1;
+    }
+    (0..pts.len())
+        .map(|i| {
+            let (lo, hi) = (i.saturating_sub(half), (i + half + 1).min(pts.len()));
+            (pts[i].0, (prefix[hi] - prefix[lo]) / (hi - lo) as f64)
+        })
+        .collect()
 }
 
 fn finite_points(s: &Series, x_of: fn(&CurvePoint) -> f64) -> Vec<(f64, f64)> {
@@ -499,6 +529,15 @@ mod tests {
             .count();
         assert_eq!(leftovers, 0);
         fs::remove_dir_all(&path).ok();
+    }
+
+    #[test]
+    fn moving_average_is_centred_and_shorter_at_the_ends() {
+        let pts: Vec<(f64, f64)> = (0..5).map(|i| (i as f64, (i * i) as f64)).collect();
+        let avg = moving_average(&pts, 3);
+        let ys: Vec<f64> = avg.iter().map(|p| p.1).collect();
+        assert_eq!(ys, vec![0.5, 5.0 / 3.0, 14.0 / 3.0, 29.0 / 3.0, 12.5]);
+        assert_eq!(avg[3].0, 3.0);
     }
 
     #[test]

@@ -388,7 +388,7 @@ impl Trainer {
                 let (grad, stats) = all.split_at(self.dims.agent_params() as usize);
                 let mut grad = grad.to_vec();
                 if grad.iter().any(|g| !g.is_finite()) {
-                    bail!("update {}: the gradient is not finite (NaN or Inf); parameters kept from update {}", self.update, self.update - 1);
+                    bail!("update {}, epoch {}, minibatch {}: the gradient is not finite (NaN or Inf); lower train.lr or set train.max_grad_norm", self.update, epoch + 1, m + 1);
                 }
                 grad_norm_sum += clip_grad_norm(&mut grad, t.max_grad_norm);
                 for (s, v) in stat_sums.iter_mut().zip(stats) {
@@ -398,7 +398,7 @@ impl Trainer {
                 let mut adam = self.adam.clone();
                 adam.step(&mut next, &grad, lr);
                 if let Some(i) = next.iter().position(|p| !p.is_finite()) {
-                    bail!("update {}: Adam made parameter {i} non-finite; parameters kept from update {}", self.update, self.update - 1);
+                    bail!("update {}, epoch {}, minibatch {}: Adam made parameter {i} non-finite; lower train.lr", self.update, epoch + 1, m + 1);
                 }
                 (self.params, self.adam) = (next, adam);
                 rec.upload(b.params, &self.params);

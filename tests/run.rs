@@ -472,3 +472,72 @@ fn render_writes_png_gif_and_ascii() {
         "give --out FILE.png or FILE.gif, or --ascii",
     );
 }
+
+#[test]
+fn a_diverging_run_stops_naming_the_update_and_a_diverged_checkpoint_is_refused() {
+    let dir = tmp("nan");
+    let o = gridnav(&[
+        "train",
+        "--preset",
+        "smoke",
+        "--backend",
+        "cpu",
+        "--quiet",
+        "--out",
+        dir.to_str().unwrap(),
+        "--set",
+        "train.lr=1e30",
+        "--set",
+        "run.checkpoint_every=1",
+    ]);
+    let lines = stderr_lines(&o);
+    assert_eq!(o.status.code(), Some(1), "{lines:?}");
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(
+        lines[0].contains("update 1, epoch 1, minibatch ") && lines[0].contains("not finite"),
+        "{lines:?}"
+    );
+    assert!(
+        lines[0].contains("no checkpoint was written yet"),
+        "{lines:?}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["status"], "failed");
+
+    // A checkpoint whose weights hold a NaN is refused with the tensor's name.
+    let good = tmp("nan-good");
+    train_smoke(&good, &["--updates", "2"]);
+    let bytes = std::fs::read(ckpt(&good, 2)).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut tensors: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.dtype(), t.shape().to_vec(), t.data().to_vec()))
+        .collect();
+    let w = tensors
+        .iter_mut()
+        .find(|t| t.0 == "critic.2.weight")
+        .unwrap();
+    w.3[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
+    let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
+        .iter()
+        .map(|(n, d, s, b)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap(),
+            )
+        })
+        .collect();
+    let bad = good.join("diverged.safetensors");
+    std::fs::write(
+        &bad,
+        safetensors::serialize(views, header.metadata().clone()).unwrap(),
+    )
+    .unwrap();
+    input_error(
+        &["eval", "--checkpoint", bad.to_str().unwrap()],
+        "tensor 'critic.2.weight' holds a non-finite value at index 1",
+    );
+}

@@ -193,12 +193,12 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             Err(e) => {
                 pb.abandon();
                 let _ = dir.write_summary(&summary(&trainer, &last, "failed", &last_ck));
-                let kept = last_ck.as_ref().map_or("no checkpoint yet".into(), |p| {
-                    format!("last good checkpoint {}", p.display())
-                });
-                return Err(Failure::Run(
-                    e.context(format!("training stopped ({kept})")),
-                ));
+                let kept = last_ck
+                    .as_ref()
+                    .map_or("no checkpoint was written yet".into(), |p| {
+                        format!("the last good checkpoint is {}", p.display())
+                    });
+                return Err(Failure::Run(anyhow::anyhow!("{e:#}; {kept}")));
             }
         };
         run(log.append(&m))?;
@@ -210,13 +210,13 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
                 serde_json::to_string(&m).expect("metrics serialise")
             );
         } else if out.bar {
-            pb.set_position((done - start_update) as u64);
             pb.set_message(format!(
                 "steps {}  sps {}  return {}",
                 compact(m.env_steps as f64),
                 compact(m.sps),
                 m.mean_return.map_or("-".into(), |r| format!("{r:.2}"))
             ));
+            pb.set_position((done - start_update) as u64);
             if done % log_every == 0 || done == t.updates {
                 pb.println(m.line());
             }
