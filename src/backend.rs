@@ -33,7 +33,7 @@ pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
         return Ok(Opened {
             engine: Box::new(CpuEngine::new(dims)),
             fallback_note: Some(format!(
-                "the best adapter, {name}, is a software rasterizer: running on the CPU backend, which is faster (--backend vulkan or --adapter NAME runs on the adapter anyway)"
+                "{name} is a software rasterizer: running on the faster CPU backend (--backend vulkan uses it anyway)"
             )),
             adapter: "CPU backend".to_string(),
             backend: "cpu".to_string(),

@@ -1,27 +1,7 @@
 //! The real binary: happy paths and bad input (one line, exit code 2).
 
-use std::process::Command;
-
-fn tmp(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("gridnav-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
-
-fn gridnav(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_gridnav"))
-        .args(args)
-        .output()
-        .expect("run gridnav")
-}
-
-fn stderr_lines(o: &std::process::Output) -> Vec<String> {
-    String::from_utf8_lossy(&o.stderr)
-        .lines()
-        .filter(|l| !l.contains("XDG_RUNTIME_DIR"))
-        .map(String::from)
-        .collect()
-}
+mod common;
+use common::bin::*;
 
 const SMALL: [&str; 8] = [
     "--set",
@@ -77,47 +57,35 @@ fn train_prints_a_line_per_update() {
     );
 }
 
-fn assert_input_error(args: &[&str], needle: &str) {
-    let o = gridnav(args);
-    assert_eq!(o.status.code(), Some(2), "{args:?}: {:?}", stderr_lines(&o));
-    let lines = stderr_lines(&o);
-    assert_eq!(lines.len(), 1, "{args:?}: expected one line, got {lines:?}");
-    assert!(
-        lines[0].starts_with("error: ") && lines[0].contains(needle),
-        "{args:?}: {lines:?}"
-    );
-    assert!(!lines[0].contains("panicked"));
-}
-
 #[test]
 fn bad_input_gets_one_line_and_exit_code_2() {
-    assert_input_error(
+    input_error(
         &["train", "--adapter", "no-such-gpu-anywhere"],
         "no adapter matches 'no-such-gpu-anywhere'",
     );
-    assert_input_error(&["train", "--set", "train.lr=-1"], "train.lr");
-    assert_input_error(
+    input_error(&["train", "--set", "train.lr=-1"], "train.lr");
+    input_error(
         &["train", "--set", "env.width=100"],
         "env.width = 100 is out of range",
     );
-    assert_input_error(
+    input_error(
         &["train", "--set", "train.lrr=1e-3"],
         "unknown config key 'train.lrr': did you mean 'train.lr'?",
     );
-    assert_input_error(
+    input_error(
         &["train", "--set", "env.lr=1e-3"],
         "did you mean 'train.lr'?",
     );
-    assert_input_error(
+    input_error(
         &["train", "--set", "train.minibatches=7"],
         "does not divide the batch",
     );
-    assert_input_error(&["train", "--set", "train.num_envs=\"many\""], "num_envs");
-    assert_input_error(
+    input_error(&["train", "--set", "train.num_envs=\"many\""], "num_envs");
+    input_error(
         &["train", "--preset", "fast"],
         "unknown preset 'fast': use one of default, paper, smoke",
     );
-    assert_input_error(
+    input_error(
         &["train", "--config", "/no/such/file.toml"],
         "cannot read config",
     );
@@ -125,30 +93,19 @@ fn bad_input_gets_one_line_and_exit_code_2() {
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, "[env]\nwidth = 8\nheigth = 8\n").unwrap();
-    assert_input_error(
+    input_error(
         &["train", "--config", bad.to_str().unwrap()],
         "unknown config key 'env.heigth': did you mean 'env.height'?",
     );
     std::fs::write(&bad, "[train]\nnum_envs = \"lots\"\n").unwrap();
-    assert_input_error(&["train", "--config", bad.to_str().unwrap()], "num_envs");
+    input_error(&["train", "--config", bad.to_str().unwrap()], "num_envs");
     // A run directory under a regular file cannot be made.
     let file = dir.join("a-file");
     std::fs::write(&file, "x").unwrap();
     let under = file.join("run");
-    assert_input_error(
-        &[
-            "train",
-            "--preset",
-            "smoke",
-            "--backend",
-            "cpu",
-            "--out",
-            under.to_str().unwrap(),
-        ],
-        "cannot create the run directory",
-    );
+    input_error(&smoke_args(&under, &[]), "cannot create the run directory");
     // Buffers past the adapter's binding limit: the message names the largest N that fits.
-    assert_input_error(
+    input_error(
         &[
             "train",
             "--backend",

@@ -1,60 +1,13 @@
 //! The run directory, checkpoints, resume, Ctrl-C, eval and render, through
 //! the real binary on the `smoke` preset.
 
+mod common;
+use common::bin::*;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("gridnav-run-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
-
-fn gridnav(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_gridnav"))
-        .args(args)
-        .output()
-        .expect("run gridnav")
-}
-
-fn stderr_lines(o: &Output) -> Vec<String> {
-    String::from_utf8_lossy(&o.stderr)
-        .lines()
-        .filter(|l| !l.contains("XDG_RUNTIME_DIR"))
-        .map(String::from)
-        .collect()
-}
-
-fn ok(args: &[&str]) -> Output {
-    let o = gridnav(args);
-    assert!(o.status.success(), "{args:?}: {:?}", stderr_lines(&o));
-    o
-}
-
-fn input_error(args: &[&str], needle: &str) {
-    let o = gridnav(args);
-    let lines = stderr_lines(&o);
-    assert_eq!(o.status.code(), Some(2), "{args:?}: {lines:?}");
-    assert_eq!(lines.len(), 1, "{args:?}: {lines:?}");
-    assert!(
-        lines[0].starts_with("error: ") && lines[0].contains(needle),
-        "{args:?}: {lines:?}"
-    );
-}
+use std::process::Command;
 
 fn train_smoke(out: &Path, extra: &[&str]) {
-    let mut args = vec![
-        "train",
-        "--preset",
-        "smoke",
-        "--backend",
-        "cpu",
-        "--quiet",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend(extra);
-    ok(&args);
+    ok(&smoke_args(out, extra));
 }
 
 /// metrics.jsonl rows without the wall-time figure.
@@ -114,18 +67,7 @@ fn smoke_run_writes_every_artefact() {
     let kept: Vec<bool> = [2, 4, 6].iter().map(|&u| ckpt(&dir, u).exists()).collect();
     assert_eq!(kept, [true, true, true]);
     // A second run into the same directory is refused, and the first is untouched.
-    input_error(
-        &[
-            "train",
-            "--preset",
-            "smoke",
-            "--backend",
-            "cpu",
-            "--out",
-            dir.to_str().unwrap(),
-        ],
-        "already holds a run",
-    );
+    input_error(&smoke_args(&dir, &[]), "already holds a run");
     assert_eq!(
         std::fs::read_to_string(dir.join("metrics.csv")).unwrap(),
         csv
@@ -476,20 +418,10 @@ fn render_writes_png_gif_and_ascii() {
 #[test]
 fn a_diverging_run_stops_naming_the_update_and_a_diverged_checkpoint_is_refused() {
     let dir = tmp("nan");
-    let o = gridnav(&[
-        "train",
-        "--preset",
-        "smoke",
-        "--backend",
-        "cpu",
-        "--quiet",
-        "--out",
-        dir.to_str().unwrap(),
-        "--set",
-        "train.lr=1e30",
-        "--set",
-        "run.checkpoint_every=1",
-    ]);
+    let o = gridnav(&smoke_args(
+        &dir,
+        &["--set", "train.lr=1e30", "--set", "run.checkpoint_every=1"],
+    ));
     let lines = stderr_lines(&o);
     assert_eq!(o.status.code(), Some(1), "{lines:?}");
     assert_eq!(lines.len(), 1, "{lines:?}");

@@ -117,13 +117,12 @@ fn to_picture(t: &Trace, index: usize, steps: usize) -> EpisodeTrace {
         path: t.path[..n].to_vec(),
         targets: t.targets[..n].to_vec(),
         caption: format!(
-            "episode {}: return {:.1}, {} targets, {} collisions{}",
+            "episode {}: return {:.1}, {} targets{}",
             index + 1,
             t.episode.ret,
             t.episode.targets,
-            t.episode.collisions,
             if n < t.path.len() {
-                format!(" (first {n} steps shown)")
+                format!(" (first {n} steps)")
             } else {
                 String::new()
             }
@@ -191,6 +190,18 @@ pub fn render(
         .enumerate()
         .map(|(i, t)| to_picture(t, i, steps))
         .collect();
+    if !out.quiet && !out.json {
+        for (i, t) in traces.iter().enumerate() {
+            eprintln!(
+                "episode {}: return {:.2}, {} targets, {} collisions in {} steps",
+                i + 1,
+                t.episode.ret,
+                t.episode.targets,
+                t.episode.collisions,
+                t.path.len()
+            );
+        }
+    }
     if ascii {
         for p in &pictures {
             println!("{}", render_ascii(p));

@@ -15,7 +15,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, Clone)]
 pub struct DeviceArgs {
-    /// Backend to run on [default: the best adapter, the CPU backend if there is none; also WGPU_BACKEND]
+    /// Backend to run on [default: auto; also WGPU_BACKEND]
     #[arg(long, value_enum, global = true)]
     pub backend: Option<BackendChoice>,
     /// Adapter whose name contains NAME, case-insensitive [also WGPU_ADAPTER_NAME]

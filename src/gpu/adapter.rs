@@ -7,7 +7,7 @@ use anyhow::{anyhow, bail};
 /// Where to run: a wgpu backend, the CPU twins, or whatever is best.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum BackendChoice {
-    /// The best adapter there is; the CPU backend if there is none.
+    /// The best GPU; the CPU backend when there is none or only a software rasterizer (lavapipe).
     Auto,
     Vulkan,
     Metal,

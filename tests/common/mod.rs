@@ -3,6 +3,8 @@
 //! when there is none: CI installs lavapipe so that every kernel runs.
 #![allow(dead_code)]
 
+pub mod bin;
+
 use gridnav::cpu_engine::CpuEngine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
