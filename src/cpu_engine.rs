@@ -1,13 +1,15 @@
 //! The CPU backend: buffers are plain word vectors and dispatches call the
 //! kernels' CPU twins (multi-threaded over envs, blocks or entries).
 
-use crate::recording::{BufferId, BufferKind, Engine, Recording, Step};
+use crate::recording::{BufferId, BufferKind, Engine, Profile, Recording, Step};
 use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
 
 pub struct CpuEngine {
     dims: ShaderDims,
     buffers: Vec<Option<Vec<u32>>>,
+    /// Dispatch wall times, while profiling.
+    profile: Option<Profile>,
 }
 
 impl CpuEngine {
@@ -15,6 +17,7 @@ impl CpuEngine {
         CpuEngine {
             dims,
             buffers: Vec::new(),
+            profile: None,
         }
     }
 
@@ -83,7 +86,11 @@ impl Engine for CpuEngine {
                     }
                     let mut views: Vec<&mut [u32]> =
                         taken.iter_mut().map(|(_, b)| b.as_mut_slice()).collect();
+                    let start = std::time::Instant::now();
                     crate::cpu::dispatch(*kernel, &self.dims, *workgroups, &mut views);
+                    if let Some(p) = &mut self.profile {
+                        p.add(*kernel, start.elapsed().as_secs_f64());
+                    }
                     for (id, b) in taken {
                         self.buffers[id.0] = Some(b);
                     }
@@ -103,5 +110,28 @@ impl Engine for CpuEngine {
 
     fn max_storage_bytes(&self) -> u64 {
         u64::MAX
+    }
+
+    fn set_profiling(&mut self, on: bool) {
+        self.profile = on.then(|| Profile {
+            source: "cpu wall clock",
+            kernels: Vec::new(),
+        });
+    }
+
+    fn take_profile(&mut self) -> Profile {
+        match &mut self.profile {
+            Some(p) => std::mem::replace(
+                p,
+                Profile {
+                    source: p.source,
+                    kernels: Vec::new(),
+                },
+            ),
+            None => Profile {
+                source: "none",
+                kernels: Vec::new(),
+            },
+        }
     }
 }

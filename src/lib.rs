@@ -13,6 +13,7 @@
 pub mod adam;
 pub mod atomic;
 pub mod backend;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod cpu;

@@ -71,6 +71,11 @@ enum Command {
         #[arg(long)]
         ascii: bool,
     },
+    /// Measure throughput over a sweep of env counts, with the CPU backend for comparison
+    Bench {
+        #[command(flatten)]
+        args: cli::bench::BenchArgs,
+    },
     /// List every adapter wgpu can see, with backend, type and driver
     Adapters,
     /// Print the fully resolved config as TOML (accepted back by --config)
@@ -107,6 +112,12 @@ fn main() -> ExitCode {
             steps,
             ascii,
         } => cli::eval::render(&ck, &cli.device, file, episodes, steps, ascii, out),
+        Command::Bench { args } => {
+            if !out.json && !out.quiet {
+                println!("{}", cli::bench::header());
+            }
+            cli::bench::bench(&args, &cli.device, out)
+        }
         Command::Adapters => {
             cli::list_adapters();
             Ok(())

@@ -79,6 +79,45 @@ pub trait Engine {
     fn describe(&self) -> String;
     /// The largest storage buffer this engine can bind, in bytes.
     fn max_storage_bytes(&self) -> u64;
+    /// Starts (or stops) timing every dispatch of the runs that follow.
+    fn set_profiling(&mut self, on: bool);
+    /// The dispatch times gathered since profiling started or was last taken.
+    fn take_profile(&mut self) -> Profile;
+}
+
+/// How long each kernel ran, summed over its dispatches.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Profile {
+    /// How the times were taken: "gpu timestamps", "cpu wall clock", or
+    /// "none" (an adapter without timestamp queries).
+    pub source: &'static str,
+    /// (kernel, seconds, dispatches), in first-seen order.
+    pub kernels: Vec<(Kernel, f64, u32)>,
+}
+
+impl Profile {
+    pub fn add(&mut self, kernel: Kernel, seconds: f64) {
+        match self.kernels.iter_mut().find(|k| k.0 == kernel) {
+            Some(k) => {
+                k.1 += seconds;
+                k.2 += 1;
+            }
+            None => self.kernels.push((kernel, seconds, 1)),
+        }
+    }
+
+    /// Seconds of `kernel`, 0 when it did not run.
+    pub fn seconds(&self, kernel: Kernel) -> f64 {
+        self.kernels
+            .iter()
+            .find(|k| k.0 == kernel)
+            .map_or(0.0, |k| k.1)
+    }
+
+    /// Seconds of all kernels.
+    pub fn total(&self) -> f64 {
+        self.kernels.iter().map(|k| k.1).sum()
+    }
 }
 
 /// Workgroup counts over x, then y, when one dimension's 65535 is not enough;

@@ -66,6 +66,18 @@ pub struct Trainer {
     episodes: u64,
     last_episode_stats: [Option<f64>; 3],
     use_scan: bool,
+    last_timing: UpdateTiming,
+    buffer_bytes: u64,
+}
+
+/// Where the last update's wall time went.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateTiming {
+    /// The whole update.
+    pub total_s: f64,
+    /// Inside the engine: uploads, submits, kernels and readbacks (the CPU
+    /// backend: the twins). The rest is the host's: Adam, clipping, shuffles.
+    pub engine_s: f64,
 }
 
 impl Trainer {
@@ -146,7 +158,9 @@ impl Trainer {
         check_fits(&cfg, &*engine)?;
         let obs_bytes = tl * n * dims.obs_dim() as u64 * 4;
         let e = &mut *engine;
+        let allocated = std::cell::Cell::new(0u64);
         let storage = |e: &mut dyn Engine, label: &str, bytes: u64| {
+            allocated.set(allocated.get() + bytes);
             e.create_buffer(label, bytes, BufferKind::Storage)
         };
         let mut b = Buffers {
@@ -227,6 +241,8 @@ impl Trainer {
             episodes: 0,
             last_episode_stats: [None; 3],
             use_scan,
+            last_timing: UpdateTiming::default(),
+            buffer_bytes: allocated.get(),
         })
     }
 
@@ -250,6 +266,21 @@ impl Trainer {
     /// Updates done so far.
     pub fn updates_done(&self) -> u32 {
         self.update
+    }
+
+    /// Where the last update's time went.
+    pub fn last_timing(&self) -> UpdateTiming {
+        self.last_timing
+    }
+
+    /// The engine, e.g. to switch profiling on.
+    pub fn engine_mut(&mut self) -> &mut dyn Engine {
+        &mut *self.engine
+    }
+
+    /// Bytes of every buffer this run allocated on the engine.
+    pub fn buffer_bytes(&self) -> u64 {
+        self.buffer_bytes
     }
 
     /// Env steps so far, all envs together.
@@ -343,6 +374,7 @@ impl Trainer {
         let mut grad_norm_sum = 0.0;
         let mut first_out: Option<Vec<Vec<u8>>> = None;
         let mut steps_taken = 0u32;
+        let mut engine_s = 0.0;
         for epoch in 0..t.epochs {
             let perm = permutation(self.sizes.batch, t.seed, self.update, epoch);
             rec.upload(b.perm, &perm);
@@ -378,7 +410,9 @@ impl Trainer {
                     &[b.gradp, b.partials, b.grad],
                 );
                 rec.download(b.grad);
+                let submitted = Instant::now();
                 let mut out = self.engine.run(&rec)?;
+                engine_s += submitted.elapsed().as_secs_f64();
                 rec = Recording::default();
                 let grad_bytes = out.pop().expect("grad download");
                 if first_out.is_none() {
@@ -444,6 +478,10 @@ impl Trainer {
         self.env_steps += n as u64 * tl as u64;
         let k = steps_taken as f64;
         let elapsed = start.elapsed().as_secs_f64();
+        self.last_timing = UpdateTiming {
+            total_s: elapsed,
+            engine_s,
+        };
         Ok(Metrics {
             update: self.update,
             env_steps: self.env_steps,

@@ -1,6 +1,7 @@
 //! What the subcommands share: config and device flags, exit-code classes,
 //! the output mode and the progress bar.
 
+pub mod bench;
 pub mod eval;
 pub mod train;
 

@@ -160,11 +160,12 @@ pub fn select(req: &AdapterRequest) -> anyhow::Result<Option<wgpu::Adapter>> {
 }
 
 /// A device with the adapter's own limits (wgpu's defaults cap storage
-/// buffers at 128 MiB and 8 per stage) and no optional features.
+/// buffers at 128 MiB and 8 per stage) and timestamp queries when the adapter
+/// has them (for `gridnav bench`); nothing else optional.
 pub fn open_device(adapter: &wgpu::Adapter) -> anyhow::Result<(wgpu::Device, wgpu::Queue)> {
     let desc = wgpu::DeviceDescriptor {
         label: Some("gridnav"),
-        required_features: wgpu::Features::empty(),
+        required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
         required_limits: adapter.limits(),
         experimental_features: Default::default(),
         memory_hints: wgpu::MemoryHints::Performance,

@@ -2,7 +2,7 @@
 
 pub mod adapter;
 
-use crate::recording::{split_workgroups, BufferId, BufferKind, Engine, Recording, Step};
+use crate::recording::{split_workgroups, BufferId, BufferKind, Engine, Profile, Recording, Step};
 use crate::shaders::{Binding, Kernel, ShaderDims};
 use anyhow::{anyhow, bail};
 use std::collections::HashMap;
@@ -24,6 +24,20 @@ pub struct GpuEngine {
     bind_groups: HashMap<(Kernel, Vec<usize>), wgpu::BindGroup>,
     /// Errors wgpu reported outside an error scope, and device loss.
     fault: Arc<Mutex<Option<String>>>,
+    /// Dispatch times from timestamp queries, while profiling.
+    profile: Option<Profile>,
+    /// Query set, resolve buffer and readback buffer for `capacity` dispatches.
+    timestamps: Option<Timestamps>,
+}
+
+/// At most this many dispatches of one run are timed.
+const MAX_TIMED_DISPATCHES: u32 = 1024;
+
+struct Timestamps {
+    capacity: u32,
+    queries: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+    readback: wgpu::Buffer,
 }
 
 impl GpuEngine {
@@ -53,7 +67,47 @@ impl GpuEngine {
             staging: HashMap::new(),
             bind_groups: HashMap::new(),
             fault,
+            profile: None,
+            timestamps: None,
         }
+    }
+
+    /// Query buffers for `n` dispatches, when profiling on an adapter with timestamp queries.
+    fn timestamps_for(&mut self, n: u32) -> Option<&Timestamps> {
+        let timing = self.profile.is_some()
+            && self
+                .device
+                .features()
+                .contains(wgpu::Features::TIMESTAMP_QUERY);
+        if !timing || n == 0 {
+            return None;
+        }
+        let n = n.min(MAX_TIMED_DISPATCHES);
+        if self.timestamps.as_ref().is_none_or(|t| t.capacity < n) {
+            let capacity = n.next_power_of_two();
+            let bytes = 2 * capacity as u64 * 8;
+            self.timestamps = Some(Timestamps {
+                capacity,
+                queries: self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("dispatch times"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count: 2 * capacity,
+                }),
+                resolve: self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamp resolve"),
+                    size: bytes,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+                readback: self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamp readback"),
+                    size: bytes,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+            });
+        }
+        self.timestamps.as_ref()
     }
 
     fn check_fault(&self) -> anyhow::Result<()> {
@@ -234,6 +288,38 @@ impl Engine for GpuEngine {
         self.label.clone()
     }
 
+    fn set_profiling(&mut self, on: bool) {
+        let source = if self
+            .device
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY)
+        {
+            "gpu timestamps"
+        } else {
+            "none"
+        };
+        self.profile = on.then(|| Profile {
+            source,
+            kernels: Vec::new(),
+        });
+    }
+
+    fn take_profile(&mut self) -> Profile {
+        match &mut self.profile {
+            Some(p) => std::mem::replace(
+                p,
+                Profile {
+                    source: p.source,
+                    kernels: Vec::new(),
+                },
+            ),
+            None => Profile {
+                source: "none",
+                kernels: Vec::new(),
+            },
+        }
+    }
+
     fn max_storage_bytes(&self) -> u64 {
         let l = self.device.limits();
         l.max_storage_buffer_binding_size.min(l.max_buffer_size)
@@ -247,6 +333,20 @@ impl GpuEngine {
                 label: Some("gridnav"),
             })
         };
+        let dispatches = rec
+            .steps
+            .iter()
+            .filter(|s| matches!(s, Step::Dispatch { .. }))
+            .count() as u32;
+        let timer = self.timestamps_for(dispatches).map(|t| {
+            (
+                t.queries.clone(),
+                t.resolve.clone(),
+                t.readback.clone(),
+                t.capacity,
+            )
+        });
+        let mut timed: Vec<Kernel> = Vec::new();
         let mut encoder = new_encoder(&self.device);
         let mut encoded = false;
         let mut downloads: Vec<(usize, usize)> = Vec::new();
@@ -270,9 +370,18 @@ impl GpuEngine {
                     let bg = self.bind_group(*kernel, bindings)?;
                     let pipeline = &self.pipeline(*kernel)?.pipeline;
                     let (x, y) = split_workgroups(*workgroups);
+                    let i = timed.len() as u32;
+                    let timestamp_writes = timer.as_ref().filter(|t| i < t.3).map(|t| {
+                        timed.push(*kernel);
+                        wgpu::ComputePassTimestampWrites {
+                            query_set: &t.0,
+                            beginning_of_pass_write_index: Some(2 * i),
+                            end_of_pass_write_index: Some(2 * i + 1),
+                        }
+                    });
                     let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                         label: Some(kernel.name()),
-                        timestamp_writes: None,
+                        timestamp_writes,
                     });
                     pass.set_pipeline(pipeline);
                     pass.set_bind_group(0, &bg, &[]);
@@ -301,9 +410,17 @@ impl GpuEngine {
                 }
             }
         }
+        let times = timer
+            .filter(|_| !timed.is_empty())
+            .map(|(queries, resolve, readback, _)| {
+                let n = 2 * timed.len() as u32;
+                encoder.resolve_query_set(&queries, 0..n, &resolve, 0);
+                encoder.copy_buffer_to_buffer(&resolve, 0, &readback, 0, n as u64 * 8);
+                readback
+            });
         self.queue.submit([encoder.finish()]);
         let staged: Vec<wgpu::Buffer> = downloads.iter().map(|k| self.staging[k].clone()).collect();
-        for b in &staged {
+        for b in staged.iter().chain(&times) {
             b.slice(..).map_async(wgpu::MapMode::Read, |_| {});
         }
         self.device
@@ -318,6 +435,21 @@ impl GpuEngine {
                 .to_vec();
             b.unmap();
             out.push(bytes);
+        }
+        if let Some(readback) = times {
+            let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(
+                &readback
+                    .slice(..)
+                    .get_mapped_range()
+                    .map_err(|e| anyhow!("reading back timestamps: {e}"))?[..timed.len() * 16],
+            );
+            readback.unmap();
+            let period = self.queue.get_timestamp_period() as f64 * 1e-9;
+            if let Some(p) = &mut self.profile {
+                for (k, t) in timed.iter().zip(ticks.chunks(2)) {
+                    p.add(*k, t[1].saturating_sub(t[0]) as f64 * period);
+                }
+            }
         }
         Ok(out)
     }

@@ -1,0 +1,257 @@
+//! The measurements behind `gridnav bench`: for one engine and one env count
+//! N, the env alone (random actions), the fused rollout, both GAE kernels,
+//! the gradient, and whole `ppo` and `a2c` updates, each repeated after a
+//! warm-up. Kernel figures come from the engine's profile (GPU timestamp
+//! queries, or the CPU backend's wall clock per dispatch), so transfers do not
+//! count; whole updates are wall time, split into kernels, the engine's other
+//! work (uploads, submits, readbacks) and the host's (Adam, clipping, shuffles).
+//! Inputs are seeded, so two runs measure the same work.
+
+use crate::config::Config;
+use crate::kernels;
+use crate::model::{init_params, HostRng};
+use crate::recording::{Engine, Profile};
+use crate::shaders::Kernel;
+use crate::trainer::Trainer;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Median, min and max of repeated measurements.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Spread {
+    pub median: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    pub fn of(mut v: Vec<f64>) -> Option<Spread> {
+        v.retain(|x| x.is_finite());
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        Some(Spread {
+            median: v[v.len() / 2],
+            min: v[0],
+            max: v[v.len() - 1],
+        })
+    }
+}
+
+/// What to measure.
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    /// Env and network settings (num_envs and the loss are set per measurement).
+    pub cfg: Config,
+    /// Measured repetitions after the warm-up.
+    pub reps: u32,
+    /// Unmeasured repetitions first (shader compilation, caches).
+    pub warmup: u32,
+    /// Whole training updates are measured up to this N (they cost the most).
+    pub max_train_envs: u32,
+}
+
+/// Median seconds of one `ppo` update, by where they went.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct UpdateSplit {
+    pub total_s: f64,
+    /// The rollout kernel.
+    pub rollout_s: f64,
+    /// GAE and explained-variance kernels.
+    pub advantage_s: f64,
+    /// Advantage statistics, gradient and gradient-reduce kernels.
+    pub learn_s: f64,
+    /// Inside the engine but not in a kernel: uploads, submits, readbacks, waits.
+    pub engine_other_s: f64,
+    /// On the host: Adam, clipping, minibatch shuffles, bookkeeping.
+    pub host_s: f64,
+}
+
+/// Every figure at one N. Rates are per second; None where not measured.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Point {
+    pub num_envs: u32,
+    pub rollout_len: u32,
+    /// env_step kernel, actions given (env steps/s).
+    pub env_steps_per_s: Option<Spread>,
+    /// Fused rollout kernel: env + actor + critic + sampling (env steps/s).
+    pub rollout_steps_per_s: Option<Spread>,
+    /// GAE by the per-env loop (elements/s).
+    pub gae_loop_per_s: Option<Spread>,
+    /// GAE by the time-parallel scan (elements/s).
+    pub gae_scan_per_s: Option<Spread>,
+    /// Gradient samples/s of the `ppo` updates (adv stats + grad + reduce).
+    pub grad_samples_per_s: Option<Spread>,
+    /// Whole `ppo` updates (4 epochs x 4 minibatches), env steps/s.
+    pub ppo_sps: Option<Spread>,
+    /// Whole `a2c` updates, one gradient step over the whole batch, env steps/s.
+    pub a2c_sps: Option<Spread>,
+    /// Where a `ppo` update's time went (medians).
+    pub ppo_split: Option<UpdateSplit>,
+    /// Engine memory of a training run per env, bytes.
+    pub bytes_per_env: Option<f64>,
+}
+
+/// Runs `f` warm-up + reps times; returns the measured (profile, wall seconds).
+fn repeat(
+    engine: &mut dyn Engine,
+    o: &BenchOptions,
+    mut f: impl FnMut(&mut dyn Engine) -> anyhow::Result<()>,
+) -> anyhow::Result<Vec<(Profile, f64)>> {
+    let mut out = Vec::new();
+    for rep in 0..o.warmup + o.reps {
+        engine.set_profiling(true);
+        let start = Instant::now();
+        f(engine)?;
+        let wall = start.elapsed().as_secs_f64();
+        let p = engine.take_profile();
+        engine.set_profiling(false);
+        if rep >= o.warmup {
+            out.push((p, wall));
+        }
+    }
+    Ok(out)
+}
+
+/// `work` units per second of `kernels`' time in each repetition (None without timestamps).
+fn kernel_rate(runs: &[(Profile, f64)], kernels: &[Kernel], work: f64) -> Option<Spread> {
+    Spread::of(
+        runs.iter()
+            .filter(|(p, _)| !p.kernels.is_empty())
+            .map(|(p, _)| work / kernels.iter().map(|k| p.seconds(*k)).sum::<f64>())
+            .collect(),
+    )
+}
+
+/// Every figure for N = `n` on `engine` (a fresh trainer gets `make_engine()`).
+pub fn measure(
+    engine: &mut dyn Engine,
+    make_engine: &mut dyn FnMut() -> anyhow::Result<Box<dyn Engine>>,
+    o: &BenchOptions,
+    n: u32,
+) -> anyhow::Result<Point> {
+    let mut cfg = o.cfg.with_overrides(&[format!("train.num_envs={n}")])?;
+    cfg.train.updates = 1_000_000;
+    let d = cfg.shader_dims();
+    let t = cfg.train.rollout_len;
+    let p = cfg.env_params(n, n);
+    let work = n as f64 * t as f64;
+    let mut rng = HostRng::new(7, 0xBE7C);
+    let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
+    let params = init_params(&d, cfg.agent.init, 1);
+    let envs = kernels::env_reset(engine, &d, &p)?;
+
+    let env_runs = repeat(engine, o, |e| {
+        kernels::env_step(e, &d, &p, &envs, &actions).map(|_| ())
+    })?;
+    let mut last = None;
+    let rollout_runs = repeat(engine, o, |e| {
+        last = Some(kernels::rollout(e, &d, &p, &params, &envs)?);
+        Ok(())
+    })?;
+    let r = last.expect("at least one rollout");
+    let gp = crate::layout::GaeParams {
+        n_envs: n,
+        ..cfg.gae_params()
+    };
+    let loop_runs = repeat(engine, o, |e| {
+        kernels::gae(e, false, &gp, &r.transitions, &r.last_value).map(|_| ())
+    })?;
+    let scan_runs = repeat(engine, o, |e| {
+        kernels::gae(e, true, &gp, &r.transitions, &r.last_value).map(|_| ())
+    })?;
+
+    let mut point = Point {
+        num_envs: n,
+        rollout_len: t,
+        env_steps_per_s: kernel_rate(&env_runs, &[Kernel::EnvStep], work),
+        rollout_steps_per_s: kernel_rate(&rollout_runs, &[Kernel::Rollout], work),
+        gae_loop_per_s: kernel_rate(&loop_runs, &[Kernel::GaeLoop], work),
+        gae_scan_per_s: kernel_rate(&scan_runs, &[Kernel::GaeScan], work),
+        grad_samples_per_s: None,
+        ppo_sps: None,
+        a2c_sps: None,
+        ppo_split: None,
+        bytes_per_env: None,
+    };
+    if n > o.max_train_envs || crate::trainer::check_fits(&cfg, engine).is_err() {
+        return Ok(point);
+    }
+
+    // Whole updates, each loss on a fresh trainer.
+    let ppo = cfg.with_overrides(&["train.algo=\"ppo\"".into()])?;
+    let mut trainer = Trainer::new(ppo.clone(), make_engine()?)?;
+    let mut sps = Vec::new();
+    let mut grad = Vec::new();
+    let mut splits = Vec::new();
+    let learn = [Kernel::AdvStats, Kernel::Grad, Kernel::GradReduce];
+    for rep in 0..o.warmup + o.reps {
+        trainer.engine_mut().set_profiling(true);
+        let m = trainer.update()?;
+        let prof = trainer.engine_mut().take_profile();
+        trainer.engine_mut().set_profiling(false);
+        if rep < o.warmup {
+            continue;
+        }
+        let timing = trainer.last_timing();
+        sps.push(m.sps);
+        let samples = ppo.train.epochs as f64 * work;
+        if !prof.kernels.is_empty() {
+            let learn_s: f64 = learn.iter().map(|k| prof.seconds(*k)).sum();
+            grad.push(samples / learn_s);
+            splits.push(UpdateSplit {
+                total_s: timing.total_s,
+                rollout_s: prof.seconds(Kernel::Rollout),
+                advantage_s: prof.seconds(Kernel::GaeLoop)
+                    + prof.seconds(Kernel::GaeScan)
+                    + prof.seconds(Kernel::EvPartials),
+                learn_s,
+                engine_other_s: (timing.engine_s - prof.total()).max(0.0),
+                host_s: timing.total_s - timing.engine_s,
+            });
+        }
+    }
+    point.bytes_per_env = Some(trainer.buffer_bytes() as f64 / n as f64);
+    drop(trainer);
+    point.ppo_sps = Spread::of(sps);
+    point.grad_samples_per_s = Spread::of(grad);
+    point.ppo_split = median_split(splits);
+
+    let a2c = cfg.with_overrides(&[
+        "train.algo=\"a2c\"".into(),
+        "train.epochs=1".into(),
+        "train.minibatches=1".into(),
+    ])?;
+    let mut trainer = Trainer::new(a2c, make_engine()?)?;
+    let mut sps = Vec::new();
+    for rep in 0..o.warmup + o.reps {
+        let m = trainer.update()?;
+        if rep >= o.warmup {
+            sps.push(m.sps);
+        }
+    }
+    point.a2c_sps = Spread::of(sps);
+    Ok(point)
+}
+
+/// The split of the median-time update.
+fn median_split(mut v: Vec<UpdateSplit>) -> Option<UpdateSplit> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_s.total_cmp(&b.total_s));
+    Some(v[v.len() / 2])
+}
+
+/// N = 256, 512, ... up to `max` (and `max` itself when it is not a power of two).
+pub fn env_counts(min: u32, max: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    let mut n = min.max(1).next_power_of_two();
+    while n < max {
+        out.push(n);
+        n *= 2;
+    }
+    out.push(max);
+    out
+}

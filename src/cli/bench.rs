@@ -1,0 +1,201 @@
+//! `gridnav bench`: throughput over a sweep of env counts on the chosen
+//! adapter and, in the same run, the CPU backend.
+
+use super::{compact, input, run, ConfigArgs, DeviceArgs, Failure, Output};
+use gridnav::bench::{env_counts, measure, BenchOptions, Point, Spread};
+use gridnav::cpu_engine::CpuEngine;
+use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
+use gridnav::gpu::GpuEngine;
+use gridnav::recording::Engine;
+use gridnav::shaders::ShaderDims;
+
+#[derive(clap::Args, Clone)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    pub cfg: ConfigArgs,
+    /// Smallest env count of the sweep
+    #[arg(long, default_value_t = 256)]
+    pub min_envs: u32,
+    /// Largest env count of the sweep (lowered to what the adapter can bind)
+    #[arg(long, default_value_t = 16384)]
+    pub max_envs: u32,
+    /// Whole training updates are measured up to this env count
+    #[arg(long, default_value_t = 4096)]
+    pub max_train_envs: u32,
+    /// Steps per env per rollout T
+    #[arg(long, default_value_t = 128)]
+    pub rollout_len: u32,
+    /// Measured repetitions of each figure
+    #[arg(long, default_value_t = 3)]
+    pub reps: u32,
+    /// Unmeasured repetitions first
+    #[arg(long, default_value_t = 1)]
+    pub warmup: u32,
+    /// Skip the CPU backend's comparison figures
+    #[arg(long)]
+    pub no_cpu: bool,
+}
+
+/// One engine to measure: a way to open it again (trainers take their own) and its names.
+struct Target {
+    open: Box<dyn FnMut() -> anyhow::Result<Box<dyn Engine>>>,
+    adapter: String,
+    backend: String,
+    driver: String,
+}
+
+fn targets(device: &DeviceArgs, dims: ShaderDims, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
+    let req = AdapterRequest::from_flags_and_env(device.backend, device.adapter.clone())?;
+    let mut out = Vec::new();
+    // Unlike `train`, a software rasterizer is measured too: that is the point.
+    if let Some(a) = adapter::select(&req)? {
+        let info = a.get_info();
+        let label = format!("{} ({:?})", info.name, info.backend);
+        out.push(Target {
+            open: Box::new(move || {
+                let (device, queue) = adapter::open_device(&a)?;
+                Ok(Box::new(GpuEngine::new(device, queue, dims, label.clone())) as Box<dyn Engine>)
+            }),
+            adapter: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            driver: format!("{} {}", info.driver, info.driver_info)
+                .trim()
+                .to_string(),
+        });
+    }
+    if req.backend == BackendChoice::Cpu || !no_cpu || out.is_empty() {
+        out.push(Target {
+            open: Box::new(move || Ok(Box::new(CpuEngine::new(dims)) as Box<dyn Engine>)),
+            adapter: "CPU backend".into(),
+            backend: "cpu".into(),
+            driver: format!("{} rayon threads", rayon::current_num_threads()),
+        });
+    }
+    Ok(out)
+}
+
+/// The largest power-of-two N <= max whose buffers `engine` can bind.
+fn largest_fitting(cfg: &gridnav::config::Config, engine: &dyn Engine, max: u32) -> u32 {
+    let mut n = max;
+    while n > 1 {
+        let fits = cfg
+            .with_overrides(&[format!("train.num_envs={n}")])
+            .map(|c| gridnav::trainer::check_fits(&c, engine).is_ok())
+            .unwrap_or(false);
+        if fits {
+            break;
+        }
+        n /= 2;
+    }
+    n
+}
+
+pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Failure> {
+    if a.reps == 0 || a.min_envs == 0 || a.max_envs < a.min_envs {
+        return Err(Failure::Input(anyhow::anyhow!(
+            "--reps must be >= 1 and 1 <= --min-envs <= --max-envs"
+        )));
+    }
+    let cfg = input(
+        a.cfg
+            .load()
+            .and_then(|c| c.with_overrides(&[format!("train.rollout_len={}", a.rollout_len)])),
+    )?;
+    let dims = cfg.shader_dims();
+    let mut targets = input(targets(device, dims, a.no_cpu))?;
+    let opts = BenchOptions {
+        cfg: cfg.clone(),
+        reps: a.reps,
+        warmup: a.warmup,
+        max_train_envs: a.max_train_envs,
+    };
+    let mut plans = Vec::new();
+    for t in &mut targets {
+        let engine = run((t.open)())?;
+        let max = largest_fitting(&cfg, &*engine, a.max_envs);
+        plans.push((engine, env_counts(a.min_envs.min(max), max)));
+    }
+    let total: usize = plans.iter().map(|p| p.1.len()).sum();
+    let pb = out.progress(total as u64, "env counts");
+    let mut results = Vec::new();
+    for (t, (mut engine, counts)) in targets.iter_mut().zip(plans) {
+        let timing = {
+            engine.set_profiling(true);
+            let p = engine.take_profile();
+            engine.set_profiling(false);
+            p.source
+        };
+        let mut points: Vec<Point> = Vec::new();
+        for &n in &counts {
+            pb.set_message(format!("{} N = {n}", t.adapter));
+            let p = run(measure(&mut *engine, &mut t.open, &opts, n))?;
+            pb.inc(1);
+            if !out.json && !out.quiet {
+                pb.suspend(|| println!("{}", row(&t.adapter, &p)));
+            }
+            points.push(p);
+        }
+        results.push(serde_json::json!({
+            "engine": engine.describe(),
+            "adapter": t.adapter,
+            "backend": t.backend,
+            "driver": t.driver,
+            "kernel_timing": timing,
+            "points": points,
+        }));
+    }
+    pb.finish_and_clear();
+    if out.json {
+        let v = serde_json::json!({
+            "gridnav_version": env!("CARGO_PKG_VERSION"),
+            "rollout_len": a.rollout_len,
+            "reps": a.reps,
+            "warmup": a.warmup,
+            "config": toml::Value::try_from(&cfg).ok(),
+            "results": results,
+        });
+        println!("{v}");
+    }
+    Ok(())
+}
+
+pub fn header() -> String {
+    format!(
+        "{:<22} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
+        "engine",
+        "N",
+        "env/s",
+        "rollout/s",
+        "gae-loop",
+        "gae-scan",
+        "grad/s",
+        "ppo SPS",
+        "a2c SPS",
+        "host ms",
+        "B/env"
+    )
+}
+
+fn row(engine: &str, p: &Point) -> String {
+    let f = |s: &Option<Spread>| s.map_or("-".to_string(), |s| compact(s.median));
+    // "llvmpipe (LLVM 15.0.6, 256 bits)" -> "llvmpipe".
+    let short = engine.split(" (").next().unwrap_or(engine);
+    let name: String = short.chars().take(22).collect();
+    format!(
+        "{:<22} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
+        name,
+        p.num_envs,
+        f(&p.env_steps_per_s),
+        f(&p.rollout_steps_per_s),
+        f(&p.gae_loop_per_s),
+        f(&p.gae_scan_per_s),
+        f(&p.grad_samples_per_s),
+        f(&p.ppo_sps),
+        f(&p.a2c_sps),
+        p.ppo_split.map_or("-".into(), |s| format!(
+            "{:.2}",
+            (s.host_s + s.engine_other_s) * 1e3
+        )),
+        p.bytes_per_env.map_or("-".into(), |b| format!("{b:.0}")),
+    )
+}
