@@ -30,6 +30,10 @@ const DEL_STRIDE: u32 = DEL_DV + 1u;
 @group(0) @binding(0) var<uniform> gradp: GradParams;
 // [K][AGENT_P] parameters.
 @group(0) @binding(1) var<storage, read> params: array<f32>;
+
+fn param(i: u32) -> f32 {
+    return params[i];
+}
 // [T][N][OBS_DIM] observations.
 @group(0) @binding(2) var<storage, read> obs_buf: array<f32>;
 // [T][N] action, old log-prob and old value.

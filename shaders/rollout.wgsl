@@ -10,8 +10,13 @@
 // #import shared/mlp
 
 @group(0) @binding(0) var<uniform> envp: EnvParams;
-// [K][AGENT_P] actor then critic parameters of each agent.
-@group(0) @binding(1) var<storage, read> params: array<f32>;
+// [K][AGENT_P] actor then critic parameters of each agent, as vec4s: a
+// uniform buffer, so every invocation's weight loads are one broadcast.
+@group(0) @binding(1) var<uniform> params: array<vec4<f32>, PARAM_VEC4S>;
+
+fn param(i: u32) -> f32 {
+    return params[i >> 2u][i & 3u];
+}
 // [N] env state, carried across updates.
 @group(0) @binding(2) var<storage, read_write> env_state: array<EnvState>;
 // [N][2][MAP_WORDS] free and reachable cells.

@@ -76,8 +76,8 @@ impl Kernel {
                 Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite, Uniform,
             ],
             Kernel::Rollout => &[
-                Uniform, ReadOnly, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
-                ReadWrite, Uniform,
+                Uniform, Uniform, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
+                Uniform,
             ],
             Kernel::GaeLoop | Kernel::GaeScan | Kernel::EvPartials => {
                 &[Uniform, ReadOnly, ReadOnly, ReadWrite]
@@ -242,6 +242,7 @@ impl ShaderDims {
             ("MAP_W", self.map_w),
             ("MAP_H", self.map_h),
             ("GRAD_BLOCK", self.grad_block()),
+            ("PARAM_VEC4S", self.agent_params().div_ceil(4)),
         ] {
             let _ = writeln!(s, "const {name}: u32 = {v}u;");
         }

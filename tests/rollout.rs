@@ -90,3 +90,38 @@ fn gpu_rollout_matches_cpu_twin() {
         assert!(rc.ep_stats.iter().all(|s| s.steps == 70));
     }
 }
+
+#[test]
+fn kernels_without_naga_runtime_checks_compute_what_the_checked_build_does() {
+    // The engine builds kernels without bounds checks and loop guards; the
+    // checked build must agree bit for bit (rollout, then GAE and gradient
+    // through a whole update).
+    let cfg = Config::default()
+        .with_overrides(&[
+            "env.max_steps=40".into(),
+            "train.rollout_len=45".into(),
+            "train.num_envs=37".into(),
+            "train.minibatches=5".into(),
+        ])
+        .unwrap();
+    let d = cfg.shader_dims();
+    let p = cfg.env_params(37, 37);
+    let params = init_params(&d, cfg.agent.init, 9);
+    let mut fast = gpu_engine(d);
+    let mut checked = gpu_engine(d).with_runtime_checks(true);
+    let envs = kernels::env_reset(&mut fast, &d, &p).unwrap();
+    let a = kernels::rollout(&mut fast, &d, &p, &params, &envs).unwrap();
+    let b = kernels::rollout(&mut checked, &d, &p, &params, &envs).unwrap();
+    assert_eq!(a.obs, b.obs);
+    assert_eq!(a.transitions, b.transitions);
+    assert_eq!(a.last_value, b.last_value);
+    let mut t1 = gridnav::trainer::Trainer::new(cfg.clone(), Box::new(fast)).unwrap();
+    let mut t2 = gridnav::trainer::Trainer::new(cfg, Box::new(checked)).unwrap();
+    for _ in 0..2 {
+        assert_eq!(
+            t1.update().unwrap().actor_loss,
+            t2.update().unwrap().actor_loss
+        );
+    }
+    assert_eq!(t1.params(), t2.params());
+}

@@ -5,16 +5,16 @@
 // ReLU activations of the two hidden layers.
 fn trunk_forward(base: u32, x: ptr<function, array<f32, OBS_DIM>>, h1: ptr<function, array<f32, H1>>, h2: ptr<function, array<f32, H2>>) {
     for (var o = 0u; o < H1; o++) {
-        var acc = params[base + L_B1 + o];
+        var acc = param(base + L_B1 + o);
         for (var i = 0u; i < OBS_DIM; i++) {
-            acc += params[base + L_W1 + o * OBS_DIM + i] * (*x)[i];
+            acc += param(base + L_W1 + o * OBS_DIM + i) * (*x)[i];
         }
         (*h1)[o] = max(acc, 0.0);
     }
     for (var o = 0u; o < H2; o++) {
-        var acc = params[base + L_B2 + o];
+        var acc = param(base + L_B2 + o);
         for (var i = 0u; i < H1; i++) {
-            acc += params[base + L_W2 + o * H1 + i] * (*h1)[i];
+            acc += param(base + L_W2 + o * H1 + i) * (*h1)[i];
         }
         (*h2)[o] = max(acc, 0.0);
     }
@@ -22,18 +22,18 @@ fn trunk_forward(base: u32, x: ptr<function, array<f32, OBS_DIM>>, h1: ptr<funct
 
 fn actor_head(base: u32, h2: ptr<function, array<f32, H2>>, logits: ptr<function, array<f32, N_ACT>>) {
     for (var o = 0u; o < N_ACT; o++) {
-        var acc = params[base + L_WH + N_ACT * H2 + o];
+        var acc = param(base + L_WH + N_ACT * H2 + o);
         for (var i = 0u; i < H2; i++) {
-            acc += params[base + L_WH + o * H2 + i] * (*h2)[i];
+            acc += param(base + L_WH + o * H2 + i) * (*h2)[i];
         }
         (*logits)[o] = acc;
     }
 }
 
 fn critic_head(base: u32, h2: ptr<function, array<f32, H2>>) -> f32 {
-    var acc = params[base + L_WH + H2];
+    var acc = param(base + L_WH + H2);
     for (var i = 0u; i < H2; i++) {
-        acc += params[base + L_WH + i] * (*h2)[i];
+        acc += param(base + L_WH + i) * (*h2)[i];
     }
     return acc;
 }

@@ -28,6 +28,8 @@ pub struct GpuEngine {
     profile: Option<Profile>,
     /// Query set, resolve buffer and readback buffer for `capacity` dispatches.
     timestamps: Option<Timestamps>,
+    /// Keep naga's bounds checks and loop guards (off by default).
+    runtime_checks: bool,
 }
 
 /// At most this many dispatches of one run are timed.
@@ -69,7 +71,18 @@ impl GpuEngine {
             fault,
             profile: None,
             timestamps: None,
+            runtime_checks: false,
         }
+    }
+
+    /// Builds kernels with naga's bounds checks and loop guards (slower; for
+    /// debugging a kernel and for the test that holds both builds equal).
+    /// Applies to kernels not built yet.
+    pub fn with_runtime_checks(mut self, on: bool) -> Self {
+        self.runtime_checks = on;
+        self.pipelines.clear();
+        self.bind_groups.clear();
+        self
     }
 
     /// Query buffers for `n` dispatches, when profiling on an adapter with timestamp queries.
@@ -137,12 +150,23 @@ impl GpuEngine {
 
     fn build_pipeline(&self, kernel: Kernel) -> Pipeline {
         let source = kernel.source(&self.dims);
-        let module = self
-            .device
-            .create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(kernel.name()),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            });
+        let desc = wgpu::ShaderModuleDescriptor {
+            label: Some(kernel.name()),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        };
+        let module = if self.runtime_checks {
+            self.device.create_shader_module(desc)
+        } else {
+            // SAFETY: every index a kernel computes is bounded by the sizes the
+            // host sized its buffers from (n_envs, T, the prelude's constants),
+            // and every loop by a constant or a uniform; the tests hold every
+            // kernel against its CPU twin at odd sizes, and the rollout with and
+            // without naga's checks. Removing the checks is worth 1.1-1.3x.
+            unsafe {
+                self.device
+                    .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
+            }
+        };
         let entries: Vec<wgpu::BindGroupLayoutEntry> = kernel
             .bindings()
             .iter()
@@ -243,6 +267,13 @@ impl Engine for GpuEngine {
         }
         let usage = match kind {
             BufferKind::Uniform => wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            // Small storage buffers may also be bound as uniforms (the rollout's parameters).
+            BufferKind::Storage if size <= limits.max_uniform_buffer_binding_size => {
+                wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::UNIFORM
+                    | wgpu::BufferUsages::COPY_DST
+                    | wgpu::BufferUsages::COPY_SRC
+            }
             BufferKind::Storage => {
                 wgpu::BufferUsages::STORAGE
                     | wgpu::BufferUsages::COPY_DST

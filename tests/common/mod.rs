@@ -16,6 +16,10 @@ pub fn cpu(dims: ShaderDims) -> Box<dyn Engine> {
 }
 
 pub fn gpu(dims: ShaderDims) -> Box<dyn Engine> {
+    Box::new(gpu_engine(dims))
+}
+
+pub fn gpu_engine(dims: ShaderDims) -> GpuEngine {
     let req = AdapterRequest::from_flags_and_env(None, None).expect("adapter request");
     let req = if req.backend == BackendChoice::Cpu {
         AdapterRequest {
@@ -30,7 +34,7 @@ pub fn gpu(dims: ShaderDims) -> Box<dyn Engine> {
         .expect("GPU tests need a wgpu adapter: install Mesa's lavapipe (apt-get install mesa-vulkan-drivers libvulkan1)");
     let info = a.get_info();
     let (device, queue) = adapter::open_device(&a).expect("device");
-    Box::new(GpuEngine::new(device, queue, dims, info.name))
+    GpuEngine::new(device, queue, dims, info.name)
 }
 
 /// |a - b| <= tol * max(1, |a|, |b|): relative for large values, absolute near zero.
