@@ -29,10 +29,10 @@ const DEL_STRIDE: u32 = DEL_DV + 1u;
 
 @group(0) @binding(0) var<uniform> gradp: GradParams;
 // [K][AGENT_P] parameters.
-@group(0) @binding(1) var<storage, read> params: array<f32>;
+@group(0) @binding(1) var<uniform> params: array<vec4<f32>, PARAM_VEC4S>;
 
 fn param(i: u32) -> f32 {
-    return params[i];
+    return params[i >> 2u][i & 3u];
 }
 // [T][N][OBS_DIM] observations.
 @group(0) @binding(2) var<storage, read> obs_buf: array<f32>;
@@ -104,14 +104,14 @@ fn sample_backward(j: u32, sample: u32) {
     for (var i = 0u; i < H2; i++) {
         var acc = 0.0;
         for (var o = 0u; o < N_ACT; o++) {
-            acc += dels[j * DEL_STRIDE + DEL_DZ + o] * params[actor + L_WH + o * H2 + i];
+            acc += dels[j * DEL_STRIDE + DEL_DZ + o] * param(actor + L_WH + o * H2 + i);
         }
         dels[j * DEL_STRIDE + DEL_D2 + i] = select(0.0, acc, h2[i] > 0.0);
     }
     for (var i = 0u; i < H1; i++) {
         var acc = 0.0;
         for (var o = 0u; o < H2; o++) {
-            acc += dels[j * DEL_STRIDE + DEL_D2 + o] * params[actor + L_W2 + o * H1 + i];
+            acc += dels[j * DEL_STRIDE + DEL_D2 + o] * param(actor + L_W2 + o * H1 + i);
         }
         dels[j * DEL_STRIDE + DEL_D1 + i] = select(0.0, acc, h1[i] > 0.0);
     }
@@ -145,12 +145,12 @@ fn sample_backward(j: u32, sample: u32) {
     stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * gradp.inv_mb;
     dels[j * DEL_STRIDE + DEL_DV] = dv;
     for (var i = 0u; i < H2; i++) {
-        dels[j * DEL_STRIDE + DEL_E2 + i] = select(0.0, dv * params[critic + L_WH + i], h2[i] > 0.0);
+        dels[j * DEL_STRIDE + DEL_E2 + i] = select(0.0, dv * param(critic + L_WH + i), h2[i] > 0.0);
     }
     for (var i = 0u; i < H1; i++) {
         var acc = 0.0;
         for (var o = 0u; o < H2; o++) {
-            acc += dels[j * DEL_STRIDE + DEL_E2 + o] * params[critic + L_W2 + o * H1 + i];
+            acc += dels[j * DEL_STRIDE + DEL_E2 + o] * param(critic + L_W2 + o * H1 + i);
         }
         dels[j * DEL_STRIDE + DEL_E1 + i] = select(0.0, acc, h1[i] > 0.0);
     }

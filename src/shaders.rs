@@ -84,7 +84,7 @@ impl Kernel {
             }
             Kernel::AdvStats => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
             Kernel::Grad => &[
-                Uniform, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite,
+                Uniform, Uniform, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite,
             ],
             Kernel::GradReduce => &[Uniform, ReadOnly, ReadWrite],
         }

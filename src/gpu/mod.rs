@@ -71,7 +71,7 @@ impl GpuEngine {
             fault,
             profile: None,
             timestamps: None,
-            runtime_checks: false,
+            runtime_checks: std::env::var_os("GRIDNAV_SHADER_CHECKS").is_some_and(|v| v == "1"),
         }
     }
 
