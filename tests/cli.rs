@@ -189,3 +189,85 @@ fn adapters_lists_the_cpu_backend_and_any_adapter() {
         "an adapter should be listed (CI installs lavapipe): {out}"
     );
 }
+
+#[test]
+fn bench_json_has_every_figure_for_both_engines() {
+    let o = ok(&[
+        "bench",
+        "--json",
+        "--min-envs",
+        "64",
+        "--max-envs",
+        "128",
+        "--max-train-envs",
+        "64",
+        "--rollout-len",
+        "16",
+        "--reps",
+        "2",
+        "--warmup",
+        "1",
+        "--backend",
+        "vulkan",
+        "--set",
+        "env.width=8",
+        "--set",
+        "env.height=8",
+    ]);
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    assert_eq!(v["rollout_len"], 16);
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2, "the adapter and the CPU backend");
+    assert_eq!(results[1]["backend"], "cpu");
+    assert_eq!(results[1]["kernel_timing"], "cpu wall clock");
+    for r in results {
+        let points = r["points"].as_array().unwrap();
+        let ns: Vec<u64> = points
+            .iter()
+            .map(|p| p["num_envs"].as_u64().unwrap())
+            .collect();
+        assert_eq!(ns, [64, 128]);
+        let timed = r["kernel_timing"] != "none";
+        for p in points {
+            for k in [
+                "env_steps_per_s",
+                "rollout_steps_per_s",
+                "gae_loop_per_s",
+                "gae_scan_per_s",
+            ] {
+                if timed {
+                    let s = &p[k];
+                    let (lo, med, hi) = (
+                        s["min"].as_f64().unwrap(),
+                        s["median"].as_f64().unwrap(),
+                        s["max"].as_f64().unwrap(),
+                    );
+                    assert!(0.0 < lo && lo <= med && med <= hi, "{k}: {s}");
+                }
+            }
+        }
+        // Training only up to --max-train-envs.
+        assert!(points[0]["ppo_sps"]["median"].as_f64().unwrap() > 0.0);
+        assert!(points[0]["a2c_sps"]["median"].as_f64().unwrap() > 0.0);
+        assert!(points[1]["ppo_sps"].is_null());
+        let split = &points[0]["ppo_split"];
+        if timed {
+            let parts: f64 = [
+                "rollout_s",
+                "advantage_s",
+                "learn_s",
+                "engine_other_s",
+                "host_s",
+            ]
+            .iter()
+            .map(|k| split[k].as_f64().unwrap())
+            .sum();
+            let total = split["total_s"].as_f64().unwrap();
+            assert!((parts - total).abs() <= 0.05 * total + 1e-4, "{split}");
+        }
+        // 12.6 KB per env at T = 128 scales with T: at T = 16 about 1.6 KB.
+        let b = points[0]["bytes_per_env"].as_f64().unwrap();
+        assert!((1000.0..3000.0).contains(&b), "{b}");
+    }
+}
