@@ -199,6 +199,11 @@ fn sample_backward(
 }
 
 /// One layer's weight [n_out][n_in] then bias [n_out], summed over the block.
+/// The WGSL gives each entry a thread that loops over the samples; here the
+/// samples are the outer loop and every entry accumulates at once, which keeps
+/// each entry's sum in the same order (bit-identical) but turns one long chain
+/// of dependent adds per entry into rows of independent ones the compiler
+/// vectorises.
 fn layer_grad(
     l: &BlockLayout,
     blk: &Block,
@@ -209,20 +214,20 @@ fn layer_grad(
     del: usize,
     act: usize,
 ) {
-    for (q, o_ref) in out[..n_out * (n_in + 1)].iter_mut().enumerate() {
-        let mut acc = 0.0f32;
-        if q < n_out * n_in {
-            let (o, i) = (q / n_in, q % n_in);
-            for s in 0..nb {
-                acc += blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i];
-            }
-        } else {
-            let o = q - n_out * n_in;
-            for s in 0..nb {
-                acc += blk.dels[s * l.del_stride + del + o];
+    let (weights, biases) = out[..n_out * (n_in + 1)].split_at_mut(n_out * n_in);
+    weights.fill(0.0);
+    biases.fill(0.0);
+    for s in 0..nb {
+        let d = &blk.dels[s * l.del_stride + del..][..n_out];
+        let a = &blk.acts[s * l.act_stride + act..][..n_in];
+        for (row, &g) in weights.chunks_exact_mut(n_in).zip(d) {
+            for (w, &x) in row.iter_mut().zip(a) {
+                *w += g * x;
             }
         }
-        *o_ref = acc;
+        for (b, &g) in biases.iter_mut().zip(d) {
+            *b += g;
+        }
     }
 }
 

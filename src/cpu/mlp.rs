@@ -25,6 +25,8 @@ impl NetLayout {
     }
 }
 
+/// WGSL: `trunk_forward`. Each unit sums its inputs in the shader's order;
+/// the units are accumulated side by side so their sums overlap in time.
 pub fn trunk_forward(
     d: &ShaderDims,
     params: &[f32],
@@ -35,19 +37,23 @@ pub fn trunk_forward(
 ) {
     let l = NetLayout::new(d);
     let (obs, n1, n2) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize);
-    for o in 0..n1 {
-        let mut acc = params[base + l.b1 + o];
-        for i in 0..obs {
-            acc += params[base + l.w1 + o * obs + i] * x[i];
+    dense_relu(&params[base + l.w1..], &params[base + l.b1..], &x[..obs], &mut h1[..n1]);
+    dense_relu(&params[base + l.w2..], &params[base + l.b2..], &h1[..n1], &mut h2[..n2]);
+}
+
+/// out = relu(W x + b), W [out][in] row-major; each output's sum is
+/// b + w0 x0 + w1 x1 + ... in that order, as the WGSL loop adds it.
+fn dense_relu(w: &[f32], b: &[f32], x: &[f32], out: &mut [f32]) {
+    let n_in = x.len();
+    let w = &w[..out.len() * n_in];
+    out.copy_from_slice(&b[..out.len()]);
+    for (i, &xi) in x.iter().enumerate() {
+        for (o, acc) in out.iter_mut().enumerate() {
+            *acc += w[o * n_in + i] * xi;
         }
-        h1[o] = acc.max(0.0);
     }
-    for o in 0..n2 {
-        let mut acc = params[base + l.b2 + o];
-        for i in 0..n1 {
-            acc += params[base + l.w2 + o * n1 + i] * h1[i];
-        }
-        h2[o] = acc.max(0.0);
+    for v in out.iter_mut() {
+        *v = v.max(0.0);
     }
 }
 
