@@ -25,8 +25,7 @@ impl NetLayout {
     }
 }
 
-/// WGSL: `trunk_forward`. Each unit sums its inputs in the shader's order;
-/// the units are accumulated side by side so their sums overlap in time.
+/// WGSL: `trunk_forward`.
 pub fn trunk_forward(
     d: &ShaderDims,
     params: &[f32],
@@ -45,15 +44,12 @@ pub fn trunk_forward(
 /// b + w0 x0 + w1 x1 + ... in that order, as the WGSL loop adds it.
 fn dense_relu(w: &[f32], b: &[f32], x: &[f32], out: &mut [f32]) {
     let n_in = x.len();
-    let w = &w[..out.len() * n_in];
-    out.copy_from_slice(&b[..out.len()]);
-    for (i, &xi) in x.iter().enumerate() {
-        for (o, acc) in out.iter_mut().enumerate() {
-            *acc += w[o * n_in + i] * xi;
+    for ((v, row), &bias) in out.iter_mut().zip(w.chunks_exact(n_in)).zip(b) {
+        let mut acc = bias;
+        for (wi, xi) in row.iter().zip(x) {
+            acc += wi * xi;
         }
-    }
-    for v in out.iter_mut() {
-        *v = v.max(0.0);
+        *v = acc.max(0.0);
     }
 }
 
