@@ -20,7 +20,7 @@ struct Cli {
     /// Print no progress, only the final result
     #[arg(long, global = true)]
     quiet: bool,
-    /// Machine-readable output: one JSON object per update (train) or per result (eval, render)
+    /// Machine-readable output: one JSON object per update (train), one per result (eval, render, bench)
     #[arg(long, global = true)]
     json: bool,
     #[command(subcommand)]
@@ -71,7 +71,7 @@ enum Command {
         #[arg(long)]
         ascii: bool,
     },
-    /// Measure throughput over a sweep of env counts, with the CPU backend for comparison
+    /// Measure throughput over a sweep of env counts on the best adapter (software ones included) and the CPU backend
     Bench {
         #[command(flatten)]
         args: cli::bench::BenchArgs,
