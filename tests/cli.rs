@@ -176,6 +176,7 @@ fn embedded_default_is_the_documented_default() {
     assert_eq!((cfg.train.num_envs, cfg.train.rollout_len), (4096, 128));
     assert_eq!(cfg.env.density, 0.1);
     assert_eq!(cfg.train.algo, gridnav::config::Algo::Ppo);
+    assert_eq!((cfg.train.lr, cfg.train.clip_vloss), (0.01, false));
 }
 
 #[test]
