@@ -56,6 +56,10 @@ pub enum MapKind {
     Open,
     /// Each cell blocked with probability `density`.
     Random,
+    /// Four rooms: walls along the middle column and row, a doorway at a random spot in each wall.
+    Rooms,
+    /// A random depth-first maze on the cells of even coordinates.
+    Maze,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -65,7 +69,7 @@ pub struct EnvConfig {
     pub width: u32,
     /// Grid height in cells (4..=64).
     pub height: u32,
-    /// Obstacle generator run at every episode start: "open" or "random".
+    /// Obstacle generator run at every episode start: "open", "random", "rooms" or "maze".
     pub map: MapKind,
     /// Probability that a cell is blocked under `map = "random"` (0..=0.9).
     pub density: f32,
@@ -487,6 +491,7 @@ impl Config {
             n_actions: 4,
             map_w: self.env.width,
             map_h: self.env.height,
+            maze: self.env.map == MapKind::Maze,
         }
     }
 
@@ -512,6 +517,8 @@ impl Config {
             generator: match e.map {
                 MapKind::Open => crate::cpu::env::GEN_OPEN,
                 MapKind::Random => crate::cpu::env::GEN_RANDOM,
+                MapKind::Rooms => crate::cpu::env::GEN_ROOMS,
+                MapKind::Maze => crate::cpu::env::GEN_MAZE,
             },
             max_steps: e.max_steps,
             density: e.density,

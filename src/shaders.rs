@@ -150,6 +150,9 @@ pub struct ShaderDims {
     pub map_w: u32,
     /// Map height in cells.
     pub map_h: u32,
+    /// Build the maze generator in (its stack, one word per lattice cell, is
+    /// private memory every env kernel would otherwise carry).
+    pub maze: bool,
 }
 
 /// Workgroup memory the grad kernel may use: WebGPU's guaranteed minimum, so
@@ -243,6 +246,14 @@ impl ShaderDims {
             ("MAP_H", self.map_h),
             ("GRAD_BLOCK", self.grad_block()),
             ("PARAM_VEC4S", self.agent_params().div_ceil(4)),
+            (
+                "MAZE_STACK",
+                if self.maze {
+                    self.map_w.div_ceil(2) * self.map_h.div_ceil(2)
+                } else {
+                    1
+                },
+            ),
         ] {
             let _ = writeln!(s, "const {name}: u32 = {v}u;");
         }

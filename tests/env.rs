@@ -363,4 +363,133 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
             "episodes ended"
         );
     }
+    gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins();
+}
+
+/// The free cells of env `e` as a grid, free[y][x].
+fn free_grid(d: &ShaderDims, envs: &kernels::Envs, e: usize) -> Vec<Vec<bool>> {
+    let mw = d.map_words() as usize;
+    let free = &envs.maps[e * 2 * mw..e * 2 * mw + mw];
+    (0..d.map_h as usize)
+        .map(|y| {
+            (0..d.map_w as usize)
+                .map(|x| is_set(d, free, x, y))
+                .collect()
+        })
+        .collect()
+}
+
+fn generated(map: &str, w: u32, h: u32, n: u32) -> (ShaderDims, kernels::Envs) {
+    let mut cfg = config(w, h, 0, 4, 1000, 1);
+    cfg = cfg.with_overrides(&[format!("env.map=\"{map}\"")]).unwrap();
+    let d = cfg.shader_dims();
+    let p = cfg.env_params(n, n);
+    (d, kernels::env_reset(&mut *cpu(d), &d, &p).unwrap())
+}
+
+#[test]
+fn rooms_are_four_rooms_with_one_doorway_per_wall() {
+    for (w, h) in [(16, 16), (4, 4), (9, 13), (64, 64)] {
+        let (d, envs) = generated("rooms", w, h, 200);
+        let (wx, wy) = ((w / 2) as usize, (h / 2) as usize);
+        let mut doors_seen = std::collections::HashSet::new();
+        for e in 0..200 {
+            let g = free_grid(&d, &envs, e);
+            // Each wall segment between two rooms has exactly one free cell.
+            let segments = [
+                (0..wy).map(|y| g[y][wx]).filter(|f| *f).count(),
+                (wy + 1..h as usize)
+                    .map(|y| g[y][wx])
+                    .filter(|f| *f)
+                    .count(),
+                (0..wx).map(|x| g[wy][x]).filter(|f| *f).count(),
+                (wx + 1..w as usize)
+                    .map(|x| g[wy][x])
+                    .filter(|f| *f)
+                    .count(),
+            ];
+            assert_eq!(segments, [1, 1, 1, 1], "{w}x{h} env {e}");
+            assert!(!g[wy][wx], "the walls cross at a blocked cell");
+            doors_seen.insert((0..wy).find(|&y| g[y][wx]).unwrap());
+            // Everything off the walls is free, and all of it is reachable.
+            let blocked = g.iter().flatten().filter(|f| !**f).count();
+            assert_eq!(blocked, (w + h - 1) as usize - 4, "{w}x{h} env {e}");
+            let mw = d.map_words() as usize;
+            let free = &envs.maps[e * 2 * mw..e * 2 * mw + mw];
+            assert_eq!(
+                &envs.maps[e * 2 * mw + mw..(e + 1) * 2 * mw],
+                &bfs(&d, free)[..]
+            );
+            let reach_count: u32 = bfs(&d, free).iter().map(|w| w.count_ones()).sum();
+            assert_eq!(reach_count as usize, (w * h) as usize - blocked);
+        }
+        // Doorways are drawn at random: the lower one takes every position.
+        assert_eq!(doors_seen.len(), wy, "{w}x{h}");
+    }
+}
+
+#[test]
+fn mazes_are_perfect_on_their_lattice() {
+    for (w, h) in [(16, 16), (4, 4), (9, 13), (64, 64), (5, 33)] {
+        let (d, envs) = generated("maze", w, h, 64);
+        let (lw, lh) = (w.div_ceil(2) as usize, h.div_ceil(2) as usize);
+        let mut distinct = std::collections::HashSet::new();
+        for e in 0..64 {
+            let g = free_grid(&d, &envs, e);
+            // Every lattice cell is carved; no cell with both coordinates odd is.
+            for (y, row) in g.iter().enumerate() {
+                for (x, &f) in row.iter().enumerate() {
+                    if x % 2 == 0 && y % 2 == 0 {
+                        assert!(f, "{w}x{h} env {e}: lattice cell ({x},{y}) blocked");
+                    }
+                    if x % 2 == 1 && y % 2 == 1 {
+                        assert!(!f, "{w}x{h} env {e}: ({x},{y}) free");
+                    }
+                }
+            }
+            // A spanning tree: lattice cells - 1 passages, all connected.
+            let free_cells = g.iter().flatten().filter(|f| **f).count();
+            assert_eq!(free_cells, 2 * lw * lh - 1, "{w}x{h} env {e}");
+            let mw = d.map_words() as usize;
+            let free = &envs.maps[e * 2 * mw..e * 2 * mw + mw];
+            let reach: u32 = bfs(&d, free).iter().map(|w| w.count_ones()).sum();
+            assert_eq!(reach as usize, free_cells, "{w}x{h} env {e}: not connected");
+            assert_eq!(
+                &envs.maps[e * 2 * mw + mw..(e + 1) * 2 * mw],
+                &bfs(&d, free)[..]
+            );
+            let s = envs.states[e];
+            assert!(g[s.ty as usize][s.tx as usize] && (s.tx, s.ty) != (0, 0));
+            distinct.insert(g);
+        }
+        if lw * lh > 4 {
+            assert!(distinct.len() > 32, "{w}x{h}: mazes repeat");
+        }
+    }
+}
+
+/// Part of the bit-exact test below (one GPU test per binary: lavapipe devices
+/// opened side by side by parallel tests slow each other down many times over).
+fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
+    for map in ["rooms", "maze"] {
+        for (w, h, n) in [(16, 16, 67), (64, 64, 5), (9, 13, 33), (4, 4, 3)] {
+            // Short episodes: several map redraws inside the 101 steps.
+            let cfg = config(w, h, 8, 3, 23, 101)
+                .with_overrides(&[format!("env.map=\"{map}\"")])
+                .unwrap();
+            let d = cfg.shader_dims();
+            let p = cfg.env_params(n, n);
+            let (mut g, mut c) = (gpu(d), cpu(d));
+            let start_c = kernels::env_reset(&mut *c, &d, &p).unwrap();
+            let start_g = kernels::env_reset(&mut *g, &d, &p).unwrap();
+            assert_eq!(start_g, start_c, "{map} env_reset {w}x{h}");
+            let actions = random_actions(101 * n as usize, w as u64 + 7);
+            let oc = kernels::env_step(&mut *c, &d, &p, &start_c, &actions).unwrap();
+            let og = kernels::env_step(&mut *g, &d, &p, &start_c, &actions).unwrap();
+            assert_eq!(og.envs, oc.envs, "{map} states and maps {w}x{h}");
+            assert_eq!(og.obs, oc.obs, "{map} observations {w}x{h}");
+            assert_eq!(og.transitions, oc.transitions, "{map} rewards {w}x{h}");
+            assert_eq!(og.ep_stats, oc.ep_stats, "{map} episode statistics {w}x{h}");
+        }
+    }
 }

@@ -15,6 +15,7 @@ const DIMS: ShaderDims = ShaderDims {
     n_actions: 4,
     map_w: 8,
     map_h: 8,
+    maze: false,
 };
 
 struct Data {

@@ -15,6 +15,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             n_actions: 4,
             map_w: 16,
             map_h: 16,
+            maze: false,
         },
         ShaderDims {
             rays: 0,
@@ -23,6 +24,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             n_actions: 4,
             map_w: 4,
             map_h: 7,
+            maze: false,
         },
         ShaderDims {
             rays: 16,
@@ -31,6 +33,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             n_actions: 4,
             map_w: 64,
             map_h: 64,
+            maze: true,
         },
         ShaderDims {
             rays: 5,
@@ -39,6 +42,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             n_actions: 4,
             map_w: 33,
             map_h: 5,
+            maze: false,
         },
     ]
 }

@@ -14,6 +14,11 @@ const MAX_MAP_ATTEMPTS: u32 = 16u;
 
 const GEN_OPEN: u32 = 0u;
 const GEN_RANDOM: u32 = 1u;
+const GEN_ROOMS: u32 = 2u;
+const GEN_MAZE: u32 = 3u;
+// The maze lattice: cells at even coordinates, walls between them.
+const MAZE_W: u32 = (MAP_W + 1u) / 2u;
+const MAZE_H: u32 = (MAP_H + 1u) / 2u;
 
 // Agent k's envs are a contiguous block, keyed by their index inside it and by
 // the agent's own seed, so an agent's trajectories do not depend on K.
@@ -63,7 +68,89 @@ fn spread_row(r: vec2<u32>) -> vec2<u32> {
     return vec2<u32>(lo, hi);
 }
 
+// Four rooms: a wall down column W/2 and one along row H/2, one doorway at a
+// random spot in each of the four wall segments between two rooms.
+fn generate_rooms(env: u32, episode: u32, attempt: u32) {
+    let base = free_base(env);
+    let wx = MAP_W / 2u;
+    let wy = MAP_H / 2u;
+    let key = DRAW_MAP | (attempt << 12u);
+    let door_lo = env_rand(env, episode, 0u, key | 0u) % wy;
+    let door_hi = wy + 1u + env_rand(env, episode, 0u, key | 1u) % (MAP_H - wy - 1u);
+    let door_l = env_rand(env, episode, 0u, key | 2u) % wx;
+    let door_r = wx + 1u + env_rand(env, episode, 0u, key | 3u) % (MAP_W - wx - 1u);
+    for (var y = 0u; y < MAP_H; y++) {
+        for (var w = 0u; w < ROW_WORDS; w++) {
+            var bits = 0u;
+            for (var b = 0u; b < 32u; b++) {
+                let x = w * 32u + b;
+                let vertical = x == wx && y != door_lo && y != door_hi;
+                let horizontal = y == wy && x != door_l && x != door_r;
+                if x < MAP_W && !vertical && !horizontal {
+                    bits |= 1u << b;
+                }
+            }
+            maps[base + y * ROW_WORDS + w] = bits;
+        }
+    }
+}
+
+fn set_free(env: u32, x: u32, y: u32) {
+    let i = free_base(env) + y * ROW_WORDS + (x >> 5u);
+    maps[i] = maps[i] | (1u << (x & 31u));
+}
+
+// A random depth-first maze: lattice cells at even coordinates, carved from
+// (0,0) with an explicit stack; every free cell is reachable by construction.
+fn generate_maze(env: u32, episode: u32, attempt: u32) {
+    for (var i = 0u; i < MAP_WORDS; i++) {
+        maps[free_base(env) + i] = 0u;
+    }
+    // MAZE_STACK (the prelude) is MAZE_W * MAZE_H when the maze is built in, else 1.
+    var stack: array<u32, MAZE_STACK>;
+    var top = 1u;
+    stack[0] = 0u;
+    set_free(env, 0u, 0u);
+    var draw = 0u;
+    // Each pass carves one new lattice cell or steps back one.
+    for (var round = 0u; round < 2u * MAZE_W * MAZE_H && top > 0u; round++) {
+        let c = stack[top - 1u];
+        let cx = i32(c % MAZE_W);
+        let cy = i32(c / MAZE_W);
+        var options: array<u32, 4>;
+        var n = 0u;
+        for (var d = 0u; d < 4u; d++) {
+            let nx = cx + select(0, select(-1, 1, d == 0u), d < 2u);
+            let ny = cy + select(0, select(-1, 1, d == 2u), d >= 2u);
+            if nx >= 0 && ny >= 0 && nx < i32(MAZE_W) && ny < i32(MAZE_H) && !cell_free(env, 2 * nx, 2 * ny) {
+                options[n] = d;
+                n++;
+            }
+        }
+        if n == 0u {
+            top -= 1u;
+        } else {
+            let d = options[env_rand(env, episode, 0u, DRAW_MAP | (attempt << 12u) | draw) % n];
+            draw++;
+            let dx = select(0, select(-1, 1, d == 0u), d < 2u);
+            let dy = select(0, select(-1, 1, d == 2u), d >= 2u);
+            set_free(env, u32(2 * cx + dx), u32(2 * cy + dy));
+            set_free(env, u32(2 * (cx + dx)), u32(2 * (cy + dy)));
+            stack[top] = u32(cx + dx) + u32(cy + dy) * MAZE_W;
+            top++;
+        }
+    }
+}
+
 fn generate_free(env: u32, episode: u32, attempt: u32) {
+    if envp.generator == GEN_ROOMS && attempt < MAX_MAP_ATTEMPTS {
+        generate_rooms(env, episode, attempt);
+        return;
+    }
+    if MAZE_STACK > 1u && envp.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
+        generate_maze(env, episode, attempt);
+        return;
+    }
     let base = free_base(env);
     let random = envp.generator == GEN_RANDOM && attempt < MAX_MAP_ATTEMPTS;
     for (var y = 0u; y < MAP_H; y++) {
@@ -84,6 +171,17 @@ fn generate_free(env: u32, episode: u32, attempt: u32) {
             maps[base + y * ROW_WORDS + w] = bits;
         }
     }
+}
+
+// Every free cell reachable; returns their number.
+fn reach_all_free(env: u32) -> u32 {
+    var count = 0u;
+    for (var i = 0u; i < MAP_WORDS; i++) {
+        let bits = maps[free_base(env) + i];
+        maps[reach_base(env) + i] = bits;
+        count += countOneBits(bits);
+    }
+    return count;
 }
 
 // Flood fill from (0,0) over free cells, row by row until nothing changes;
@@ -175,7 +273,13 @@ fn env_reset(s: ptr<function, EnvState>, env: u32, episode: u32) {
     var has_target = false;
     for (var attempt = 0u; attempt <= MAX_MAP_ATTEMPTS && !has_target; attempt++) {
         generate_free(env, episode, attempt);
-        has_target = flood_reach(env) > 1u;
+        // A maze is connected by construction; a flood fill through its
+        // corridors would take a sweep per turn.
+        if MAZE_STACK > 1u && envp.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
+            has_target = reach_all_free(env) > 1u;
+        } else {
+            has_target = flood_reach(env) > 1u;
+        }
     }
     draw_target(s, env, 0u);
 }

@@ -11,6 +11,8 @@ pub const DRAW_OFFSET: u32 = 0x0400_0000;
 pub const MAX_MAP_ATTEMPTS: u32 = 16;
 pub const GEN_OPEN: u32 = 0;
 pub const GEN_RANDOM: u32 = 1;
+pub const GEN_ROOMS: u32 = 2;
+pub const GEN_MAZE: u32 = 3;
 
 /// One env as a kernel invocation sees it: the uniform, the sizes, its index
 /// and its own `[2][MAP_WORDS]` slice of the map buffer (free, then reachable).
@@ -74,7 +76,108 @@ impl Env<'_> {
         }
     }
 
+    /// WGSL: `generate_rooms`.
+    fn generate_rooms(&mut self, episode: u32, attempt: u32) {
+        let base = self.free_base();
+        let (map_w, map_h, rw) = (self.d.map_w, self.d.map_h, self.d.row_words());
+        let (wx, wy) = (map_w / 2, map_h / 2);
+        let key = DRAW_MAP | (attempt << 12);
+        let door_lo = self.env_rand(episode, 0, key) % wy;
+        let door_hi = wy + 1 + self.env_rand(episode, 0, key | 1) % (map_h - wy - 1);
+        let door_l = self.env_rand(episode, 0, key | 2) % wx;
+        let door_r = wx + 1 + self.env_rand(episode, 0, key | 3) % (map_w - wx - 1);
+        for y in 0..map_h {
+            for w in 0..rw {
+                let mut bits = 0u32;
+                for b in 0..32 {
+                    let x = w * 32 + b;
+                    let vertical = x == wx && y != door_lo && y != door_hi;
+                    let horizontal = y == wy && x != door_l && x != door_r;
+                    if x < map_w && !vertical && !horizontal {
+                        bits |= 1 << b;
+                    }
+                }
+                self.map[base + (y * rw + w) as usize] = bits;
+            }
+        }
+    }
+
+    fn set_free(&mut self, x: u32, y: u32) {
+        let i = self.free_base() + (y * self.d.row_words() + (x >> 5)) as usize;
+        self.map[i] |= 1 << (x & 31);
+    }
+
+    /// WGSL: `generate_maze`.
+    fn generate_maze(&mut self, episode: u32, attempt: u32) {
+        let words = self.d.map_words() as usize;
+        let base = self.free_base();
+        self.map[base..base + words].fill(0);
+        let (mw, mh) = (self.d.map_w.div_ceil(2), self.d.map_h.div_ceil(2));
+        let mut stack = vec![0u32; (mw * mh) as usize];
+        let mut top = 1usize;
+        self.set_free(0, 0);
+        let mut draw = 0u32;
+        let step = |d: u32| -> (i32, i32) {
+            match d {
+                0 => (1, 0),
+                1 => (-1, 0),
+                2 => (0, 1),
+                _ => (0, -1),
+            }
+        };
+        let mut pass = 0;
+        while pass < 2 * mw * mh && top > 0 {
+            let c = stack[top - 1];
+            let (cx, cy) = ((c % mw) as i32, (c / mw) as i32);
+            let mut options = [0u32; 4];
+            let mut n = 0;
+            for d in 0..4 {
+                let (dx, dy) = step(d);
+                let (nx, ny) = (cx + dx, cy + dy);
+                if nx >= 0
+                    && ny >= 0
+                    && nx < mw as i32
+                    && ny < mh as i32
+                    && !self.cell_free(2 * nx, 2 * ny)
+                {
+                    options[n] = d;
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                top -= 1;
+            } else {
+                let pick = self.env_rand(episode, 0, DRAW_MAP | (attempt << 12) | draw) % n as u32;
+                let d = options[pick as usize];
+                draw += 1;
+                let (dx, dy) = step(d);
+                self.set_free((2 * cx + dx) as u32, (2 * cy + dy) as u32);
+                self.set_free((2 * (cx + dx)) as u32, (2 * (cy + dy)) as u32);
+                stack[top] = (cx + dx) as u32 + (cy + dy) as u32 * mw;
+                top += 1;
+            }
+            pass += 1;
+        }
+    }
+
+    /// WGSL: `reach_all_free`.
+    fn reach_all_free(&mut self) -> u32 {
+        let (fb, rb, words) = (
+            self.free_base(),
+            self.reach_base(),
+            self.d.map_words() as usize,
+        );
+        self.map.copy_within(fb..fb + words, rb);
+        self.reach_count()
+    }
+
     pub fn generate_free(&mut self, episode: u32, attempt: u32) {
+        if self.p.generator == GEN_ROOMS && attempt < MAX_MAP_ATTEMPTS {
+            return self.generate_rooms(episode, attempt);
+        }
+        if self.d.maze && self.p.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
+            return self.generate_maze(episode, attempt);
+        }
         let base = self.free_base();
         let random = self.p.generator == GEN_RANDOM && attempt < MAX_MAP_ATTEMPTS;
         let (map_w, rw) = (self.d.map_w, self.d.row_words());
@@ -191,7 +294,12 @@ impl Env<'_> {
         let mut attempt = 0;
         while attempt <= MAX_MAP_ATTEMPTS && !has_target {
             self.generate_free(episode, attempt);
-            has_target = self.flood_reach() > 1;
+            has_target =
+                if self.d.maze && self.p.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
+                    self.reach_all_free() > 1
+                } else {
+                    self.flood_reach() > 1
+                };
             attempt += 1;
         }
         self.draw_target(s, 0);

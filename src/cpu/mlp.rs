@@ -36,8 +36,18 @@ pub fn trunk_forward(
 ) {
     let l = NetLayout::new(d);
     let (obs, n1, n2) = (d.obs_dim() as usize, d.h1 as usize, d.h2 as usize);
-    dense_relu(&params[base + l.w1..], &params[base + l.b1..], &x[..obs], &mut h1[..n1]);
-    dense_relu(&params[base + l.w2..], &params[base + l.b2..], &h1[..n1], &mut h2[..n2]);
+    dense_relu(
+        &params[base + l.w1..],
+        &params[base + l.b1..],
+        &x[..obs],
+        &mut h1[..n1],
+    );
+    dense_relu(
+        &params[base + l.w2..],
+        &params[base + l.b2..],
+        &h1[..n1],
+        &mut h2[..n2],
+    );
 }
 
 /// out = relu(W x + b), W [out][in] row-major; each output's sum is
