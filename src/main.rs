@@ -53,6 +53,9 @@ enum Command {
         /// Episodes to run
         #[arg(long, default_value_t = 100)]
         episodes: u32,
+        /// Evaluate on held-out maps too: random at densities 0 to 0.3, rooms, maze (a run's summary.json gets the table)
+        #[arg(long)]
+        generalization: bool,
     },
     /// Draw a trained agent's episodes: PNG of the paths, animated GIF, or text
     Render {
@@ -104,7 +107,16 @@ fn main() -> ExitCode {
             resume,
             output: out,
         }),
-        Command::Eval { ck, episodes } => cli::eval::eval(&ck, &cli.device, episodes, out),
+        Command::Eval {
+            ck,
+            episodes,
+            generalization: false,
+        } => cli::eval::eval(&ck, &cli.device, episodes, out),
+        Command::Eval {
+            ck,
+            episodes,
+            generalization: true,
+        } => cli::eval::generalization(&ck, &cli.device, episodes, out),
         Command::Render {
             ck,
             out: file,

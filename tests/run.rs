@@ -280,6 +280,45 @@ fn eval_reports_full_episodes_on_fresh_seeds() {
         // Defaults to a seed the run did not train on.
         assert_ne!(v["seed"], 1);
     }
+    // Held-out maps: the training map, other densities, rooms, maze; the run's summary gets the table.
+    let o = ok(&[
+        "eval",
+        "--checkpoint",
+        dir.to_str().unwrap(),
+        "--generalization",
+        "--episodes",
+        "20",
+        "--json",
+        "--backend",
+        "cpu",
+    ]);
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    let maps: Vec<&str> = v["maps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["map"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        maps,
+        [
+            "random (trained), density 0.1",
+            "random, density 0",
+            "random, density 0.05",
+            "random, density 0.2",
+            "random, density 0.3",
+            "rooms",
+            "maze"
+        ]
+    );
+    for m in v["maps"].as_array().unwrap() {
+        assert_eq!(m["summary"]["episodes"], 20);
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["generalization"], v);
+    assert_eq!(summary["status"], "completed");
     // Human output is one line on stdout.
     let o = ok(&[
         "eval",

@@ -4,7 +4,7 @@
 use super::{input, open_engine, run, CheckpointArgs, DeviceArgs, Failure, Output};
 use anyhow::{bail, Context};
 use gridnav::checkpoint::Checkpoint;
-use gridnav::config::Config;
+use gridnav::config::{value_name, Config, MapKind};
 use gridnav::evaluate::{run_episodes, summarise, EvalOptions, Trace};
 use gridnav::render::{render_ascii, render_gif, render_png, EpisodeTrace};
 use gridnav::run_dir::RunDir;
@@ -104,6 +104,118 @@ pub fn eval(
             s.targets_per_episode,
             s.collisions_per_episode
         );
+    }
+    Ok(())
+}
+
+/// The held-out maps of `eval --generalization`: the training map first, then
+/// random obstacles at other densities, rooms and a maze.
+fn held_out(cfg: &Config) -> Vec<(String, Vec<String>)> {
+    let trained = format!(
+        "{} (trained){}",
+        value_name(&cfg.env.map),
+        if cfg.env.map == MapKind::Random {
+            format!(", density {}", cfg.env.density)
+        } else {
+            String::new()
+        }
+    );
+    let mut out = vec![(trained, Vec::new())];
+    for d in [0.0f32, 0.05, 0.1, 0.2, 0.3] {
+        if !(cfg.env.map == MapKind::Random && cfg.env.density == d) {
+            out.push((
+                format!("random, density {d}"),
+                vec!["env.map=\"random\"".into(), format!("env.density={d}")],
+            ));
+        }
+    }
+    for m in ["rooms", "maze"] {
+        if value_name(&cfg.env.map) != m {
+            out.push((m.to_string(), vec![format!("env.map=\"{m}\"")]));
+        }
+    }
+    out
+}
+
+pub fn generalization(
+    ck: &CheckpointArgs,
+    device: &DeviceArgs,
+    episodes: u32,
+    out: Output,
+) -> Result<(), Failure> {
+    if episodes == 0 {
+        return Err(Failure::Input(anyhow::anyhow!(
+            "--episodes must be at least 1"
+        )));
+    }
+    let (checkpoint, path, cfg) = input(load(ck))?;
+    let maps = held_out(&cfg);
+    let pb = out.progress(maps.len() as u64, "maps");
+    let mut rows = Vec::new();
+    for (i, (name, sets)) in maps.iter().enumerate() {
+        let c = input(cfg.with_overrides(sets))?;
+        // The first map notes a software-rasterizer fallback; the rest are quiet.
+        let quiet = Output {
+            quiet: out.quiet || i > 0,
+            ..out
+        };
+        let mut opened = open_engine(device, c.shader_dims(), quiet)?;
+        let opts = options(ck, &c, episodes, 0);
+        let (eps, _) = run(run_episodes(
+            &c,
+            &checkpoint.params,
+            &mut *opened.engine,
+            &opts,
+            |_, _| {},
+        ))?;
+        pb.inc(1);
+        rows.push(serde_json::json!({"map": name, "summary": summarise(&eps)}));
+    }
+    pb.finish_and_clear();
+    let table = serde_json::json!({
+        "checkpoint": path.display().to_string(),
+        "update": checkpoint.update,
+        "episodes": episodes,
+        "greedy": ck.greedy,
+        "maps": rows,
+    });
+    // A checkpoint inside a run directory: its summary.json gets the table.
+    if let Some(dir) = path
+        .parent()
+        .filter(|p| p.ends_with("checkpoints"))
+        .and_then(Path::parent)
+    {
+        let file = dir.join("summary.json");
+        if let Ok(text) = std::fs::read_to_string(&file) {
+            if let Ok(mut summary) = serde_json::from_str::<serde_json::Value>(&text) {
+                summary["generalization"] = table.clone();
+                run(RunDir::open(dir).and_then(|d| d.write_summary(&summary)))?;
+            }
+        }
+    }
+    if out.json {
+        println!("{table}");
+    } else {
+        println!(
+            "{} (update {}), {episodes} episodes per map:",
+            path.display(),
+            checkpoint.update
+        );
+        println!(
+            "{:<28} {:>18} {:>10} {:>12}",
+            "map", "mean return (95%)", "targets", "collisions"
+        );
+        for r in &rows {
+            let s: &serde_json::Value = &r["summary"];
+            let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "{:<28} {:>18} {:>10.2} {:>12.2}",
+                r["map"].as_str().unwrap_or(""),
+                format!("{:.2} ± {:.2}", f("mean_return"), f("return_ci95")),
+                f("targets_per_episode"),
+                f("collisions_per_episode")
+            );
+        }
     }
     Ok(())
 }
