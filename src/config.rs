@@ -62,9 +62,20 @@ pub enum MapKind {
     Maze,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Dynamics {
+    /// Four actions (up, down, left, right), one cell per step (the paper's conclusion).
+    Grid,
+    /// Two actions (turn left, turn right, then move `speed` forward), continuous position and heading (the paper's robot).
+    Turtlebot,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnvConfig {
+    /// Robot dynamics: "grid" or "turtlebot".
+    pub dynamics: Dynamics,
     /// Grid width in cells (4..=64).
     pub width: u32,
     /// Grid height in cells (4..=64).
@@ -79,6 +90,12 @@ pub struct EnvConfig {
     pub ray_range: u32,
     /// Steps per episode; the last one is a truncation (the paper: 1000).
     pub max_steps: u32,
+    /// turtlebot: turn per action in radians (0.01..=pi; kept to 1/3600 of a turn).
+    pub turn: f32,
+    /// turtlebot: distance moved per step in cells (0.01..=1).
+    pub speed: f32,
+    /// turtlebot: a target within this many cells is reached (0.1..=2).
+    pub goal_radius: f32,
     /// Reward per cell of progress towards the target.
     pub progress: f32,
     /// Cost paid every step.
@@ -268,6 +285,24 @@ impl Config {
         range("env.rays", e.rays, 0, 16)?;
         range("env.ray_range", e.ray_range, 1, 64)?;
         range("env.max_steps", e.max_steps, 1, 1 << 30)?;
+        if !(0.01..=std::f32::consts::PI).contains(&e.turn) {
+            bail!(
+                "env.turn = {} is out of range: use 0.01..=3.14159 (radians)",
+                e.turn
+            );
+        }
+        if !(0.01..=1.0).contains(&e.speed) {
+            bail!(
+                "env.speed = {} is out of range: use 0.01..=1 (cells per step)",
+                e.speed
+            );
+        }
+        if !(0.1..=2.0).contains(&e.goal_radius) {
+            bail!(
+                "env.goal_radius = {} is out of range: use 0.1..=2 (cells)",
+                e.goal_radius
+            );
+        }
         if !(0.0..=0.9).contains(&e.density) {
             bail!("env.density = {} is out of range: use 0..=0.9", e.density);
         }
@@ -488,10 +523,14 @@ impl Config {
             rays: self.env.rays,
             h1: self.agent.hidden[0],
             h2: self.agent.hidden[1],
-            n_actions: 4,
+            n_actions: match self.env.dynamics {
+                Dynamics::Grid => 4,
+                Dynamics::Turtlebot => 2,
+            },
             map_w: self.env.width,
             map_h: self.env.height,
             maze: self.env.map == MapKind::Maze,
+            turtlebot: self.env.dynamics == Dynamics::Turtlebot,
         }
     }
 
@@ -530,7 +569,20 @@ impl Config {
             inv_h1: 1.0 / (e.height - 1) as f32,
             inv_ray: 1.0 / (2 * e.ray_range) as f32,
             ray_steps: 2 * e.ray_range,
+            dynamics: match e.dynamics {
+                Dynamics::Grid => crate::cpu::env::DYN_GRID,
+                Dynamics::Turtlebot => crate::cpu::env::DYN_TURTLEBOT,
+            },
+            turn_units: ((e.turn as f64 / std::f64::consts::TAU * crate::cpu::env::HEADINGS as f64)
+                .round() as u32)
+                .max(1),
+            speed_q: (e.speed as f64 * 4096.0).round() as i32,
+            goal_r2: (e.goal_radius as f64 * 256.0).powi(2).round() as i32,
+            inv_wfx: (1.0 / (65536.0 * e.width as f64)) as f32,
+            inv_hfx: (1.0 / (65536.0 * e.height as f64)) as f32,
             _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
             ray_dir,
         }
     }

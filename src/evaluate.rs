@@ -181,22 +181,54 @@ pub fn run_episodes(
             let len = (max_steps - done).min(chunk);
             p.rollout_len = len;
             rec.upload(envp, &[p]);
-            for (id, mut r) in ranges.iter().zip(step_ranges(len, step_chunk)) {
+            // Traced episodes run a step per dispatch and read the env state
+            // back after each: the robot's cell and target, whatever the
+            // dynamics make of the observation.
+            let per_dispatch = if tracing > 0 { 1 } else { step_chunk };
+            let all = step_ranges(len, per_dispatch);
+            let mut out = Vec::new();
+            for (i, mut r) in all.into_iter().enumerate() {
+                let id = ranges[i % ranges.len()];
                 r.greedy = opts.greedy as u32;
-                rec.upload(*id, &[r]);
+                rec.upload(id, &[r]);
                 rec.dispatch(
                     Kernel::Rollout,
                     n.div_ceil(64),
-                    &[envp, pbuf, state, maps, stats, obs, trans, last_value, *id],
+                    &[envp, pbuf, state, maps, stats, obs, trans, last_value, id],
                 );
+                if tracing > 0 {
+                    let before: Vec<EnvState> = if r.t_begin == 0 && done == 0 {
+                        states[..tracing].to_vec()
+                    } else {
+                        Vec::new()
+                    };
+                    rec.download(state);
+                    let o = engine
+                        .run(&rec)
+                        .context("running the evaluation episodes")?;
+                    rec = Recording::default();
+                    let after: Vec<EnvState> = bytemuck::pod_collect_to_vec(
+                        &o[0][..tracing * std::mem::size_of::<EnvState>()],
+                    );
+                    for (env, (path, targets)) in paths.iter_mut().enumerate() {
+                        if let Some(s) = before.get(env) {
+                            path.push((s.x, s.y));
+                            targets.push((s.tx, s.ty));
+                        }
+                        // The state after the episode's last step is the next episode's start.
+                        if done + r.t_end < max_steps {
+                            path.push((after[env].x, after[env].y));
+                            targets.push((after[env].tx, after[env].ty));
+                        }
+                    }
+                }
             }
             rec.download(stats);
-            if tracing > 0 {
-                rec.download(obs);
-            }
-            let out = engine
-                .run(&rec)
-                .context("running the evaluation episodes")?;
+            out.extend(
+                engine
+                    .run(&rec)
+                    .context("running the evaluation episodes")?,
+            );
             rec = Recording::default();
             let st: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
                 &out[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
@@ -213,19 +245,6 @@ pub fn run_episodes(
                 sum.ret += s.ret;
                 sum.targets += s.targets;
                 sum.collisions += s.collisions;
-            }
-            if tracing > 0 {
-                let od = dims.obs_dim() as usize;
-                let o: Vec<f32> =
-                    bytemuck::pod_collect_to_vec(&out[1][..len as usize * n as usize * od * 4]);
-                let (w1, h1) = ((cfg.env.width - 1) as f32, (cfg.env.height - 1) as f32);
-                for t in 0..len as usize {
-                    for (env, (path, targets)) in paths.iter_mut().enumerate() {
-                        let f = &o[(t * n as usize + env) * od..];
-                        path.push(((f[0] * w1).round() as i32, (f[1] * h1).round() as i32));
-                        targets.push(((f[2] * w1).round() as i32, (f[3] * h1).round() as i32));
-                    }
-                }
             }
             done += len;
         }

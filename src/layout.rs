@@ -22,7 +22,15 @@ pub struct EnvParams {
     pub inv_h1: f32,
     pub inv_ray: f32,
     pub ray_steps: u32,
+    pub dynamics: u32,
+    pub turn_units: u32,
+    pub speed_q: i32,
+    pub goal_r2: i32,
+    pub inv_wfx: f32,
+    pub inv_hfx: f32,
     pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
     pub ray_dir: [[i32; 4]; 16],
 }
 
@@ -40,8 +48,12 @@ pub struct EnvState {
     pub targets: u32,
     pub collisions: u32,
     pub ret: f32,
+    /// turtlebot: position in 16.16 fixed-point cells (x, y are its cell).
+    pub px: i32,
+    pub py: i32,
+    /// turtlebot: heading in 1/3600 turns, counter-clockwise from +x.
+    pub heading: u32,
     pub _pad0: u32,
-    pub _pad1: u32,
 }
 
 /// WGSL twin: `EpisodeStats`.

@@ -153,6 +153,8 @@ pub struct ShaderDims {
     /// Build the maze generator in (its stack, one word per lattice cell, is
     /// private memory every env kernel would otherwise carry).
     pub maze: bool,
+    /// Build the turtlebot dynamics in instead of the grid's.
+    pub turtlebot: bool,
 }
 
 /// Workgroup memory the grad kernel may use: WebGPU's guaranteed minimum, so
@@ -173,7 +175,12 @@ impl ShaderDims {
         let trunk = self.h1 * (self.obs_dim() + 1) + self.h2 * (self.h1 + 1);
         let per_step = 3 * (trunk + self.n_actions * (self.h2 + 1))
             + self.rays * ray_steps
-            + 2 * self.obs_dim();
+            + 2 * self.obs_dim()
+            + if self.turtlebot {
+                16 * (self.rays + 2)
+            } else {
+                0
+            };
         (LOOP_BUDGET / per_step).clamp(1, ROLLOUT_CHUNK)
     }
 }
@@ -246,6 +253,7 @@ impl ShaderDims {
             ("MAP_H", self.map_h),
             ("GRAD_BLOCK", self.grad_block()),
             ("PARAM_VEC4S", self.agent_params().div_ceil(4)),
+            ("TURTLEBOT", self.turtlebot as u32),
             (
                 "MAZE_STACK",
                 if self.maze {

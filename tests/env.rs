@@ -364,6 +364,7 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
         );
     }
     gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins();
+    gpu_turtlebot_is_bit_exact_with_cpu_twin();
 }
 
 /// The free cells of env `e` as a grid, free[y][x].
@@ -468,6 +469,40 @@ fn mazes_are_perfect_on_their_lattice() {
     }
 }
 
+/// Part of the bit-exact test below: turtlebot dynamics on every generator.
+fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
+    for map in ["open", "random", "rooms", "maze"] {
+        for (w, h, n) in [(16, 16, 67), (9, 13, 33), (64, 64, 5)] {
+            let cfg = config(w, h, 8, 3, 23, 101)
+                .with_overrides(&[
+                    format!("env.map=\"{map}\""),
+                    "env.dynamics=\"turtlebot\"".into(),
+                    "env.density=0.3".into(),
+                ])
+                .unwrap();
+            let d = cfg.shader_dims();
+            let p = cfg.env_params(n, n);
+            let (mut g, mut c) = (gpu(d), cpu(d));
+            let start = kernels::env_reset(&mut *c, &d, &p).unwrap();
+            assert_eq!(kernels::env_reset(&mut *g, &d, &p).unwrap(), start);
+            let actions: Vec<u32> = random_actions(101 * n as usize, w as u64 + 3)
+                .iter()
+                .map(|a| a % 2)
+                .collect();
+            let oc = kernels::env_step(&mut *c, &d, &p, &start, &actions).unwrap();
+            let og = kernels::env_step(&mut *g, &d, &p, &start, &actions).unwrap();
+            assert_eq!(og.envs, oc.envs, "turtlebot {map} states {w}x{h}");
+            assert_eq!(og.obs, oc.obs, "turtlebot {map} observations {w}x{h}");
+            assert_eq!(
+                og.transitions, oc.transitions,
+                "turtlebot {map} rewards {w}x{h}"
+            );
+            assert_eq!(og.ep_stats, oc.ep_stats, "turtlebot {map} episodes {w}x{h}");
+            assert!(oc.envs.states.iter().any(|s| s.collisions > 0));
+        }
+    }
+}
+
 /// Part of the bit-exact test below (one GPU test per binary: lavapipe devices
 /// opened side by side by parallel tests slow each other down many times over).
 fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
@@ -492,4 +527,142 @@ fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
             assert_eq!(og.ep_stats, oc.ep_stats, "{map} episode statistics {w}x{h}");
         }
     }
+}
+
+fn turtlebot(w: u32, h: u32, sets: &[&str]) -> Config {
+    let mut all = vec![
+        "env.dynamics=\"turtlebot\"".to_string(),
+        "env.map=\"open\"".into(),
+    ];
+    all.extend(sets.iter().map(|s| s.to_string()));
+    config(w, h, 0, 4, 1000, 1).with_overrides(&all).unwrap()
+}
+
+/// A turtlebot state at (x, y) cells facing `heading` (1/3600 turns).
+fn robot(x: f64, y: f64, heading: u32, target: (i32, i32)) -> EnvState {
+    let (px, py) = ((x * 65536.0) as i32, (y * 65536.0) as i32);
+    EnvState {
+        x: px >> 16,
+        y: py >> 16,
+        px,
+        py,
+        heading,
+        tx: target.0,
+        ty: target.1,
+        counted: 1,
+        ..Default::default()
+    }
+}
+
+fn one_step(cfg: &Config, picture: &[&str], s: EnvState, actions: &[u32]) -> kernels::Rollout {
+    let d = cfg.shader_dims();
+    let mut p = cfg.env_params(1, 1);
+    p.rollout_len = actions.len() as u32;
+    let envs = one_env(&d, free_mask(&d, picture), s);
+    kernels::env_step(&mut *cpu(d), &d, &p, &envs, actions).unwrap()
+}
+
+#[test]
+fn turtlebot_headings_are_cos_and_sin_to_2e4() {
+    use gridnav::cpu::env::{direction, HEADINGS};
+    for h in 0..HEADINGS {
+        let a = std::f64::consts::TAU * h as f64 / HEADINGS as f64;
+        let (c, s) = direction(h);
+        assert!((c as f64 / 65536.0 - a.cos()).abs() < 2e-4, "cos at {h}");
+        assert!((s as f64 / 65536.0 - a.sin()).abs() < 2e-4, "sin at {h}");
+    }
+    assert_eq!(direction(0), direction(HEADINGS));
+}
+
+#[test]
+fn turtlebot_turns_moves_bumps_and_reaches() {
+    let open = ["........", "........", "........", "........"];
+    let cfg = turtlebot(8, 4, &[]);
+    // Left by 30 degrees, then half a cell forward.
+    let out = one_step(&cfg, &open, robot(0.5, 0.5, 0, (7, 3)), &[0]);
+    let s = out.envs.states[0];
+    assert_eq!(s.heading, 300);
+    let (x, y) = (s.px as f64 / 65536.0, s.py as f64 / 65536.0);
+    let a = std::f64::consts::PI / 6.0;
+    assert!((x - (0.5 + 0.5 * a.cos())).abs() < 1e-4 && (y - (0.5 + 0.5 * a.sin())).abs() < 1e-4);
+    assert_eq!((s.x, s.y, s.collisions), (0, 0, 0));
+    // Observation before the step: target offset over the world size, cos and
+    // sin of heading 0 (CORDIC's, to 2e-4).
+    assert_eq!(&out.obs[..2], &[7.0 / 8.0, 3.0 / 4.0]);
+    assert!((out.obs[2] - 1.0).abs() < 2e-4 && out.obs[3].abs() < 2e-4);
+    // Right twice from (0.5, 0.5): -30 degrees moves, -60 degrees would leave the world.
+    let out = one_step(&cfg, &open, robot(0.5, 0.5, 0, (7, 3)), &[1, 1]);
+    let (s, t) = (out.envs.states[0], &out.transitions);
+    assert_eq!(s.collisions, 1);
+    let before = robot(0.5 + 0.5 * (a.cos()), 0.5 - 0.5 * a.sin(), 0, (7, 3));
+    // (to CORDIC's 2e-4 of a cell)
+    assert!(
+        (s.px - before.px).abs() <= 16 && (s.py - before.py).abs() <= 16,
+        "it moved on the bump: {s:?} against {before:?}"
+    );
+    assert!(s.heading < 3600);
+    // A bump pays the step cost and the collision and no progress.
+    assert!(
+        (t[1].reward - (-0.01 - 0.1)).abs() < 1e-6,
+        "{}",
+        t[1].reward
+    );
+    // Reaching: within goal_radius of the target's centre pays the goal and redraws the target.
+    let cfg = turtlebot(8, 4, &["env.goal_radius=0.6", "env.turn=0.01"]);
+    let out = one_step(&cfg, &open, robot(0.5, 0.5, 0, (1, 0)), &[0]);
+    let s = out.envs.states[0];
+    assert_eq!(s.targets, 1);
+    assert_ne!((s.tx, s.ty), (1, 0));
+    assert!(out.transitions[0].reward > 10.0);
+}
+
+#[test]
+fn turtlebot_never_slips_through_a_corner() {
+    // (1,0) and (0,1) blocked, (1,1) free: a diagonal step from (0.5,0.5) to
+    // about (1.2,1.2) would pass the corner between the two blocked cells.
+    let picture = ["....", "....", "#...", ".#.."];
+    let cfg = turtlebot(4, 4, &["env.turn=0.7853982", "env.speed=1.0"]);
+    let out = one_step(&cfg, &picture, robot(0.5, 0.5, 0, (3, 3)), &[0]);
+    let s = out.envs.states[0];
+    assert_eq!((s.collisions, s.px, s.py), (1, 32768, 32768));
+    // With the corner open the same step goes through.
+    let open = ["....", "....", "....", "...."];
+    let out = one_step(&cfg, &open, robot(0.5, 0.5, 0, (3, 3)), &[0]);
+    let s = out.envs.states[0];
+    assert_eq!((s.collisions, s.x, s.y), (0, 1, 1));
+}
+
+#[test]
+fn turtlebot_bumps_draw_uniform_headings() {
+    // Facing a wall from the left border and turning by a full half turn each
+    // step keeps bumping: every new heading is a fresh uniform draw.
+    let picture = ["#...", "#...", "#...", "#..."];
+    let cfg = turtlebot(4, 4, &["env.turn=3.1415927", "env.speed=1.0"]);
+    let d = cfg.shader_dims();
+    let mut p = cfg.env_params(1, 1);
+    p.rollout_len = 1;
+    let mut s = robot(1.5, 1.5, 1800, (3, 3));
+    let mut headings = Vec::new();
+    let mut engine = cpu(d);
+    for draw in 0..2000u32 {
+        // Fresh (episode, step) keys, and never the episode's last step.
+        s.episode = draw / 900;
+        s.step = draw % 900;
+        s.px = 98304;
+        s.py = 98304;
+        s.heading = 0;
+        let envs = one_env(&d, free_mask(&d, &picture), s);
+        // Turning by a half turn from 0 faces -x: into the wall at x = 0.
+        let out = kernels::env_step(&mut *engine, &d, &p, &envs, &[0]).unwrap();
+        let after = out.envs.states[0];
+        if after.collisions > s.collisions {
+            headings.push(after.heading);
+        }
+    }
+    assert!(headings.len() > 1900, "{}", headings.len());
+    let mean = headings.iter().map(|&h| h as f64).sum::<f64>() / headings.len() as f64;
+    assert!((mean - 1800.0).abs() < 60.0, "mean heading {mean}");
+    let quarter = headings.iter().filter(|&&h| h < 900).count() as f64 / headings.len() as f64;
+    assert!((quarter - 0.25).abs() < 0.04, "{quarter}");
+    assert!(headings.iter().all(|&h| h < 3600));
 }

@@ -16,6 +16,7 @@ fn dims() -> ShaderDims {
         map_w: 8,
         map_h: 8,
         maze: false,
+        turtlebot: false,
     }
 }
 

@@ -16,6 +16,7 @@ const DIMS: ShaderDims = ShaderDims {
     map_w: 8,
     map_h: 8,
     maze: false,
+    turtlebot: false,
 };
 
 struct Data {

@@ -16,6 +16,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_w: 16,
             map_h: 16,
             maze: false,
+            turtlebot: false,
         },
         ShaderDims {
             rays: 0,
@@ -25,6 +26,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_w: 4,
             map_h: 7,
             maze: false,
+            turtlebot: false,
         },
         ShaderDims {
             rays: 16,
@@ -34,6 +36,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_w: 64,
             map_h: 64,
             maze: true,
+            turtlebot: false,
         },
         ShaderDims {
             rays: 5,
@@ -43,6 +46,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_w: 33,
             map_h: 5,
             maze: false,
+            turtlebot: false,
         },
     ]
 }
@@ -166,14 +170,22 @@ fn host_structs_match_naga_layout() {
             inv_h1,
             inv_ray,
             ray_steps,
+            dynamics,
+            turn_units,
+            speed_q,
+            goal_r2,
+            inv_wfx,
+            inv_hfx,
             _pad0,
+            _pad1,
+            _pad2,
             ray_dir
         ]
     );
     check_struct!(
         &module,
         EnvState,
-        [x, y, tx, ty, episode, step, counted, targets, collisions, ret, _pad0, _pad1]
+        [x, y, tx, ty, episode, step, counted, targets, collisions, ret, px, py, heading, _pad0]
     );
     check_struct!(
         &module,

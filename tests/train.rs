@@ -31,8 +31,12 @@ fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {
 
 #[test]
 fn gpu_update_matches_cpu_backend() {
-    for algo in ["\"ppo\"", "\"a2c\""] {
-        let cfg = small(&[&format!("train.algo={algo}"), "env.map=\"random\""]);
+    for (algo, dynamics) in [("ppo", "grid"), ("a2c", "grid"), ("ppo", "turtlebot")] {
+        let cfg = small(&[
+            &format!("train.algo=\"{algo}\""),
+            "env.map=\"random\"",
+            &format!("env.dynamics=\"{dynamics}\""),
+        ]);
         let (mut g, mut c) = (trainer(&cfg, true), trainer(&cfg, false));
         assert_close("initial parameters", g.params(), c.params(), 0.0);
         let (mg, mc) = (g.update().unwrap(), c.update().unwrap());
@@ -114,7 +118,7 @@ fn odd_sizes_train_on_both_backends() {
     }
 }
 
-fn learns(on_gpu: bool) {
+fn learns(on_gpu: bool, dynamics: &str) {
     // The small config: N = 256, T = 64, 8x8 open map.
     let cfg = Config::default()
         .with_overrides(
@@ -126,6 +130,7 @@ fn learns(on_gpu: bool) {
                 "train.num_envs=256",
                 "train.rollout_len=64",
                 "train.updates=40",
+                &format!("env.dynamics=\"{dynamics}\""),
             ]
             .map(String::from),
         )
@@ -138,18 +143,23 @@ fn learns(on_gpu: bool) {
     let late = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
     assert!(
         late > early + 20.0,
-        "gpu = {on_gpu}: mean return went from {early:.1} to {late:.1} in 40 updates"
+        "gpu = {on_gpu}, {dynamics}: mean return went from {early:.1} to {late:.1} in 40 updates"
     );
 }
 
 #[test]
 fn learning_raises_return_on_cpu_backend() {
-    learns(false);
+    learns(false, "grid");
+}
+
+#[test]
+fn turtlebot_learning_raises_return_on_cpu_backend() {
+    learns(false, "turtlebot");
 }
 
 #[test]
 fn learning_raises_return_on_gpu() {
-    learns(true);
+    learns(true, "grid");
 }
 
 #[test]

@@ -15,6 +15,11 @@ const MAX_MAP_ATTEMPTS: u32 = 16u;
 const GEN_OPEN: u32 = 0u;
 const GEN_RANDOM: u32 = 1u;
 const GEN_ROOMS: u32 = 2u;
+const DYN_GRID: u32 = 0u;
+const DYN_TURTLEBOT: u32 = 1u;
+const DRAW_TURN: u32 = 0x05000000u;
+// turtlebot headings are whole 1/3600 turns, so turns of 30 degrees are exact.
+const HEADINGS: u32 = 3600u;
 const GEN_MAZE: u32 = 3u;
 // The maze lattice: cells at even coordinates, walls between them.
 const MAZE_W: u32 = (MAP_W + 1u) / 2u;
@@ -265,6 +270,10 @@ fn draw_target(s: ptr<function, EnvState>, env: u32, key_step: u32) {
 fn env_reset(s: ptr<function, EnvState>, env: u32, episode: u32) {
     (*s).x = 0;
     (*s).y = 0;
+    // turtlebot: the centre of cell (0,0), facing +x.
+    (*s).px = 32768;
+    (*s).py = 32768;
+    (*s).heading = 0u;
     (*s).episode = episode;
     (*s).step = 0u;
     (*s).targets = 0u;
@@ -284,7 +293,73 @@ fn env_reset(s: ptr<function, EnvState>, env: u32, episode: u32) {
     draw_target(s, env, 0u);
 }
 
+// cos and sin of heading h (1/3600 turns) in 16.16 fixed point, by 16 CORDIC
+// rotations in integers: the same bits on every backend.
+fn direction(h: u32) -> vec2<i32> {
+    var atans = array<i32, 16>(131072, 77376, 40884, 20753, 10417, 5213, 2607, 1304, 652, 326, 163, 81, 41, 20, 10, 5);
+    // The angle in 1/2^20 turns, folded into [-1/4, 1/4] turn.
+    var z = i32((h % HEADINGS) * 1048576u / HEADINGS);
+    if z >= 524288 {
+        z -= 1048576;
+    }
+    var flip = false;
+    if z > 262144 {
+        z -= 524288;
+        flip = true;
+    } else if z < -262144 {
+        z += 524288;
+        flip = true;
+    }
+    // 1/K of the 16 rotations, 0.60725, in 16.16.
+    var x = 39797;
+    var y = 0;
+    for (var i = 0u; i < 16u; i++) {
+        let xs = x >> i;
+        let ys = y >> i;
+        if z >= 0 {
+            x -= ys;
+            y += xs;
+            z -= atans[i];
+        } else {
+            x += ys;
+            y -= xs;
+            z += atans[i];
+        }
+    }
+    if flip {
+        x = -x;
+        y = -y;
+    }
+    return vec2<i32>(x, y);
+}
+
+// turtlebot: target offset (dx / W, dy / H), cos and sin of the heading, then
+// rays relative to the heading, marched in half-cell steps from the position.
+fn observe_turtlebot(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
+    (*obs)[0] = f32(s.tx * 65536 + 32768 - s.px) * envp.inv_wfx;
+    (*obs)[1] = f32(s.ty * 65536 + 32768 - s.py) * envp.inv_hfx;
+    let d = direction(s.heading);
+    (*obs)[2] = f32(d.x) * (1.0 / 65536.0);
+    (*obs)[3] = f32(d.y) * (1.0 / 65536.0);
+    for (var r = 0u; r < RAYS; r++) {
+        let half = direction(s.heading + r * HEADINGS / max(RAYS, 1u)) / vec2<i32>(2, 2);
+        var hit = envp.ray_steps;
+        var blocked = false;
+        for (var k = 1u; k <= envp.ray_steps && !blocked; k++) {
+            let px = s.px + i32(k) * half.x;
+            let py = s.py + i32(k) * half.y;
+            blocked = !cell_free(env, px >> 16u, py >> 16u);
+            hit = select(hit, k, blocked);
+        }
+        (*obs)[4u + r] = f32(hit) * envp.inv_ray;
+    }
+}
+
 fn observe(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
+    if TURTLEBOT == 1u {
+        observe_turtlebot(s, env, obs);
+        return;
+    }
     (*obs)[0] = f32(s.x) * envp.inv_w1;
     (*obs)[1] = f32(s.y) * envp.inv_h1;
     (*obs)[2] = f32(s.tx) * envp.inv_w1;
@@ -318,8 +393,59 @@ struct StepResult {
     truncated: bool,
 }
 
+// Squared distance from a 16.16 position to the centre of cell (tx, ty), in (1/256 cell)^2.
+fn distance2_fx(px: i32, py: i32, tx: i32, ty: i32) -> i32 {
+    let dx = (px - (tx * 65536 + 32768)) >> 8u;
+    let dy = (py - (ty * 65536 + 32768)) >> 8u;
+    return dx * dx + dy * dy;
+}
+
+// One step of `turtlebot` dynamics: 0 turns left, 1 right, then the robot
+// moves `speed` forward. A move that would leave the world or touch a blocked
+// cell does not happen: the robot takes a uniformly random heading and counts
+// a collision. A move is at most one cell, so the cells its segment can cross
+// are its start, its end and the two beside both; all four must be free, and
+// no move slips through a corner between two blocked cells.
+fn env_step_turtlebot(s: ptr<function, EnvState>, env: u32, action: u32) -> StepResult {
+    let h = select((*s).heading + HEADINGS - envp.turn_units % HEADINGS, (*s).heading + envp.turn_units, action == 0u) % HEADINGS;
+    let d = direction(h);
+    let p0 = vec2<i32>((*s).px, (*s).py);
+    let p1 = p0 + vec2<i32>((d.x * envp.speed_q) >> 12u, (d.y * envp.speed_q) >> 12u);
+    let c0 = vec2<i32>(p0.x >> 16u, p0.y >> 16u);
+    let c1 = vec2<i32>(p1.x >> 16u, p1.y >> 16u);
+    let moved = cell_free(env, c1.x, c1.y) && cell_free(env, c1.x, c0.y) && cell_free(env, c0.x, c1.y);
+    let u = env_rand(env, (*s).episode, (*s).step, DRAW_TURN);
+    let d_before = sqrt(f32(distance2_fx(p0.x, p0.y, (*s).tx, (*s).ty))) * (1.0 / 256.0);
+    if moved {
+        (*s).px = p1.x;
+        (*s).py = p1.y;
+        (*s).heading = h;
+    } else {
+        (*s).heading = u % HEADINGS;
+    }
+    (*s).x = (*s).px >> 16u;
+    (*s).y = (*s).py >> 16u;
+    let r2 = distance2_fx((*s).px, (*s).py, (*s).tx, (*s).ty);
+    let reached = r2 <= envp.goal_r2;
+    let d_after = sqrt(f32(r2)) * (1.0 / 256.0);
+    var reward = envp.progress * (d_before - d_after) - envp.step_cost;
+    reward -= select(envp.collision, 0.0, moved);
+    reward += select(0.0, envp.goal, reached);
+    (*s).ret += reward;
+    (*s).targets += u32(reached);
+    (*s).collisions += u32(!moved);
+    (*s).step += 1u;
+    if reached {
+        draw_target(s, env, (*s).step);
+    }
+    return StepResult(reward, (*s).step >= envp.max_steps);
+}
+
 // One step of `grid` dynamics: 0 up, 1 down, 2 left, 3 right.
 fn env_step(s: ptr<function, EnvState>, env: u32, action: u32) -> StepResult {
+    if TURTLEBOT == 1u {
+        return env_step_turtlebot(s, env, action);
+    }
     let x0 = (*s).x;
     let y0 = (*s).y;
     let dx = select(0, select(-1, 1, action == 3u), action >= 2u);

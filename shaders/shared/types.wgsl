@@ -18,7 +18,18 @@ struct EnvParams {
     inv_h1: f32,
     inv_ray: f32,
     ray_steps: u32,
+    // DYN_GRID or DYN_TURTLEBOT (shared/env.wgsl).
+    dynamics: u32,
+    // turtlebot: the turn per action in 1/3600 turns, the step length in
+    // 1/4096 cells, goal_radius^2 in (1/256 cell)^2, 1 / (65536 W) and 1 / (65536 H).
+    turn_units: u32,
+    speed_q: i32,
+    goal_r2: i32,
+    inv_wfx: f32,
+    inv_hfx: f32,
     _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     // (dx, dy, 0, 0): direction of each ray as 16.16 fixed point, scaled to a half-cell step.
     ray_dir: array<vec4<i32>, 16>,
 }
@@ -35,8 +46,11 @@ struct EnvState {
     targets: u32,
     collisions: u32,
     ret: f32,
+    // turtlebot: position in 16.16 fixed-point cells (x, y above are its cell) and heading in 1/3600 turns.
+    px: i32,
+    py: i32,
+    heading: u32,
     _pad0: u32,
-    _pad1: u32,
 }
 
 // Host twin: layout::EpisodeStats

@@ -8,6 +8,11 @@ pub const DRAW_MAP: u32 = 0x0100_0000;
 pub const DRAW_TARGET: u32 = 0x0200_0000;
 pub const DRAW_ACTION: u32 = 0x0300_0000;
 pub const DRAW_OFFSET: u32 = 0x0400_0000;
+pub const DRAW_TURN: u32 = 0x0500_0000;
+pub const DYN_GRID: u32 = 0;
+pub const DYN_TURTLEBOT: u32 = 1;
+/// turtlebot headings are whole 1/3600 turns.
+pub const HEADINGS: u32 = 3600;
 pub const MAX_MAP_ATTEMPTS: u32 = 16;
 pub const GEN_OPEN: u32 = 0;
 pub const GEN_RANDOM: u32 = 1;
@@ -285,6 +290,9 @@ impl Env<'_> {
     pub fn env_reset(&mut self, s: &mut EnvState, episode: u32) {
         s.x = 0;
         s.y = 0;
+        s.px = 32768;
+        s.py = 32768;
+        s.heading = 0;
         s.episode = episode;
         s.step = 0;
         s.targets = 0;
@@ -305,7 +313,36 @@ impl Env<'_> {
         self.draw_target(s, 0);
     }
 
+    /// WGSL: `observe_turtlebot`.
+    fn observe_turtlebot(&self, s: &EnvState, obs: &mut [f32]) {
+        obs[0] = (s.tx * 65536 + 32768 - s.px) as f32 * self.p.inv_wfx;
+        obs[1] = (s.ty * 65536 + 32768 - s.py) as f32 * self.p.inv_hfx;
+        let d = direction(s.heading);
+        obs[2] = d.0 as f32 * (1.0 / 65536.0);
+        obs[3] = d.1 as f32 * (1.0 / 65536.0);
+        for r in 0..self.d.rays {
+            let dir = direction(s.heading + r * HEADINGS / self.d.rays);
+            let half = (dir.0 / 2, dir.1 / 2);
+            let mut hit = self.p.ray_steps;
+            let mut blocked = false;
+            let mut k = 1;
+            while k <= self.p.ray_steps && !blocked {
+                let px = s.px + k as i32 * half.0;
+                let py = s.py + k as i32 * half.1;
+                blocked = !self.cell_free(px >> 16, py >> 16);
+                if blocked {
+                    hit = k;
+                }
+                k += 1;
+            }
+            obs[4 + r as usize] = hit as f32 * self.p.inv_ray;
+        }
+    }
+
     pub fn observe(&self, s: &EnvState, obs: &mut [f32]) {
+        if self.d.turtlebot {
+            return self.observe_turtlebot(s, obs);
+        }
         obs[0] = s.x as f32 * self.p.inv_w1;
         obs[1] = s.y as f32 * self.p.inv_h1;
         obs[2] = s.tx as f32 * self.p.inv_w1;
@@ -331,7 +368,61 @@ impl Env<'_> {
     }
 
     /// One step of `grid` dynamics: 0 up, 1 down, 2 left, 3 right.
+    /// WGSL: `env_step_turtlebot`.
+    fn env_step_turtlebot(&self, s: &mut EnvState, action: u32) -> StepResult {
+        let h = if action == 0 {
+            s.heading + self.p.turn_units
+        } else {
+            s.heading + HEADINGS - self.p.turn_units % HEADINGS
+        } % HEADINGS;
+        let d = direction(h);
+        let p0 = (s.px, s.py);
+        let p1 = (
+            p0.0 + ((d.0 * self.p.speed_q) >> 12),
+            p0.1 + ((d.1 * self.p.speed_q) >> 12),
+        );
+        let c0 = (p0.0 >> 16, p0.1 >> 16);
+        let c1 = (p1.0 >> 16, p1.1 >> 16);
+        let moved =
+            self.cell_free(c1.0, c1.1) && self.cell_free(c1.0, c0.1) && self.cell_free(c0.0, c1.1);
+        let u = self.env_rand(s.episode, s.step, DRAW_TURN);
+        let d_before = (distance2_fx(p0.0, p0.1, s.tx, s.ty) as f32).sqrt() * (1.0 / 256.0);
+        if moved {
+            s.px = p1.0;
+            s.py = p1.1;
+            s.heading = h;
+        } else {
+            s.heading = u % HEADINGS;
+        }
+        s.x = s.px >> 16;
+        s.y = s.py >> 16;
+        let r2 = distance2_fx(s.px, s.py, s.tx, s.ty);
+        let reached = r2 <= self.p.goal_r2;
+        let d_after = (r2 as f32).sqrt() * (1.0 / 256.0);
+        let mut reward = self.p.progress * (d_before - d_after) - self.p.step_cost;
+        if !moved {
+            reward -= self.p.collision;
+        }
+        if reached {
+            reward += self.p.goal;
+        }
+        s.ret += reward;
+        s.targets += reached as u32;
+        s.collisions += !moved as u32;
+        s.step += 1;
+        if reached {
+            self.draw_target(s, s.step);
+        }
+        StepResult {
+            reward,
+            truncated: s.step >= self.p.max_steps,
+        }
+    }
+
     pub fn env_step(&self, s: &mut EnvState, action: u32) -> StepResult {
+        if self.d.turtlebot {
+            return self.env_step_turtlebot(s, action);
+        }
         let (x0, y0) = (s.x, s.y);
         let dx = if action >= 2 {
             if action == 3 {
@@ -399,6 +490,51 @@ fn spread_row(r: [u32; 2]) -> [u32; 2] {
     let lo = r[0] | (r[0] << 1) | (r[0] >> 1) | (r[1] << 31);
     let hi = r[1] | (r[1] << 1) | (r[1] >> 1) | (r[0] >> 31);
     [lo, hi]
+}
+
+/// WGSL: `direction`. cos and sin of heading `h` (1/3600 turns) in 16.16
+/// fixed point by 16 CORDIC rotations in integers.
+pub fn direction(h: u32) -> (i32, i32) {
+    const ATANS: [i32; 16] = [
+        131072, 77376, 40884, 20753, 10417, 5213, 2607, 1304, 652, 326, 163, 81, 41, 20, 10, 5,
+    ];
+    let mut z = ((h % HEADINGS) * 1_048_576 / HEADINGS) as i32;
+    if z >= 524_288 {
+        z -= 1_048_576;
+    }
+    let mut flip = false;
+    if z > 262_144 {
+        z -= 524_288;
+        flip = true;
+    } else if z < -262_144 {
+        z += 524_288;
+        flip = true;
+    }
+    let (mut x, mut y) = (39797i32, 0i32);
+    for (i, a) in ATANS.iter().enumerate() {
+        let (xs, ys) = (x >> i, y >> i);
+        if z >= 0 {
+            x -= ys;
+            y += xs;
+            z -= a;
+        } else {
+            x += ys;
+            y -= xs;
+            z += a;
+        }
+    }
+    if flip {
+        (-x, -y)
+    } else {
+        (x, y)
+    }
+}
+
+/// WGSL: `distance2_fx`.
+fn distance2_fx(px: i32, py: i32, tx: i32, ty: i32) -> i32 {
+    let dx = (px - (tx * 65536 + 32768)) >> 8;
+    let dy = (py - (ty * 65536 + 32768)) >> 8;
+    dx * dx + dy * dy
 }
 
 fn distance(x: i32, y: i32, tx: i32, ty: i32) -> f32 {
