@@ -277,8 +277,12 @@ pub fn write_curve(dir: &RunDir, cfg: &Config) -> anyhow::Result<()> {
         }
     }
     let e = &cfg.env;
+    let dynamics = match cfg.env.dynamics {
+        gridnav::config::Dynamics::Grid => String::new(),
+        d => format!("{}, ", value_name(&d)),
+    };
     let title = format!(
-        "{}, {} envs, {}x{} {} map (density {}), seed {}",
+        "{}, {dynamics}{} envs, {}x{} {} map (density {}), seed {}",
         value_name(&cfg.train.algo),
         cfg.train.num_envs,
         e.width,
