@@ -12,6 +12,8 @@
 @group(0) @binding(1) var<storage, read_write> env_state: array<EnvState>;
 // [N][2][MAP_WORDS] free and reachable cells, written.
 @group(0) @binding(2) var<storage, read_write> maps: array<u32>;
+// [file_maps][MAP_WORDS] free cells of the map file's maps (one word when unused).
+@group(0) @binding(3) var<storage, read> map_bank: array<u32>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

@@ -21,6 +21,8 @@
 @group(0) @binding(6) var<storage, read_write> transitions: array<Transition>;
 // The steps of this dispatch.
 @group(0) @binding(7) var<uniform> range: StepRange;
+// [file_maps][MAP_WORDS] free cells of the map file's maps (one word when unused).
+@group(0) @binding(8) var<storage, read> map_bank: array<u32>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

@@ -140,7 +140,10 @@ pub fn measure(
     let mut rng = HostRng::new(7, 0xBE7C);
     let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
     let params = init_params(&d, cfg.agent.init, 1);
-    let envs = kernels::env_reset(engine, &d, &p)?;
+    let bank = crate::mapfile::load(&cfg)?;
+    let mut p = p;
+    p.file_maps = bank.len() as u32 / d.map_words();
+    let envs = kernels::env_reset(engine, &d, &p, &bank)?;
 
     let env_runs = repeat(engine, o, |e| {
         kernels::env_step(e, &d, &p, &envs, &actions).map(|_| ())

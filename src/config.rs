@@ -60,6 +60,8 @@ pub enum MapKind {
     Rooms,
     /// A random depth-first maze on the cells of even coordinates.
     Maze,
+    /// ASCII maps from `map_file`, one drawn per episode.
+    File,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -80,8 +82,11 @@ pub struct EnvConfig {
     pub width: u32,
     /// Grid height in cells (4..=64).
     pub height: u32,
-    /// Obstacle generator run at every episode start: "open", "random", "rooms" or "maze".
+    /// Obstacle generator run at every episode start: "open", "random", "rooms", "maze" or "file".
     pub map: MapKind,
+    /// map = "file": ASCII maps ('#' blocked, '.' free, top row first, maps separated by blank lines), each width x height.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub map_file: String,
     /// Probability that a cell is blocked under `map = "random"` (0..=0.9).
     pub density: f32,
     /// Range sensors spread evenly around the robot (0..=16); obs_dim = 4 + rays.
@@ -303,6 +308,9 @@ impl Config {
                 e.goal_radius
             );
         }
+        if e.map == MapKind::File && e.map_file.is_empty() {
+            bail!("env.map = \"file\" needs env.map_file = \"PATH\" naming an ASCII map file");
+        }
         if !(0.0..=0.9).contains(&e.density) {
             bail!("env.density = {} is out of range: use 0..=0.9", e.density);
         }
@@ -432,6 +440,7 @@ fn apply_sets(table: &mut toml::Table, sets: &[String]) -> anyhow::Result<()> {
 fn known_keys() -> Vec<(String, String)> {
     let mut cfg = Config::default();
     cfg.train.minibatch_size = Some(1);
+    cfg.env.map_file = "maps.txt".into();
     let table = toml::Table::try_from(&cfg).expect("a config always serialises");
     let mut keys = Vec::new();
     for (section, v) in table {
@@ -558,6 +567,7 @@ impl Config {
                 MapKind::Random => crate::cpu::env::GEN_RANDOM,
                 MapKind::Rooms => crate::cpu::env::GEN_ROOMS,
                 MapKind::Maze => crate::cpu::env::GEN_MAZE,
+                MapKind::File => crate::cpu::env::GEN_FILE,
             },
             max_steps: e.max_steps,
             density: e.density,
@@ -580,7 +590,7 @@ impl Config {
             goal_r2: (e.goal_radius as f64 * 256.0).powi(2).round() as i32,
             inv_wfx: (1.0 / (65536.0 * e.width as f64)) as f32,
             inv_hfx: (1.0 / (65536.0 * e.height as f64)) as f32,
-            _pad0: 0,
+            file_maps: 0,
             _pad1: 0,
             _pad2: 0,
             ray_dir,

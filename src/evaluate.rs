@@ -141,8 +141,15 @@ pub fn run_episodes(
             BufferKind::Uniform,
         )?);
     }
+    let bank = crate::mapfile::load(cfg)?;
+    let bank_buf = storage(
+        e,
+        "map_bank",
+        crate::kernels::bank_words(&bank).len() as u64 * 4,
+    )?;
     let mut rec = Recording::default();
     rec.upload(pbuf, params);
+    rec.upload(bank_buf, crate::kernels::bank_words(&bank));
     let mut episodes = Vec::with_capacity(opts.episodes as usize);
     let mut traces = Vec::new();
     let mut b = 0u32;
@@ -151,9 +158,14 @@ pub fn run_episodes(
         let mut p = cfg.env_params(n, n);
         // Each batch its own seed, as each agent of a population has.
         p.seed = opts.seed.wrapping_add(b.wrapping_mul(0x9E37_79B9));
+        p.file_maps = bank.len() as u32 / dims.map_words();
         p.rollout_len = chunk;
         rec.upload(envp, &[p]);
-        rec.dispatch(Kernel::EnvReset, n.div_ceil(64), &[envp, state, maps]);
+        rec.dispatch(
+            Kernel::EnvReset,
+            n.div_ceil(64),
+            &[envp, state, maps, bank_buf],
+        );
         rec.download(state);
         rec.download(maps);
         let out = engine
@@ -194,7 +206,9 @@ pub fn run_episodes(
                 rec.dispatch(
                     Kernel::Rollout,
                     n.div_ceil(64),
-                    &[envp, pbuf, state, maps, stats, obs, trans, last_value, id],
+                    &[
+                        envp, pbuf, state, maps, stats, obs, trans, last_value, id, bank_buf,
+                    ],
                 );
                 if tracing > 0 {
                     let before: Vec<EnvState> = if r.t_begin == 0 && done == 0 {
@@ -275,9 +289,11 @@ pub fn run_episodes(
         b += 1;
         progress(episodes.len() as u32, opts.episodes);
     }
-    for id in [envp, pbuf, state, maps, stats, obs, trans, last_value]
-        .into_iter()
-        .chain(ranges)
+    for id in [
+        envp, pbuf, state, maps, stats, obs, trans, last_value, bank_buf,
+    ]
+    .into_iter()
+    .chain(ranges)
     {
         engine.release(id);
     }

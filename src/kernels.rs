@@ -66,20 +66,39 @@ fn cast<T: Pod>(bytes: &[u8], n: usize) -> Vec<T> {
 pub struct Envs {
     pub states: Vec<EnvState>,
     pub maps: Vec<u32>,
+    /// `[file_maps][map_words]` the map file's maps (`crate::mapfile`), empty for other generators.
+    pub bank: Vec<u32>,
 }
 
-/// Starts `p.n_envs` envs (map, target, random step offset).
-pub fn env_reset(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams) -> anyhow::Result<Envs> {
+/// A bank buffer's contents: the maps, or one word when there are none
+/// (a binding cannot be empty).
+pub fn bank_words(bank: &[u32]) -> &[u32] {
+    if bank.is_empty() {
+        &[0]
+    } else {
+        bank
+    }
+}
+
+/// Starts `p.n_envs` envs (map, target, random step offset); `bank` holds the
+/// map file's maps when `p.generator` is the file's (else empty).
+pub fn env_reset(
+    engine: &mut dyn Engine,
+    d: &ShaderDims,
+    p: &EnvParams,
+    bank: &[u32],
+) -> anyhow::Result<Envs> {
     let n = p.n_envs as usize;
     let mw = 2 * d.map_words() as usize;
     let mut s = Scratch::new(engine);
     let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let state = s.zeroed("env_state", n * std::mem::size_of::<EnvState>())?;
     let maps = s.zeroed("maps", n * mw * 4)?;
+    let bank_buf = s.buffer("map_bank", BufferKind::Storage, bank_words(bank))?;
     s.rec.dispatch(
         Kernel::EnvReset,
         (n as u32).div_ceil(64),
-        &[envp, state, maps],
+        &[envp, state, maps, bank_buf],
     );
     s.rec.download(state);
     s.rec.download(maps);
@@ -87,6 +106,7 @@ pub fn env_reset(engine: &mut dyn Engine, d: &ShaderDims, p: &EnvParams) -> anyh
     Ok(Envs {
         states: cast(&out[0], n),
         maps: cast(&out[1], n * mw),
+        bank: bank.to_vec(),
     })
 }
 
@@ -118,6 +138,7 @@ fn steps(
     let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let state = s.buffer("env_state", BufferKind::Storage, &envs.states)?;
     let maps = s.buffer("maps", BufferKind::Storage, &envs.maps)?;
+    let bank = s.buffer("map_bank", BufferKind::Storage, bank_words(&envs.bank))?;
     let stats = s.zeroed("ep_stats", n * std::mem::size_of::<EpisodeStats>())?;
     let obs = s.zeroed("obs", t * n * od * 4)?;
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
@@ -134,7 +155,7 @@ fn steps(
                 s.rec.dispatch(
                     Kernel::Rollout,
                     wg,
-                    &[envp, params, state, maps, stats, obs, trans, last, r],
+                    &[envp, params, state, maps, stats, obs, trans, last, r, bank],
                 );
             }
             Some(last)
@@ -145,7 +166,7 @@ fn steps(
                 s.rec.dispatch(
                     Kernel::EnvStep,
                     wg,
-                    &[envp, state, maps, stats, actions, obs, trans, r],
+                    &[envp, state, maps, stats, actions, obs, trans, r, bank],
                 );
             }
             None
@@ -162,6 +183,7 @@ fn steps(
         envs: Envs {
             states: cast(&out[0], n),
             maps: cast(&out[1], envs.maps.len()),
+            bank: envs.bank.clone(),
         },
         ep_stats: cast(&out[2], n),
         obs: cast(&out[3], t * n * od),

@@ -28,7 +28,8 @@ pub struct EnvParams {
     pub goal_r2: i32,
     pub inv_wfx: f32,
     pub inv_hfx: f32,
-    pub _pad0: u32,
+    /// map = "file": maps in the map bank.
+    pub file_maps: u32,
     pub _pad1: u32,
     pub _pad2: u32,
     pub ray_dir: [[i32; 4]; 16],

@@ -22,6 +22,7 @@ pub mod evaluate;
 pub mod gpu;
 pub mod kernels;
 pub mod layout;
+pub mod mapfile;
 pub mod metrics;
 pub mod model;
 pub mod plot;

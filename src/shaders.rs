@@ -71,13 +71,14 @@ impl Kernel {
     pub fn bindings(self) -> &'static [Binding] {
         use Binding::*;
         match self {
-            Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite],
+            Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite, ReadOnly],
             Kernel::EnvStep => &[
                 Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite, Uniform,
+                ReadOnly,
             ],
             Kernel::Rollout => &[
                 Uniform, Uniform, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
-                Uniform,
+                Uniform, ReadOnly,
             ],
             Kernel::GaeLoop | Kernel::GaeScan | Kernel::EvPartials => {
                 &[Uniform, ReadOnly, ReadOnly, ReadWrite]

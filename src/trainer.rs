@@ -48,6 +48,8 @@ struct Buffers {
     ranges: Vec<BufferId>,
     /// [agent_params + N_STATS]
     grad: BufferId,
+    /// [file_maps][map_words] the map file's maps (one word when unused).
+    bank: BufferId,
 }
 
 /// Trains one agent on `num_envs` envs; the layout already carries an agent
@@ -90,7 +92,7 @@ impl Trainer {
         rec.dispatch(
             Kernel::EnvReset,
             n.div_ceil(64),
-            &[b.envp, b.env_state, b.maps],
+            &[b.envp, b.env_state, b.maps, b.bank],
         );
         trainer
             .engine
@@ -156,6 +158,7 @@ impl Trainer {
         let row = p + N_STATS as u64;
         let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
         check_fits(&cfg, &*engine)?;
+        let bank = crate::mapfile::load(&cfg)?;
         let obs_bytes = tl * n * dims.obs_dim() as u64 * 4;
         let e = &mut *engine;
         let allocated = std::cell::Cell::new(0u64);
@@ -200,6 +203,11 @@ impl Trainer {
             )?,
             partials: storage(e, "partials", n_blocks * row * 4)?,
             grad: storage(e, "grad", row * 4)?,
+            bank: storage(
+                e,
+                "map_bank",
+                crate::kernels::bank_words(&bank).len() as u64 * 4,
+            )?,
             ranges: Vec::new(),
         };
         let step_ranges =
@@ -221,7 +229,10 @@ impl Trainer {
             GaeKernel::Auto => t.num_envs <= 64 && t.rollout_len >= 256,
         };
         let mut rec = Recording::default();
-        rec.upload(b.envp, &[cfg.env_params(t.num_envs, t.num_envs)]);
+        let mut envp = cfg.env_params(t.num_envs, t.num_envs);
+        envp.file_maps = bank.len() as u32 / dims.map_words();
+        rec.upload(b.envp, &[envp]);
+        rec.upload(b.bank, crate::kernels::bank_words(&bank));
         rec.upload(b.gaep, &[cfg.gae_params()]);
         for (id, r) in b.ranges.iter().zip(&step_ranges) {
             rec.upload(*id, &[*r]);
@@ -325,6 +336,7 @@ impl Trainer {
                     b.transitions,
                     b.last_value,
                     *r,
+                    b.bank,
                 ],
             );
         }

@@ -77,6 +77,7 @@ fn one_env(d: &ShaderDims, free: Vec<u32>, s: EnvState) -> Envs {
     Envs {
         states: vec![s],
         maps,
+        bank: Vec::new(),
     }
 }
 
@@ -291,7 +292,7 @@ fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
     cfg.train.num_envs = 512;
     let d = cfg.shader_dims();
     let p = cfg.env_params(512, 512);
-    let envs = kernels::env_reset(&mut *cpu(d), &d, &p).unwrap();
+    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &[]).unwrap();
     let mw = d.map_words() as usize;
     let (mut blocked, mut cells) = (0usize, 0usize);
     for e in 0..512 {
@@ -348,8 +349,8 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
         let p = cfg.env_params(n, n);
         let mut g = gpu(d);
         let mut c = cpu(d);
-        let start_c = kernels::env_reset(&mut *c, &d, &p).unwrap();
-        let start_g = kernels::env_reset(&mut *g, &d, &p).unwrap();
+        let start_c = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
+        let start_g = kernels::env_reset(&mut *g, &d, &p, &[]).unwrap();
         assert_eq!(start_g, start_c, "env_reset {w}x{h}");
         let actions = random_actions(101 * n as usize, w as u64);
         let oc = kernels::env_step(&mut *c, &d, &p, &start_c, &actions).unwrap();
@@ -365,6 +366,7 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
     }
     gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins();
     gpu_turtlebot_is_bit_exact_with_cpu_twin();
+    gpu_file_maps_are_bit_exact_with_cpu_twin();
 }
 
 /// The free cells of env `e` as a grid, free[y][x].
@@ -385,7 +387,7 @@ fn generated(map: &str, w: u32, h: u32, n: u32) -> (ShaderDims, kernels::Envs) {
     cfg = cfg.with_overrides(&[format!("env.map=\"{map}\"")]).unwrap();
     let d = cfg.shader_dims();
     let p = cfg.env_params(n, n);
-    (d, kernels::env_reset(&mut *cpu(d), &d, &p).unwrap())
+    (d, kernels::env_reset(&mut *cpu(d), &d, &p, &[]).unwrap())
 }
 
 #[test]
@@ -483,8 +485,8 @@ fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
             let (mut g, mut c) = (gpu(d), cpu(d));
-            let start = kernels::env_reset(&mut *c, &d, &p).unwrap();
-            assert_eq!(kernels::env_reset(&mut *g, &d, &p).unwrap(), start);
+            let start = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
+            assert_eq!(kernels::env_reset(&mut *g, &d, &p, &[]).unwrap(), start);
             let actions: Vec<u32> = random_actions(101 * n as usize, w as u64 + 3)
                 .iter()
                 .map(|a| a % 2)
@@ -515,8 +517,8 @@ fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
             let (mut g, mut c) = (gpu(d), cpu(d));
-            let start_c = kernels::env_reset(&mut *c, &d, &p).unwrap();
-            let start_g = kernels::env_reset(&mut *g, &d, &p).unwrap();
+            let start_c = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
+            let start_g = kernels::env_reset(&mut *g, &d, &p, &[]).unwrap();
             assert_eq!(start_g, start_c, "{map} env_reset {w}x{h}");
             let actions = random_actions(101 * n as usize, w as u64 + 7);
             let oc = kernels::env_step(&mut *c, &d, &p, &start_c, &actions).unwrap();
@@ -665,4 +667,68 @@ fn turtlebot_bumps_draw_uniform_headings() {
     let quarter = headings.iter().filter(|&&h| h < 900).count() as f64 / headings.len() as f64;
     assert!((quarter - 0.25).abs() < 0.04, "{quarter}");
     assert!(headings.iter().all(|&h| h < 3600));
+}
+
+fn file_config(w: u32, h: u32, extra: &[&str]) -> Config {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
+    let mut sets = vec![
+        "env.map=\"file\"".to_string(),
+        format!("env.map_file=\"{path}\""),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    config(w, h, 8, 3, 23, 101).with_overrides(&sets).unwrap()
+}
+
+#[test]
+fn file_maps_are_drawn_per_episode_from_the_file() {
+    let cfg = file_config(8, 8, &[]);
+    let d = cfg.shader_dims();
+    let bank = gridnav::mapfile::load(&cfg).unwrap();
+    assert_eq!(bank.len(), 2 * d.map_words() as usize);
+    let mut p = cfg.env_params(300, 300);
+    p.file_maps = 2;
+    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &bank).unwrap();
+    let mw = d.map_words() as usize;
+    let mut counts = [0; 2];
+    for e in 0..300 {
+        let free = &envs.maps[e * 2 * mw..e * 2 * mw + mw];
+        let m = (0..2)
+            .find(|&m| free == &bank[m * mw..(m + 1) * mw])
+            .expect("a map from the file");
+        counts[m] += 1;
+        assert_eq!(
+            &envs.maps[e * 2 * mw + mw..(e + 1) * 2 * mw],
+            &bfs(&d, free)[..]
+        );
+    }
+    // Each map about half the time: 300 fair draws stay within 150 +- 40.
+    assert!(
+        counts.iter().all(|&c| (110..=190).contains(&c)),
+        "{counts:?}"
+    );
+}
+
+/// Part of the bit-exact test below: map files, both dynamics.
+fn gpu_file_maps_are_bit_exact_with_cpu_twin() {
+    for dynamics in ["grid", "turtlebot"] {
+        let cfg = file_config(8, 8, &[&format!("env.dynamics=\"{dynamics}\"")]);
+        let d = cfg.shader_dims();
+        let bank = gridnav::mapfile::load(&cfg).unwrap();
+        let n = 45;
+        let mut p = cfg.env_params(n, n);
+        p.file_maps = 2;
+        let (mut g, mut c) = (gpu(d), cpu(d));
+        let start = kernels::env_reset(&mut *c, &d, &p, &bank).unwrap();
+        assert_eq!(kernels::env_reset(&mut *g, &d, &p, &bank).unwrap(), start);
+        let actions: Vec<u32> = random_actions(101 * n as usize, 5)
+            .iter()
+            .map(|a| a % d.n_actions)
+            .collect();
+        let oc = kernels::env_step(&mut *c, &d, &p, &start, &actions).unwrap();
+        let og = kernels::env_step(&mut *g, &d, &p, &start, &actions).unwrap();
+        assert_eq!(og.envs, oc.envs, "file {dynamics} states");
+        assert_eq!(og.obs, oc.obs, "file {dynamics} observations");
+        assert_eq!(og.transitions, oc.transitions, "file {dynamics} rewards");
+        assert!(oc.ep_stats.iter().map(|s| s.episodes).sum::<u32>() > 0);
+    }
 }

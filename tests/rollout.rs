@@ -30,7 +30,7 @@ fn gpu_rollout_matches_cpu_twin() {
         let p = cfg.env_params(n, n);
         let params = init_params(&d, cfg.agent.init, 3);
         let (mut g, mut c) = (gpu(d), cpu(d));
-        let envs = kernels::env_reset(&mut *c, &d, &p).unwrap();
+        let envs = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
         let rc = kernels::rollout(&mut *c, &d, &p, &params, &envs).unwrap();
         let rg = kernels::rollout(&mut *g, &d, &p, &params, &envs).unwrap();
         let actions =
@@ -109,7 +109,7 @@ fn kernels_without_naga_runtime_checks_compute_what_the_checked_build_does() {
     let params = init_params(&d, cfg.agent.init, 9);
     let mut fast = gpu_engine(d);
     let mut checked = gpu_engine(d).with_runtime_checks(true);
-    let envs = kernels::env_reset(&mut fast, &d, &p).unwrap();
+    let envs = kernels::env_reset(&mut fast, &d, &p, &[]).unwrap();
     let a = kernels::rollout(&mut fast, &d, &p, &params, &envs).unwrap();
     let b = kernels::rollout(&mut checked, &d, &p, &params, &envs).unwrap();
     assert_eq!(a.obs, b.obs);

@@ -512,3 +512,53 @@ fn a_diverging_run_stops_naming_the_update_and_a_diverged_checkpoint_is_refused(
         "tensor 'critic.2.weight' holds a non-finite value at index 1",
     );
 }
+
+#[test]
+fn map_files_train_and_bad_ones_name_the_line() {
+    let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
+    let dir = tmp("file-maps");
+    let file = format!("env.map_file=\"{maps}\"");
+    train_smoke(&dir, &["--set", "env.map=\"file\"", "--set", &file]);
+    let o = ok(&[
+        "eval",
+        "--checkpoint",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "10",
+        "--json",
+        "--backend",
+        "cpu",
+    ]);
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    assert_eq!(v["summary"]["episodes"], 10);
+    let bad = tmp("bad-maps");
+    std::fs::create_dir_all(&bad).unwrap();
+    let path = bad.join("maps.txt");
+    std::fs::write(&path, "........\n....x...\n").unwrap();
+    let set = format!("env.map_file=\"{}\"", path.display());
+    input_error(
+        &smoke_args(
+            &bad.join("run"),
+            &["--set", "env.map=\"file\"", "--set", &set],
+        ),
+        "maps.txt: line 2: 'x' in map 1",
+    );
+    assert!(!bad.join("run").exists(), "no run directory for bad input");
+    input_error(
+        &smoke_args(&bad.join("run"), &["--set", "env.map=\"file\""]),
+        "env.map = \"file\" needs env.map_file",
+    );
+    input_error(
+        &smoke_args(
+            &bad.join("run"),
+            &[
+                "--set",
+                "env.map=\"file\"",
+                "--set",
+                "env.map_file=\"/no/such/maps.txt\"",
+            ],
+        ),
+        "cannot read env.map_file /no/such/maps.txt",
+    );
+}

@@ -176,7 +176,7 @@ fn host_structs_match_naga_layout() {
             goal_r2,
             inv_wfx,
             inv_hfx,
-            _pad0,
+            file_maps,
             _pad1,
             _pad2,
             ray_dir

@@ -193,3 +193,51 @@ fn a_run_restored_from_checkpoint_bytes_continues_bit_for_bit() {
         assert_eq!(whole.checkpoint().unwrap(), resumed.checkpoint().unwrap());
     }
 }
+
+#[test]
+fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
+    use gridnav::evaluate::{run_episodes, EvalOptions};
+    let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
+    for dynamics in ["grid", "turtlebot"] {
+        for map in ["open", "random", "rooms", "maze", "file"] {
+            let cfg = Config::default()
+                .with_overrides(&[
+                    "env.width=8".into(),
+                    "env.height=8".into(),
+                    "env.max_steps=40".into(),
+                    "train.num_envs=32".into(),
+                    "train.rollout_len=16".into(),
+                    "train.minibatches=2".into(),
+                    format!("env.dynamics=\"{dynamics}\""),
+                    format!("env.map=\"{map}\""),
+                    format!("env.map_file=\"{maps}\""),
+                ])
+                .unwrap();
+            let d = cfg.shader_dims();
+            let mut outcomes = Vec::new();
+            for on_gpu in [false, true] {
+                let mut t = trainer(&cfg, on_gpu);
+                for _ in 0..2 {
+                    let m = t.update().unwrap();
+                    assert!(m.actor_loss.is_finite() && m.critic_loss.is_finite());
+                }
+                let opts = EvalOptions {
+                    episodes: 3,
+                    greedy: false,
+                    seed: 9,
+                    traced: 1,
+                };
+                let mut engine = if on_gpu { gpu(d) } else { cpu(d) };
+                let (eps, traces) =
+                    run_episodes(&cfg, t.params(), &mut *engine, &opts, |_, _| {}).unwrap();
+                assert_eq!(
+                    (eps.len(), traces[0].path.len()),
+                    (3, 40),
+                    "{dynamics} {map}"
+                );
+                outcomes.push(t.updates_done());
+            }
+            assert_eq!(outcomes, [2, 2]);
+        }
+    }
+}

@@ -21,6 +21,7 @@ const DRAW_TURN: u32 = 0x05000000u;
 // turtlebot headings are whole 1/3600 turns, so turns of 30 degrees are exact.
 const HEADINGS: u32 = 3600u;
 const GEN_MAZE: u32 = 3u;
+const GEN_FILE: u32 = 4u;
 // The maze lattice: cells at even coordinates, walls between them.
 const MAZE_W: u32 = (MAP_W + 1u) / 2u;
 const MAZE_H: u32 = (MAP_H + 1u) / 2u;
@@ -147,7 +148,19 @@ fn generate_maze(env: u32, episode: u32, attempt: u32) {
     }
 }
 
+// One of the map file's maps (the kernel binds them as map_bank), drawn at random.
+fn generate_file(env: u32, episode: u32, attempt: u32) {
+    let m = env_rand(env, episode, 0u, DRAW_MAP | (attempt << 12u)) % envp.file_maps;
+    for (var i = 0u; i < MAP_WORDS; i++) {
+        maps[free_base(env) + i] = map_bank[m * MAP_WORDS + i];
+    }
+}
+
 fn generate_free(env: u32, episode: u32, attempt: u32) {
+    if envp.generator == GEN_FILE && envp.file_maps > 0u && attempt < MAX_MAP_ATTEMPTS {
+        generate_file(env, episode, attempt);
+        return;
+    }
     if envp.generator == GEN_ROOMS && attempt < MAX_MAP_ATTEMPTS {
         generate_rooms(env, episode, attempt);
         return;

@@ -27,7 +27,8 @@ struct EnvParams {
     goal_r2: i32,
     inv_wfx: f32,
     inv_hfx: f32,
-    _pad0: u32,
+    // map = "file": maps in the map bank.
+    file_maps: u32,
     _pad1: u32,
     _pad2: u32,
     // (dx, dy, 0, 0): direction of each ray as 16.16 fixed point, scaled to a half-cell step.

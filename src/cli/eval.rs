@@ -33,6 +33,7 @@ fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
     checkpoint
         .check_network(&cfg)
         .with_context(|| format!("checkpoint {}", path.display()))?;
+    gridnav::mapfile::load(&cfg)?;
     Ok((checkpoint, path, cfg))
 }
 

@@ -18,6 +18,7 @@ pub const GEN_OPEN: u32 = 0;
 pub const GEN_RANDOM: u32 = 1;
 pub const GEN_ROOMS: u32 = 2;
 pub const GEN_MAZE: u32 = 3;
+pub const GEN_FILE: u32 = 4;
 
 /// One env as a kernel invocation sees it: the uniform, the sizes, its index
 /// and its own `[2][MAP_WORDS]` slice of the map buffer (free, then reachable).
@@ -26,6 +27,8 @@ pub struct Env<'a> {
     pub d: &'a ShaderDims,
     pub env: u32,
     pub map: &'a mut [u32],
+    /// [file_maps][MAP_WORDS] the map file's maps (empty unless map = "file").
+    pub bank: &'a [u32],
 }
 
 pub struct StepResult {
@@ -176,7 +179,18 @@ impl Env<'_> {
         self.reach_count()
     }
 
+    /// WGSL: `generate_file`.
+    fn generate_file(&mut self, episode: u32, attempt: u32) {
+        let words = self.d.map_words() as usize;
+        let m = (self.env_rand(episode, 0, DRAW_MAP | (attempt << 12)) % self.p.file_maps) as usize;
+        let base = self.free_base();
+        self.map[base..base + words].copy_from_slice(&self.bank[m * words..(m + 1) * words]);
+    }
+
     pub fn generate_free(&mut self, episode: u32, attempt: u32) {
+        if self.p.generator == GEN_FILE && self.p.file_maps > 0 && attempt < MAX_MAP_ATTEMPTS {
+            return self.generate_file(episode, attempt);
+        }
         if self.p.generator == GEN_ROOMS && attempt < MAX_MAP_ATTEMPTS {
             return self.generate_rooms(episode, attempt);
         }

@@ -5,8 +5,21 @@ use crate::layout::{EnvParams, EnvState};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
-pub fn main(d: &ShaderDims, p: &EnvParams, env: u32, state: &mut EnvState, map: &mut [u32]) {
-    let mut e = Env { p, d, env, map };
+pub fn main(
+    d: &ShaderDims,
+    p: &EnvParams,
+    env: u32,
+    state: &mut EnvState,
+    map: &mut [u32],
+    bank: &[u32],
+) {
+    let mut e = Env {
+        p,
+        d,
+        env,
+        map,
+        bank,
+    };
     let mut s = EnvState::default();
     e.env_reset(&mut s, 0);
     s.step = e.env_rand(0xFFFF_FFFF, 0, DRAW_OFFSET) % p.max_steps;
@@ -16,9 +29,10 @@ pub fn main(d: &ShaderDims, p: &EnvParams, env: u32, state: &mut EnvState, map: 
 
 /// Bindings as in the WGSL: envp, env_state, maps.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, env_state, maps] = b else {
-        panic!("env_reset takes 3 bindings")
+    let [envp, env_state, maps, bank] = b else {
+        panic!("env_reset takes 4 bindings")
     };
+    let bank: &[u32] = bank;
     let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
     let states: &mut [EnvState] = super::view_mut(env_state);
@@ -28,6 +42,6 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         .zip(maps.par_chunks_mut(mw))
         .enumerate()
         .for_each(|(env, (s, map))| {
-            main(d, &p, env as u32, s, map);
+            main(d, &p, env as u32, s, map, bank);
         });
 }

@@ -18,8 +18,15 @@ pub fn main(
     actions: &[u32],
     obs_buf: &Shared<f32>,
     transitions: &Shared<Transition>,
+    bank: &[u32],
 ) {
-    let mut e = Env { p, d, env, map };
+    let mut e = Env {
+        p,
+        d,
+        env,
+        map,
+        bank,
+    };
     let od = d.obs_dim() as usize;
     let mut s = *state;
     let mut stats = if range.t_begin == 0 {
@@ -60,8 +67,8 @@ pub fn main(
 
 /// Bindings as in the WGSL: envp, env_state, maps, ep_stats, actions, obs, transitions, range.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, env_state, maps, ep_stats, actions, obs, transitions, range] = b else {
-        panic!("env_step takes 8 bindings")
+    let [envp, env_state, maps, ep_stats, actions, obs, transitions, range, bank] = b else {
+        panic!("env_step takes 9 bindings")
     };
     let range: StepRange = super::uniform(range);
     let p: EnvParams = super::uniform(envp);
@@ -69,6 +76,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let states: &mut [EnvState] = super::view_mut(env_state);
     let stats: &mut [EpisodeStats] = super::view_mut(ep_stats);
     let actions: &[u32] = actions;
+    let bank: &[u32] = bank;
     let obs = Shared::new(super::view_mut::<f32>(obs));
     let transitions = Shared::new(super::view_mut::<Transition>(transitions));
     let mw = 2 * d.map_words() as usize;
@@ -89,6 +97,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
                 actions,
                 &obs,
                 &transitions,
+                bank,
             )
         });
 }

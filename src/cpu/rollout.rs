@@ -23,11 +23,18 @@ pub fn main(
     obs_buf: &Shared<f32>,
     transitions: &Shared<Transition>,
     last_value: &mut f32,
+    bank: &[u32],
 ) {
     let actor = (env / p.envs_per_agent * d.agent_params()) as usize;
     let critic = actor + d.actor_params() as usize;
     let (od, na) = (d.obs_dim() as usize, d.n_actions as usize);
-    let mut e = Env { p, d, env, map };
+    let mut e = Env {
+        p,
+        d,
+        env,
+        map,
+        bank,
+    };
     let mut s = *state;
     let mut stats = if range.t_begin == 0 {
         EpisodeStats::default()
@@ -87,9 +94,11 @@ pub fn main(
 
 /// Bindings as in the WGSL: envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range] = b else {
-        panic!("rollout takes 9 bindings")
+    let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range, bank] = b
+    else {
+        panic!("rollout takes 10 bindings")
     };
+    let bank: &[u32] = bank;
     let range: StepRange = super::uniform(range);
     let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
@@ -119,6 +128,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
                 &obs,
                 &transitions,
                 lv,
+                bank,
             )
         });
 }
