@@ -96,6 +96,23 @@ pub struct Profile {
 }
 
 impl Profile {
+    /// What profiling `slot` gathered, leaving it empty and still on ("none" when off).
+    pub fn take_from(slot: &mut Option<Profile>) -> Profile {
+        match slot {
+            Some(p) => std::mem::replace(
+                p,
+                Profile {
+                    source: p.source,
+                    kernels: Vec::new(),
+                },
+            ),
+            None => Profile {
+                source: "none",
+                kernels: Vec::new(),
+            },
+        }
+    }
+
     pub fn add(&mut self, kernel: Kernel, seconds: f64) {
         match self.kernels.iter_mut().find(|k| k.0 == kernel) {
             Some(k) => {

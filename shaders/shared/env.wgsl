@@ -406,6 +406,21 @@ struct StepResult {
     truncated: bool,
 }
 
+// The reward and the counters of a step, either dynamics; a reached target is redrawn.
+fn finish_step(s: ptr<function, EnvState>, env: u32, moved: bool, reached: bool, d_before: f32, d_after: f32) -> StepResult {
+    var reward = envp.progress * (d_before - d_after) - envp.step_cost;
+    reward -= select(envp.collision, 0.0, moved);
+    reward += select(0.0, envp.goal, reached);
+    (*s).ret += reward;
+    (*s).targets += u32(reached);
+    (*s).collisions += u32(!moved);
+    (*s).step += 1u;
+    if reached {
+        draw_target(s, env, (*s).step);
+    }
+    return StepResult(reward, (*s).step >= envp.max_steps);
+}
+
 // Squared distance from a 16.16 position to the centre of cell (tx, ty), in (1/256 cell)^2.
 fn distance2_fx(px: i32, py: i32, tx: i32, ty: i32) -> i32 {
     let dx = (px - (tx * 65536 + 32768)) >> 8u;
@@ -439,19 +454,7 @@ fn env_step_turtlebot(s: ptr<function, EnvState>, env: u32, action: u32) -> Step
     (*s).x = (*s).px >> 16u;
     (*s).y = (*s).py >> 16u;
     let r2 = distance2_fx((*s).px, (*s).py, (*s).tx, (*s).ty);
-    let reached = r2 <= envp.goal_r2;
-    let d_after = sqrt(f32(r2)) * (1.0 / 256.0);
-    var reward = envp.progress * (d_before - d_after) - envp.step_cost;
-    reward -= select(envp.collision, 0.0, moved);
-    reward += select(0.0, envp.goal, reached);
-    (*s).ret += reward;
-    (*s).targets += u32(reached);
-    (*s).collisions += u32(!moved);
-    (*s).step += 1u;
-    if reached {
-        draw_target(s, env, (*s).step);
-    }
-    return StepResult(reward, (*s).step >= envp.max_steps);
+    return finish_step(s, env, moved, r2 <= envp.goal_r2, d_before, sqrt(f32(r2)) * (1.0 / 256.0));
 }
 
 // One step of `grid` dynamics: 0 up, 1 down, 2 left, 3 right.
@@ -469,17 +472,7 @@ fn env_step(s: ptr<function, EnvState>, env: u32, action: u32) -> StepResult {
     let reached = (*s).x == (*s).tx && (*s).y == (*s).ty;
     let d_before = distance(x0, y0, (*s).tx, (*s).ty);
     let d_after = distance((*s).x, (*s).y, (*s).tx, (*s).ty);
-    var reward = envp.progress * (d_before - d_after) - envp.step_cost;
-    reward -= select(envp.collision, 0.0, moved);
-    reward += select(0.0, envp.goal, reached);
-    (*s).ret += reward;
-    (*s).targets += u32(reached);
-    (*s).collisions += u32(!moved);
-    (*s).step += 1u;
-    if reached {
-        draw_target(s, env, (*s).step);
-    }
-    return StepResult(reward, (*s).step >= envp.max_steps);
+    return finish_step(s, env, moved, reached, d_before, d_after);
 }
 
 // At a truncation: count the episode (unless it is the shortened first one) and start the next.

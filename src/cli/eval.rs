@@ -37,6 +37,14 @@ fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
     Ok((checkpoint, path, cfg))
 }
 
+/// [`load`], after checking the episode count.
+fn load_for(ck: &CheckpointArgs, episodes: u32) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
+    if episodes == 0 {
+        anyhow::bail!("--episodes must be at least 1");
+    }
+    load(ck)
+}
+
 fn options(ck: &CheckpointArgs, cfg: &Config, episodes: u32, traced: u32) -> EvalOptions {
     EvalOptions {
         episodes,
@@ -54,12 +62,7 @@ pub fn eval(
     episodes: u32,
     out: Output,
 ) -> Result<(), Failure> {
-    if episodes == 0 {
-        return Err(Failure::Input(anyhow::anyhow!(
-            "--episodes must be at least 1"
-        )));
-    }
-    let (checkpoint, path, cfg) = input(load(ck))?;
+    let (checkpoint, path, cfg) = input(load_for(ck, episodes))?;
     let mut opened = open_engine(device, cfg.shader_dims(), out)?;
     let opts = options(ck, &cfg, episodes, 0);
     let pb = out.progress(episodes as u64, "episodes");
@@ -144,12 +147,7 @@ pub fn generalization(
     episodes: u32,
     out: Output,
 ) -> Result<(), Failure> {
-    if episodes == 0 {
-        return Err(Failure::Input(anyhow::anyhow!(
-            "--episodes must be at least 1"
-        )));
-    }
-    let (checkpoint, path, cfg) = input(load(ck))?;
+    let (checkpoint, path, cfg) = input(load_for(ck, episodes))?;
     let maps = held_out(&cfg);
     let pb = out.progress(maps.len() as u64, "maps");
     let mut rows = Vec::new();

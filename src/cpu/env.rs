@@ -411,15 +411,22 @@ impl Env<'_> {
         s.x = s.px >> 16;
         s.y = s.py >> 16;
         let r2 = distance2_fx(s.px, s.py, s.tx, s.ty);
-        let reached = r2 <= self.p.goal_r2;
         let d_after = (r2 as f32).sqrt() * (1.0 / 256.0);
+        self.finish_step(s, moved, r2 <= self.p.goal_r2, d_before, d_after)
+    }
+
+    /// WGSL: `finish_step`.
+    fn finish_step(
+        &self,
+        s: &mut EnvState,
+        moved: bool,
+        reached: bool,
+        d_before: f32,
+        d_after: f32,
+    ) -> StepResult {
         let mut reward = self.p.progress * (d_before - d_after) - self.p.step_cost;
-        if !moved {
-            reward -= self.p.collision;
-        }
-        if reached {
-            reward += self.p.goal;
-        }
+        reward -= if moved { 0.0 } else { self.p.collision };
+        reward += if reached { self.p.goal } else { 0.0 };
         s.ret += reward;
         s.targets += reached as u32;
         s.collisions += !moved as u32;
@@ -464,20 +471,7 @@ impl Env<'_> {
         let reached = s.x == s.tx && s.y == s.ty;
         let d_before = distance(x0, y0, s.tx, s.ty);
         let d_after = distance(s.x, s.y, s.tx, s.ty);
-        let mut reward = self.p.progress * (d_before - d_after) - self.p.step_cost;
-        reward -= if moved { 0.0 } else { self.p.collision };
-        reward += if reached { self.p.goal } else { 0.0 };
-        s.ret += reward;
-        s.targets += reached as u32;
-        s.collisions += !moved as u32;
-        s.step += 1;
-        if reached {
-            self.draw_target(s, s.step);
-        }
-        StepResult {
-            reward,
-            truncated: s.step >= self.p.max_steps,
-        }
+        self.finish_step(s, moved, reached, d_before, d_after)
     }
 
     pub fn env_finish_episode(&mut self, s: &mut EnvState, stats: &mut EpisodeStats) {

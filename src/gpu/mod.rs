@@ -336,19 +336,7 @@ impl Engine for GpuEngine {
     }
 
     fn take_profile(&mut self) -> Profile {
-        match &mut self.profile {
-            Some(p) => std::mem::replace(
-                p,
-                Profile {
-                    source: p.source,
-                    kernels: Vec::new(),
-                },
-            ),
-            None => Profile {
-                source: "none",
-                kernels: Vec::new(),
-            },
-        }
+        Profile::take_from(&mut self.profile)
     }
 
     fn max_storage_bytes(&self) -> u64 {
