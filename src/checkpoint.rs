@@ -40,6 +40,8 @@ pub struct Checkpoint {
     pub env_state: Vec<EnvState>,
     /// [N][2][map_words] free and reachable cells.
     pub maps: Vec<u32>,
+    /// [file_maps][map_words] the map file's maps the run trained on (empty unless env.map = "file").
+    pub bank: Vec<u32>,
     /// The engine that wrote it (bit-identical resumes need the same one).
     pub engine: String,
 }
@@ -84,6 +86,15 @@ impl Checkpoint {
             vec![n, 2, dims.map_words() as usize],
             bytemuck::cast_slice(&self.maps).to_vec(),
         ));
+        if !self.bank.is_empty() {
+            let mw = dims.map_words() as usize;
+            owned.push((
+                "env.map_bank".into(),
+                Dtype::U32,
+                vec![self.bank.len() / mw, mw],
+                bytemuck::cast_slice(&self.bank).to_vec(),
+            ));
+        }
         let views = owned
             .iter()
             .map(|(name, dtype, shape, data)| {
@@ -176,6 +187,20 @@ impl Checkpoint {
             Dtype::U32,
             &[n, 2, dims.map_words() as usize],
         )?;
+        let bank = match st.tensor("env.map_bank") {
+            Ok(t)
+                if t.dtype() == Dtype::U32
+                    && t.shape().len() == 2
+                    && t.shape()[1] == dims.map_words() as usize =>
+            {
+                bytemuck::pod_collect_to_vec(t.data())
+            }
+            Ok(_) => bail!("tensor 'env.map_bank' does not hold maps of this config's size"),
+            Err(_) if config.env.map == crate::config::MapKind::File => {
+                bail!("tensor 'env.map_bank' is missing: a map-file run's checkpoint carries its maps")
+            }
+            Err(_) => Vec::new(),
+        };
         let mut adam = Adam::new(
             p,
             config.train.adam_beta1,
@@ -196,6 +221,7 @@ impl Checkpoint {
             adam,
             env_state: bytemuck::pod_collect_to_vec(state),
             maps: bytemuck::pod_collect_to_vec(maps),
+            bank,
             engine: get("engine")?.to_string(),
             config,
         })

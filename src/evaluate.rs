@@ -26,6 +26,8 @@ pub struct EvalOptions {
     pub seed: u32,
     /// Record the path of the first this many episodes.
     pub traced: u32,
+    /// The map file's maps to use instead of reading `env.map_file` (a checkpoint's own).
+    pub bank: Option<Vec<u32>>,
 }
 
 /// One finished episode.
@@ -141,7 +143,10 @@ pub fn run_episodes(
             BufferKind::Uniform,
         )?);
     }
-    let bank = crate::mapfile::load(cfg)?;
+    let bank = match &opts.bank {
+        Some(b) => b.clone(),
+        None => crate::mapfile::load(cfg)?,
+    };
     let bank_buf = storage(
         e,
         "map_bank",

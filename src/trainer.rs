@@ -70,6 +70,8 @@ pub struct Trainer {
     use_scan: bool,
     last_timing: UpdateTiming,
     buffer_bytes: u64,
+    /// [file_maps][map_words] the map file's maps (empty for other generators).
+    bank: Vec<u32>,
 }
 
 /// Where the last update's wall time went.
@@ -85,7 +87,8 @@ pub struct UpdateTiming {
 impl Trainer {
     /// Sets up buffers, initial parameters and every env on `engine`.
     pub fn new(cfg: Config, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
-        let mut trainer = Self::with_buffers(cfg, engine)?;
+        let bank = crate::mapfile::load(&cfg)?;
+        let mut trainer = Self::with_buffers(cfg, engine, bank)?;
         let n = trainer.cfg.train.num_envs;
         let b = &trainer.b;
         let mut rec = Recording::default();
@@ -104,7 +107,8 @@ impl Trainer {
     /// Continues the run a checkpoint holds, on `engine`; with the engine that
     /// wrote it, the run goes on bit for bit as if it had never stopped.
     pub fn from_checkpoint(ck: &Checkpoint, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
-        let mut trainer = Self::with_buffers(ck.config.clone(), engine)?;
+        // The maps a file-map run trained on travel with its checkpoints.
+        let mut trainer = Self::with_buffers(ck.config.clone(), engine, ck.bank.clone())?;
         trainer.params = ck.params.clone();
         trainer.adam = ck.adam.clone();
         trainer.update = ck.update;
@@ -143,12 +147,17 @@ impl Trainer {
             adam: self.adam.clone(),
             env_state: bytemuck::pod_collect_to_vec(&out[0][..n * std::mem::size_of::<EnvState>()]),
             maps: bytemuck::pod_collect_to_vec(&out[1][..maps_len * 4]),
+            bank: self.bank.clone(),
             engine: self.engine.describe(),
         })
     }
 
     /// Buffers, uniforms and initial parameters; the envs are not started.
-    fn with_buffers(cfg: Config, mut engine: Box<dyn Engine>) -> anyhow::Result<Self> {
+    fn with_buffers(
+        cfg: Config,
+        mut engine: Box<dyn Engine>,
+        bank: Vec<u32>,
+    ) -> anyhow::Result<Self> {
         cfg.validate()?;
         let dims = cfg.shader_dims();
         let sizes = cfg.sizes();
@@ -158,7 +167,6 @@ impl Trainer {
         let row = p + N_STATS as u64;
         let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
         check_fits(&cfg, &*engine)?;
-        let bank = crate::mapfile::load(&cfg)?;
         let obs_bytes = tl * n * dims.obs_dim() as u64 * 4;
         let e = &mut *engine;
         let allocated = std::cell::Cell::new(0u64);
@@ -254,6 +262,7 @@ impl Trainer {
             use_scan,
             last_timing: UpdateTiming::default(),
             buffer_bytes: allocated.get(),
+            bank,
         })
     }
 

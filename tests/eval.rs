@@ -37,6 +37,7 @@ fn greedy_actions_follow_the_largest_logit() {
             greedy: true,
             seed: 11,
             traced: 3,
+            bank: None,
         };
         let (eps, traces) = run_episodes(&c, &params, &mut *engine, &opts, |_, _| {}).unwrap();
         assert_eq!(eps.len(), 3);
@@ -72,6 +73,7 @@ fn gpu_evaluation_matches_cpu_backend_and_runs_whole_episodes() {
         greedy: false,
         seed: 99,
         traced: 2,
+        bank: None,
     };
     let (ec, tc) = run_episodes(&c, &params, &mut *cpu(d), &opts, |_, _| {}).unwrap();
     let mut calls = Vec::new();

@@ -515,23 +515,49 @@ fn a_diverging_run_stops_naming_the_update_and_a_diverged_checkpoint_is_refused(
 
 #[test]
 fn map_files_train_and_bad_ones_name_the_line() {
-    let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
+    // A copy of the example maps, deleted after training: the checkpoints
+    // carry the maps, so eval and resume still work and give the same result.
+    let work = tmp("file-maps-src");
+    std::fs::create_dir_all(&work).unwrap();
+    let maps = work.join("maps.txt");
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt"),
+        &maps,
+    )
+    .unwrap();
     let dir = tmp("file-maps");
-    let file = format!("env.map_file=\"{maps}\"");
+    let file = format!("env.map_file=\"{}\"", maps.display());
     train_smoke(&dir, &["--set", "env.map=\"file\"", "--set", &file]);
-    let o = ok(&[
-        "eval",
-        "--checkpoint",
-        dir.to_str().unwrap(),
-        "--episodes",
-        "10",
-        "--json",
+    let eval = || {
+        let o = ok(&[
+            "eval",
+            "--checkpoint",
+            dir.to_str().unwrap(),
+            "--episodes",
+            "10",
+            "--json",
+            "--backend",
+            "cpu",
+        ]);
+        let v: serde_json::Value =
+            serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+        assert_eq!(v["summary"]["episodes"], 10);
+        v["summary"].clone()
+    };
+    let before = eval();
+    std::fs::remove_file(&maps).unwrap();
+    assert_eq!(eval(), before);
+    ok(&[
+        "train",
         "--backend",
         "cpu",
+        "--quiet",
+        "--resume",
+        dir.to_str().unwrap(),
+        "--updates",
+        "8",
     ]);
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
-    assert_eq!(v["summary"]["episodes"], 10);
+    assert!(ckpt(&dir, 8).exists());
     let bad = tmp("bad-maps");
     std::fs::create_dir_all(&bad).unwrap();
     let path = bad.join("maps.txt");

@@ -226,6 +226,7 @@ fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
                     greedy: false,
                     seed: 9,
                     traced: 1,
+                    bank: None,
                 };
                 let mut engine = if on_gpu { gpu(d) } else { cpu(d) };
                 let (eps, traces) =

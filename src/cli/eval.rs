@@ -33,8 +33,19 @@ fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
     checkpoint
         .check_network(&cfg)
         .with_context(|| format!("checkpoint {}", path.display()))?;
-    gridnav::mapfile::load(&cfg)?;
+    if own_maps(&checkpoint, &cfg).is_none() {
+        gridnav::mapfile::load(&cfg)?;
+    }
     Ok((checkpoint, path, cfg))
+}
+
+/// A map-file checkpoint evaluated on its own map file uses the maps it
+/// carries (the file may have moved or changed since).
+fn own_maps(checkpoint: &Checkpoint, cfg: &Config) -> Option<Vec<u32>> {
+    let same = cfg.env.map == MapKind::File
+        && checkpoint.config.env.map == MapKind::File
+        && cfg.env.map_file == checkpoint.config.env.map_file;
+    same.then(|| checkpoint.bank.clone())
 }
 
 /// [`load`], after checking the episode count.
@@ -45,8 +56,15 @@ fn load_for(ck: &CheckpointArgs, episodes: u32) -> anyhow::Result<(Checkpoint, P
     load(ck)
 }
 
-fn options(ck: &CheckpointArgs, cfg: &Config, episodes: u32, traced: u32) -> EvalOptions {
+fn options(
+    ck: &CheckpointArgs,
+    checkpoint: &Checkpoint,
+    cfg: &Config,
+    episodes: u32,
+    traced: u32,
+) -> EvalOptions {
     EvalOptions {
+        bank: own_maps(checkpoint, cfg),
         episodes,
         greedy: ck.greedy,
         seed: ck
@@ -64,7 +82,7 @@ pub fn eval(
 ) -> Result<(), Failure> {
     let (checkpoint, path, cfg) = input(load_for(ck, episodes))?;
     let mut opened = open_engine(device, cfg.shader_dims(), out)?;
-    let opts = options(ck, &cfg, episodes, 0);
+    let opts = options(ck, &checkpoint, &cfg, episodes, 0);
     let pb = out.progress(episodes as u64, "episodes");
     let (eps, _) = run(run_episodes(
         &cfg,
@@ -159,7 +177,7 @@ pub fn generalization(
             ..out
         };
         let mut opened = open_engine(device, c.shader_dims(), quiet)?;
-        let opts = options(ck, &c, episodes, 0);
+        let opts = options(ck, &checkpoint, &c, episodes, 0);
         let (eps, _) = run(run_episodes(
             &c,
             &checkpoint.params,
@@ -287,7 +305,7 @@ pub fn render(
     };
     let (checkpoint, path, cfg) = input(load(ck))?;
     let mut opened = open_engine(device, cfg.shader_dims(), out)?;
-    let opts = options(ck, &cfg, episodes, episodes);
+    let opts = options(ck, &checkpoint, &cfg, episodes, episodes);
     let (_, traces) = run(run_episodes(
         &cfg,
         &checkpoint.params,

@@ -97,8 +97,11 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             (cfg, None, None)
         }
     };
-    // A bad map file is bad input: say so before any engine starts.
-    input(gridnav::mapfile::load(&cfg))?;
+    // A bad map file is bad input: say so before any engine starts (a resumed
+    // run takes its maps from the checkpoint).
+    if resumed.is_none() {
+        input(gridnav::mapfile::load(&cfg))?;
+    }
     let opened = open_engine(&a.device, cfg.shader_dims(), out)?;
     let engine_name = opened.engine.describe();
     input(gridnav::trainer::check_fits(&cfg, &*opened.engine))?;
