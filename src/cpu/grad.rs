@@ -78,7 +78,7 @@ fn sample_backward(
     inp: &GradInputs,
     blk: &mut Block,
     j: usize,
-    sample: usize,
+    (tr, ar, x): (Transition, [f32; 2], &[f32]),
 ) {
     let net = NetLayout::new(d);
     let (od, n1, n2, na) = (
@@ -90,9 +90,6 @@ fn sample_backward(
     let actor = (p.agent * d.agent_params()) as usize;
     let critic = actor + d.actor_params() as usize;
     let params = inp.params;
-    let tr = inp.transitions[sample];
-    let ar = inp.adv_ret[sample];
-    let x = &inp.obs[sample * od..(sample + 1) * od];
     let mut h1 = [0.0f32; 64];
     let mut h2 = [0.0f32; 64];
     let mut logp = [0.0f32; 4];
@@ -240,19 +237,24 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
         dels: vec![0.0; nb * l.del_stride],
         stats: vec![0.0; nb * N_STATS],
     };
-    for j in 0..nb {
-        let q = block * nb + j;
-        if q < p.mb_size as usize {
-            sample_backward(
-                d,
-                &l,
-                p,
-                inp,
-                &mut blk,
-                j,
-                inp.perm[p.mb_start as usize + q] as usize,
-            );
-        }
+    // The block's samples sit at random places in the batch: gather them
+    // first, in a loop of independent loads the CPU overlaps, instead of
+    // stalling on one cache miss per sample inside the backward pass.
+    let od = d.obs_dim() as usize;
+    let count = (p.mb_size as usize).saturating_sub(block * nb).min(nb);
+    let first = p.mb_start as usize + block * nb;
+    let mut trs = [Transition::default(); 64];
+    let mut ars = [[0.0f32; 2]; 64];
+    let mut xs = [0.0f32; 64 * 20];
+    for (j, &sample) in inp.perm[first..first + count].iter().enumerate() {
+        let sample = sample as usize;
+        trs[j] = inp.transitions[sample];
+        ars[j] = inp.adv_ret[sample];
+        xs[j * od..(j + 1) * od].copy_from_slice(&inp.obs[sample * od..(sample + 1) * od]);
+    }
+    for j in 0..count {
+        let x = &xs[j * od..(j + 1) * od];
+        sample_backward(d, &l, p, inp, &mut blk, j, (trs[j], ars[j], x));
     }
     let net = NetLayout::new(d);
     let (od, n1, n2, na) = (
