@@ -336,6 +336,7 @@ impl Config {
         range("train.num_envs", t.num_envs, 1, 1 << 24)?;
         range("train.rollout_len", t.rollout_len, 1, 1 << 16)?;
         range("train.epochs", t.epochs, 1, 1000)?;
+        range("train.updates", t.updates, 1, 1 << 30)?;
         if (t.num_envs as u64) * (t.rollout_len as u64) > (1u64 << 31) {
             bail!(
                 "train.num_envs * train.rollout_len = {} samples is too many: keep it under 2^31",

@@ -204,7 +204,20 @@ pub fn rollout(
     params: &[f32],
     envs: &Envs,
 ) -> anyhow::Result<Rollout> {
+    one_agent(d, p.n_envs == p.envs_per_agent, params)?;
     steps(engine, d, p, envs, Ok(params))
+}
+
+/// The kernels size their uniform parameter array for one agent: several
+/// agents per call (populations) are not built yet.
+fn one_agent(d: &ShaderDims, one_block: bool, params: &[f32]) -> anyhow::Result<()> {
+    if !one_block || params.len() != d.agent_params() as usize {
+        anyhow::bail!(
+            "the kernels take one agent's {} parameters and envs_per_agent = n_envs",
+            d.agent_params()
+        );
+    }
+    Ok(())
 }
 
 /// The environment alone: T steps of every env with `actions` ([T][N]).
@@ -284,6 +297,7 @@ pub fn grad(
     b: &GradBatch,
     adv_norm: &[[f32; 2]],
 ) -> anyhow::Result<Vec<f32>> {
+    one_agent(d, p.agent == 0, b.params)?;
     let row = d.grad_row();
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;

@@ -124,12 +124,7 @@ fn main() -> ExitCode {
             steps,
             ascii,
         } => cli::eval::render(&ck, &cli.device, file, episodes, steps, ascii, out),
-        Command::Bench { args } => {
-            if !out.json && !out.quiet {
-                println!("{}", cli::bench::header());
-            }
-            cli::bench::bench(&args, &cli.device, out)
-        }
+        Command::Bench { args } => cli::bench::bench(&args, &cli.device, out),
         Command::Adapters => {
             cli::list_adapters();
             Ok(())

@@ -87,6 +87,33 @@ impl RunDir {
         found
     }
 
+    /// Removes the checkpoints of updates after `update`.
+    pub fn remove_checkpoints_after(&self, update: u32) {
+        for (u, path) in self.checkpoints() {
+            if u > update {
+                let _ = std::fs::remove_file(path);
+            }
+        }
+    }
+
+    /// Copies another run's metrics files here (a resume into a new directory;
+    /// `metrics_log` then drops the rows past the checkpoint).
+    pub fn copy_metrics_from(&self, src: &Path) -> anyhow::Result<()> {
+        for name in ["metrics.csv", "metrics.jsonl", "summary.json"] {
+            let from = src.join(name);
+            if from.exists() {
+                std::fs::copy(&from, self.path.join(name)).with_context(|| {
+                    format!(
+                        "cannot copy {} into {}",
+                        from.display(),
+                        self.path.display()
+                    )
+                })?;
+            }
+        }
+        Ok(())
+    }
+
     /// Removes all but the newest `keep` checkpoints.
     pub fn prune_checkpoints(&self, keep: u32) {
         let all = self.checkpoints();

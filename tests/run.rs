@@ -588,3 +588,89 @@ fn map_files_train_and_bad_ones_name_the_line() {
         "cannot read env.map_file /no/such/maps.txt",
     );
 }
+
+#[test]
+fn a_resume_into_a_new_directory_carries_the_metrics_and_leaves_the_source_alone() {
+    let src = tmp("resume-src");
+    train_smoke(&src, &[]);
+    let before = std::fs::read_to_string(src.join("metrics.csv")).unwrap();
+    let new = tmp("resume-new");
+    let from = ckpt(&src, 4);
+    ok(&[
+        "train",
+        "--backend",
+        "cpu",
+        "--quiet",
+        "--resume",
+        from.to_str().unwrap(),
+        "--out",
+        new.to_str().unwrap(),
+        "--updates",
+        "8",
+    ]);
+    // Rows 1..4 from the source, 5..8 from the continued run.
+    let rows = metric_rows(&new);
+    let updates: Vec<u64> = rows.iter().map(|r| r["update"].as_u64().unwrap()).collect();
+    assert_eq!(updates, (1..=8).collect::<Vec<u64>>());
+    assert_eq!(&rows[..4], &metric_rows(&src)[..4]);
+    assert!(ckpt(&new, 8).exists());
+    assert_eq!(
+        std::fs::read_to_string(src.join("metrics.csv")).unwrap(),
+        before
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(new.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        (summary["preset"].as_str(), summary["updates"].as_u64()),
+        (Some("smoke"), Some(8))
+    );
+    // A new directory that already holds a run is refused.
+    input_error(
+        &[
+            "train",
+            "--backend",
+            "cpu",
+            "--resume",
+            from.to_str().unwrap(),
+            "--out",
+            new.to_str().unwrap(),
+            "--updates",
+            "9",
+        ],
+        "already holds a run",
+    );
+}
+
+#[test]
+fn out_of_range_counts_and_ascii_json() {
+    let dir = tmp("counts");
+    input_error(
+        &smoke_args(&dir, &["--updates", "0"]),
+        "train.updates = 0 is out of range",
+    );
+    train_smoke(&dir, &["--updates", "2"]);
+    let d = dir.to_str().unwrap();
+    input_error(
+        &["eval", "--checkpoint", d, "--episodes", "0"],
+        "--episodes 0: use 1..=1000000",
+    );
+    input_error(
+        &["eval", "--checkpoint", d, "--episodes", "4000000000"],
+        "use 1..=1000000",
+    );
+    let o = ok(&[
+        "render",
+        "--checkpoint",
+        d,
+        "--ascii",
+        "--json",
+        "--steps",
+        "5",
+        "--backend",
+        "cpu",
+    ]);
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    let text = v["ascii"][0].as_str().unwrap();
+    assert_eq!(text.lines().filter(|l| l.len() == 8).count(), 8, "{text}");
+}

@@ -109,11 +109,20 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         warmup: a.warmup,
         max_train_envs: a.max_train_envs,
     };
+    input(gridnav::mapfile::load(&cfg))?;
     let mut plans = Vec::new();
     for t in &mut targets {
         let engine = run((t.open)())?;
         let max = largest_fitting(&cfg, &*engine, a.max_envs);
-        plans.push((engine, env_counts(a.min_envs.min(max), max)));
+        let counts = env_counts(a.min_envs.min(max), max);
+        // Every size of the sweep must be a valid config (the minibatch divides N * T).
+        for &n in &counts {
+            input(cfg.with_overrides(&[format!("train.num_envs={n}")]))?;
+        }
+        plans.push((engine, counts));
+    }
+    if !out.json && !out.quiet {
+        println!("{}", header());
     }
     let total: usize = plans.iter().map(|p| p.1.len()).sum();
     let pb = out.progress(total as u64, "env counts");

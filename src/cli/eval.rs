@@ -42,16 +42,18 @@ fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
 /// A map-file checkpoint evaluated on its own map file uses the maps it
 /// carries (the file may have moved or changed since).
 fn own_maps(checkpoint: &Checkpoint, cfg: &Config) -> Option<Vec<u32>> {
-    let same = cfg.env.map == MapKind::File
-        && checkpoint.config.env.map == MapKind::File
-        && cfg.env.map_file == checkpoint.config.env.map_file;
+    let (a, b) = (&checkpoint.config.env, &cfg.env);
+    let same = b.map == MapKind::File
+        && a.map == MapKind::File
+        && b.map_file == a.map_file
+        && (b.width, b.height) == (a.width, a.height);
     same.then(|| checkpoint.bank.clone())
 }
 
 /// [`load`], after checking the episode count.
 fn load_for(ck: &CheckpointArgs, episodes: u32) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
-    if episodes == 0 {
-        anyhow::bail!("--episodes must be at least 1");
+    if !(1..=1_000_000).contains(&episodes) {
+        anyhow::bail!("--episodes {episodes}: use 1..=1000000");
     }
     load(ck)
 }
@@ -331,10 +333,22 @@ pub fn render(
             );
         }
     }
-    if ascii {
-        for p in &pictures {
-            println!("{}", render_ascii(p));
+    let texts: Vec<String> = if ascii {
+        pictures.iter().map(render_ascii).collect()
+    } else {
+        Vec::new()
+    };
+    if ascii && !out.json {
+        for t in &texts {
+            println!("{t}");
         }
+    }
+    let mut result = serde_json::json!({
+        "checkpoint": path.display().to_string(),
+        "episodes": episodes,
+    });
+    if ascii {
+        result["ascii"] = serde_json::json!(texts);
     }
     if let (Some(file), Some(kind)) = (&file, kind) {
         let (w, h, frames) = if kind == "png" {
@@ -345,18 +359,20 @@ pub fn render(
             let stride = (steps as u32).div_ceil(200).max(1);
             run(render_gif(file, &pictures, 0, stride))?
         };
-        if out.json {
-            println!(
-                "{}",
-                serde_json::json!({"checkpoint": path.display().to_string(), "out": file.display().to_string(), "width": w, "height": h, "frames": frames, "episodes": episodes})
-            );
-        } else if !out.quiet {
+        result["out"] = serde_json::json!(file.display().to_string());
+        result["width"] = serde_json::json!(w);
+        result["height"] = serde_json::json!(h);
+        result["frames"] = serde_json::json!(frames);
+        if !out.json && !out.quiet {
             eprintln!(
                 "wrote {} ({w}x{h} px, {frames} frame{})",
                 file.display(),
                 if frames == 1 { "" } else { "s" }
             );
         }
+    }
+    if out.json {
+        println!("{result}");
     }
     Ok(())
 }

@@ -76,7 +76,24 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
                     cfg.train.updates
                 )));
             }
-            let dir = input(RunDir::open(&dir_path))?;
+            // The run the checkpoint came from, when it sits in one.
+            let source = ck_path
+                .parent()
+                .filter(|p| p.ends_with("checkpoints"))
+                .and_then(Path::parent)
+                .map(Path::to_path_buf);
+            let dir = if source.as_deref() == Some(dir_path.as_path()) || a.out.is_none() {
+                input(RunDir::open(&dir_path))?
+            } else {
+                // A new directory for the continued run, with the metrics so far.
+                let d = input(RunDir::create(&dir_path))?;
+                if let Some(src) = &source {
+                    input(d.copy_metrics_from(src))?;
+                }
+                d
+            };
+            // Checkpoints past the one resumed belong to the run being replaced.
+            dir.remove_checkpoints_after(ck.update);
             (cfg, Some((ck, ck_path)), Some(dir))
         }
         None => {
@@ -107,7 +124,16 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     input(gridnav::trainer::check_fits(&cfg, &*opened.engine))?;
     let mut trainer = match &resumed {
         Some((ck, path)) => {
-            if ck.engine != engine_name && !out.quiet {
+            // The CPU twins give the same bits on any thread count.
+            let same = |a: &str| {
+                if a.starts_with("CPU backend") {
+                    "CPU backend"
+                } else {
+                    a
+                }
+                .to_string()
+            };
+            if same(&ck.engine) != same(&engine_name) && !out.quiet {
                 eprintln!(
                     "note: {} was written on {}, resuming on {engine_name}: the run goes on, but not bit for bit as it would have",
                     path.display(),
@@ -130,6 +156,15 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         }
     };
     let start_update = trainer.updates_done();
+    // A resumed run keeps the name its first summary gave it.
+    let preset = match &resumed {
+        None => a.cfg.name(),
+        Some(_) => std::fs::read_to_string(dir.path.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["preset"].as_str().map(String::from))
+            .unwrap_or_else(|| "resumed".into()),
+    };
     input(dir.write_config(&cfg))?;
     let mut log = input(dir.metrics_log(start_update))?;
     let t = &cfg.train;
@@ -177,7 +212,7 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             serde_json::json!({
                 "status": status,
                 "gridnav_version": env!("CARGO_PKG_VERSION"),
-                "preset": a.cfg.name(),
+                "preset": preset,
                 "seed": cfg.train.seed,
                 "adapter": opened.adapter,
                 "backend": opened.backend,
@@ -228,7 +263,8 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         } else if !out.quiet || done == t.updates {
             let _ = writeln!(stdout, "{}", m.line());
         }
-        let interrupted = stop.load(Ordering::SeqCst);
+        // Ctrl-C during the last update just lets the run complete.
+        let interrupted = stop.load(Ordering::SeqCst) && done < t.updates;
         let every = cfg.run.checkpoint_every;
         if interrupted || done == t.updates || (every > 0 && done % every == 0) {
             let path = dir.checkpoint_path(done);
