@@ -215,8 +215,7 @@ fn bench_json_has_every_figure_for_both_engines() {
         "--set",
         "env.height=8",
     ]);
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    let v = stdout_json(&o);
     assert_eq!(v["rollout_len"], 16);
     let results = v["results"].as_array().unwrap();
     assert_eq!(results.len(), 2, "the adapter and the CPU backend");

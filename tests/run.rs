@@ -53,8 +53,7 @@ fn smoke_run_writes_every_artefact() {
     assert_eq!(metric_rows(&dir).len(), 6);
     let (w, h) = png_size(&dir.join("curve.png"));
     assert!(w >= 600 && h >= 300, "{w}x{h}");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = summary(&dir);
     assert_eq!(summary["status"], "completed");
     assert_eq!(summary["updates"], 6);
     assert_eq!(summary["env_steps"], 6 * 64 * 32);
@@ -217,8 +216,7 @@ fn ctrl_c_checkpoints_exits_130_and_the_run_resumes_to_the_same_result() {
         lines[0].starts_with("interrupted after update "),
         "{lines:?}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = summary(&dir);
     assert_eq!(summary["status"], "interrupted");
     let k = summary["updates"].as_u64().unwrap() as u32;
     assert!(ckpt(&dir, k).exists());
@@ -270,8 +268,7 @@ fn eval_reports_full_episodes_on_fresh_seeds() {
             "--backend",
             backend,
         ]);
-        let v: serde_json::Value =
-            serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+        let v = stdout_json(&o);
         let s = &v["summary"];
         assert_eq!(s["episodes"], 300, "{backend}");
         assert_eq!(v["update"], 6);
@@ -292,8 +289,7 @@ fn eval_reports_full_episodes_on_fresh_seeds() {
         "--backend",
         "cpu",
     ]);
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    let v = stdout_json(&o);
     let maps: Vec<&str> = v["maps"]
         .as_array()
         .unwrap()
@@ -315,8 +311,7 @@ fn eval_reports_full_episodes_on_fresh_seeds() {
     for m in v["maps"].as_array().unwrap() {
         assert_eq!(m["summary"]["episodes"], 20);
     }
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = summary(&dir);
     assert_eq!(summary["generalization"], v);
     assert_eq!(summary["status"], "completed");
     // Human output is one line on stdout.
@@ -404,8 +399,7 @@ fn render_writes_png_gif_and_ascii() {
         "--backend",
         "cpu",
     ]);
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    let v = stdout_json(&o);
     let mut opts = gif::DecodeOptions::new();
     opts.set_color_output(gif::ColorOutput::Indexed);
     let mut decoder = opts
@@ -472,8 +466,7 @@ fn a_diverging_run_stops_naming_the_update_and_a_diverged_checkpoint_is_refused(
         lines[0].contains("no checkpoint was written yet"),
         "{lines:?}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = summary(&dir);
     assert_eq!(summary["status"], "failed");
 
     // A checkpoint whose weights hold a NaN is refused with the tensor's name.
@@ -539,8 +532,7 @@ fn map_files_train_and_bad_ones_name_the_line() {
             "--backend",
             "cpu",
         ]);
-        let v: serde_json::Value =
-            serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+        let v = stdout_json(&o);
         assert_eq!(v["summary"]["episodes"], 10);
         v["summary"].clone()
     };
@@ -618,8 +610,7 @@ fn a_resume_into_a_new_directory_carries_the_metrics_and_leaves_the_source_alone
         std::fs::read_to_string(src.join("metrics.csv")).unwrap(),
         before
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(new.join("summary.json")).unwrap()).unwrap();
+    let summary = summary(&new);
     assert_eq!(
         (summary["preset"].as_str(), summary["updates"].as_u64()),
         (Some("smoke"), Some(8))
@@ -669,8 +660,7 @@ fn out_of_range_counts_and_ascii_json() {
         "--backend",
         "cpu",
     ]);
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(o.stdout).unwrap().trim()).unwrap();
+    let v = stdout_json(&o);
     let text = v["ascii"][0].as_str().unwrap();
     assert_eq!(text.lines().filter(|l| l.len() == 8).count(), 8, "{text}");
 }

@@ -54,3 +54,15 @@ pub fn smoke_args<'a>(out: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
     args.extend(extra);
     args
 }
+
+/// The one JSON object a `--json` command printed.
+pub fn stdout_json(o: &Output) -> serde_json::Value {
+    serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim())
+        .expect("one JSON object on stdout")
+}
+
+/// A run directory's `summary.json`.
+pub fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"))
+        .expect("summary.json is JSON")
+}
