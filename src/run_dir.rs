@@ -87,6 +87,25 @@ impl RunDir {
         found
     }
 
+    /// The newest checkpoint file.
+    pub fn latest_checkpoint(&self) -> Option<PathBuf> {
+        self.checkpoints().pop().map(|c| c.1)
+    }
+
+    /// The run directory a checkpoint file sits in (`DIR/checkpoints/FILE`).
+    pub fn of_checkpoint(file: &Path) -> Option<PathBuf> {
+        file.parent()
+            .filter(|p| p.file_name().is_some_and(|n| n == "checkpoints"))
+            .and_then(Path::parent)
+            .map(Path::to_path_buf)
+    }
+
+    /// `summary.json`, when there is a readable one.
+    pub fn read_summary(&self) -> Option<serde_json::Value> {
+        let text = std::fs::read_to_string(self.path.join("summary.json")).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
     /// Removes the checkpoints of updates after `update`.
     pub fn remove_checkpoints_after(&self, update: u32) {
         for (u, path) in self.checkpoints() {

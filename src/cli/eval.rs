@@ -17,10 +17,8 @@ const EVAL_SEED_OFFSET: u32 = 1_000_003;
 /// The checkpoint (a file, or a run directory's newest) and the config to evaluate it under.
 fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
     let path = if ck.checkpoint.is_dir() {
-        let dir = RunDir::open(&ck.checkpoint)?;
-        dir.checkpoints()
-            .pop()
-            .map(|c| c.1)
+        RunDir::open(&ck.checkpoint)?
+            .latest_checkpoint()
             .with_context(|| format!("{} has no checkpoints", ck.checkpoint.display()))?
     } else {
         ck.checkpoint.clone()
@@ -33,21 +31,24 @@ fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
     checkpoint
         .check_network(&cfg)
         .with_context(|| format!("checkpoint {}", path.display()))?;
-    if own_maps(&checkpoint, &cfg).is_none() {
-        gridnav::mapfile::load(&cfg)?;
-    }
     Ok((checkpoint, path, cfg))
 }
 
-/// A map-file checkpoint evaluated on its own map file uses the maps it
-/// carries (the file may have moved or changed since).
-fn own_maps(checkpoint: &Checkpoint, cfg: &Config) -> Option<Vec<u32>> {
+/// The map file's maps for evaluating `checkpoint` under `cfg`: the maps the
+/// checkpoint carries when `cfg` keeps its map file and size (the file may
+/// have moved or changed since), else `cfg`'s file read now (empty for
+/// other generators).
+fn map_bank(checkpoint: &Checkpoint, cfg: &Config) -> anyhow::Result<Vec<u32>> {
     let (a, b) = (&checkpoint.config.env, &cfg.env);
-    let same = b.map == MapKind::File
+    let own = b.map == MapKind::File
         && a.map == MapKind::File
         && b.map_file == a.map_file
         && (b.width, b.height) == (a.width, a.height);
-    same.then(|| checkpoint.bank.clone())
+    if own {
+        Ok(checkpoint.bank.clone())
+    } else {
+        gridnav::mapfile::load(cfg)
+    }
 }
 
 /// [`load`], after checking the episode count.
@@ -60,13 +61,13 @@ fn load_for(ck: &CheckpointArgs, episodes: u32) -> anyhow::Result<(Checkpoint, P
 
 fn options(
     ck: &CheckpointArgs,
-    checkpoint: &Checkpoint,
     cfg: &Config,
+    bank: Vec<u32>,
     episodes: u32,
     traced: u32,
 ) -> EvalOptions {
     EvalOptions {
-        bank: own_maps(checkpoint, cfg),
+        bank: Some(bank),
         episodes,
         greedy: ck.greedy,
         seed: ck
@@ -83,8 +84,9 @@ pub fn eval(
     out: Output,
 ) -> Result<(), Failure> {
     let (checkpoint, path, cfg) = input(load_for(ck, episodes))?;
+    let bank = input(map_bank(&checkpoint, &cfg))?;
     let mut opened = open_engine(device, cfg.shader_dims(), out)?;
-    let opts = options(ck, &checkpoint, &cfg, episodes, 0);
+    let opts = options(ck, &cfg, bank, episodes, 0);
     let pb = out.progress(episodes as u64, "episodes");
     let (eps, _) = run(run_episodes(
         &cfg,
@@ -178,8 +180,9 @@ pub fn generalization(
             quiet: out.quiet || i > 0,
             ..out
         };
+        let bank = input(map_bank(&checkpoint, &c))?;
         let mut opened = open_engine(device, c.shader_dims(), quiet)?;
-        let opts = options(ck, &checkpoint, &c, episodes, 0);
+        let opts = options(ck, &c, bank, episodes, 0);
         let (eps, _) = run(run_episodes(
             &c,
             &checkpoint.params,
@@ -199,17 +202,11 @@ pub fn generalization(
         "maps": rows,
     });
     // A checkpoint inside a run directory: its summary.json gets the table.
-    if let Some(dir) = path
-        .parent()
-        .filter(|p| p.ends_with("checkpoints"))
-        .and_then(Path::parent)
-    {
-        let file = dir.join("summary.json");
-        if let Ok(text) = std::fs::read_to_string(&file) {
-            if let Ok(mut summary) = serde_json::from_str::<serde_json::Value>(&text) {
-                summary["generalization"] = table.clone();
-                run(RunDir::open(dir).and_then(|d| d.write_summary(&summary)))?;
-            }
+    if let Some(dir) = RunDir::of_checkpoint(&path) {
+        let dir = input(RunDir::open(&dir))?;
+        if let Some(mut summary) = dir.read_summary() {
+            summary["generalization"] = table.clone();
+            run(dir.write_summary(&summary))?;
         }
     }
     if out.json {
@@ -306,8 +303,9 @@ pub fn render(
         }
     };
     let (checkpoint, path, cfg) = input(load(ck))?;
+    let bank = input(map_bank(&checkpoint, &cfg))?;
     let mut opened = open_engine(device, cfg.shader_dims(), out)?;
-    let opts = options(ck, &checkpoint, &cfg, episodes, episodes);
+    let opts = options(ck, &cfg, bank, episodes, episodes);
     let (_, traces) = run(run_episodes(
         &cfg,
         &checkpoint.params,
