@@ -42,7 +42,8 @@ pub struct Checkpoint {
     pub maps: Vec<u32>,
     /// [file_maps][map_words] the map file's maps the run trained on (empty unless env.map = "file").
     pub bank: Vec<u32>,
-    /// The engine that wrote it (bit-identical resumes need the same one).
+    /// The engine that wrote it, as [`crate::recording::Engine::results_id`]
+    /// (bit-identical resumes need the same one).
     pub engine: String,
 }
 

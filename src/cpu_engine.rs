@@ -112,6 +112,11 @@ impl Engine for CpuEngine {
         u64::MAX
     }
 
+    /// The twins give the same bits on any number of threads.
+    fn results_id(&self) -> String {
+        "CPU backend".into()
+    }
+
     fn set_profiling(&mut self, on: bool) {
         self.profile = on.then(|| Profile {
             source: "cpu wall clock",

@@ -77,6 +77,11 @@ pub trait Engine {
     fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>>;
     /// One line naming the backend and device, for logs and summaries.
     fn describe(&self) -> String;
+    /// What the engine's results depend on: two engines with the same id
+    /// compute the same bits (checkpoints record it for exact resumes).
+    fn results_id(&self) -> String {
+        self.describe()
+    }
     /// The largest storage buffer this engine can bind, in bytes.
     fn max_storage_bytes(&self) -> u64;
     /// Starts (or stops) timing every dispatch of the runs that follow.

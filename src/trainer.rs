@@ -88,6 +88,16 @@ impl Trainer {
     /// Sets up buffers, initial parameters and every env on `engine`.
     pub fn new(cfg: Config, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
         let bank = crate::mapfile::load(&cfg)?;
+        Self::with_map_bank(cfg, engine, bank)
+    }
+
+    /// [`Trainer::new`] with the map file's maps already read
+    /// ([`crate::mapfile::load`]; empty unless `env.map = "file"`).
+    pub fn with_map_bank(
+        cfg: Config,
+        engine: Box<dyn Engine>,
+        bank: Vec<u32>,
+    ) -> anyhow::Result<Self> {
         let mut trainer = Self::with_buffers(cfg, engine, bank)?;
         let n = trainer.cfg.train.num_envs;
         let b = &trainer.b;
@@ -148,7 +158,7 @@ impl Trainer {
             env_state: bytemuck::pod_collect_to_vec(&out[0][..n * std::mem::size_of::<EnvState>()]),
             maps: bytemuck::pod_collect_to_vec(&out[1][..maps_len * 4]),
             bank: self.bank.clone(),
-            engine: self.engine.describe(),
+            engine: self.engine.results_id(),
         })
     }
 
@@ -449,13 +459,12 @@ impl Trainer {
                 for (s, v) in stat_sums.iter_mut().zip(stats) {
                     *s += *v as f64;
                 }
-                let mut next = self.params.clone();
-                let mut adam = self.adam.clone();
-                adam.step(&mut next, &grad, lr);
-                if let Some(i) = next.iter().position(|p| !p.is_finite()) {
+                // A failed update ends the run (the CLI keeps the last good
+                // checkpoint), so the step needs no copy to fall back on.
+                self.adam.step(&mut self.params, &grad, lr);
+                if let Some(i) = self.params.iter().position(|p| !p.is_finite()) {
                     bail!("update {}, epoch {}, minibatch {}: Adam made parameter {i} non-finite; lower train.lr", self.update, epoch + 1, m + 1);
                 }
-                (self.params, self.adam) = (next, adam);
                 rec.upload(b.params, &self.params);
                 steps_taken += 1;
             }

@@ -28,20 +28,15 @@ pub struct TrainArgs {
 /// Where a resume starts: the checkpoint and the run directory it continues.
 fn resume_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, PathBuf)> {
     if from.is_dir() {
-        let dir = RunDir::open(from)?;
-        let (_, ck) = dir
-            .checkpoints()
-            .pop()
+        let ck = RunDir::open(from)?
+            .latest_checkpoint()
             .with_context(|| format!("{} has no checkpoints to resume from", from.display()))?;
         return Ok((ck, out.unwrap_or(from).to_path_buf()));
     }
     if !from.exists() {
         bail!("--resume {}: no such file or directory", from.display());
     }
-    let parent = from
-        .parent()
-        .filter(|p| p.file_name().is_some_and(|n| n == "checkpoints"));
-    match (out, parent.and_then(Path::parent)) {
+    match (out, RunDir::of_checkpoint(from)) {
         (Some(o), _) => Ok((from.to_path_buf(), o.to_path_buf())),
         (None, Some(run)) => Ok((from.to_path_buf(), run.to_path_buf())),
         (None, None) => bail!(
@@ -77,11 +72,7 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
                 )));
             }
             // The run the checkpoint came from, when it sits in one.
-            let source = ck_path
-                .parent()
-                .filter(|p| p.ends_with("checkpoints"))
-                .and_then(Path::parent)
-                .map(Path::to_path_buf);
+            let source = RunDir::of_checkpoint(&ck_path);
             let dir = if source.as_deref() == Some(dir_path.as_path()) || a.out.is_none() {
                 input(RunDir::open(&dir_path))?
             } else {
@@ -116,24 +107,16 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     };
     // A bad map file is bad input: say so before any engine starts (a resumed
     // run takes its maps from the checkpoint).
-    if resumed.is_none() {
-        input(gridnav::mapfile::load(&cfg))?;
-    }
+    let bank = match resumed {
+        None => input(gridnav::mapfile::load(&cfg))?,
+        Some(_) => Vec::new(),
+    };
     let opened = open_engine(&a.device, cfg.shader_dims(), out)?;
     let engine_name = opened.engine.describe();
     input(gridnav::trainer::check_fits(&cfg, &*opened.engine))?;
     let mut trainer = match &resumed {
         Some((ck, path)) => {
-            // The CPU twins give the same bits on any thread count.
-            let same = |a: &str| {
-                if a.starts_with("CPU backend") {
-                    "CPU backend"
-                } else {
-                    a
-                }
-                .to_string()
-            };
-            if same(&ck.engine) != same(&engine_name) && !out.quiet {
+            if ck.engine != opened.engine.results_id() && !out.quiet {
                 eprintln!(
                     "note: {} was written on {}, resuming on {engine_name}: the run goes on, but not bit for bit as it would have",
                     path.display(),
@@ -142,7 +125,7 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             }
             run(Trainer::from_checkpoint(ck, opened.engine))?
         }
-        None => run(Trainer::new(cfg.clone(), opened.engine))?,
+        None => run(Trainer::with_map_bank(cfg.clone(), opened.engine, bank))?,
     };
     // A new run's directory is made only once the config, adapter and buffers are known good.
     let dir = match dir {
@@ -159,9 +142,8 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     // A resumed run keeps the name its first summary gave it.
     let preset = match &resumed {
         None => a.cfg.name(),
-        Some(_) => std::fs::read_to_string(dir.path.join("summary.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        Some(_) => dir
+            .read_summary()
             .and_then(|v| v["preset"].as_str().map(String::from))
             .unwrap_or_else(|| "resumed".into()),
     };
