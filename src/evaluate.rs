@@ -15,6 +15,9 @@ pub const EVAL_BATCH: u32 = 256;
 /// Steps per rollout call; an episode longer than this runs in several.
 const TIME_CHUNK: u32 = 1024;
 
+/// A cell (x, y).
+type Cell = (i32, i32);
+
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct EvalOptions {
@@ -191,7 +194,11 @@ pub fn run_episodes(
         } else {
             0
         };
-        let mut paths = vec![(Vec::new(), Vec::new()); tracing];
+        // Each traced path starts at the episode's first state.
+        let mut paths: Vec<(Vec<Cell>, Vec<Cell>)> = states[..tracing]
+            .iter()
+            .map(|s| (vec![(s.x, s.y)], vec![(s.tx, s.ty)]))
+            .collect();
         let mut sums = vec![EpisodeStats::default(); n as usize];
         let mut done = 0;
         while done < max_steps {
@@ -203,7 +210,6 @@ pub fn run_episodes(
             // dynamics make of the observation.
             let per_dispatch = if tracing > 0 { 1 } else { step_chunk };
             let all = step_ranges(len, per_dispatch);
-            let mut out = Vec::new();
             for (i, mut r) in all.into_iter().enumerate() {
                 let id = ranges[i % ranges.len()];
                 r.greedy = opts.greedy as u32;
@@ -216,11 +222,6 @@ pub fn run_episodes(
                     ],
                 );
                 if tracing > 0 {
-                    let before: Vec<EnvState> = if r.t_begin == 0 && done == 0 {
-                        states[..tracing].to_vec()
-                    } else {
-                        Vec::new()
-                    };
                     rec.download(state);
                     let o = engine
                         .run(&rec)
@@ -229,25 +230,19 @@ pub fn run_episodes(
                     let after: Vec<EnvState> = bytemuck::pod_collect_to_vec(
                         &o[0][..tracing * std::mem::size_of::<EnvState>()],
                     );
-                    for (env, (path, targets)) in paths.iter_mut().enumerate() {
-                        if let Some(s) = before.get(env) {
+                    // The state after the episode's last step is the next episode's start.
+                    if done + r.t_end < max_steps {
+                        for ((path, targets), s) in paths.iter_mut().zip(&after) {
                             path.push((s.x, s.y));
                             targets.push((s.tx, s.ty));
-                        }
-                        // The state after the episode's last step is the next episode's start.
-                        if done + r.t_end < max_steps {
-                            path.push((after[env].x, after[env].y));
-                            targets.push((after[env].tx, after[env].ty));
                         }
                     }
                 }
             }
             rec.download(stats);
-            out.extend(
-                engine
-                    .run(&rec)
-                    .context("running the evaluation episodes")?,
-            );
+            let out = engine
+                .run(&rec)
+                .context("running the evaluation episodes")?;
             rec = Recording::default();
             let st: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
                 &out[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
