@@ -1,17 +1,18 @@
 // Mean and 1/(std + 1e-8) of each minibatch's advantages, for PPO's
 // per-minibatch normalisation (std unbiased, as torch.std). One workgroup per
-// minibatch; sums in a fixed order. CPU twin: src/cpu/adv_stats.rs.
+// agent and minibatch; sums in a fixed order. CPU twin: src/cpu/adv_stats.rs.
 
 // #import shared/types
 
 const STAT_THREADS: u32 = 256u;
 
 @group(0) @binding(0) var<uniform> gradp: GradParams;
-// [batch] sample indices of this epoch, minibatch m at [m * mb_size, (m + 1) * mb_size).
+// [K][batch] sample indices of this epoch, agent k's minibatch m at
+// k * batch + [m * mb_size, (m + 1) * mb_size).
 @group(0) @binding(1) var<storage, read> perm: array<u32>;
 // [T][N] (advantage, return).
 @group(0) @binding(2) var<storage, read> adv_ret: array<vec2<f32>>;
-// [minibatches] (mean, 1 / (std + 1e-8)), written.
+// [K][minibatches] (mean, 1 / (std + 1e-8)), written.
 @group(0) @binding(3) var<storage, read_write> adv_norm: array<vec2<f32>>;
 
 var<workgroup> sums: array<f32, STAT_THREADS>;
@@ -31,9 +32,11 @@ fn tree_sum(j: u32) -> f32 {
 
 @compute @workgroup_size(256)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let m = linear_workgroup(wid, nwg);
+    let wg = linear_workgroup(wid, nwg);
+    let agent = wg / gradp.minibatches;
+    let m = wg - agent * gradp.minibatches;
     let j = lid.x;
-    let start = m * gradp.mb_size;
+    let start = agent * gradp.batch + m * gradp.mb_size;
     var acc = 0.0;
     for (var i = j; i < gradp.mb_size; i += STAT_THREADS) {
         acc += adv_ret[perm[start + i]].x;
@@ -49,6 +52,6 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let sq = tree_sum(j);
     if j == 0u {
         let var_unbiased = sq / f32(max(gradp.mb_size, 2u) - 1u);
-        adv_norm[m] = vec2<f32>(mean, 1.0 / (sqrt(var_unbiased) + 1e-8));
+        adv_norm[wg] = vec2<f32>(mean, 1.0 / (sqrt(var_unbiased) + 1e-8));
     }
 }

@@ -14,6 +14,8 @@
 @group(0) @binding(2) var<storage, read_write> maps: array<u32>;
 // [file_maps][MAP_WORDS] free cells of the map file's maps (one word when unused).
 @group(0) @binding(3) var<storage, read> map_bank: array<u32>;
+// [K] each agent's own seed, reward coefficients and learning settings.
+@group(0) @binding(4) var<uniform> agents: array<AgentParams, N_AGENTS>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

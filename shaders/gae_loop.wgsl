@@ -11,6 +11,8 @@
 @group(0) @binding(2) var<storage, read> last_value: array<f32>;
 // [T][N] (advantage, return), written.
 @group(0) @binding(3) var<storage, read_write> adv_ret: array<vec2<f32>>;
+// [K] each agent's gamma and lambda (and its other settings).
+@group(0) @binding(4) var<uniform> agents: array<AgentParams, N_AGENTS>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

@@ -17,6 +17,8 @@ const SCAN_THREADS: u32 = 256u;
 @group(0) @binding(2) var<storage, read> last_value: array<f32>;
 // [T][N] (advantage, return), written.
 @group(0) @binding(3) var<storage, read_write> adv_ret: array<vec2<f32>>;
+// [K] each agent's gamma and lambda (and its other settings).
+@group(0) @binding(4) var<uniform> agents: array<AgentParams, N_AGENTS>;
 
 var<workgroup> folds: array<vec2<f32>, SCAN_THREADS>;
 

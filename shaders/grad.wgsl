@@ -1,5 +1,6 @@
 // Gradient of the a2c or ppo loss over one minibatch (DESIGN section 3,
-// LEARN). A workgroup takes GRAD_BLOCK samples: each sample's invocation
+// LEARN), for every agent of a population at once: agent k owns workgroups
+// [k * n_blocks, (k + 1) * n_blocks). A workgroup takes GRAD_BLOCK samples: each sample's invocation
 // recomputes the activations from the stored observation and backpropagates
 // its loss into workgroup memory; then the workgroup sums every parameter's
 // gradient over its samples in a fixed order and writes one partial row.
@@ -28,32 +29,31 @@ const DEL_DV: u32 = DEL_E2 + H2;
 const DEL_STRIDE: u32 = DEL_DV + 1u;
 
 @group(0) @binding(0) var<uniform> gradp: GradParams;
-// [K][AGENT_P] parameters.
-@group(0) @binding(1) var<uniform> params: array<vec4<f32>, PARAM_VEC4S>;
-
-fn param(i: u32) -> f32 {
-    return params[i >> 2u][i & 3u];
-}
+// [K][AGENT_P] parameters (uniform or storage, as in rollout.wgsl).
+// #params 1
 // [T][N][OBS_DIM] observations.
 @group(0) @binding(2) var<storage, read> obs_buf: array<f32>;
 // [T][N] action, old log-prob and old value.
 @group(0) @binding(3) var<storage, read> transitions: array<Transition>;
 // [T][N] (advantage, return).
 @group(0) @binding(4) var<storage, read> adv_ret: array<vec2<f32>>;
-// [batch] sample indices of this epoch.
+// [K][batch] sample indices of this epoch (indices into the [T][N] buffers).
 @group(0) @binding(5) var<storage, read> perm: array<u32>;
-// [minibatches] (mean, 1 / (std + 1e-8)) of the advantages.
+// [K][minibatches] (mean, 1 / (std + 1e-8)) of the advantages.
 @group(0) @binding(6) var<storage, read> adv_norm: array<vec2<f32>>;
-// [n_blocks][AGENT_P + N_STATS] per-block sums, written.
+// [K][n_blocks][GRAD_ROW] per-block sums, written.
 @group(0) @binding(7) var<storage, read_write> partials: array<f32>;
+// [K] each agent's clip range and loss coefficients.
+@group(0) @binding(8) var<uniform> agents: array<AgentParams, N_AGENTS>;
 
 var<workgroup> acts: array<f32, GRAD_BLOCK * ACT_STRIDE>;
 var<workgroup> dels: array<f32, GRAD_BLOCK * DEL_STRIDE>;
 var<workgroup> stats: array<f32, GRAD_BLOCK * N_STATS>;
 
 // Forward and backward of one sample; its loss terms are already divided by the minibatch size.
-fn sample_backward(j: u32, sample: u32) {
-    let actor = gradp.agent * AGENT_P;
+fn sample_backward(j: u32, agent: u32, sample: u32) {
+    let hp = agents[agent];
+    let actor = agent * AGENT_P;
     let critic = actor + ACTOR_P;
     let tr = transitions[sample];
     let ar = adv_ret[sample];
@@ -73,7 +73,7 @@ fn sample_backward(j: u32, sample: u32) {
     }
     var adv = ar.x;
     if gradp.norm_adv == 1u {
-        let nrm = adv_norm[gradp.mb_index];
+        let nrm = adv_norm[agent * gradp.minibatches + gradp.mb_index];
         adv = (adv - nrm.x) * nrm.y;
     }
     let logp_a = logp[tr.action];
@@ -86,16 +86,16 @@ fn sample_backward(j: u32, sample: u32) {
         actor_loss = -logp_a * adv;
     } else {
         let pg1 = -adv * ratio;
-        let pg2 = -adv * clamp(ratio, 1.0 - gradp.clip_coef, 1.0 + gradp.clip_coef);
+        let pg2 = -adv * clamp(ratio, 1.0 - hp.clip_coef, 1.0 + hp.clip_coef);
         g_logp = select(0.0, -adv * ratio * gradp.inv_mb, pg1 >= pg2);
         actor_loss = max(pg1, pg2);
     }
     stats[j * N_STATS + STAT_ACTOR_LOSS] = actor_loss * gradp.inv_mb;
     stats[j * N_STATS + STAT_ENTROPY] = entropy * gradp.inv_mb;
     stats[j * N_STATS + STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * gradp.inv_mb;
-    stats[j * N_STATS + STAT_CLIP_FRAC] = select(0.0, gradp.inv_mb, abs(ratio - 1.0) > gradp.clip_coef);
+    stats[j * N_STATS + STAT_CLIP_FRAC] = select(0.0, gradp.inv_mb, abs(ratio - 1.0) > hp.clip_coef);
     // d loss / d logits: policy term, then the entropy bonus -ent_coef * H.
-    let ent_scale = gradp.ent_coef * gradp.inv_mb;
+    let ent_scale = hp.ent_coef * gradp.inv_mb;
     for (var k = 0u; k < N_ACT; k++) {
         let p = exp(logp[k]);
         let onehot = select(0.0, 1.0, k == tr.action);
@@ -136,11 +136,11 @@ fn sample_backward(j: u32, sample: u32) {
         let unclipped = (v - ar.y) * (v - ar.y);
         var clipped = unclipped;
         if gradp.clip_vloss == 1u {
-            let vc = tr.value + clamp(v - tr.value, -gradp.clip_coef, gradp.clip_coef);
+            let vc = tr.value + clamp(v - tr.value, -hp.clip_coef, hp.clip_coef);
             clipped = (vc - ar.y) * (vc - ar.y);
         }
         critic_loss = 0.5 * max(unclipped, clipped);
-        dv = select(0.0, gradp.vf_coef * (v - ar.y) * gradp.inv_mb, unclipped >= clipped);
+        dv = select(0.0, hp.vf_coef * (v - ar.y) * gradp.inv_mb, unclipped >= clipped);
     }
     stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * gradp.inv_mb;
     dels[j * DEL_STRIDE + DEL_DV] = dv;
@@ -198,17 +198,18 @@ fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32) {
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let block = linear_workgroup(wid, nwg);
+    let agent = block / gradp.n_blocks;
     let j = lid.x;
     if j < GRAD_BLOCK {
-        let q = block * GRAD_BLOCK + j;
-        if q < gradp.mb_size {
-            sample_backward(j, perm[gradp.mb_start + q]);
+        let q = (block - agent * gradp.n_blocks) * GRAD_BLOCK + j;
+        if q < gradp.mb_size && agent < gradp.agents {
+            sample_backward(j, agent, perm[agent * gradp.batch + gradp.mb_start + q]);
         } else {
             sample_zero(j);
         }
     }
     workgroupBarrier();
-    if block >= gradp.n_blocks {
+    if agent >= gradp.agents {
         return;
     }
     let row = block * GRAD_ROW;

@@ -11,12 +11,9 @@
 
 @group(0) @binding(0) var<uniform> envp: EnvParams;
 // [K][AGENT_P] actor then critic parameters of each agent, as vec4s: a
-// uniform buffer, so every invocation's weight loads are one broadcast.
-@group(0) @binding(1) var<uniform> params: array<vec4<f32>, PARAM_VEC4S>;
-
-fn param(i: u32) -> f32 {
-    return params[i >> 2u][i & 3u];
-}
+// uniform buffer when they fit one (every invocation's weight loads are then
+// one broadcast), else storage; `param(i)` reads entry i.
+// #params 1
 // [N] env state, carried across updates.
 @group(0) @binding(2) var<storage, read_write> env_state: array<EnvState>;
 // [N][2][MAP_WORDS] free and reachable cells.
@@ -33,6 +30,8 @@ fn param(i: u32) -> f32 {
 @group(0) @binding(8) var<uniform> range: StepRange;
 // [file_maps][MAP_WORDS] free cells of the map file's maps (one word when unused).
 @group(0) @binding(9) var<storage, read> map_bank: array<u32>;
+// [K] each agent's own seed, reward coefficients and learning settings.
+@group(0) @binding(10) var<uniform> agents: array<AgentParams, N_AGENTS>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

@@ -143,26 +143,28 @@ pub fn measure(
     let bank = crate::mapfile::load(&cfg)?;
     let mut p = p;
     p.file_maps = bank.len() as u32 / d.map_words();
-    let envs = kernels::env_reset(engine, &d, &p, &bank)?;
+    let agents = [cfg.agent_params()];
+    let envs = kernels::env_reset(engine, &d, &p, &agents, &bank)?;
 
     let env_runs = repeat(engine, o, |e| {
-        kernels::env_step(e, &d, &p, &envs, &actions).map(|_| ())
+        kernels::env_step(e, &d, &p, &agents, &envs, &actions).map(|_| ())
     })?;
     let mut last = None;
     let rollout_runs = repeat(engine, o, |e| {
-        last = Some(kernels::rollout(e, &d, &p, &params, &envs)?);
+        last = Some(kernels::rollout(e, &d, &p, &agents, &params, &envs)?);
         Ok(())
     })?;
     let r = last.expect("at least one rollout");
     let gp = crate::layout::GaeParams {
         n_envs: n,
+        envs_per_agent: n,
         ..cfg.gae_params()
     };
     let loop_runs = repeat(engine, o, |e| {
-        kernels::gae(e, false, &gp, &r.transitions, &r.last_value).map(|_| ())
+        kernels::gae(e, false, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
     })?;
     let scan_runs = repeat(engine, o, |e| {
-        kernels::gae(e, true, &gp, &r.transitions, &r.last_value).map(|_| ())
+        kernels::gae(e, true, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
     })?;
 
     let mut point = Point {

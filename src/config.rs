@@ -38,6 +38,120 @@ pub struct Config {
     pub train: TrainConfig,
     /// Checkpointing of a run.
     pub run: RunConfig,
+    /// Several agents trained side by side, and per-agent values (sweeps).
+    #[serde(default)]
+    pub population: PopulationConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PopulationConfig {
+    /// Agents trained side by side (1..=1024), each on train.num_envs / agents envs with its own networks, Adam state, seed and metrics.
+    pub agents: u32,
+    /// Per-agent values, each "key=v1,v2,..." (a key of SWEEPABLE); agent k takes combination k mod the cross product's size.
+    pub sweep: Vec<String>,
+}
+
+impl Default for PopulationConfig {
+    fn default() -> Self {
+        PopulationConfig {
+            agents: 1,
+            sweep: Vec::new(),
+        }
+    }
+}
+
+/// The settings a sweep may give each agent its own value of: the rest are
+/// shared, since one set of kernels and buffers serves every agent.
+pub const SWEEPABLE: [&str; 16] = [
+    "train.lr",
+    "train.ent_coef",
+    "train.clip_coef",
+    "train.vf_coef",
+    "train.gamma",
+    "train.gae_lambda",
+    "train.max_grad_norm",
+    "train.seed",
+    "train.anneal_lr",
+    "train.adam_beta1",
+    "train.adam_beta2",
+    "train.adam_eps",
+    "env.progress",
+    "env.step_cost",
+    "env.collision",
+    "env.goal",
+];
+
+/// Settings that fix buffer or kernel shapes (named apart in the sweep error).
+const SHAPE_KEYS: [&str; 11] = [
+    "agent.hidden",
+    "env.width",
+    "env.height",
+    "env.rays",
+    "env.dynamics",
+    "env.map",
+    "train.num_envs",
+    "train.rollout_len",
+    "train.minibatches",
+    "train.minibatch_size",
+    "train.algo",
+];
+
+/// One `--sweep` entry: the full key and its values as TOML text.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sweep {
+    pub key: String,
+    pub values: Vec<String>,
+}
+
+impl Sweep {
+    /// Reads "key=v1,v2,..."; `key` may leave out its section when that is unambiguous.
+    pub fn parse(text: &str) -> anyhow::Result<Sweep> {
+        let (key, values) = text.split_once('=').with_context(|| {
+            format!("sweep '{text}': expected key=v1,v2,..., e.g. train.lr=3e-4,1e-3")
+        })?;
+        let key = key.trim();
+        let full = if key.contains('.') {
+            key.to_string()
+        } else {
+            let found: Vec<String> = known_keys()
+                .into_iter()
+                .filter(|(_, k)| k == key)
+                .map(|(s, k)| format!("{s}.{k}"))
+                .collect();
+            match found.as_slice() {
+                [one] => one.clone(),
+                [] => bail!("sweep '{text}': no config key is called '{key}'"),
+                many => bail!(
+                    "sweep '{text}': '{key}' is ambiguous: use one of {}",
+                    many.join(", ")
+                ),
+            }
+        };
+        if !SWEEPABLE.contains(&full.as_str()) {
+            if let Some((s, k)) = full.split_once('.') {
+                check_key(s, k).with_context(|| format!("sweep '{text}'"))?;
+            }
+            let why = if SHAPE_KEYS.contains(&full.as_str()) {
+                "it changes buffer shapes, which every agent of a population shares"
+            } else {
+                "every agent of a population shares it"
+            };
+            bail!(
+                "cannot sweep '{full}': {why}; sweepable keys: {}",
+                SWEEPABLE.join(", ")
+            );
+        }
+        let values: Vec<String> = values
+            .split(',')
+            .map(|v| v.trim().to_string())
+            .filter(|v| !v.is_empty())
+            .collect();
+        if values.is_empty() {
+            bail!("sweep '{text}': give at least one value after '='");
+        }
+        Ok(Sweep { key: full, values })
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -373,7 +487,99 @@ impl Config {
             bail!("train.adam_eps = {} must be > 0", t.adam_eps);
         }
         range("run.keep_checkpoints", self.run.keep_checkpoints, 1, 1000)?;
-        self.sizes_checked().map(|_| ())
+        let pop = &self.population;
+        range(
+            "population.agents",
+            pop.agents,
+            1,
+            crate::shaders::MAX_AGENTS,
+        )?;
+        if t.num_envs % pop.agents != 0 {
+            bail!(
+                "train.num_envs = {} does not split evenly over population.agents = {}: each agent needs the same number of envs",
+                t.num_envs,
+                pop.agents
+            );
+        }
+        if pop.agents == 1 && pop.sweep.is_empty() {
+            return self.sizes_checked().map(|_| ());
+        }
+        // Every agent's own config must be valid too (sweep values, sizes per agent).
+        self.agent_configs().map(|_| ())
+    }
+
+    /// The sweeps of `population.sweep`, parsed.
+    pub fn sweeps(&self) -> anyhow::Result<Vec<Sweep>> {
+        self.population
+            .sweep
+            .iter()
+            .map(|s| Sweep::parse(s))
+            .collect()
+    }
+
+    /// Each agent's own config: the single-agent run that agent k of this
+    /// population reproduces bit for bit. It has train.num_envs / agents envs,
+    /// the sweep's values of combination k mod C (the cross product's size C,
+    /// first sweep slowest), and seed train.seed + k, or when the seed is
+    /// swept the swept seed + 1000003 * (k / C).
+    pub fn agent_configs(&self) -> anyhow::Result<Vec<Config>> {
+        let sweeps = self.sweeps()?;
+        let combos: usize = sweeps.iter().map(|s| s.values.len()).product();
+        let k_agents = self.population.agents as usize;
+        if k_agents % combos != 0 {
+            bail!(
+                "population.agents = {k_agents} is not a multiple of the sweep's {combos} combinations: use --agents {}",
+                combos * (k_agents / combos).max(1)
+            );
+        }
+        let mut base = self.clone();
+        base.population = PopulationConfig::default();
+        base.train.num_envs = self.train.num_envs / self.population.agents;
+        (0..k_agents)
+            .map(|k| {
+                let mut sets = Vec::new();
+                let mut rest = k % combos;
+                let mut seed_swept = false;
+                for (i, s) in sweeps.iter().enumerate() {
+                    let inner: usize = sweeps[i + 1..].iter().map(|s| s.values.len()).product();
+                    let v = &s.values[rest / inner];
+                    rest %= inner;
+                    seed_swept |= s.key == "train.seed";
+                    sets.push(format!("{}={v}", s.key));
+                }
+                let mut cfg = base.with_overrides(&sets).with_context(|| {
+                    format!("agent {k} of the population ({})", sets.join(", "))
+                })?;
+                let replicate = (k / combos) as u32;
+                cfg.train.seed = if seed_swept {
+                    cfg.train
+                        .seed
+                        .wrapping_add(replicate.wrapping_mul(1_000_003))
+                } else {
+                    self.train.seed.wrapping_add(k as u32)
+                };
+                Ok(cfg)
+            })
+            .collect()
+    }
+
+    /// The values this config gives the kernels' per-agent settings.
+    pub fn agent_params(&self) -> crate::layout::AgentParams {
+        let (e, t) = (&self.env, &self.train);
+        crate::layout::AgentParams {
+            seed: t.seed,
+            gamma: t.gamma,
+            lambda: t.gae_lambda,
+            clip_coef: t.clip_coef,
+            vf_coef: t.vf_coef,
+            ent_coef: t.ent_coef,
+            progress: e.progress,
+            step_cost: e.step_cost,
+            collision: e.collision,
+            goal: e.goal,
+            _pad0: 0,
+            _pad1: 0,
+        }
     }
 
     fn sizes_checked(&self) -> anyhow::Result<Sizes> {
@@ -473,7 +679,7 @@ fn check_key(section: &str, key: &str) -> anyhow::Result<()> {
         })
         .min()
         .expect("the schema has keys");
-    let sections = ["env", "agent", "train", "run"];
+    let sections = ["env", "agent", "train", "run", "population"];
     if !sections.contains(&section) && nearest.0 > 0 {
         bail!(
             "unknown section '{section}': the sections are {}",
@@ -497,7 +703,9 @@ fn check_keys(user: &toml::Table) -> anyhow::Result<()> {
                     check_key(section, key)?;
                 }
             }
-            None => bail!("'{section}' must be a [section] table (env, agent, train, run)"),
+            None => {
+                bail!("'{section}' must be a [section] table (env, agent, train, run, population)")
+            }
         }
     }
     Ok(())
@@ -541,6 +749,7 @@ impl Config {
             map_h: self.env.height,
             maze: self.env.map == MapKind::Maze,
             turtlebot: self.env.dynamics == Dynamics::Turtlebot,
+            agents: self.population.agents,
         }
     }
 
@@ -562,7 +771,6 @@ impl Config {
             n_envs,
             envs_per_agent,
             rollout_len: self.train.rollout_len,
-            seed: self.train.seed,
             generator: match e.map {
                 MapKind::Open => crate::cpu::env::GEN_OPEN,
                 MapKind::Random => crate::cpu::env::GEN_RANDOM,
@@ -572,10 +780,6 @@ impl Config {
             },
             max_steps: e.max_steps,
             density: e.density,
-            progress: e.progress,
-            step_cost: e.step_cost,
-            collision: e.collision,
-            goal: e.goal,
             inv_w1: 1.0 / (e.width - 1) as f32,
             inv_h1: 1.0 / (e.height - 1) as f32,
             inv_ray: 1.0 / (2 * e.ray_range) as f32,
@@ -592,6 +796,7 @@ impl Config {
             inv_wfx: (1.0 / (65536.0 * e.width as f64)) as f32,
             inv_hfx: (1.0 / (65536.0 * e.height as f64)) as f32,
             file_maps: 0,
+            _pad0: 0,
             _pad1: 0,
             _pad2: 0,
             ray_dir,
@@ -603,12 +808,8 @@ impl Config {
         crate::layout::GaeParams {
             n_envs: self.train.num_envs,
             rollout_len: self.train.rollout_len,
-            gamma: self.train.gamma,
-            lambda: self.train.gae_lambda,
+            envs_per_agent: self.train.num_envs / self.population.agents,
             bootstrap_truncation: self.env.bootstrap_truncation as u32,
-            _pad0: 0,
-            _pad1: 0,
-            _pad2: 0,
         }
     }
 }

@@ -123,6 +123,11 @@ pub fn run_episodes(
         BufferKind::Uniform,
     )?;
     let pbuf = storage(e, "params", params.len() as u64 * 4)?;
+    let agents = e.create_buffer(
+        "agents",
+        std::mem::size_of::<AgentParams>() as u64,
+        BufferKind::Uniform,
+    )?;
     let state = storage(e, "env_state", nb * std::mem::size_of::<EnvState>() as u64)?;
     let maps = storage(e, "maps", nb * mw as u64 * 4)?;
     let stats = storage(
@@ -165,14 +170,18 @@ pub fn run_episodes(
         let n = (opts.episodes - episodes.len() as u32).min(batch);
         let mut p = cfg.env_params(n, n);
         // Each batch its own seed, as each agent of a population has.
-        p.seed = opts.seed.wrapping_add(b.wrapping_mul(0x9E37_79B9));
+        let agent = AgentParams {
+            seed: opts.seed.wrapping_add(b.wrapping_mul(0x9E37_79B9)),
+            ..cfg.agent_params()
+        };
+        rec.upload(agents, &[agent]);
         p.file_maps = bank.len() as u32 / dims.map_words();
         p.rollout_len = chunk;
         rec.upload(envp, &[p]);
         rec.dispatch(
             Kernel::EnvReset,
             n.div_ceil(64),
-            &[envp, state, maps, bank_buf],
+            &[envp, state, maps, bank_buf, agents],
         );
         rec.download(state);
         rec.download(maps);
@@ -219,6 +228,7 @@ pub fn run_episodes(
                     n.div_ceil(64),
                     &[
                         envp, pbuf, state, maps, stats, obs, trans, last_value, id, bank_buf,
+                        agents,
                     ],
                 );
                 if tracing > 0 {

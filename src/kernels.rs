@@ -80,14 +80,34 @@ pub fn bank_words(bank: &[u32]) -> &[u32] {
     }
 }
 
-/// Starts `p.n_envs` envs (map, target, random step offset); `bank` holds the
-/// map file's maps when `p.generator` is the file's (else empty).
+/// Fails unless `agents` holds the `d.agents` agents whose envs `p` splits into blocks.
+fn check_agents(d: &ShaderDims, p: &EnvParams, agents: &[AgentParams]) -> anyhow::Result<()> {
+    if agents.len() != d.agents as usize
+        || p.envs_per_agent == 0
+        || p.n_envs != d.agents * p.envs_per_agent
+    {
+        anyhow::bail!(
+            "{} agents' settings for a kernel built for {} agents, and n_envs = {} in blocks of {}: they must agree",
+            agents.len(),
+            d.agents,
+            p.n_envs,
+            p.envs_per_agent
+        );
+    }
+    Ok(())
+}
+
+/// Starts `p.n_envs` envs (map, target, random step offset) of the agents
+/// `agents` ([K], their envs in blocks of `p.envs_per_agent`); `bank` holds
+/// the map file's maps when `p.generator` is the file's (else empty).
 pub fn env_reset(
     engine: &mut dyn Engine,
     d: &ShaderDims,
     p: &EnvParams,
+    agents: &[AgentParams],
     bank: &[u32],
 ) -> anyhow::Result<Envs> {
+    check_agents(d, p, agents)?;
     let n = p.n_envs as usize;
     let mw = 2 * d.map_words() as usize;
     let mut s = Scratch::new(engine);
@@ -95,10 +115,11 @@ pub fn env_reset(
     let state = s.zeroed("env_state", n * std::mem::size_of::<EnvState>())?;
     let maps = s.zeroed("maps", n * mw * 4)?;
     let bank_buf = s.buffer("map_bank", BufferKind::Storage, bank_words(bank))?;
+    let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
     s.rec.dispatch(
         Kernel::EnvReset,
         (n as u32).div_ceil(64),
-        &[envp, state, maps, bank_buf],
+        &[envp, state, maps, bank_buf, agents],
     );
     s.rec.download(state);
     s.rec.download(maps);
@@ -129,9 +150,11 @@ fn steps(
     engine: &mut dyn Engine,
     d: &ShaderDims,
     p: &EnvParams,
+    agents: &[AgentParams],
     envs: &Envs,
     policy: Result<&[f32], &[u32]>,
 ) -> anyhow::Result<Rollout> {
+    check_agents(d, p, agents)?;
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
     let od = d.obs_dim() as usize;
     let mut s = Scratch::new(engine);
@@ -139,6 +162,7 @@ fn steps(
     let state = s.buffer("env_state", BufferKind::Storage, &envs.states)?;
     let maps = s.buffer("maps", BufferKind::Storage, &envs.maps)?;
     let bank = s.buffer("map_bank", BufferKind::Storage, bank_words(&envs.bank))?;
+    let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
     let stats = s.zeroed("ep_stats", n * std::mem::size_of::<EpisodeStats>())?;
     let obs = s.zeroed("obs", t * n * od * 4)?;
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
@@ -149,13 +173,23 @@ fn steps(
     }
     let last = match policy {
         Ok(params) => {
+            if params.len() != (d.agents * d.agent_params()) as usize {
+                anyhow::bail!(
+                    "{} parameters given for {} agents of {} each",
+                    params.len(),
+                    d.agents,
+                    d.agent_params()
+                );
+            }
             let params = s.buffer("params", BufferKind::Storage, params)?;
             let last = s.zeroed("last_value", n * 4)?;
             for r in ranges {
                 s.rec.dispatch(
                     Kernel::Rollout,
                     wg,
-                    &[envp, params, state, maps, stats, obs, trans, last, r, bank],
+                    &[
+                        envp, params, state, maps, stats, obs, trans, last, r, bank, agents,
+                    ],
                 );
             }
             Some(last)
@@ -166,7 +200,9 @@ fn steps(
                 s.rec.dispatch(
                     Kernel::EnvStep,
                     wg,
-                    &[envp, state, maps, stats, actions, obs, trans, r, bank],
+                    &[
+                        envp, state, maps, stats, actions, obs, trans, r, bank, agents,
+                    ],
                 );
             }
             None
@@ -196,28 +232,17 @@ fn steps(
     })
 }
 
-/// The fused rollout: T steps of every env under the policy in `params` ([K][agent_params]).
+/// The fused rollout: T steps of every env under the policy in `params`
+/// ([K][agent_params]; agent k's envs are block k of `p.envs_per_agent`).
 pub fn rollout(
     engine: &mut dyn Engine,
     d: &ShaderDims,
     p: &EnvParams,
+    agents: &[AgentParams],
     params: &[f32],
     envs: &Envs,
 ) -> anyhow::Result<Rollout> {
-    one_agent(d, p.n_envs == p.envs_per_agent, params)?;
-    steps(engine, d, p, envs, Ok(params))
-}
-
-/// The kernels size their uniform parameter array for one agent: several
-/// agents per call (populations) are not built yet.
-fn one_agent(d: &ShaderDims, one_block: bool, params: &[f32]) -> anyhow::Result<()> {
-    if !one_block || params.len() != d.agent_params() as usize {
-        anyhow::bail!(
-            "the kernels take one agent's {} parameters and envs_per_agent = n_envs",
-            d.agent_params()
-        );
-    }
-    Ok(())
+    steps(engine, d, p, agents, envs, Ok(params))
 }
 
 /// The environment alone: T steps of every env with `actions` ([T][N]).
@@ -225,17 +250,20 @@ pub fn env_step(
     engine: &mut dyn Engine,
     d: &ShaderDims,
     p: &EnvParams,
+    agents: &[AgentParams],
     envs: &Envs,
     actions: &[u32],
 ) -> anyhow::Result<Rollout> {
-    steps(engine, d, p, envs, Err(actions))
+    steps(engine, d, p, agents, envs, Err(actions))
 }
 
-/// GAE over [T][N] transitions: (advantage, return) per sample, by the loop or the scan kernel.
+/// GAE over [T][N] transitions: (advantage, return) per sample, by the loop
+/// or the scan kernel, each env with its agent's gamma and lambda.
 pub fn gae(
     engine: &mut dyn Engine,
     scan: bool,
     p: &GaeParams,
+    agents: &[AgentParams],
     transitions: &[Transition],
     last_value: &[f32],
 ) -> anyhow::Result<Vec<[f32; 2]>> {
@@ -245,12 +273,14 @@ pub fn gae(
     let trans = s.buffer("transitions", BufferKind::Storage, transitions)?;
     let last = s.buffer("last_value", BufferKind::Storage, last_value)?;
     let out = s.zeroed("adv_ret", n * t * 8)?;
+    let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
     let (kernel, wg) = if scan {
         (Kernel::GaeScan, n as u32)
     } else {
         (Kernel::GaeLoop, (n as u32).div_ceil(64))
     };
-    s.rec.dispatch(kernel, wg, &[gaep, trans, last, out]);
+    s.rec
+        .dispatch(kernel, wg, &[gaep, trans, last, out, agents]);
     s.rec.download(out);
     Ok(cast(&s.run()?[0], n * t))
 }
@@ -259,37 +289,42 @@ pub fn gae(
 pub struct GradBatch<'a> {
     /// [K][agent_params] parameters.
     pub params: &'a [f32],
+    /// [K] each agent's clip range and loss coefficients.
+    pub agents: &'a [AgentParams],
     /// [batch][obs_dim] observations.
     pub obs: &'a [f32],
     /// [batch] transitions (action, old log-prob, old value).
     pub transitions: &'a [Transition],
     /// [batch] (advantage, return).
     pub adv_ret: &'a [[f32; 2]],
-    /// Sample indices; the minibatch is `perm[mb_start..mb_start + mb_size]`.
+    /// [K][p.batch] sample indices of each agent; agent k's minibatch is
+    /// `perm[k * batch + mb_start..][..mb_size]`.
     pub perm: &'a [u32],
 }
 
-/// Per-minibatch advantage (mean, 1/(std + 1e-8)) for `minibatches` minibatches of `p.mb_size`.
+/// Per-minibatch advantage (mean, 1/(std + 1e-8)) of `p.agents` agents'
+/// `p.minibatches` minibatches of `p.mb_size` each: [K][minibatches].
 pub fn adv_stats(
     engine: &mut dyn Engine,
     p: &GradParams,
-    minibatches: u32,
     perm: &[u32],
     adv_ret: &[[f32; 2]],
 ) -> anyhow::Result<Vec<[f32; 2]>> {
+    let groups = p.agents * p.minibatches;
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let perm = s.buffer("perm", BufferKind::Storage, perm)?;
     let ar = s.buffer("adv_ret", BufferKind::Storage, adv_ret)?;
-    let out = s.zeroed("adv_norm", minibatches as usize * 8)?;
+    let out = s.zeroed("adv_norm", groups as usize * 8)?;
     s.rec
-        .dispatch(Kernel::AdvStats, minibatches, &[gradp, perm, ar, out]);
+        .dispatch(Kernel::AdvStats, groups, &[gradp, perm, ar, out]);
     s.rec.download(out);
-    Ok(cast(&s.run()?[0], minibatches as usize))
+    Ok(cast(&s.run()?[0], groups as usize))
 }
 
-/// The gradient of the loss over one minibatch (`p.n_blocks` must be
-/// `mb_size.div_ceil(grad_block)`), followed by the N_STATS loss statistics.
+/// The gradient of each agent's loss over its minibatch (`p.n_blocks` must
+/// be `mb_size.div_ceil(grad_block)`), each followed by the N_STATS loss
+/// statistics: [K][grad_row].
 pub fn grad(
     engine: &mut dyn Engine,
     d: &ShaderDims,
@@ -297,7 +332,20 @@ pub fn grad(
     b: &GradBatch,
     adv_norm: &[[f32; 2]],
 ) -> anyhow::Result<Vec<f32>> {
-    one_agent(d, p.agent == 0, b.params)?;
+    if p.agents != d.agents
+        || b.agents.len() != d.agents as usize
+        || b.params.len() != (d.agents * d.agent_params()) as usize
+    {
+        anyhow::bail!(
+            "grad: {} agents in the parameters, {} settings and {} parameters for kernels built for {} agents of {} parameters",
+            p.agents,
+            b.agents.len(),
+            b.params.len(),
+            d.agents,
+            d.agent_params()
+        );
+    }
+    let k = d.agents as usize;
     let row = d.grad_row();
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
@@ -315,15 +363,19 @@ pub fn grad(
             adv_norm
         },
     )?;
-    let partials = s.zeroed("partials", p.n_blocks as usize * row * 4)?;
-    let out = s.zeroed("grad", row * 4)?;
+    let agents = s.buffer("agents", BufferKind::Uniform, b.agents)?;
+    let partials = s.zeroed("partials", k * p.n_blocks as usize * row * 4)?;
+    let out = s.zeroed("grad", k * row * 4)?;
     s.rec.dispatch(
         Kernel::Grad,
-        p.n_blocks,
-        &[gradp, params, obs, trans, ar, perm, norm, partials],
+        k as u32 * p.n_blocks,
+        &[gradp, params, obs, trans, ar, perm, norm, partials, agents],
     );
-    s.rec
-        .dispatch(Kernel::GradReduce, row as u32, &[gradp, partials, out]);
+    s.rec.dispatch(
+        Kernel::GradReduce,
+        (k * row) as u32,
+        &[gradp, partials, out],
+    );
     s.rec.download(out);
-    Ok(cast(&s.run()?[0], row))
+    Ok(cast(&s.run()?[0], k * row))
 }

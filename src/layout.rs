@@ -10,14 +10,9 @@ pub struct EnvParams {
     pub n_envs: u32,
     pub envs_per_agent: u32,
     pub rollout_len: u32,
-    pub seed: u32,
     pub generator: u32,
     pub max_steps: u32,
     pub density: f32,
-    pub progress: f32,
-    pub step_cost: f32,
-    pub collision: f32,
-    pub goal: f32,
     pub inv_w1: f32,
     pub inv_h1: f32,
     pub inv_ray: f32,
@@ -30,9 +25,32 @@ pub struct EnvParams {
     pub inv_hfx: f32,
     /// map = "file": maps in the map bank.
     pub file_maps: u32,
+    pub _pad0: u32,
     pub _pad1: u32,
     pub _pad2: u32,
     pub ray_dir: [[i32; 4]; 16],
+}
+
+/// WGSL twin: `AgentParams`: the settings one agent of a population may have
+/// of its own (a sweep varies them), indexed by `env / envs_per_agent` in the
+/// env and GAE kernels and by the minibatch block in the gradient.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct AgentParams {
+    /// Seed of the agent's env random stream (maps, targets, actions).
+    pub seed: u32,
+    pub gamma: f32,
+    pub lambda: f32,
+    pub clip_coef: f32,
+    pub vf_coef: f32,
+    pub ent_coef: f32,
+    /// Reward coefficients (DESIGN section 1).
+    pub progress: f32,
+    pub step_cost: f32,
+    pub collision: f32,
+    pub goal: f32,
+    pub _pad0: u32,
+    pub _pad1: u32,
 }
 
 /// WGSL twin: `EnvState`.
@@ -100,19 +118,17 @@ pub struct Transition {
 pub struct GaeParams {
     pub n_envs: u32,
     pub rollout_len: u32,
-    pub gamma: f32,
-    pub lambda: f32,
+    /// Envs per agent: agent `env / envs_per_agent` gives gamma and lambda.
+    pub envs_per_agent: u32,
     pub bootstrap_truncation: u32,
-    pub _pad0: u32,
-    pub _pad1: u32,
-    pub _pad2: u32,
 }
 
 /// WGSL twin: `GradParams`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct GradParams {
-    pub agent: u32,
+    /// Agents in this dispatch; each has `n_blocks` workgroups of its own.
+    pub agents: u32,
     pub mb_start: u32,
     pub mb_size: u32,
     pub mb_index: u32,
@@ -120,10 +136,20 @@ pub struct GradParams {
     pub loss: u32,
     pub norm_adv: u32,
     pub clip_vloss: u32,
-    pub clip_coef: f32,
-    pub vf_coef: f32,
-    pub ent_coef: f32,
     pub inv_mb: f32,
+    /// Samples per agent and epoch: agent k's order is `perm[k * batch..][..batch]`.
+    pub batch: u32,
+    /// Minibatches per epoch: agent k's are `adv_norm[k * minibatches..]`.
+    pub minibatches: u32,
+    pub _pad0: u32,
+}
+
+/// Twin of `agent_sample` (types.wgsl): the sample of `agent` at its own
+/// batch index `i` (t * envs_per_agent + e) in a [T][N] buffer whose envs sit
+/// in per-agent blocks.
+pub fn agent_sample(agent: u32, i: u32, n_envs: u32, envs_per_agent: u32) -> u32 {
+    let t = i / envs_per_agent;
+    t * n_envs + agent * envs_per_agent + (i - t * envs_per_agent)
 }
 
 /// `Transition::flags` bits (FLAG_* in types.wgsl).

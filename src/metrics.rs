@@ -56,6 +56,35 @@ impl Metrics {
         "lr",
     ];
 
+    /// The mean of several agents' metrics of one update (an `Option` field
+    /// over the agents that have a value, null when none has); the counters
+    /// (env steps, SPS, episodes) are summed.
+    pub fn mean<'a>(all: impl Iterator<Item = &'a Metrics> + Clone) -> Metrics {
+        let n = all.clone().count().max(1) as f64;
+        let mean = |f: fn(&Metrics) -> f64| all.clone().map(f).sum::<f64>() / n;
+        let mean_opt = |f: fn(&Metrics) -> Option<f64>| {
+            let v: Vec<f64> = all.clone().filter_map(f).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        Metrics {
+            update: all.clone().map(|m| m.update).max().unwrap_or(0),
+            env_steps: all.clone().map(|m| m.env_steps).sum(),
+            sps: all.clone().map(|m| m.sps).sum(),
+            episodes: all.clone().map(|m| m.episodes).sum(),
+            mean_return: mean_opt(|m| m.mean_return),
+            targets_per_episode: mean_opt(|m| m.targets_per_episode),
+            collisions_per_episode: mean_opt(|m| m.collisions_per_episode),
+            actor_loss: mean(|m| m.actor_loss),
+            critic_loss: mean(|m| m.critic_loss),
+            entropy: mean(|m| m.entropy),
+            approx_kl: mean(|m| m.approx_kl),
+            clip_frac: mean(|m| m.clip_frac),
+            explained_variance: mean_opt(|m| m.explained_variance),
+            grad_norm: mean(|m| m.grad_norm),
+            lr: mean(|m| m.lr),
+        }
+    }
+
     /// One human-readable line.
     pub fn line(&self) -> String {
         let opt =

@@ -24,6 +24,9 @@ pub enum Binding {
     Uniform,
     ReadOnly,
     ReadWrite,
+    /// The agents' parameters: a uniform when they fit one
+    /// ([`ShaderDims::params_in_uniform`]), else read-only storage.
+    Params,
 }
 
 impl Kernel {
@@ -71,21 +74,20 @@ impl Kernel {
     pub fn bindings(self) -> &'static [Binding] {
         use Binding::*;
         match self {
-            Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite, ReadOnly],
+            Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite, ReadOnly, Uniform],
             Kernel::EnvStep => &[
                 Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite, Uniform,
-                ReadOnly,
+                ReadOnly, Uniform,
             ],
             Kernel::Rollout => &[
-                Uniform, Uniform, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
-                Uniform, ReadOnly,
+                Uniform, Params, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
+                Uniform, ReadOnly, Uniform,
             ],
-            Kernel::GaeLoop | Kernel::GaeScan | Kernel::EvPartials => {
-                &[Uniform, ReadOnly, ReadOnly, ReadWrite]
-            }
-            Kernel::AdvStats => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
+            Kernel::GaeLoop | Kernel::GaeScan => &[Uniform, ReadOnly, ReadOnly, ReadWrite, Uniform],
+            Kernel::EvPartials | Kernel::AdvStats => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
             Kernel::Grad => &[
-                Uniform, Uniform, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite,
+                Uniform, Params, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite,
+                Uniform,
             ],
             Kernel::GradReduce => &[Uniform, ReadOnly, ReadWrite],
         }
@@ -103,7 +105,7 @@ impl Kernel {
     pub fn source(self, dims: &ShaderDims) -> String {
         let mut out = dims.prelude();
         let mut seen = Vec::new();
-        expand(self.file(), &mut out, &mut seen);
+        expand(self.file(), dims, &mut out, &mut seen);
         out
     }
 }
@@ -120,14 +122,28 @@ fn shared_file(name: &str) -> &'static str {
     }
 }
 
-fn expand(src: &str, out: &mut String, seen: &mut Vec<String>) {
+fn expand(src: &str, dims: &ShaderDims, out: &mut String, seen: &mut Vec<String>) {
     for line in src.lines() {
         if let Some(name) = line.trim().strip_prefix("// #import ") {
             let name = name.trim();
             if !seen.iter().any(|s| s == name) {
                 seen.push(name.to_string());
-                expand(shared_file(name), out, seen);
+                expand(shared_file(name), dims, out, seen);
             }
+        } else if let Some(binding) = line.trim().strip_prefix("// #params ") {
+            // WGSL has no conditional declarations, so the generator writes
+            // the one that fits ([`Binding::Params`]).
+            let space = if dims.params_in_uniform() {
+                "uniform"
+            } else {
+                "storage, read"
+            };
+            let _ = writeln!(
+                out,
+                "@group(0) @binding({}) var<{space}> params: array<vec4<f32>, PARAM_VEC4S>;",
+                binding.trim()
+            );
+            out.push_str("fn param(i: u32) -> f32 {\n    return params[i >> 2u][i & 3u];\n}\n");
         } else {
             out.push_str(line);
             out.push('\n');
@@ -156,7 +172,17 @@ pub struct ShaderDims {
     pub maze: bool,
     /// Build the turtlebot dynamics in instead of the grid's.
     pub turtlebot: bool,
+    /// Agents trained side by side (a population), each with its own
+    /// parameters, envs and settings (1..=[`MAX_AGENTS`]).
+    pub agents: u32,
 }
+
+/// Agents per run at most: their settings (48 bytes each) sit in one
+/// uniform buffer, which every adapter binds up to 64 KiB.
+pub const MAX_AGENTS: u32 = 1024;
+/// Bytes of parameters kept in a uniform buffer at most (WebGPU's guaranteed
+/// uniform binding size); more go to a storage buffer.
+pub const PARAMS_UNIFORM_BYTES: u32 = 65536;
 
 /// Workgroup memory the grad kernel may use: WebGPU's guaranteed minimum, so
 /// every backend sums a minibatch in the same blocks.
@@ -225,6 +251,10 @@ impl ShaderDims {
     pub fn agent_params(&self) -> u32 {
         self.actor_params() + self.critic_params()
     }
+    /// Whether the kernels read the agents' parameters from a uniform buffer.
+    pub fn params_in_uniform(&self) -> bool {
+        self.agents * self.agent_params() * 4 <= PARAMS_UNIFORM_BYTES
+    }
     /// Floats in a row of gradient partials: the agent's gradient, then its loss statistics.
     pub fn grad_row(&self) -> usize {
         self.agent_params() as usize + N_STATS
@@ -253,7 +283,11 @@ impl ShaderDims {
             ("MAP_W", self.map_w),
             ("MAP_H", self.map_h),
             ("GRAD_BLOCK", self.grad_block()),
-            ("PARAM_VEC4S", self.agent_params().div_ceil(4)),
+            ("N_AGENTS", self.agents),
+            (
+                "PARAM_VEC4S",
+                (self.agents * self.agent_params()).div_ceil(4),
+            ),
             ("TURTLEBOT", self.turtlebot as u32),
             (
                 "MAZE_STACK",

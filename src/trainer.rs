@@ -15,9 +15,12 @@ use std::time::Instant;
 /// Workgroups of the explained-variance partial sums (ev_partials.wgsl EV_GROUPS).
 const EV_GROUPS: usize = 64;
 
-/// The engine's buffers for one run; shapes in the comments.
+/// The engine's buffers for one run; shapes in the comments (K agents, N
+/// envs in all, B = N / K * T samples per agent).
 struct Buffers {
     envp: BufferId,
+    /// [K] AgentParams
+    agents: BufferId,
     /// [K][agent_params]
     params: BufferId,
     /// [N]
@@ -35,40 +38,53 @@ struct Buffers {
     gaep: BufferId,
     /// [T][N] (advantage, return)
     adv_ret: BufferId,
-    /// [EV_GROUPS] partial sums
+    /// [K][EV_GROUPS] partial sums
     ev_out: BufferId,
-    /// [batch] sample order of the epoch
+    /// [K][B] sample order of the epoch
     perm: BufferId,
-    /// [minibatches] (mean, 1/(std + eps))
+    /// [K][minibatches] (mean, 1/(std + eps))
     adv_norm: BufferId,
     gradp: BufferId,
-    /// [n_blocks][agent_params + N_STATS]
+    /// [K][n_blocks][agent_params + N_STATS]
     partials: BufferId,
     /// One StepRange uniform per rollout dispatch.
     ranges: Vec<BufferId>,
-    /// [agent_params + N_STATS]
+    /// [K][agent_params + N_STATS]
     grad: BufferId,
     /// [file_maps][map_words] the map file's maps (one word when unused).
     bank: BufferId,
 }
 
-/// Trains one agent on `num_envs` envs; the layout already carries an agent
-/// index (params [K][P], envs in blocks per agent) with K = 1.
+/// One agent of the run: the single-agent run it reproduces bit for bit
+/// (its own config), its optimiser and what it carries between updates.
+#[derive(Clone, Debug)]
+struct Agent {
+    cfg: Config,
+    adam: Adam,
+    episodes: u64,
+    last_episode_stats: [Option<f64>; 3],
+    /// Why the agent stopped learning, when it did.
+    stopped: Option<String>,
+}
+
+/// Trains K agents (a population; K = 1 is a plain run) side by side: one
+/// rollout, one GAE and one gradient dispatch per minibatch serve them all,
+/// and the host runs K Adam steps.
 pub struct Trainer {
     cfg: Config,
     dims: ShaderDims,
+    /// Per agent: every agent has the same sizes.
     sizes: Sizes,
     engine: Box<dyn Engine>,
     b: Buffers,
+    /// [K][agent_params]
     params: Vec<f32>,
     params_dirty: bool,
-    adam: Adam,
+    agents: Vec<Agent>,
     update: u32,
-    env_steps: u64,
-    episodes: u64,
-    last_episode_stats: [Option<f64>; 3],
     use_scan: bool,
     last_timing: UpdateTiming,
+    last_agent_metrics: Vec<Option<Metrics>>,
     buffer_bytes: u64,
     /// [file_maps][map_words] the map file's maps (empty for other generators).
     bank: Vec<u32>,
@@ -105,7 +121,7 @@ impl Trainer {
         rec.dispatch(
             Kernel::EnvReset,
             n.div_ceil(64),
-            &[b.envp, b.env_state, b.maps, b.bank],
+            &[b.envp, b.env_state, b.maps, b.bank, b.agents],
         );
         trainer
             .engine
@@ -117,18 +133,49 @@ impl Trainer {
     /// Continues the run a checkpoint holds, on `engine`; with the engine that
     /// wrote it, the run goes on bit for bit as if it had never stopped.
     pub fn from_checkpoint(ck: &Checkpoint, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
+        Self::from_checkpoints(ck.config.clone(), std::slice::from_ref(ck), engine)
+    }
+
+    /// Continues a population from its agents' checkpoints (one per agent, in
+    /// agent order, all of the same update); `cfg` is the population's config.
+    pub fn from_checkpoints(
+        cfg: Config,
+        cks: &[Checkpoint],
+        engine: Box<dyn Engine>,
+    ) -> anyhow::Result<Self> {
+        if cks.len() != cfg.population.agents as usize {
+            bail!(
+                "{} agent checkpoints for a population of {}",
+                cks.len(),
+                cfg.population.agents
+            );
+        }
         // The maps a file-map run trained on travel with its checkpoints.
-        let mut trainer = Self::with_buffers(ck.config.clone(), engine, ck.bank.clone())?;
-        trainer.params = ck.params.clone();
-        trainer.adam = ck.adam.clone();
-        trainer.update = ck.update;
-        trainer.env_steps = ck.env_steps;
-        trainer.episodes = ck.episodes;
-        trainer.last_episode_stats = ck.last_episode_stats;
+        let mut trainer = Self::with_buffers(cfg, engine, cks[0].bank.clone())?;
+        let p = trainer.dims.agent_params() as usize;
+        let mut states = Vec::new();
+        let mut maps = Vec::new();
+        for (k, ck) in cks.iter().enumerate() {
+            if ck.update != cks[0].update || ck.config != trainer.agents[k].cfg {
+                bail!(
+                    "the checkpoint of agent {k} (update {}) does not belong to this population at update {}",
+                    ck.update,
+                    cks[0].update
+                );
+            }
+            trainer.params[k * p..(k + 1) * p].copy_from_slice(&ck.params);
+            let a = &mut trainer.agents[k];
+            a.adam = ck.adam.clone();
+            a.episodes = ck.episodes;
+            a.last_episode_stats = ck.last_episode_stats;
+            states.extend_from_slice(&ck.env_state);
+            maps.extend_from_slice(&ck.maps);
+        }
+        trainer.update = cks[0].update;
         let b = &trainer.b;
         let mut rec = Recording::default();
-        rec.upload(b.env_state, &ck.env_state);
-        rec.upload(b.maps, &ck.maps);
+        rec.upload(b.env_state, &states);
+        rec.upload(b.maps, &maps);
         trainer
             .engine
             .run(&rec)
@@ -136,8 +183,9 @@ impl Trainer {
         Ok(trainer)
     }
 
-    /// The run's state now, env states read back from the engine.
-    pub fn checkpoint(&mut self) -> anyhow::Result<Checkpoint> {
+    /// The run's state now: one checkpoint per agent, each the state of the
+    /// single-agent run that agent reproduces (env states read back from the engine).
+    pub fn agent_checkpoints(&mut self) -> anyhow::Result<Vec<Checkpoint>> {
         let mut rec = Recording::default();
         rec.download(self.b.env_state);
         rec.download(self.b.maps);
@@ -145,21 +193,40 @@ impl Trainer {
             .engine
             .run(&rec)
             .context("reading the env state back")?;
-        let n = self.cfg.train.num_envs as usize;
-        let maps_len = n * 2 * self.dims.map_words() as usize;
-        Ok(Checkpoint {
-            config: self.cfg.clone(),
-            update: self.update,
-            env_steps: self.env_steps,
-            episodes: self.episodes,
-            last_episode_stats: self.last_episode_stats,
-            params: self.params.clone(),
-            adam: self.adam.clone(),
-            env_state: bytemuck::pod_collect_to_vec(&out[0][..n * std::mem::size_of::<EnvState>()]),
-            maps: bytemuck::pod_collect_to_vec(&out[1][..maps_len * 4]),
-            bank: self.bank.clone(),
-            engine: self.engine.results_id(),
-        })
+        let e = (self.cfg.train.num_envs / self.cfg.population.agents) as usize;
+        let map_len = 2 * self.dims.map_words() as usize;
+        let states: Vec<EnvState> = bytemuck::pod_collect_to_vec(
+            &out[0][..self.cfg.train.num_envs as usize * std::mem::size_of::<EnvState>()],
+        );
+        let maps: Vec<u32> = bytemuck::pod_collect_to_vec(&out[1][..states.len() * map_len * 4]);
+        let p = self.dims.agent_params() as usize;
+        let steps_per_update = (e * self.cfg.train.rollout_len as usize) as u64;
+        Ok(self
+            .agents
+            .iter()
+            .enumerate()
+            .map(|(k, a)| Checkpoint {
+                config: a.cfg.clone(),
+                update: self.update,
+                env_steps: steps_per_update * self.update as u64,
+                episodes: a.episodes,
+                last_episode_stats: a.last_episode_stats,
+                params: self.params[k * p..(k + 1) * p].to_vec(),
+                adam: a.adam.clone(),
+                env_state: states[k * e..(k + 1) * e].to_vec(),
+                maps: maps[k * e * map_len..(k + 1) * e * map_len].to_vec(),
+                bank: self.bank.clone(),
+                engine: self.engine.results_id(),
+            })
+            .collect())
+    }
+
+    /// The run's state now, for a run of one agent.
+    pub fn checkpoint(&mut self) -> anyhow::Result<Checkpoint> {
+        if self.agents.len() != 1 {
+            bail!("a population has one checkpoint per agent: use agent_checkpoints");
+        }
+        Ok(self.agent_checkpoints()?.remove(0))
     }
 
     /// Buffers, uniforms and initial parameters; the envs are not started.
@@ -169,8 +236,10 @@ impl Trainer {
         bank: Vec<u32>,
     ) -> anyhow::Result<Self> {
         cfg.validate()?;
+        let agent_cfgs = cfg.agent_configs()?;
+        let k_agents = agent_cfgs.len() as u64;
         let dims = cfg.shader_dims();
-        let sizes = cfg.sizes();
+        let sizes = agent_cfgs[0].sizes();
         let t = &cfg.train;
         let (n, tl) = (t.num_envs as u64, t.rollout_len as u64);
         let p = dims.agent_params() as u64;
@@ -184,13 +253,17 @@ impl Trainer {
             allocated.set(allocated.get() + bytes);
             e.create_buffer(label, bytes, BufferKind::Storage)
         };
+        let uniform = |e: &mut dyn Engine, label: &str, bytes: usize| {
+            e.create_buffer(label, bytes as u64, BufferKind::Uniform)
+        };
         let mut b = Buffers {
-            envp: e.create_buffer(
-                "envp",
-                std::mem::size_of::<EnvParams>() as u64,
-                BufferKind::Uniform,
+            envp: uniform(e, "envp", std::mem::size_of::<EnvParams>())?,
+            agents: uniform(
+                e,
+                "agents",
+                agent_cfgs.len() * std::mem::size_of::<AgentParams>(),
             )?,
-            params: storage(e, "params", p * 4)?,
+            params: storage(e, "params", k_agents * p * 4)?,
             env_state: storage(e, "env_state", n * std::mem::size_of::<EnvState>() as u64)?,
             maps: storage(e, "maps", n * 2 * dims.map_words() as u64 * 4)?,
             ep_stats: storage(
@@ -205,22 +278,14 @@ impl Trainer {
                 tl * n * std::mem::size_of::<Transition>() as u64,
             )?,
             last_value: storage(e, "last_value", n * 4)?,
-            gaep: e.create_buffer(
-                "gaep",
-                std::mem::size_of::<GaeParams>() as u64,
-                BufferKind::Uniform,
-            )?,
+            gaep: uniform(e, "gaep", std::mem::size_of::<GaeParams>())?,
             adv_ret: storage(e, "adv_ret", tl * n * 8)?,
-            ev_out: storage(e, "ev_out", EV_GROUPS as u64 * 16)?,
-            perm: storage(e, "perm", sizes.batch as u64 * 4)?,
-            adv_norm: storage(e, "adv_norm", sizes.minibatches as u64 * 8)?,
-            gradp: e.create_buffer(
-                "gradp",
-                std::mem::size_of::<GradParams>() as u64,
-                BufferKind::Uniform,
-            )?,
-            partials: storage(e, "partials", n_blocks * row * 4)?,
-            grad: storage(e, "grad", row * 4)?,
+            ev_out: storage(e, "ev_out", k_agents * EV_GROUPS as u64 * 16)?,
+            perm: storage(e, "perm", k_agents * sizes.batch as u64 * 4)?,
+            adv_norm: storage(e, "adv_norm", k_agents * sizes.minibatches as u64 * 8)?,
+            gradp: uniform(e, "gradp", std::mem::size_of::<GradParams>())?,
+            partials: storage(e, "partials", k_agents * n_blocks * row * 4)?,
+            grad: storage(e, "grad", k_agents * row * 4)?,
             bank: storage(
                 e,
                 "map_bank",
@@ -231,25 +296,43 @@ impl Trainer {
         let step_ranges =
             crate::shaders::step_ranges(t.rollout_len, dims.rollout_chunk(2 * cfg.env.ray_range));
         for _ in &step_ranges {
-            b.ranges.push(engine.create_buffer(
+            b.ranges.push(uniform(
+                &mut *engine,
                 "range",
-                std::mem::size_of::<StepRange>() as u64,
-                BufferKind::Uniform,
+                std::mem::size_of::<StepRange>(),
             )?);
         }
-        let params = init_params(&dims, cfg.agent.init, t.seed);
-        let adam = Adam::new(params.len(), t.adam_beta1, t.adam_beta2, t.adam_eps);
+        let agent_dims = agent_cfgs[0].shader_dims();
+        let mut params = Vec::with_capacity((k_agents * p) as usize);
+        let agents: Vec<Agent> = agent_cfgs
+            .into_iter()
+            .map(|a| {
+                let at = &a.train;
+                params.extend(init_params(&agent_dims, a.agent.init, at.seed));
+                Agent {
+                    adam: Adam::new(p as usize, at.adam_beta1, at.adam_beta2, at.adam_eps),
+                    cfg: a,
+                    episodes: 0,
+                    last_episode_stats: [None; 3],
+                    stopped: None,
+                }
+            })
+            .collect();
+        let envs_per_agent = t.num_envs / cfg.population.agents;
         let use_scan = match t.gae {
             GaeKernel::Loop => false,
             GaeKernel::Scan => true,
             // The loop has one invocation per env; with few envs and long
-            // rollouts the scan spreads each env over a workgroup.
-            GaeKernel::Auto => t.num_envs <= 64 && t.rollout_len >= 256,
+            // rollouts the scan spreads each env over a workgroup. Chosen by
+            // an agent's envs, so agent k computes what its single run would.
+            GaeKernel::Auto => envs_per_agent <= 64 && t.rollout_len >= 256,
         };
         let mut rec = Recording::default();
-        let mut envp = cfg.env_params(t.num_envs, t.num_envs);
+        let mut envp = cfg.env_params(t.num_envs, envs_per_agent);
         envp.file_maps = bank.len() as u32 / dims.map_words();
+        let agent_params: Vec<AgentParams> = agents.iter().map(|a| a.cfg.agent_params()).collect();
         rec.upload(b.envp, &[envp]);
+        rec.upload(b.agents, &agent_params);
         rec.upload(b.bank, crate::kernels::bank_words(&bank));
         rec.upload(b.gaep, &[cfg.gae_params()]);
         for (id, r) in b.ranges.iter().zip(&step_ranges) {
@@ -264,11 +347,9 @@ impl Trainer {
             b,
             params,
             params_dirty: true,
-            adam,
+            last_agent_metrics: vec![None; agents.len()],
+            agents,
             update: 0,
-            env_steps: 0,
-            episodes: 0,
-            last_episode_stats: [None; 3],
             use_scan,
             last_timing: UpdateTiming::default(),
             buffer_bytes: allocated.get(),
@@ -280,13 +361,41 @@ impl Trainer {
         &self.cfg
     }
 
-    /// The agent's parameters (layout in [`crate::model::tensors`]).
+    /// Every agent's parameters, [K][agent_params] (layout of one agent in
+    /// [`crate::model::tensors`]).
     pub fn params(&self) -> &[f32] {
         &self.params
     }
 
-    pub fn adam(&self) -> &Adam {
-        &self.adam
+    /// Agents in the run.
+    pub fn agent_count(&self) -> usize {
+        self.agents.len()
+    }
+
+    /// Agent `k`'s own config: the single-agent run it reproduces.
+    pub fn agent_config(&self, k: usize) -> &Config {
+        &self.agents[k].cfg
+    }
+
+    /// Agent `k`'s parameters.
+    pub fn agent_params(&self, k: usize) -> &[f32] {
+        let p = self.dims.agent_params() as usize;
+        &self.params[k * p..(k + 1) * p]
+    }
+
+    /// Agent `k`'s optimiser state.
+    pub fn agent_adam(&self, k: usize) -> &Adam {
+        &self.agents[k].adam
+    }
+
+    /// Why agent `k` stopped learning (a non-finite gradient or parameter), if it did.
+    pub fn agent_stopped(&self, k: usize) -> Option<&str> {
+        self.agents[k].stopped.as_deref()
+    }
+
+    /// Each agent's metrics of the last update (`None` for a stopped agent).
+    pub fn agent_metrics(&self) -> &[Option<Metrics>] {
+        &self.last_agent_metrics
     }
 
     pub fn engine_name(&self) -> String {
@@ -315,28 +424,41 @@ impl Trainer {
 
     /// Env steps so far, all envs together.
     pub fn env_steps_done(&self) -> u64 {
-        self.env_steps
+        self.cfg.train.num_envs as u64 * self.cfg.train.rollout_len as u64 * self.update as u64
     }
 
     /// Episodes finished so far, all envs together.
     pub fn episodes_done(&self) -> u64 {
-        self.episodes
+        self.agents.iter().map(|a| a.episodes).sum()
     }
 
-    /// Runs one update and returns its metrics.
+    /// Runs one update of every agent and returns the run's metrics: with one
+    /// agent its own, with several the mean over the agents still learning
+    /// (env steps, SPS and episodes summed); [`Trainer::agent_metrics`] has each.
+    /// With several agents, one whose gradient or parameters turn non-finite
+    /// stops learning and the others go on; with one, that is an error.
     pub fn update(&mut self) -> anyhow::Result<Metrics> {
         let start = Instant::now();
         let t = self.cfg.train.clone();
         let b = &self.b;
         self.update += 1;
-        let lr = if t.anneal_lr {
-            annealed_lr(t.lr, self.update, t.updates)
-        } else {
-            t.lr
-        };
         let (n, tl) = (t.num_envs, t.rollout_len);
+        let k_agents = self.agents.len();
+        let e = n / k_agents as u32;
+        let lrs: Vec<f64> = self
+            .agents
+            .iter()
+            .map(|a| {
+                let at = &a.cfg.train;
+                if at.anneal_lr {
+                    annealed_lr(at.lr, self.update, at.updates)
+                } else {
+                    at.lr
+                }
+            })
+            .collect();
 
-        // ROLLOUT: every env runs T steps under the current policy.
+        // ROLLOUT: every env runs T steps under its agent's current policy.
         let mut rec = Recording::default();
         if self.params_dirty {
             rec.upload(b.params, &self.params);
@@ -356,28 +478,22 @@ impl Trainer {
                     b.last_value,
                     *r,
                     b.bank,
+                    b.agents,
                 ],
             );
         }
         rec.download(b.ep_stats);
 
         // ADVANTAGE: GAE newest to oldest, and the explained variance's sums.
+        let gae = [b.gaep, b.transitions, b.last_value, b.adv_ret, b.agents];
         if self.use_scan {
-            rec.dispatch(
-                Kernel::GaeScan,
-                n,
-                &[b.gaep, b.transitions, b.last_value, b.adv_ret],
-            );
+            rec.dispatch(Kernel::GaeScan, n, &gae);
         } else {
-            rec.dispatch(
-                Kernel::GaeLoop,
-                n.div_ceil(64),
-                &[b.gaep, b.transitions, b.last_value, b.adv_ret],
-            );
+            rec.dispatch(Kernel::GaeLoop, n.div_ceil(64), &gae);
         }
         rec.dispatch(
             Kernel::EvPartials,
-            EV_GROUPS as u32,
+            (k_agents * EV_GROUPS) as u32,
             &[b.gaep, b.transitions, b.adv_ret, b.ev_out],
         );
         rec.download(b.ev_out);
@@ -387,7 +503,7 @@ impl Trainer {
         let mb = self.sizes.minibatch;
         let n_blocks = mb.div_ceil(self.dims.grad_block());
         let mut gradp = GradParams {
-            agent: 0,
+            agents: k_agents as u32,
             mb_start: 0,
             mb_size: mb,
             mb_index: 0,
@@ -395,25 +511,35 @@ impl Trainer {
             loss: if ppo { LOSS_PPO } else { LOSS_A2C },
             norm_adv: (t.norm_adv && ppo) as u32,
             clip_vloss: (t.clip_vloss && ppo) as u32,
-            clip_coef: t.clip_coef,
-            vf_coef: t.vf_coef,
-            ent_coef: t.ent_coef,
             inv_mb: 1.0 / mb as f32,
+            batch: self.sizes.batch,
+            minibatches: self.sizes.minibatches,
+            _pad0: 0,
         };
+        let p = self.dims.agent_params() as usize;
         let row = self.dims.grad_row();
-        let mut stat_sums = [0.0f64; N_STATS];
-        let mut grad_norm_sum = 0.0;
+        let mut stat_sums = vec![[0.0f64; N_STATS]; k_agents];
+        let mut grad_norm_sums = vec![0.0f64; k_agents];
         let mut first_out: Option<Vec<Vec<u8>>> = None;
         let mut steps_taken = 0u32;
         let mut engine_s = 0.0;
+        let mut perm = vec![0u32; k_agents * self.sizes.batch as usize];
         for epoch in 0..t.epochs {
-            let perm = permutation(self.sizes.batch, t.seed, self.update, epoch);
+            // Each agent's own shuffle of its own samples, as its single run
+            // draws it, placed at their indices in the shared [T][N] buffers.
+            for (k, a) in self.agents.iter().enumerate() {
+                let order = permutation(self.sizes.batch, a.cfg.train.seed, self.update, epoch);
+                let out = &mut perm[k * order.len()..(k + 1) * order.len()];
+                for (o, i) in out.iter_mut().zip(order) {
+                    *o = agent_sample(k as u32, i, n, e);
+                }
+            }
             rec.upload(b.perm, &perm);
             if gradp.norm_adv == 1 {
                 rec.upload(b.gradp, &[gradp]);
                 rec.dispatch(
                     Kernel::AdvStats,
-                    self.sizes.minibatches,
+                    k_agents as u32 * self.sizes.minibatches,
                     &[b.gradp, b.perm, b.adv_ret, b.adv_norm],
                 );
             }
@@ -423,7 +549,7 @@ impl Trainer {
                 rec.upload(b.gradp, &[gradp]);
                 rec.dispatch(
                     Kernel::Grad,
-                    n_blocks,
+                    k_agents as u32 * n_blocks,
                     &[
                         b.gradp,
                         b.params,
@@ -433,11 +559,12 @@ impl Trainer {
                         b.perm,
                         b.adv_norm,
                         b.partials,
+                        b.agents,
                     ],
                 );
                 rec.dispatch(
                     Kernel::GradReduce,
-                    row as u32,
+                    (k_agents * row) as u32,
                     &[b.gradp, b.partials, b.grad],
                 );
                 rec.download(b.grad);
@@ -449,21 +576,51 @@ impl Trainer {
                 if first_out.is_none() {
                     first_out = Some(out);
                 }
-                let all: Vec<f32> = bytemuck::pod_collect_to_vec(&grad_bytes[..row * 4]);
-                let (grad, stats) = all.split_at(self.dims.agent_params() as usize);
-                let mut grad = grad.to_vec();
-                if grad.iter().any(|g| !g.is_finite()) {
-                    bail!("update {}, epoch {}, minibatch {}: the gradient is not finite (NaN or Inf); lower train.lr or set train.max_grad_norm", self.update, epoch + 1, m + 1);
+                let all: Vec<f32> = bytemuck::pod_collect_to_vec(&grad_bytes[..k_agents * row * 4]);
+                let at = format!(
+                    "update {}, epoch {}, minibatch {}",
+                    self.update,
+                    epoch + 1,
+                    m + 1
+                );
+                for (k, a) in self.agents.iter_mut().enumerate() {
+                    if a.stopped.is_some() {
+                        continue;
+                    }
+                    let (grad, stats) = all[k * row..(k + 1) * row].split_at(p);
+                    let mut grad = grad.to_vec();
+                    if grad.iter().any(|g| !g.is_finite()) {
+                        a.stopped = Some(format!("{at}: the gradient is not finite (NaN or Inf); lower train.lr or set train.max_grad_norm"));
+                        continue;
+                    }
+                    grad_norm_sums[k] += clip_grad_norm(&mut grad, a.cfg.train.max_grad_norm);
+                    for (s, v) in stat_sums[k].iter_mut().zip(stats) {
+                        *s += *v as f64;
+                    }
+                    let params = &mut self.params[k * p..(k + 1) * p];
+                    // Kept only with several agents: a stopped agent keeps its
+                    // last finite parameters while the others go on.
+                    let before = (k_agents > 1).then(|| params.to_vec());
+                    a.adam.step(params, &grad, lrs[k]);
+                    if let Some(i) = params.iter().position(|p| !p.is_finite()) {
+                        a.stopped = Some(format!(
+                            "{at}: Adam made parameter {i} non-finite; lower train.lr"
+                        ));
+                        if let Some(before) = before {
+                            params.copy_from_slice(&before);
+                        }
+                    }
                 }
-                grad_norm_sum += clip_grad_norm(&mut grad, t.max_grad_norm);
-                for (s, v) in stat_sums.iter_mut().zip(stats) {
-                    *s += *v as f64;
+                if k_agents == 1 {
+                    if let Some(why) = &self.agents[0].stopped {
+                        bail!("{why}");
+                    }
                 }
-                // A failed update ends the run (the CLI keeps the last good
-                // checkpoint), so the step needs no copy to fall back on.
-                self.adam.step(&mut self.params, &grad, lr);
-                if let Some(i) = self.params.iter().position(|p| !p.is_finite()) {
-                    bail!("update {}, epoch {}, minibatch {}: Adam made parameter {i} non-finite; lower train.lr", self.update, epoch + 1, m + 1);
+                if self.agents.iter().all(|a| a.stopped.is_some()) {
+                    bail!(
+                        "every agent stopped learning; agent 0: {}",
+                        self.agents[0].stopped.as_deref().unwrap_or_default()
+                    );
                 }
                 rec.upload(b.params, &self.params);
                 steps_taken += 1;
@@ -476,7 +633,8 @@ impl Trainer {
         let ep: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
             &first[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
         );
-        let ev: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&first[1][..EV_GROUPS * 16]);
+        let ev: Vec<[f32; 4]> =
+            bytemuck::pod_collect_to_vec(&first[1][..k_agents * EV_GROUPS * 16]);
         if let Some(short) = ep.iter().position(|s| s.steps != tl) {
             bail!(
                 "update {}: env {short} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",
@@ -485,50 +643,64 @@ impl Trainer {
                 self.engine.describe()
             );
         }
-        let (mut episodes, mut ret, mut targets, mut collisions) = (0u64, 0.0f64, 0u64, 0u64);
-        for s in &ep {
-            episodes += s.episodes as u64;
-            ret += s.ret as f64;
-            targets += s.targets as u64;
-            collisions += s.collisions as u64;
-        }
-        if episodes > 0 {
-            let e = episodes as f64;
-            self.last_episode_stats = [
-                Some(ret / e),
-                Some(targets as f64 / e),
-                Some(collisions as f64 / e),
-            ];
-        }
-        self.episodes += episodes;
-        let batch = self.sizes.batch as f64;
-        let sum = |k: usize| ev.iter().map(|r| r[k] as f64).sum::<f64>();
-        let var_y = sum(1) / batch - (sum(0) / batch).powi(2);
-        let var_e = sum(3) / batch - (sum(2) / batch).powi(2);
-        self.env_steps += n as u64 * tl as u64;
-        let k = steps_taken as f64;
         let elapsed = start.elapsed().as_secs_f64();
         self.last_timing = UpdateTiming {
             total_s: elapsed,
             engine_s,
         };
-        Ok(Metrics {
-            update: self.update,
-            env_steps: self.env_steps,
-            sps: (n as f64 * tl as f64) / elapsed.max(1e-9),
-            episodes: episodes as u32,
-            mean_return: self.last_episode_stats[0],
-            targets_per_episode: self.last_episode_stats[1],
-            collisions_per_episode: self.last_episode_stats[2],
-            actor_loss: stat_sums[STAT_ACTOR_LOSS] / k,
-            critic_loss: stat_sums[STAT_CRITIC_LOSS] / k,
-            entropy: stat_sums[STAT_ENTROPY] / k,
-            approx_kl: stat_sums[STAT_APPROX_KL] / k,
-            clip_frac: stat_sums[STAT_CLIP_FRAC] / k,
-            explained_variance: (var_y > 0.0).then(|| 1.0 - var_e / var_y),
-            grad_norm: grad_norm_sum / k,
-            lr,
-        })
+        let agent_steps = e as u64 * tl as u64;
+        let batch = self.sizes.batch as f64;
+        let steps = steps_taken as f64;
+        let mut all_episodes = 0u32;
+        for (k, a) in self.agents.iter_mut().enumerate() {
+            let (mut episodes, mut ret, mut targets, mut collisions) = (0u64, 0.0f64, 0u64, 0u64);
+            for s in &ep[k * e as usize..(k + 1) * e as usize] {
+                episodes += s.episodes as u64;
+                ret += s.ret as f64;
+                targets += s.targets as u64;
+                collisions += s.collisions as u64;
+            }
+            if episodes > 0 {
+                let n_ep = episodes as f64;
+                a.last_episode_stats = [
+                    Some(ret / n_ep),
+                    Some(targets as f64 / n_ep),
+                    Some(collisions as f64 / n_ep),
+                ];
+            }
+            a.episodes += episodes;
+            all_episodes += episodes as u32;
+            let rows = &ev[k * EV_GROUPS..(k + 1) * EV_GROUPS];
+            let sum = |c: usize| rows.iter().map(|r| r[c] as f64).sum::<f64>();
+            let var_y = sum(1) / batch - (sum(0) / batch).powi(2);
+            let var_e = sum(3) / batch - (sum(2) / batch).powi(2);
+            let st = &stat_sums[k];
+            self.last_agent_metrics[k] = a.stopped.is_none().then(|| Metrics {
+                update: self.update,
+                env_steps: agent_steps * self.update as u64,
+                sps: agent_steps as f64 / elapsed.max(1e-9),
+                episodes: episodes as u32,
+                mean_return: a.last_episode_stats[0],
+                targets_per_episode: a.last_episode_stats[1],
+                collisions_per_episode: a.last_episode_stats[2],
+                actor_loss: st[STAT_ACTOR_LOSS] / steps,
+                critic_loss: st[STAT_CRITIC_LOSS] / steps,
+                entropy: st[STAT_ENTROPY] / steps,
+                approx_kl: st[STAT_APPROX_KL] / steps,
+                clip_frac: st[STAT_CLIP_FRAC] / steps,
+                explained_variance: (var_y > 0.0).then(|| 1.0 - var_e / var_y),
+                grad_norm: grad_norm_sums[k] / steps,
+                lr: lrs[k],
+            });
+        }
+        if k_agents == 1 {
+            return Ok(self.last_agent_metrics[0].clone().expect("a live agent"));
+        }
+        let mut m = Metrics::mean(self.last_agent_metrics.iter().flatten());
+        m.env_steps = self.env_steps_done();
+        m.sps = (n as f64 * tl as f64) / elapsed.max(1e-9);
+        m.episodes = all_episodes;
+        Ok(m)
     }
 }
 

@@ -138,7 +138,8 @@ fn walls_obstacles_and_target_redraw() {
     let envs = one_env(&d, free_mask(&d, &PICTURE), s);
     // left (border), down (border), right, up (obstacle), right, up, up, up, right (target), up (border).
     let actions = [2, 1, 3, 0, 3, 0, 0, 0, 3, 0];
-    let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &actions).unwrap();
+    let out =
+        kernels::env_step(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &envs, &actions).unwrap();
     let path: Vec<(i32, i32)> = (0..10)
         .map(|t| {
             let (x, y, _, _) = pos(&d, &out.obs, t);
@@ -187,7 +188,7 @@ fn walls_obstacles_and_target_redraw() {
     let want = expected_target(
         &d,
         &envs.maps[d.map_words() as usize..],
-        p.seed,
+        cfg.train.seed,
         0,
         9,
         (3, 3),
@@ -223,7 +224,15 @@ fn truncation_counts_the_episode_and_resets() {
             ..Default::default()
         };
         let envs = one_env(&d, free_mask(&d, &["....", "....", "....", "...."]), s);
-        let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &[3, 3, 1, 0]).unwrap();
+        let out = kernels::env_step(
+            &mut *cpu(d),
+            &d,
+            &p,
+            &[cfg.agent_params()],
+            &envs,
+            &[3, 3, 1, 0],
+        )
+        .unwrap();
         let flags: Vec<u32> = out.transitions.iter().map(|t| t.flags).collect();
         assert_eq!(flags, vec![0, 0, FLAG_TRUNCATED, 0]);
         let fin = out.envs.states[0];
@@ -237,7 +246,7 @@ fn truncation_counts_the_episode_and_resets() {
         let new_target = expected_target(
             &d,
             &out.envs.maps[d.map_words() as usize..],
-            p.seed,
+            cfg.train.seed,
             1,
             0,
             (0, 0),
@@ -279,7 +288,7 @@ fn rays_measure_distance_to_obstacles_and_borders() {
         ..Default::default()
     };
     let envs = one_env(&d, free_mask(&d, &PICTURE), s);
-    let out = kernels::env_step(&mut *cpu(d), &d, &p, &envs, &[0]).unwrap();
+    let out = kernels::env_step(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &envs, &[0]).unwrap();
     let rays = &out.obs[4..8];
     // +x: blocked at the first half step; +y: free for the whole range; -x: border at the second; -y: free.
     assert_eq!(rays, &[0.25, 1.0, 0.5, 1.0]);
@@ -292,7 +301,7 @@ fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
     cfg.train.num_envs = 512;
     let d = cfg.shader_dims();
     let p = cfg.env_params(512, 512);
-    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &[]).unwrap();
+    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &[]).unwrap();
     let mw = d.map_words() as usize;
     let (mut blocked, mut cells) = (0usize, 0usize);
     for e in 0..512 {
@@ -349,12 +358,14 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
         let p = cfg.env_params(n, n);
         let mut g = gpu(d);
         let mut c = cpu(d);
-        let start_c = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
-        let start_g = kernels::env_reset(&mut *g, &d, &p, &[]).unwrap();
+        let start_c = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
+        let start_g = kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap();
         assert_eq!(start_g, start_c, "env_reset {w}x{h}");
         let actions = random_actions(101 * n as usize, w as u64);
-        let oc = kernels::env_step(&mut *c, &d, &p, &start_c, &actions).unwrap();
-        let og = kernels::env_step(&mut *g, &d, &p, &start_c, &actions).unwrap();
+        let oc =
+            kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start_c, &actions).unwrap();
+        let og =
+            kernels::env_step(&mut *g, &d, &p, &[cfg.agent_params()], &start_c, &actions).unwrap();
         assert_eq!(og.envs, oc.envs, "states and maps {w}x{h}");
         assert_eq!(og.obs, oc.obs, "observations {w}x{h}");
         assert_eq!(og.transitions, oc.transitions, "rewards and flags {w}x{h}");
@@ -387,7 +398,10 @@ fn generated(map: &str, w: u32, h: u32, n: u32) -> (ShaderDims, kernels::Envs) {
     cfg = cfg.with_overrides(&[format!("env.map=\"{map}\"")]).unwrap();
     let d = cfg.shader_dims();
     let p = cfg.env_params(n, n);
-    (d, kernels::env_reset(&mut *cpu(d), &d, &p, &[]).unwrap())
+    (
+        d,
+        kernels::env_reset(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &[]).unwrap(),
+    )
 }
 
 #[test]
@@ -485,14 +499,19 @@ fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
             let (mut g, mut c) = (gpu(d), cpu(d));
-            let start = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
-            assert_eq!(kernels::env_reset(&mut *g, &d, &p, &[]).unwrap(), start);
+            let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
+            assert_eq!(
+                kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap(),
+                start
+            );
             let actions: Vec<u32> = random_actions(101 * n as usize, w as u64 + 3)
                 .iter()
                 .map(|a| a % 2)
                 .collect();
-            let oc = kernels::env_step(&mut *c, &d, &p, &start, &actions).unwrap();
-            let og = kernels::env_step(&mut *g, &d, &p, &start, &actions).unwrap();
+            let oc = kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start, &actions)
+                .unwrap();
+            let og = kernels::env_step(&mut *g, &d, &p, &[cfg.agent_params()], &start, &actions)
+                .unwrap();
             assert_eq!(og.envs, oc.envs, "turtlebot {map} states {w}x{h}");
             assert_eq!(og.obs, oc.obs, "turtlebot {map} observations {w}x{h}");
             assert_eq!(
@@ -517,12 +536,14 @@ fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
             let (mut g, mut c) = (gpu(d), cpu(d));
-            let start_c = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
-            let start_g = kernels::env_reset(&mut *g, &d, &p, &[]).unwrap();
+            let start_c = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
+            let start_g = kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap();
             assert_eq!(start_g, start_c, "{map} env_reset {w}x{h}");
             let actions = random_actions(101 * n as usize, w as u64 + 7);
-            let oc = kernels::env_step(&mut *c, &d, &p, &start_c, &actions).unwrap();
-            let og = kernels::env_step(&mut *g, &d, &p, &start_c, &actions).unwrap();
+            let oc = kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start_c, &actions)
+                .unwrap();
+            let og = kernels::env_step(&mut *g, &d, &p, &[cfg.agent_params()], &start_c, &actions)
+                .unwrap();
             assert_eq!(og.envs, oc.envs, "{map} states and maps {w}x{h}");
             assert_eq!(og.obs, oc.obs, "{map} observations {w}x{h}");
             assert_eq!(og.transitions, oc.transitions, "{map} rewards {w}x{h}");
@@ -561,7 +582,7 @@ fn one_step(cfg: &Config, picture: &[&str], s: EnvState, actions: &[u32]) -> ker
     let mut p = cfg.env_params(1, 1);
     p.rollout_len = actions.len() as u32;
     let envs = one_env(&d, free_mask(&d, picture), s);
-    kernels::env_step(&mut *cpu(d), &d, &p, &envs, actions).unwrap()
+    kernels::env_step(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &envs, actions).unwrap()
 }
 
 #[test]
@@ -655,7 +676,8 @@ fn turtlebot_bumps_draw_uniform_headings() {
         s.heading = 0;
         let envs = one_env(&d, free_mask(&d, &picture), s);
         // Turning by a half turn from 0 faces -x: into the wall at x = 0.
-        let out = kernels::env_step(&mut *engine, &d, &p, &envs, &[0]).unwrap();
+        let out =
+            kernels::env_step(&mut *engine, &d, &p, &[cfg.agent_params()], &envs, &[0]).unwrap();
         let after = out.envs.states[0];
         if after.collisions > s.collisions {
             headings.push(after.heading);
@@ -687,7 +709,7 @@ fn file_maps_are_drawn_per_episode_from_the_file() {
     assert_eq!(bank.len(), 2 * d.map_words() as usize);
     let mut p = cfg.env_params(300, 300);
     p.file_maps = 2;
-    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &bank).unwrap();
+    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &bank).unwrap();
     let mw = d.map_words() as usize;
     let mut counts = [0; 2];
     for e in 0..300 {
@@ -718,14 +740,19 @@ fn gpu_file_maps_are_bit_exact_with_cpu_twin() {
         let mut p = cfg.env_params(n, n);
         p.file_maps = 2;
         let (mut g, mut c) = (gpu(d), cpu(d));
-        let start = kernels::env_reset(&mut *c, &d, &p, &bank).unwrap();
-        assert_eq!(kernels::env_reset(&mut *g, &d, &p, &bank).unwrap(), start);
+        let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &bank).unwrap();
+        assert_eq!(
+            kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &bank).unwrap(),
+            start
+        );
         let actions: Vec<u32> = random_actions(101 * n as usize, 5)
             .iter()
             .map(|a| a % d.n_actions)
             .collect();
-        let oc = kernels::env_step(&mut *c, &d, &p, &start, &actions).unwrap();
-        let og = kernels::env_step(&mut *g, &d, &p, &start, &actions).unwrap();
+        let oc =
+            kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start, &actions).unwrap();
+        let og =
+            kernels::env_step(&mut *g, &d, &p, &[cfg.agent_params()], &start, &actions).unwrap();
         assert_eq!(og.envs, oc.envs, "file {dynamics} states");
         assert_eq!(og.obs, oc.obs, "file {dynamics} observations");
         assert_eq!(og.transitions, oc.transitions, "file {dynamics} rewards");

@@ -7,8 +7,10 @@ use gridnav::kernels;
 use gridnav::layout::*;
 use gridnav::shaders::ShaderDims;
 
-fn dims() -> ShaderDims {
+/// Kernels for `agents` agents.
+fn dims(agents: u32) -> ShaderDims {
     ShaderDims {
+        agents,
         rays: 0,
         h1: 8,
         h2: 8,
@@ -22,11 +24,14 @@ fn dims() -> ShaderDims {
 
 struct Case {
     p: GaeParams,
+    /// Each agent its own gamma and lambda.
+    agents: Vec<AgentParams>,
     transitions: Vec<Transition>,
     last_value: Vec<f32>,
 }
 
-fn case(n: u32, t: u32, seed: u64, bootstrap: bool) -> Case {
+/// `n` envs in blocks of `n / agents`, agent k with gamma 0.99 - 0.03 k and lambda 0.95 - 0.1 k.
+fn case(n: u32, t: u32, seed: u64, bootstrap: bool, agents: u32) -> Case {
     let mut rng = TestRng::new(seed);
     let transitions = (0..n * t)
         .map(|_| {
@@ -56,15 +61,19 @@ fn case(n: u32, t: u32, seed: u64, bootstrap: bool) -> Case {
     let p = GaeParams {
         n_envs: n,
         rollout_len: t,
-        gamma: 0.99,
-        lambda: 0.95,
+        envs_per_agent: n / agents,
         bootstrap_truncation: bootstrap as u32,
-        _pad0: 0,
-        _pad1: 0,
-        _pad2: 0,
     };
+    let agents = (0..agents)
+        .map(|k| AgentParams {
+            gamma: 0.99 - 0.03 * k as f32,
+            lambda: 0.95 - 0.1 * k as f32,
+            ..AgentParams::default()
+        })
+        .collect();
     Case {
         p,
+        agents,
         transitions,
         last_value,
     }
@@ -74,9 +83,10 @@ fn case(n: u32, t: u32, seed: u64, bootstrap: bool) -> Case {
 /// bootstrap: next value is the saved final-observation value on truncation.
 fn reference(c: &Case) -> Vec<[f32; 2]> {
     let (n, t) = (c.p.n_envs as usize, c.p.rollout_len as usize);
-    let (gamma, lam) = (c.p.gamma as f64, c.p.lambda as f64);
     let mut out = vec![[0.0f32; 2]; n * t];
     for env in 0..n {
+        let agent = &c.agents[env / c.p.envs_per_agent as usize];
+        let (gamma, lam) = (agent.gamma as f64, agent.lambda as f64);
         let mut lastgaelam = 0.0f64;
         for step in (0..t).rev() {
             let tr = &c.transitions[step * n + env];
@@ -106,21 +116,22 @@ fn flat(v: &[[f32; 2]]) -> Vec<f32> {
 }
 
 fn run(engine: &mut dyn gridnav::recording::Engine, scan: bool, c: &Case) -> Vec<f32> {
-    flat(&kernels::gae(engine, scan, &c.p, &c.transitions, &c.last_value).unwrap())
+    flat(&kernels::gae(engine, scan, &c.p, &c.agents, &c.transitions, &c.last_value).unwrap())
 }
 
 #[test]
 fn cpu_twins_match_cleanrl_reference() {
-    for (n, t, seed, boot) in [
-        (7, 123, 1, true),
-        (7, 123, 2, false),
-        (1, 1, 3, true),
-        (3, 1000, 4, true),
-        (5, 257, 5, true),
+    for (n, t, seed, boot, k) in [
+        (7, 123, 1, true, 1),
+        (7, 123, 2, false, 7),
+        (1, 1, 3, true, 1),
+        (3, 1000, 4, true, 3),
+        (5, 257, 5, true, 1),
+        (70, 33, 6, true, 7),
     ] {
-        let c = case(n, t, seed, boot);
+        let c = case(n, t, seed, boot, k);
         let want = flat(&reference(&c));
-        let mut e = cpu(dims());
+        let mut e = cpu(dims(k));
         assert_close(
             &format!("loop N={n} T={t}"),
             &run(&mut *e, false, &c),
@@ -138,13 +149,20 @@ fn cpu_twins_match_cleanrl_reference() {
 
 #[test]
 fn gpu_kernels_match_cpu_twins() {
-    let mut g = gpu(dims());
-    let mut c_engine = cpu(dims());
-    for (n, t, seed) in [(7, 123, 11), (1, 1000, 12), (70, 33, 13), (1, 1, 14)] {
-        let c = case(n, t, seed, true);
+    let mut gpus = [gpu(dims(1)), gpu(dims(7))];
+    let mut c_engine = cpu(dims(1));
+    for (n, t, seed, k) in [
+        (7, 123, 11, 1),
+        (1, 1000, 12, 1),
+        (70, 33, 13, 7),
+        (1, 1, 14, 1),
+        (7, 300, 15, 7),
+    ] {
+        let c = case(n, t, seed, true, k);
+        let g = &mut gpus[(k > 1) as usize];
         let want = flat(&reference(&c));
         for scan in [false, true] {
-            let got = run(&mut *g, scan, &c);
+            let got = run(&mut **g, scan, &c);
             assert_close(
                 &format!("gpu scan={scan} N={n} T={t} vs twin"),
                 &got,

@@ -17,10 +17,28 @@ const DIMS: ShaderDims = ShaderDims {
     map_h: 8,
     maze: false,
     turtlebot: false,
+    agents: 1,
+};
+
+/// The clip range and loss coefficients of the single-agent tests.
+const AGENT: AgentParams = AgentParams {
+    seed: 0,
+    gamma: 0.99,
+    lambda: 0.95,
+    clip_coef: 0.2,
+    vf_coef: 0.5,
+    ent_coef: 0.05,
+    progress: 1.0,
+    step_cost: 0.01,
+    collision: 0.1,
+    goal: 10.0,
+    _pad0: 0,
+    _pad1: 0,
 };
 
 struct Data {
     params: Vec<f32>,
+    agents: Vec<AgentParams>,
     obs: Vec<f32>,
     transitions: Vec<Transition>,
     adv_ret: Vec<[f32; 2]>,
@@ -54,6 +72,7 @@ fn data(batch: usize, seed: u64) -> Data {
     }
     Data {
         params,
+        agents: vec![AGENT],
         obs,
         transitions,
         adv_ret,
@@ -63,7 +82,7 @@ fn data(batch: usize, seed: u64) -> Data {
 
 fn grad_params(loss: u32, mb_start: u32, mb_size: u32) -> GradParams {
     GradParams {
-        agent: 0,
+        agents: 1,
         mb_start,
         mb_size,
         mb_index: 0,
@@ -71,10 +90,10 @@ fn grad_params(loss: u32, mb_start: u32, mb_size: u32) -> GradParams {
         loss,
         norm_adv: (loss == LOSS_PPO) as u32,
         clip_vloss: (loss == LOSS_PPO) as u32,
-        clip_coef: 0.2,
-        vf_coef: 0.5,
-        ent_coef: 0.05,
         inv_mb: 1.0 / mb_size as f32,
+        batch: 100,
+        minibatches: 1,
+        _pad0: 0,
     }
 }
 
@@ -107,6 +126,7 @@ fn forward(p: &[f64], net: &str, x: &[f64]) -> Vec<f64> {
 
 /// The minibatch loss as CleanRL writes it (ppo) or as the paper states it (a2c), in f64.
 fn loss(p: &[f64], d: &Data, g: &GradParams) -> f64 {
+    let hp = d.agents[0];
     let od = DIMS.obs_dim() as usize;
     let idx: Vec<usize> = (0..g.mb_size as usize)
         .map(|i| d.perm[g.mb_start as usize + i] as usize)
@@ -135,7 +155,7 @@ fn loss(p: &[f64], d: &Data, g: &GradParams) -> f64 {
         } else {
             let a = (advs[k] - mean) / (std + 1e-8);
             let ratio = (logp[tr.action as usize] - tr.logp as f64).exp();
-            let c = g.clip_coef as f64;
+            let c = hp.clip_coef as f64;
             pg += (-a * ratio).max(-a * ratio.clamp(1.0 - c, 1.0 + c));
             let old = tr.value as f64;
             let vc = old + (v - old).clamp(-c, c);
@@ -144,15 +164,16 @@ fn loss(p: &[f64], d: &Data, g: &GradParams) -> f64 {
     }
     let (pg, vl, ent) = (pg / m, vl / m, ent / m);
     if g.loss == LOSS_A2C {
-        pg + vl - g.ent_coef as f64 * ent
+        pg + vl - hp.ent_coef as f64 * ent
     } else {
-        pg - g.ent_coef as f64 * ent + g.vf_coef as f64 * vl
+        pg - hp.ent_coef as f64 * ent + hp.vf_coef as f64 * vl
     }
 }
 
 fn batch(d: &Data) -> GradBatch<'_> {
     GradBatch {
         params: &d.params,
+        agents: &d.agents,
         obs: &d.obs,
         transitions: &d.transitions,
         adv_ret: &d.adv_ret,
@@ -167,7 +188,7 @@ fn adv_norm(
 ) -> Vec<[f32; 2]> {
     // adv_stats reads minibatch m at m * mb_size; shift the permutation so minibatch 0 starts at mb_start.
     let perm: Vec<u32> = d.perm[g.mb_start as usize..].to_vec();
-    kernels::adv_stats(engine, g, 1, &perm, &d.adv_ret).unwrap()
+    kernels::adv_stats(engine, g, &perm, &d.adv_ret).unwrap()
 }
 
 #[test]
@@ -234,9 +255,15 @@ fn loss_statistics_match_reference() {
     let stats = &got[DIMS.agent_params() as usize..];
     assert_eq!(stats.len(), N_STATS);
     // With ent_coef = 0 the a2c loss is actor + critic; recompute both from the f64 loss.
-    let g0 = GradParams { ent_coef: 0.0, ..g };
+    let d0 = Data {
+        agents: vec![AgentParams {
+            ent_coef: 0.0,
+            ..AGENT
+        }],
+        ..data(64, 9)
+    };
     let p64: Vec<f64> = d.params.iter().map(|&v| v as f64).collect();
-    let total = loss(&p64, &d, &g0);
+    let total = loss(&p64, &d0, &g);
     assert!(
         close(
             stats[STAT_ACTOR_LOSS] + stats[STAT_CRITIC_LOSS],
@@ -248,8 +275,93 @@ fn loss_statistics_match_reference() {
     assert!(stats[STAT_ENTROPY] > 0.0 && stats[STAT_ENTROPY] <= 4f32.ln() + 1e-6);
 }
 
+/// A population's gradient: K agents, each with its own parameters, clip
+/// range, coefficients, sample order and advantage normalisation, in one
+/// dispatch; agent k's row must be exactly what a one-agent call gives.
+fn check_population_gradient(
+    engine_k: &mut dyn gridnav::recording::Engine,
+    engine_1: &mut dyn gridnav::recording::Engine,
+    what: &str,
+) {
+    const K: usize = 3;
+    let dk = ShaderDims {
+        agents: K as u32,
+        ..DIMS
+    };
+    let p = DIMS.agent_params() as usize;
+    let (batch_k, mb) = (100usize, 30u32);
+    let each: Vec<Data> = (0..K).map(|k| data(batch_k, 20 + k as u64)).collect();
+    let mut params = Vec::new();
+    let mut agents = Vec::new();
+    let mut perm = Vec::new();
+    for (k, d) in each.iter().enumerate() {
+        params.extend_from_slice(&d.params);
+        agents.push(AgentParams {
+            clip_coef: 0.1 + 0.1 * k as f32,
+            vf_coef: 0.25 * (k + 1) as f32,
+            ent_coef: 0.02 * k as f32,
+            ..AGENT
+        });
+        perm.extend_from_slice(&d.perm);
+    }
+    // All agents read the same samples, each in its own order.
+    let shared = &each[0];
+    for loss_kind in [LOSS_A2C, LOSS_PPO] {
+        let g = GradParams {
+            agents: K as u32,
+            batch: batch_k as u32,
+            minibatches: 3,
+            mb_index: 1,
+            ..grad_params(loss_kind, mb, mb)
+        };
+        let norm = kernels::adv_stats(engine_k, &g, &perm, &shared.adv_ret).unwrap();
+        assert_eq!(norm.len(), K * 3);
+        let b = GradBatch {
+            params: &params,
+            agents: &agents,
+            perm: &perm,
+            ..batch(shared)
+        };
+        let all = kernels::grad(engine_k, &dk, &g, &b, &norm).unwrap();
+        let row = DIMS.grad_row();
+        assert_eq!(all.len(), K * row);
+        for k in 0..K {
+            let g1 = GradParams { agents: 1, ..g };
+            let perm_k = &perm[k * batch_k..(k + 1) * batch_k];
+            let norm_k = kernels::adv_stats(engine_1, &g1, perm_k, &shared.adv_ret).unwrap();
+            assert_eq!(
+                norm_k[..],
+                norm[k * 3..(k + 1) * 3],
+                "{what} agent {k} adv_stats"
+            );
+            let one = GradBatch {
+                params: &params[k * p..(k + 1) * p],
+                agents: &agents[k..k + 1],
+                perm: perm_k,
+                ..batch(shared)
+            };
+            let want = kernels::grad(engine_1, &DIMS, &g1, &one, &norm_k).unwrap();
+            assert_eq!(
+                &all[k * row..(k + 1) * row],
+                &want[..],
+                "{what} loss {loss_kind} agent {k}"
+            );
+        }
+        // The agents' settings differ, so their gradients do.
+        assert_ne!(&all[..row], &all[row..2 * row]);
+    }
+}
+
+#[test]
+fn population_gradient_on_cpu_is_each_agents_own() {
+    let dk = ShaderDims { agents: 3, ..DIMS };
+    check_population_gradient(&mut *cpu(dk), &mut *cpu(DIMS), "cpu");
+}
+
 #[test]
 fn gpu_gradient_matches_cpu_twin() {
+    let dk = ShaderDims { agents: 3, ..DIMS };
+    check_population_gradient(&mut *gpu(dk), &mut *gpu(DIMS), "gpu");
     let mut g_engine = gpu(DIMS);
     let mut c_engine = cpu(DIMS);
     for (loss_kind, seed, start, size) in [

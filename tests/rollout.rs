@@ -30,9 +30,9 @@ fn gpu_rollout_matches_cpu_twin() {
         let p = cfg.env_params(n, n);
         let params = init_params(&d, cfg.agent.init, 3);
         let (mut g, mut c) = (gpu(d), cpu(d));
-        let envs = kernels::env_reset(&mut *c, &d, &p, &[]).unwrap();
-        let rc = kernels::rollout(&mut *c, &d, &p, &params, &envs).unwrap();
-        let rg = kernels::rollout(&mut *g, &d, &p, &params, &envs).unwrap();
+        let envs = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
+        let rc = kernels::rollout(&mut *c, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();
+        let rg = kernels::rollout(&mut *g, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();
         let actions =
             |r: &kernels::Rollout| r.transitions.iter().map(|t| t.action).collect::<Vec<_>>();
         assert_eq!(actions(&rg), actions(&rc), "sampled actions");
@@ -109,9 +109,9 @@ fn kernels_without_naga_runtime_checks_compute_what_the_checked_build_does() {
     let params = init_params(&d, cfg.agent.init, 9);
     let mut fast = gpu_engine(d);
     let mut checked = gpu_engine(d).with_runtime_checks(true);
-    let envs = kernels::env_reset(&mut fast, &d, &p, &[]).unwrap();
-    let a = kernels::rollout(&mut fast, &d, &p, &params, &envs).unwrap();
-    let b = kernels::rollout(&mut checked, &d, &p, &params, &envs).unwrap();
+    let envs = kernels::env_reset(&mut fast, &d, &p, &[cfg.agent_params()], &[]).unwrap();
+    let a = kernels::rollout(&mut fast, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();
+    let b = kernels::rollout(&mut checked, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();
     assert_eq!(a.obs, b.obs);
     assert_eq!(a.transitions, b.transitions);
     assert_eq!(a.last_value, b.last_value);

@@ -3,7 +3,7 @@
 //! its WGSL twin.
 
 use gridnav::layout::*;
-use gridnav::shaders::{Kernel, ShaderDims};
+use gridnav::shaders::{Binding, Kernel, ShaderDims};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn dims_cases() -> Vec<ShaderDims> {
@@ -17,6 +17,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_h: 16,
             maze: false,
             turtlebot: false,
+            agents: 1,
         },
         ShaderDims {
             rays: 0,
@@ -27,6 +28,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_h: 7,
             maze: false,
             turtlebot: false,
+            agents: 1,
         },
         ShaderDims {
             rays: 16,
@@ -37,6 +39,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_h: 64,
             maze: true,
             turtlebot: false,
+            agents: 3,
         },
         ShaderDims {
             rays: 5,
@@ -47,6 +50,7 @@ fn dims_cases() -> Vec<ShaderDims> {
             map_h: 5,
             maze: false,
             turtlebot: false,
+            agents: 7,
         },
     ]
 }
@@ -93,6 +97,33 @@ fn every_kernel_validates() {
                 "{} binding count",
                 kernel.name()
             );
+            // Each binding is declared as the engines bind it.
+            for (_, g) in module.global_variables.iter() {
+                let Some(rb) = &g.binding else { continue };
+                let want = match kernel.bindings()[rb.binding as usize] {
+                    Binding::Params if d.params_in_uniform() => Binding::Uniform,
+                    Binding::Params => Binding::ReadOnly,
+                    b => b,
+                };
+                let got = match g.space {
+                    naga::AddressSpace::Uniform => Binding::Uniform,
+                    naga::AddressSpace::Storage { access } => {
+                        if access.contains(naga::StorageAccess::STORE) {
+                            Binding::ReadWrite
+                        } else {
+                            Binding::ReadOnly
+                        }
+                    }
+                    other => panic!("{}: binding in {other:?}", kernel.name()),
+                };
+                assert_eq!(
+                    got,
+                    want,
+                    "{} binding {} ({d:?})",
+                    kernel.name(),
+                    rb.binding
+                );
+            }
         }
     }
 }
@@ -158,14 +189,9 @@ fn host_structs_match_naga_layout() {
             n_envs,
             envs_per_agent,
             rollout_len,
-            seed,
             generator,
             max_steps,
             density,
-            progress,
-            step_cost,
-            collision,
-            goal,
             inv_w1,
             inv_h1,
             inv_ray,
@@ -177,6 +203,7 @@ fn host_structs_match_naga_layout() {
             inv_wfx,
             inv_hfx,
             file_maps,
+            _pad0,
             _pad1,
             _pad2,
             ray_dir
@@ -201,23 +228,32 @@ fn host_structs_match_naga_layout() {
     check_struct!(
         &module,
         GaeParams,
-        [
-            n_envs,
-            rollout_len,
-            gamma,
-            lambda,
-            bootstrap_truncation,
-            _pad0,
-            _pad1,
-            _pad2
-        ]
+        [n_envs, rollout_len, envs_per_agent, bootstrap_truncation]
     );
     check_struct!(
         &module,
         GradParams,
         [
-            agent, mb_start, mb_size, mb_index, n_blocks, loss, norm_adv, clip_vloss, clip_coef,
-            vf_coef, ent_coef, inv_mb
+            agents,
+            mb_start,
+            mb_size,
+            mb_index,
+            n_blocks,
+            loss,
+            norm_adv,
+            clip_vloss,
+            inv_mb,
+            batch,
+            minibatches,
+            _pad0
+        ]
+    );
+    check_struct!(
+        &module,
+        AgentParams,
+        [
+            seed, gamma, lambda, clip_coef, vf_coef, ent_coef, progress, step_cost, collision,
+            goal, _pad0, _pad1
         ]
     );
 }

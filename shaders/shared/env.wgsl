@@ -1,5 +1,6 @@
 // The grid environment (DESIGN section 1, `grid` dynamics). Kernels that
-// import this declare `envp: EnvParams` and `maps: array<u32>` (per env:
+// import this declare `envp: EnvParams`, `agents: array<AgentParams, N_AGENTS>`
+// and `maps: array<u32>` (per env:
 // MAP_WORDS words of free cells, then MAP_WORDS words of cells reachable from
 // the start). CPU twin: src/cpu/env.rs.
 
@@ -27,11 +28,12 @@ const MAZE_W: u32 = (MAP_W + 1u) / 2u;
 const MAZE_H: u32 = (MAP_H + 1u) / 2u;
 
 // Agent k's envs are a contiguous block, keyed by their index inside it and by
-// the agent's own seed, so an agent's trajectories do not depend on K.
+// the agent's own seed, so agent k of a population draws exactly what a
+// single-agent run with that seed draws.
 fn env_rand(env: u32, episode: u32, step: u32, draw: u32) -> u32 {
     let agent = env / envp.envs_per_agent;
     let local = env - agent * envp.envs_per_agent;
-    return rng_u32(envp.seed + agent * 0x9E3779B9u, local, episode, step, draw);
+    return rng_u32(agents[agent].seed, local, episode, step, draw);
 }
 
 fn free_base(env: u32) -> u32 {
@@ -408,9 +410,10 @@ struct StepResult {
 
 // The reward and the counters of a step, either dynamics; a reached target is redrawn.
 fn finish_step(s: ptr<function, EnvState>, env: u32, moved: bool, reached: bool, d_before: f32, d_after: f32) -> StepResult {
-    var reward = envp.progress * (d_before - d_after) - envp.step_cost;
-    reward -= select(envp.collision, 0.0, moved);
-    reward += select(0.0, envp.goal, reached);
+    let a = agents[env / envp.envs_per_agent];
+    var reward = a.progress * (d_before - d_after) - a.step_cost;
+    reward -= select(a.collision, 0.0, moved);
+    reward += select(0.0, a.goal, reached);
     (*s).ret += reward;
     (*s).targets += u32(reached);
     (*s).collisions += u32(!moved);

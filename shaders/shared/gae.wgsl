@@ -1,6 +1,7 @@
 // One GAE step as an affine map A_t = b_t + a_t * A_{t+1} (DESIGN section 3,
-// ADVANTAGE). Kernels that import this declare `gaep`, `transitions` and
-// `last_value`. CPU twin: src/cpu/gae.rs.
+// ADVANTAGE), with the gamma and lambda of the env's agent. Kernels that
+// import this declare `gaep`, `transitions`, `last_value` and `agents`.
+// CPU twin: src/cpu/gae.rs.
 
 fn gae_coefficients(env: u32, t: u32) -> vec2<f32> {
     let tr = transitions[t * gaep.n_envs + env];
@@ -17,7 +18,8 @@ fn gae_coefficients(env: u32, t: u32) -> vec2<f32> {
     if terminated {
         next_value = 0.0;
     }
-    let delta = tr.reward + gaep.gamma * next_value - tr.value;
-    let a = select(gaep.gamma * gaep.lambda, 0.0, terminated || truncated);
+    let agent = agents[env / gaep.envs_per_agent];
+    let delta = tr.reward + agent.gamma * next_value - tr.value;
+    let a = select(agent.gamma * agent.lambda, 0.0, terminated || truncated);
     return vec2<f32>(a, delta);
 }

@@ -6,14 +6,9 @@ struct EnvParams {
     n_envs: u32,
     envs_per_agent: u32,
     rollout_len: u32,
-    seed: u32,
     generator: u32,
     max_steps: u32,
     density: f32,
-    progress: f32,
-    step_cost: f32,
-    collision: f32,
-    goal: f32,
     inv_w1: f32,
     inv_h1: f32,
     inv_ray: f32,
@@ -29,10 +24,30 @@ struct EnvParams {
     inv_hfx: f32,
     // map = "file": maps in the map bank.
     file_maps: u32,
+    _pad0: u32,
     _pad1: u32,
     _pad2: u32,
     // (dx, dy, 0, 0): direction of each ray as 16.16 fixed point, scaled to a half-cell step.
     ray_dir: array<vec4<i32>, 16>,
+}
+
+// Host twin: layout::AgentParams. What one agent of a population has of its
+// own; the env and GAE kernels index it by env / envs_per_agent.
+struct AgentParams {
+    // Seed of the agent's env random stream.
+    seed: u32,
+    gamma: f32,
+    lambda: f32,
+    clip_coef: f32,
+    vf_coef: f32,
+    ent_coef: f32,
+    // Reward coefficients (DESIGN section 1).
+    progress: f32,
+    step_cost: f32,
+    collision: f32,
+    goal: f32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 // Host twin: layout::EnvState
@@ -92,17 +107,15 @@ struct Transition {
 struct GaeParams {
     n_envs: u32,
     rollout_len: u32,
-    gamma: f32,
-    lambda: f32,
+    // Agent env / envs_per_agent gives gamma and lambda.
+    envs_per_agent: u32,
     bootstrap_truncation: u32,
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 // Host twin: layout::GradParams
 struct GradParams {
-    agent: u32,
+    // Agents in this dispatch; each has n_blocks workgroups of its own.
+    agents: u32,
     mb_start: u32,
     mb_size: u32,
     mb_index: u32,
@@ -110,10 +123,12 @@ struct GradParams {
     loss: u32,
     norm_adv: u32,
     clip_vloss: u32,
-    clip_coef: f32,
-    vf_coef: f32,
-    ent_coef: f32,
     inv_mb: f32,
+    // Samples per agent and epoch: agent k's order is perm[k * batch ..][.. batch].
+    batch: u32,
+    // Minibatches per epoch: agent k's are adv_norm[k * minibatches ..].
+    minibatches: u32,
+    _pad0: u32,
 }
 
 // Transition.flags bits.
@@ -131,6 +146,13 @@ const STAT_ENTROPY: u32 = 2u;
 const STAT_APPROX_KL: u32 = 3u;
 const STAT_CLIP_FRAC: u32 = 4u;
 const N_STATS: u32 = 5u;
+
+// The sample of agent `agent` at its own batch index `i` (t * envs_per_agent + e)
+// in a [T][N] buffer whose envs sit in per-agent blocks: t * N + agent * envs_per_agent + e.
+fn agent_sample(agent: u32, i: u32, n_envs: u32, envs_per_agent: u32) -> u32 {
+    let t = i / envs_per_agent;
+    return t * n_envs + agent * envs_per_agent + (i - t * envs_per_agent);
+}
 
 // Dispatches wider than 65535 workgroups are split over y; this gives the linear workgroup index.
 fn linear_workgroup(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {

@@ -17,9 +17,12 @@ fn tree_sum(sums: &mut [f32; STAT_THREADS]) -> f32 {
     sums[0]
 }
 
-pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], m: usize) -> [f32; 2] {
+/// Workgroup `wg`: agent `wg / minibatches`, its minibatch `wg % minibatches`.
+pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], wg: usize) -> [f32; 2] {
+    let agent = wg / p.minibatches as usize;
+    let m = wg - agent * p.minibatches as usize;
     let mb = p.mb_size as usize;
-    let start = m * mb;
+    let start = agent * p.batch as usize + m * mb;
     let mut sums = [0.0f32; STAT_THREADS];
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
@@ -42,7 +45,7 @@ pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], m: usize) -
     [mean, 1.0 / (var_unbiased.sqrt() + 1e-8)]
 }
 
-/// Bindings as in the WGSL: gradp, perm, adv_ret, adv_norm. One workgroup per minibatch.
+/// Bindings as in the WGSL: gradp, perm, adv_ret, adv_norm. One workgroup per agent and minibatch.
 pub fn run(workgroups: u32, b: &mut [&mut [u32]]) {
     let [gradp, perm, adv_ret, adv_norm] = b else {
         panic!("adv_stats takes 4 bindings")

@@ -1,7 +1,7 @@
 //! Twin of `shaders/shared/env.wgsl`: the `grid` environment, one env at a time.
 
 use super::rng::{rng_u32, unit_f32};
-use crate::layout::{EnvParams, EnvState, EpisodeStats};
+use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats};
 use crate::shaders::ShaderDims;
 
 pub const DRAW_MAP: u32 = 0x0100_0000;
@@ -24,6 +24,8 @@ pub const GEN_FILE: u32 = 4;
 /// and its own `[2][MAP_WORDS]` slice of the map buffer (free, then reachable).
 pub struct Env<'a> {
     pub p: &'a EnvParams,
+    /// [K] the agents' own settings; this env's agent is `env / envs_per_agent`.
+    pub agents: &'a [AgentParams],
     pub d: &'a ShaderDims,
     pub env: u32,
     pub map: &'a mut [u32],
@@ -40,13 +42,7 @@ impl Env<'_> {
     pub fn env_rand(&self, episode: u32, step: u32, draw: u32) -> u32 {
         let agent = self.env / self.p.envs_per_agent;
         let local = self.env - agent * self.p.envs_per_agent;
-        rng_u32(
-            self.p.seed.wrapping_add(agent.wrapping_mul(0x9E37_79B9)),
-            local,
-            episode,
-            step,
-            draw,
-        )
+        rng_u32(self.agents[agent as usize].seed, local, episode, step, draw)
     }
 
     fn free_base(&self) -> usize {
@@ -424,9 +420,10 @@ impl Env<'_> {
         d_before: f32,
         d_after: f32,
     ) -> StepResult {
-        let mut reward = self.p.progress * (d_before - d_after) - self.p.step_cost;
-        reward -= if moved { 0.0 } else { self.p.collision };
-        reward += if reached { self.p.goal } else { 0.0 };
+        let a = &self.agents[(self.env / self.p.envs_per_agent) as usize];
+        let mut reward = a.progress * (d_before - d_after) - a.step_cost;
+        reward -= if moved { 0.0 } else { a.collision };
+        reward += if reached { a.goal } else { 0.0 };
         s.ret += reward;
         s.targets += reached as u32;
         s.collisions += !moved as u32;

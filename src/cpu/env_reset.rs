@@ -1,13 +1,14 @@
 //! Twin of `shaders/env_reset.wgsl`.
 
 use super::env::{Env, DRAW_OFFSET};
-use crate::layout::{EnvParams, EnvState};
+use crate::layout::{AgentParams, EnvParams, EnvState};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
 pub fn main(
     d: &ShaderDims,
     p: &EnvParams,
+    agents: &[AgentParams],
     env: u32,
     state: &mut EnvState,
     map: &mut [u32],
@@ -15,6 +16,7 @@ pub fn main(
 ) {
     let mut e = Env {
         p,
+        agents,
         d,
         env,
         map,
@@ -29,10 +31,11 @@ pub fn main(
 
 /// Bindings as in the WGSL: envp, env_state, maps.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, env_state, maps, bank] = b else {
-        panic!("env_reset takes 4 bindings")
+    let [envp, env_state, maps, bank, agents] = b else {
+        panic!("env_reset takes 5 bindings")
     };
     let bank: &[u32] = bank;
+    let agents: &[AgentParams] = super::view(agents);
     let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
     let states: &mut [EnvState] = super::view_mut(env_state);
@@ -42,6 +45,6 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
         .zip(maps.par_chunks_mut(mw))
         .enumerate()
         .for_each(|(env, (s, map))| {
-            main(d, &p, env as u32, s, map, bank);
+            main(d, &p, agents, env as u32, s, map, bank);
         });
 }

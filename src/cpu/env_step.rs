@@ -2,7 +2,9 @@
 
 use super::env::Env;
 use super::Shared;
-use crate::layout::{EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED};
+use crate::layout::{
+    AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED,
+};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
@@ -10,6 +12,7 @@ use rayon::prelude::*;
 pub fn main(
     d: &ShaderDims,
     p: &EnvParams,
+    agents: &[AgentParams],
     range: &StepRange,
     env: u32,
     state: &mut EnvState,
@@ -22,6 +25,7 @@ pub fn main(
 ) {
     let mut e = Env {
         p,
+        agents,
         d,
         env,
         map,
@@ -67,8 +71,9 @@ pub fn main(
 
 /// Bindings as in the WGSL: envp, env_state, maps, ep_stats, actions, obs, transitions, range.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, env_state, maps, ep_stats, actions, obs, transitions, range, bank] = b else {
-        panic!("env_step takes 9 bindings")
+    let [envp, env_state, maps, ep_stats, actions, obs, transitions, range, bank, agents] = b
+    else {
+        panic!("env_step takes 10 bindings")
     };
     let range: StepRange = super::uniform(range);
     let p: EnvParams = super::uniform(envp);
@@ -77,6 +82,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let stats: &mut [EpisodeStats] = super::view_mut(ep_stats);
     let actions: &[u32] = actions;
     let bank: &[u32] = bank;
+    let agents: &[AgentParams] = super::view(agents);
     let obs = Shared::new(super::view_mut::<f32>(obs));
     let transitions = Shared::new(super::view_mut::<Transition>(transitions));
     let mw = 2 * d.map_words() as usize;
@@ -89,6 +95,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
             main(
                 d,
                 &p,
+                agents,
                 &range,
                 env as u32,
                 s,

@@ -1,24 +1,28 @@
 //! Twin of `shaders/ev_partials.wgsl`.
 
-use crate::layout::{GaeParams, Transition};
+use crate::layout::{agent_sample, GaeParams, Transition};
 use rayon::prelude::*;
 
 pub const EV_GROUPS: usize = 64;
 pub const EV_THREADS: usize = 256;
 
+/// Workgroup `wg`: agent `wg / EV_GROUPS`, its group `wg % EV_GROUPS`.
 pub fn workgroup(
     p: &GaeParams,
     transitions: &[Transition],
     adv_ret: &[[f32; 2]],
-    g: usize,
+    wg: usize,
 ) -> [f32; 4] {
-    let n = (p.n_envs * p.rollout_len) as usize;
+    let agent = wg / EV_GROUPS;
+    let g = wg - agent * EV_GROUPS;
+    let n = (p.envs_per_agent * p.rollout_len) as usize;
     let mut sums = [[0.0f32; 4]; EV_THREADS];
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = [0.0f32; 4];
         for i in (g * EV_THREADS + j..n).step_by(EV_GROUPS * EV_THREADS) {
-            let y = adv_ret[i][1];
-            let e = y - transitions[i].value;
+            let k = agent_sample(agent as u32, i as u32, p.n_envs, p.envs_per_agent) as usize;
+            let y = adv_ret[k][1];
+            let e = y - transitions[k].value;
             for (a, v) in acc.iter_mut().zip([y, y * y, e, e * e]) {
                 *a += v;
             }
@@ -38,7 +42,7 @@ pub fn workgroup(
 }
 
 /// Bindings as in the WGSL: gaep, transitions, adv_ret, ev_out.
-pub fn run(b: &mut [&mut [u32]]) {
+pub fn run(workgroups: u32, b: &mut [&mut [u32]]) {
     let [gaep, transitions, adv_ret, ev_out] = b else {
         panic!("ev_partials takes 4 bindings")
     };
@@ -46,7 +50,7 @@ pub fn run(b: &mut [&mut [u32]]) {
     let transitions: &[Transition] = super::view(transitions);
     let adv_ret: &[[f32; 2]] = super::view(adv_ret);
     let out: &mut [[f32; 4]] = super::view_mut(ev_out);
-    out[..EV_GROUPS]
+    out[..workgroups as usize]
         .par_iter_mut()
         .enumerate()
         .for_each(|(g, o)| *o = workgroup(&p, transitions, adv_ret, g));

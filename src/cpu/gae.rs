@@ -2,10 +2,11 @@
 //! A_t = b_t + a_t * A_{t+1}; returns (a_t, b_t).
 
 use super::Shared;
-use crate::layout::{GaeParams, Transition, FLAG_TERMINATED, FLAG_TRUNCATED};
+use crate::layout::{AgentParams, GaeParams, Transition, FLAG_TERMINATED, FLAG_TRUNCATED};
 
 pub fn gae_coefficients(
     p: &GaeParams,
+    agents: &[AgentParams],
     transitions: &[Transition],
     last_value: &[f32],
     env: usize,
@@ -29,18 +30,20 @@ pub fn gae_coefficients(
     if terminated {
         next_value = 0.0;
     }
-    let delta = tr.reward + p.gamma * next_value - tr.value;
+    let agent = &agents[env / p.envs_per_agent as usize];
+    let delta = tr.reward + agent.gamma * next_value - tr.value;
     let a = if terminated || truncated {
         0.0
     } else {
-        p.gamma * p.lambda
+        agent.gamma * agent.lambda
     };
     (a, delta)
 }
 
-/// The bindings both GAE kernels declare: gaep, transitions, last_value, adv_ret.
+/// The bindings both GAE kernels declare: gaep, transitions, last_value, adv_ret, agents.
 pub struct GaeBindings<'a> {
     pub p: GaeParams,
+    pub agents: &'a [AgentParams],
     pub transitions: &'a [Transition],
     pub last_value: &'a [f32],
     pub out: Shared<'a, [f32; 2]>,
@@ -48,11 +51,12 @@ pub struct GaeBindings<'a> {
 
 impl<'a> GaeBindings<'a> {
     pub fn new(b: &'a mut [&mut [u32]]) -> Self {
-        let [gaep, transitions, last_value, adv_ret] = b else {
-            panic!("the GAE kernels take 4 bindings")
+        let [gaep, transitions, last_value, adv_ret, agents] = b else {
+            panic!("the GAE kernels take 5 bindings")
         };
         GaeBindings {
             p: super::uniform(gaep),
+            agents: super::view(agents),
             transitions: super::view(transitions),
             last_value: super::view(last_value),
             out: Shared::new(super::view_mut::<[f32; 2]>(adv_ret)),

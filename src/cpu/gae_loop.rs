@@ -2,11 +2,12 @@
 
 use super::gae::{gae_coefficients, GaeBindings};
 use super::Shared;
-use crate::layout::{GaeParams, Transition};
+use crate::layout::{AgentParams, GaeParams, Transition};
 use rayon::prelude::*;
 
 pub fn main(
     p: &GaeParams,
+    agents: &[AgentParams],
     transitions: &[Transition],
     last_value: &[f32],
     adv_ret: &Shared<[f32; 2]>,
@@ -16,7 +17,7 @@ pub fn main(
     let mut adv = 0.0f32;
     for k in 0..t_len {
         let t = t_len - 1 - k;
-        let (a, b) = gae_coefficients(p, transitions, last_value, env, t);
+        let (a, b) = gae_coefficients(p, agents, transitions, last_value, env, t);
         adv = b + a * adv;
         let i = t * n + env;
         adv_ret.set(i, [adv, adv + transitions[i].value]);
@@ -28,5 +29,5 @@ pub fn run(b: &mut [&mut [u32]]) {
     let g = GaeBindings::new(b);
     (0..g.p.n_envs as usize)
         .into_par_iter()
-        .for_each(|env| main(&g.p, g.transitions, g.last_value, &g.out, env));
+        .for_each(|env| main(&g.p, g.agents, g.transitions, g.last_value, &g.out, env));
 }

@@ -4,13 +4,14 @@
 
 use super::gae::{gae_coefficients, GaeBindings};
 use super::Shared;
-use crate::layout::{GaeParams, Transition};
+use crate::layout::{AgentParams, GaeParams, Transition};
 use rayon::prelude::*;
 
 pub const SCAN_THREADS: usize = 256;
 
 pub fn workgroup(
     p: &GaeParams,
+    agents: &[AgentParams],
     transitions: &[Transition],
     last_value: &[f32],
     adv_ret: &Shared<[f32; 2]>,
@@ -26,7 +27,7 @@ pub fn workgroup(
     for (j, fold) in folds.iter_mut().enumerate() {
         let (begin, end) = range(j);
         for t in (begin..end).rev() {
-            let (a, b) = gae_coefficients(p, transitions, last_value, env, t);
+            let (a, b) = gae_coefficients(p, agents, transitions, last_value, env, t);
             *fold = (a * fold.0, a * fold.1 + b);
         }
     }
@@ -49,7 +50,7 @@ pub fn workgroup(
         };
         let (begin, end) = range(j);
         for t in (begin..end).rev() {
-            let (a, b) = gae_coefficients(p, transitions, last_value, env, t);
+            let (a, b) = gae_coefficients(p, agents, transitions, last_value, env, t);
             adv = b + a * adv;
             let i = t * n + env;
             adv_ret.set(i, [adv, adv + transitions[i].value]);
@@ -62,5 +63,5 @@ pub fn run(b: &mut [&mut [u32]]) {
     let g = GaeBindings::new(b);
     (0..g.p.n_envs as usize)
         .into_par_iter()
-        .for_each(|env| workgroup(&g.p, g.transitions, g.last_value, &g.out, env));
+        .for_each(|env| workgroup(&g.p, g.agents, g.transitions, g.last_value, &g.out, env));
 }

@@ -58,6 +58,7 @@ impl BlockLayout {
 /// The buffers the grad kernel reads.
 pub struct GradInputs<'a> {
     pub params: &'a [f32],
+    pub agents: &'a [AgentParams],
     pub obs: &'a [f32],
     pub transitions: &'a [Transition],
     pub adv_ret: &'a [[f32; 2]],
@@ -77,9 +78,10 @@ fn sample_backward(
     p: &GradParams,
     inp: &GradInputs,
     blk: &mut Block,
-    j: usize,
+    (j, agent): (usize, usize),
     (tr, ar, x): (Transition, [f32; 2], &[f32]),
 ) {
+    let hp = &inp.agents[agent];
     let net = NetLayout::new(d);
     let (od, n1, n2, na) = (
         d.obs_dim() as usize,
@@ -87,7 +89,7 @@ fn sample_backward(
         d.h2 as usize,
         d.n_actions as usize,
     );
-    let actor = (p.agent * d.agent_params()) as usize;
+    let actor = agent * d.agent_params() as usize;
     let critic = actor + d.actor_params() as usize;
     let params = inp.params;
     let mut h1 = [0.0f32; 64];
@@ -102,7 +104,7 @@ fn sample_backward(
     }
     let mut adv = ar[0];
     if p.norm_adv == 1 {
-        let nrm = inp.adv_norm[p.mb_index as usize];
+        let nrm = inp.adv_norm[agent * p.minibatches as usize + p.mb_index as usize];
         adv = (adv - nrm[0]) * nrm[1];
     }
     let logp_a = logp[tr.action as usize];
@@ -112,7 +114,7 @@ fn sample_backward(
         (-adv * p.inv_mb, -logp_a * adv)
     } else {
         let pg1 = -adv * ratio;
-        let pg2 = -adv * ratio.clamp(1.0 - p.clip_coef, 1.0 + p.clip_coef);
+        let pg2 = -adv * ratio.clamp(1.0 - hp.clip_coef, 1.0 + hp.clip_coef);
         (
             if pg1 >= pg2 {
                 -adv * ratio * p.inv_mb
@@ -126,13 +128,13 @@ fn sample_backward(
     st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
     st[STAT_ENTROPY] = entropy * p.inv_mb;
     st[STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * p.inv_mb;
-    st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > p.clip_coef {
+    st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > hp.clip_coef {
         p.inv_mb
     } else {
         0.0
     };
     let dl = &mut blk.dels[j * l.del_stride..(j + 1) * l.del_stride];
-    let ent_scale = p.ent_coef * p.inv_mb;
+    let ent_scale = hp.ent_coef * p.inv_mb;
     for k in 0..na {
         let pk = logp[k].exp();
         let onehot = if k as u32 == tr.action { 1.0 } else { 0.0 };
@@ -165,11 +167,11 @@ fn sample_backward(
         let unclipped = (v - ar[1]) * (v - ar[1]);
         let mut clipped = unclipped;
         if p.clip_vloss == 1 {
-            let vc = tr.value + (v - tr.value).clamp(-p.clip_coef, p.clip_coef);
+            let vc = tr.value + (v - tr.value).clamp(-hp.clip_coef, hp.clip_coef);
             clipped = (vc - ar[1]) * (vc - ar[1]);
         }
         let dv = if unclipped >= clipped {
-            p.vf_coef * (v - ar[1]) * p.inv_mb
+            hp.vf_coef * (v - ar[1]) * p.inv_mb
         } else {
             0.0
         };
@@ -228,7 +230,7 @@ fn layer_grad(
     }
 }
 
-/// One workgroup: writes its partial row `[AGENT_P + N_STATS]`.
+/// One workgroup, of agent `block / n_blocks`: writes its partial row `[GRAD_ROW]`.
 pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize, row: &mut [f32]) {
     let l = BlockLayout::new(d);
     let nb = d.grad_block() as usize;
@@ -241,8 +243,10 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     // first, in a loop of independent loads the CPU overlaps, instead of
     // stalling on one cache miss per sample inside the backward pass.
     let od = d.obs_dim() as usize;
-    let count = (p.mb_size as usize).saturating_sub(block * nb).min(nb);
-    let first = p.mb_start as usize + block * nb;
+    let agent = block / p.n_blocks as usize;
+    let local = block - agent * p.n_blocks as usize;
+    let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
+    let first = agent * p.batch as usize + p.mb_start as usize + local * nb;
     let mut trs = [Transition::default(); 64];
     let mut ars = [[0.0f32; 2]; 64];
     let mut xs = [0.0f32; 64 * 20];
@@ -254,7 +258,7 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     }
     for j in 0..count {
         let x = &xs[j * od..(j + 1) * od];
-        sample_backward(d, &l, p, inp, &mut blk, j, (trs[j], ars[j], x));
+        sample_backward(d, &l, p, inp, &mut blk, (j, agent), (trs[j], ars[j], x));
     }
     let net = NetLayout::new(d);
     let (od, n1, n2, na) = (
@@ -298,14 +302,15 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     }
 }
 
-/// Bindings as in the WGSL: gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials.
+/// Bindings as in the WGSL: gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials, agents.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials] = b else {
-        panic!("grad takes 8 bindings")
+    let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials, agents] = b else {
+        panic!("grad takes 9 bindings")
     };
     let p: GradParams = super::uniform(gradp);
     let inp = GradInputs {
         params: super::view(params),
+        agents: super::view(agents),
         obs: super::view(obs),
         transitions: super::view(transitions),
         adv_ret: super::view(adv_ret),
@@ -314,7 +319,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     };
     let row = d.grad_row();
     let partials: &mut [f32] = super::view_mut(partials);
-    partials[..p.n_blocks as usize * row]
+    partials[..(p.agents * p.n_blocks) as usize * row]
         .par_chunks_mut(row)
         .enumerate()
         .for_each(|(block, out)| workgroup(d, &p, &inp, block, out));

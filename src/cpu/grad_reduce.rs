@@ -7,12 +7,16 @@ use rayon::prelude::*;
 
 pub const REDUCE_THREADS: usize = 64;
 
-pub fn workgroup(p: &GradParams, partials: &[f32], row: usize, e: usize) -> f32 {
+/// Workgroup `wg`: agent `wg / row`, its entry `wg % row`.
+pub fn workgroup(p: &GradParams, partials: &[f32], row: usize, wg: usize) -> f32 {
+    let agent = wg / row;
+    let e = wg - agent * row;
+    let first = agent * p.n_blocks as usize;
     let mut sums = [0.0f32; REDUCE_THREADS];
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
         for b in (j..p.n_blocks as usize).step_by(REDUCE_THREADS) {
-            acc += partials[b * row + e];
+            acc += partials[(first + b) * row + e];
         }
         *s = acc;
     }
@@ -35,7 +39,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let row = d.grad_row();
     let partials: &[f32] = super::view(partials);
     let out: &mut [f32] = super::view_mut(grad_out);
-    out[..row]
+    out[..p.agents as usize * row]
         .par_iter_mut()
         .enumerate()
         .for_each(|(e, o)| *o = workgroup(&p, partials, row, e));

@@ -64,7 +64,7 @@ pub fn dispatch(kernel: Kernel, dims: &ShaderDims, workgroups: u32, bindings: &m
         Kernel::AdvStats => adv_stats::run(workgroups, bindings),
         Kernel::Grad => grad::run(dims, bindings),
         Kernel::GradReduce => grad_reduce::run(dims, bindings),
-        Kernel::EvPartials => ev_partials::run(bindings),
+        Kernel::EvPartials => ev_partials::run(workgroups, bindings),
     }
 }
 

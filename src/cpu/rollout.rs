@@ -6,7 +6,9 @@ use super::mlp::{
 };
 use super::rng::unit_f32;
 use super::Shared;
-use crate::layout::{EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED};
+use crate::layout::{
+    AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED,
+};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
@@ -14,6 +16,7 @@ use rayon::prelude::*;
 pub fn main(
     d: &ShaderDims,
     p: &EnvParams,
+    agents: &[AgentParams],
     range: &StepRange,
     params: &[f32],
     env: u32,
@@ -30,6 +33,7 @@ pub fn main(
     let (od, na) = (d.obs_dim() as usize, d.n_actions as usize);
     let mut e = Env {
         p,
+        agents,
         d,
         env,
         map,
@@ -94,11 +98,13 @@ pub fn main(
 
 /// Bindings as in the WGSL: envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range.
 pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range, bank] = b
+    let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range, bank, agents] =
+        b
     else {
-        panic!("rollout takes 10 bindings")
+        panic!("rollout takes 11 bindings")
     };
     let bank: &[u32] = bank;
+    let agents: &[AgentParams] = super::view(agents);
     let range: StepRange = super::uniform(range);
     let p: EnvParams = super::uniform(envp);
     let n = p.n_envs as usize;
@@ -119,6 +125,7 @@ pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
             main(
                 d,
                 &p,
+                agents,
                 &range,
                 params,
                 env as u32,

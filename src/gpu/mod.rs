@@ -179,6 +179,10 @@ impl GpuEngine {
                         Binding::Uniform => wgpu::BufferBindingType::Uniform,
                         Binding::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
                         Binding::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+                        Binding::Params if self.dims.params_in_uniform() => {
+                            wgpu::BufferBindingType::Uniform
+                        }
+                        Binding::Params => wgpu::BufferBindingType::Storage { read_only: true },
                     },
                     has_dynamic_offset: false,
                     min_binding_size: None,
