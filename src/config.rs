@@ -528,13 +528,21 @@ impl Config {
         let k_agents = self.population.agents as usize;
         if k_agents % combos != 0 {
             bail!(
-                "population.agents = {k_agents} is not a multiple of the sweep's {combos} combinations: use --agents {}",
-                combos * (k_agents / combos).max(1)
+                "population.agents = {k_agents} is not a multiple of the sweep's {combos} combinations: use --agents {} (or a multiple)",
+                combos
             );
         }
         let mut base = self.clone();
         base.population = PopulationConfig::default();
         base.train.num_envs = self.train.num_envs / self.population.agents;
+        if k_agents > 1 {
+            base.validate().map_err(|e| {
+                anyhow::anyhow!(
+                    "each of the {k_agents} agents has train.num_envs / agents = {} envs: {e}",
+                    base.train.num_envs
+                )
+            })?;
+        }
         (0..k_agents)
             .map(|k| {
                 let mut sets = Vec::new();
@@ -547,8 +555,8 @@ impl Config {
                     seed_swept |= s.key == "train.seed";
                     sets.push(format!("{}={v}", s.key));
                 }
-                let mut cfg = base.with_overrides(&sets).with_context(|| {
-                    format!("agent {k} of the population ({})", sets.join(", "))
+                let mut cfg = base.with_overrides(&sets).map_err(|e| {
+                    anyhow::anyhow!("agent {k} of the population ({}): {e}", sets.join(", "))
                 })?;
                 let replicate = (k / combos) as u32;
                 cfg.train.seed = if seed_swept {

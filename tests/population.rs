@@ -1,0 +1,261 @@
+//! Populations: agent k of a K-agent run is bit for bit the single-agent run
+//! with agent k's own config (GPU and CPU backends), sweeps hand the right
+//! values to the right agents, and an agent whose numbers blow up stops alone.
+
+mod common;
+use common::*;
+use gridnav::checkpoint::Checkpoint;
+use gridnav::config::Config;
+use gridnav::metrics::Metrics;
+use gridnav::trainer::Trainer;
+
+fn config(sets: &[&str]) -> Config {
+    let mut all: Vec<String> = [
+        "env.width=8",
+        "env.height=8",
+        "env.map=\"random\"",
+        "env.rays=4",
+        "env.max_steps=40",
+        "train.rollout_len=19",
+        "train.minibatches=2",
+        "train.epochs=2",
+        "train.updates=3",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    all.extend(sets.iter().map(|s| s.to_string()));
+    Config::default().with_overrides(&all).unwrap()
+}
+
+fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {
+    let d = cfg.shader_dims();
+    Trainer::new(cfg.clone(), if on_gpu { gpu(d) } else { cpu(d) }).unwrap()
+}
+
+/// Metrics with the wall-clock rate left out (the rest is deterministic).
+fn no_clock(m: &Metrics) -> Metrics {
+    Metrics {
+        sps: 0.0,
+        ..m.clone()
+    }
+}
+
+/// Runs the population and every agent's own single run for the config's
+/// updates; each agent's metrics, parameters, Adam state and envs must match
+/// its single run exactly.
+fn check_agents_match_single_runs(pop_cfg: &Config, on_gpu: bool) {
+    let mut pop = trainer(pop_cfg, on_gpu);
+    let k_agents = pop.agent_count();
+    let mut singles: Vec<Trainer> = (0..k_agents)
+        .map(|k| trainer(pop.agent_config(k), on_gpu))
+        .collect();
+    for u in 0..pop_cfg.train.updates {
+        pop.update().unwrap();
+        for (k, single) in singles.iter_mut().enumerate() {
+            let m = single.update().unwrap();
+            let got = pop.agent_metrics()[k]
+                .as_ref()
+                .expect("agent still learning");
+            assert_eq!(
+                no_clock(got),
+                no_clock(&m),
+                "gpu {on_gpu}: agent {k} metrics at update {}",
+                u + 1
+            );
+        }
+    }
+    let cks = pop.agent_checkpoints().unwrap();
+    for (k, single) in singles.iter_mut().enumerate() {
+        assert_eq!(
+            pop.agent_params(k),
+            single.params(),
+            "gpu {on_gpu}: agent {k} parameters"
+        );
+        let want: Checkpoint = single.checkpoint().unwrap();
+        assert_eq!(
+            cks[k], want,
+            "gpu {on_gpu}: agent {k} checkpoint (Adam, envs, counters)"
+        );
+    }
+    // The agents really differ from one another.
+    assert_ne!(pop.agent_params(0), pop.agent_params(1));
+}
+
+#[test]
+fn population_agents_are_bit_identical_to_their_single_runs() {
+    // PPO through the GAE loop, with swept learning rate, gamma, entropy and goal reward.
+    let ppo = config(&[
+        "population.agents=4",
+        "train.num_envs=28",
+        "train.minibatches=7",
+        "population.sweep=[\"lr=0.003,0.01\", \"train.gamma=0.9,0.99\"]",
+    ]);
+    // A2C through the GAE scan with one env per agent (the paper's shape), odd agent count.
+    let a2c = config(&[
+        "train.algo=\"a2c\"",
+        "train.epochs=1",
+        "train.rollout_len=300",
+        "train.minibatch_size=100",
+        "population.agents=3",
+        "train.num_envs=3",
+        "population.sweep=[\"env.goal=5,10,20\"]",
+    ]);
+    // Two agents of 64-64 networks: 78 KB of parameters, read from storage, not a uniform.
+    let big = config(&[
+        "agent.hidden=[64, 64]",
+        "population.agents=2",
+        "train.num_envs=10",
+        "train.minibatches=5",
+        "population.sweep=[\"train.clip_coef=0.1,0.3\"]",
+    ]);
+    assert!(!big.shader_dims().params_in_uniform());
+    for on_gpu in [false, true] {
+        check_agents_match_single_runs(&ppo, on_gpu);
+        check_agents_match_single_runs(&a2c, on_gpu);
+        check_agents_match_single_runs(&big, on_gpu);
+    }
+}
+
+#[test]
+fn a_diverging_agent_stops_alone() {
+    // lr = 1e38 overflows agent 1's parameters within its first update.
+    let cfg = config(&[
+        "population.agents=2",
+        "train.num_envs=16",
+        "train.max_grad_norm=0",
+        "population.sweep=[\"train.lr=0.003,1e38\"]",
+    ]);
+    let mut pop = trainer(&cfg, false);
+    let mut alone = trainer(pop.agent_config(0), false);
+    for _ in 0..cfg.train.updates {
+        let m = pop.update().expect("the population goes on");
+        let a = alone.update().unwrap();
+        assert_eq!(
+            no_clock(pop.agent_metrics()[0].as_ref().unwrap()),
+            no_clock(&a)
+        );
+        // The population's metrics are those of the agents still learning.
+        assert_eq!(m.mean_return, a.mean_return);
+        assert!(pop.agent_metrics()[1].is_none());
+    }
+    let why = pop.agent_stopped(1).expect("agent 1 stopped");
+    assert!(why.starts_with("update 1, epoch "), "{why}");
+    assert!(
+        why.contains("non-finite") || why.contains("not finite"),
+        "{why}"
+    );
+    assert!(pop.agent_stopped(0).is_none());
+    assert!(
+        pop.agent_params(1).iter().all(|p| p.is_finite()),
+        "agent 1 keeps its last finite parameters"
+    );
+    assert_eq!(
+        pop.agent_params(0),
+        alone.params(),
+        "agent 0 is untouched by agent 1"
+    );
+}
+
+#[test]
+fn a_single_agent_that_diverges_is_an_error() {
+    let cfg = config(&[
+        "train.num_envs=16",
+        "train.lr=1e38",
+        "train.max_grad_norm=0",
+    ]);
+    let mut t = trainer(&cfg, false);
+    let err = (0..3).find_map(|_| t.update().err()).expect("an error");
+    assert!(err.to_string().starts_with("update 1, epoch "), "{err}");
+}
+
+#[test]
+fn sweeps_assign_the_cross_product_to_agents_in_turn() {
+    let cfg = config(&[
+        "population.agents=8",
+        "train.num_envs=64",
+        "train.seed=7",
+        "population.sweep=[\"lr=3e-4,1e-3\", \"train.ent_coef=0,0.01\"]",
+    ]);
+    let agents = cfg.agent_configs().unwrap();
+    assert_eq!(agents.len(), 8);
+    for (k, a) in agents.iter().enumerate() {
+        // Combination k mod 4, the first sweep slowest; seed train.seed + k.
+        let c = k % 4;
+        assert_eq!(a.train.lr, [3e-4, 1e-3][c / 2], "agent {k} lr");
+        assert_eq!(a.train.ent_coef, [0.0, 0.01][c % 2], "agent {k} ent_coef");
+        assert_eq!(a.train.seed, 7 + k as u32, "agent {k} seed");
+        assert_eq!(a.train.num_envs, 8);
+        assert_eq!(a.population.agents, 1);
+        // Everything else is the population's.
+        assert_eq!((&a.env, &a.agent), (&cfg.env, &cfg.agent));
+        assert_eq!(a.agent_params().ent_coef, a.train.ent_coef);
+    }
+    // A swept seed is the agent's seed; replicates move it by 1000003.
+    let seeds = config(&[
+        "population.agents=4",
+        "train.num_envs=4",
+        "train.minibatches=1",
+        "population.sweep=[\"train.seed=10,20\"]",
+    ]);
+    let got: Vec<u32> = seeds
+        .agent_configs()
+        .unwrap()
+        .iter()
+        .map(|a| a.train.seed)
+        .collect();
+    assert_eq!(got, [10, 20, 1000013, 1000023]);
+}
+
+#[test]
+fn bad_populations_are_refused_with_one_clear_line() {
+    let err = |sets: &[&str]| {
+        let mut all: Vec<String> = vec!["train.num_envs=64".into()];
+        all.extend(sets.iter().map(|s| s.to_string()));
+        Config::default()
+            .with_overrides(&all)
+            .unwrap_err()
+            .to_string()
+    };
+    let e = err(&["population.sweep=[\"agent.hidden=8,16\"]"]);
+    assert!(
+        e.starts_with("cannot sweep 'agent.hidden': it changes buffer shapes"),
+        "{e}"
+    );
+    let e = err(&["population.sweep=[\"train.rollout_len=8,16\"]"]);
+    assert!(e.contains("changes buffer shapes"), "{e}");
+    let e = err(&["population.sweep=[\"train.epochs=1,2\"]"]);
+    assert!(
+        e.starts_with("cannot sweep 'train.epochs': every agent of a population shares it"),
+        "{e}"
+    );
+    let e = err(&["population.sweep=[\"lrr=1,2\"]"]);
+    assert!(e.contains("no config key is called 'lrr'"), "{e}");
+    let e = err(&[
+        "population.agents=3",
+        "train.num_envs=66",
+        "population.sweep=[\"lr=1e-3,3e-3\"]",
+    ]);
+    assert!(
+        e.contains("not a multiple of the sweep's 2 combinations"),
+        "{e}"
+    );
+    let e = err(&["population.agents=5"]);
+    assert!(
+        e.contains("does not split evenly over population.agents = 5"),
+        "{e}"
+    );
+    let e = err(&[
+        "population.agents=2",
+        "population.sweep=[\"train.lr=1e-3,-1\"]",
+    ]);
+    assert!(e.contains("agent 1 of the population (train.lr=-1)"), "{e}");
+    let e = err(&["population.agents=2000"]);
+    assert!(
+        e.contains("population.agents = 2000 is out of range: use 1..=1024"),
+        "{e}"
+    );
+    for e in [e] {
+        assert!(!e.contains('\n'), "one line: {e}");
+    }
+}
