@@ -46,7 +46,7 @@ pub struct Config {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PopulationConfig {
-    /// Agents trained side by side (1..=1024), each on train.num_envs / agents envs with its own networks, Adam state, seed and metrics.
+    /// Agents trained side by side (1..=1024), each on train.num_envs / agents envs with its own networks, Adam state, seed and metrics; 1 with a sweep means one per combination.
     pub agents: u32,
     /// Per-agent values, each "key=v1,v2,..." (a key of SWEEPABLE); agent k takes combination k mod the cross product's size.
     pub sweep: Vec<String>,
@@ -384,11 +384,22 @@ impl Config {
     }
 
     fn from_table(table: toml::Table) -> anyhow::Result<Self> {
-        let cfg: Config = toml::Value::Table(table)
+        let mut cfg: Config = toml::Value::Table(table)
             .try_into()
             .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
+        // A sweep with population.agents = 1: one agent per combination.
+        if cfg.population.agents == 1 {
+            if let Ok(c) = cfg.combinations() {
+                cfg.population.agents = c.min(u32::MAX as usize) as u32;
+            }
+        }
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// The number of value combinations of the sweeps (1 without any).
+    pub fn combinations(&self) -> anyhow::Result<usize> {
+        Ok(self.sweeps()?.iter().map(|s| s.values.len()).product())
     }
 
     pub fn to_toml(&self) -> String {
@@ -524,7 +535,7 @@ impl Config {
     /// swept the swept seed + 1000003 * (k / C).
     pub fn agent_configs(&self) -> anyhow::Result<Vec<Config>> {
         let sweeps = self.sweeps()?;
-        let combos: usize = sweeps.iter().map(|s| s.values.len()).product();
+        let combos = self.combinations()?;
         let k_agents = self.population.agents as usize;
         if k_agents % combos != 0 {
             bail!(

@@ -36,9 +36,15 @@ enum Command {
         /// Number of updates (overrides train.updates; with --resume, the run's new total)
         #[arg(long)]
         updates: Option<u32>,
-        /// Seed (overrides train.seed)
+        /// Seed (overrides train.seed); agent k of a population gets seed + k
         #[arg(long)]
         seed: Option<u32>,
+        /// Train K agents side by side, each on num_envs / K envs with its own networks, optimiser and seed
+        #[arg(long, value_name = "K")]
+        agents: Option<u32>,
+        /// Give agents their own values of a setting, e.g. --sweep train.lr=3e-4,1e-3 (repeatable: the cross product; one agent per combination unless --agents says more)
+        #[arg(long = "sweep", value_name = "KEY=V1,V2,...")]
+        sweeps: Vec<String>,
         /// Run directory [default: runs/<preset>-<UTC timestamp>]
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
@@ -96,6 +102,8 @@ fn main() -> ExitCode {
             cfg,
             updates,
             seed,
+            agents,
+            sweeps,
             out: dir,
             resume,
         } => cli::train::train(cli::train::TrainArgs {
@@ -103,6 +111,8 @@ fn main() -> ExitCode {
             device: cli.device,
             updates,
             seed,
+            agents,
+            sweeps,
             out: dir,
             resume,
             output: out,

@@ -189,6 +189,180 @@ fn draw_panel(
     Ok(())
 }
 
+/// One agent's curve in a population plot, with the sweep group it belongs to.
+pub struct AgentCurve {
+    /// Index into the group labels (one group per sweep combination).
+    pub group: usize,
+    pub points: Vec<CurvePoint>,
+}
+
+/// Writes a population's curves to `path`: on the left every agent's return
+/// against its env steps (thin, coloured by group) under the population mean
+/// and a mean ± one standard deviation band; on the right the same mean and
+/// band for each group, so sweep values can be told apart at a glance.
+pub fn population_curve_png(
+    path: &Path,
+    title: &str,
+    agents: &[AgentCurve],
+    groups: &[String],
+) -> Result<()> {
+    ensure_font()?;
+    let mut rgb = vec![255u8; (WIDTH * HEIGHT * 3) as usize];
+    draw_population(&mut rgb, title, agents, groups)
+        .with_context(|| format!("drawing population curve for {}", path.display()))?;
+    write_png_rgb(path, WIDTH, HEIGHT, &rgb)
+}
+
+/// (x, mean, std) at each update index over the agents that reached it.
+fn mean_band<'a>(
+    curves: impl Iterator<Item = &'a Vec<(f64, f64)>> + Clone,
+) -> Vec<(f64, f64, f64)> {
+    let len = curves.clone().map(Vec::len).max().unwrap_or(0);
+    (0..len)
+        .filter_map(|i| {
+            let at: Vec<(f64, f64)> = curves.clone().filter_map(|c| c.get(i).copied()).collect();
+            let n = at.len() as f64;
+            let x = at.first()?.0;
+            let mean = at.iter().map(|p| p.1).sum::<f64>() / n;
+            let var = at.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / n;
+            Some((x, mean, var.sqrt()))
+        })
+        .collect()
+}
+
+fn draw_population(
+    rgb: &mut [u8],
+    title: &str,
+    agents: &[AgentCurve],
+    groups: &[String],
+) -> Result<()> {
+    let root = BitMapBackend::with_buffer(rgb, (WIDTH, HEIGHT)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let body = root
+        .titled(title, (FONT, 24).into_font().color(&BLACK))
+        .map_err(plot_err)?;
+    let (left, right) = body.split_horizontally(WIDTH / 2);
+    // Points per agent by update index; an agent's x is its own env steps.
+    let curves: Vec<Vec<(f64, f64)>> = agents
+        .iter()
+        .map(|a| {
+            a.points
+                .iter()
+                .map(|p| (p.env_steps, p.mean_return))
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect()
+        })
+        .collect();
+    let all = mean_band(curves.iter());
+    let by_group: Vec<Band> = (0..groups.len().max(1))
+        .map(|g| {
+            mean_band(
+                curves
+                    .iter()
+                    .zip(agents)
+                    .filter(move |(_, a)| a.group == g)
+                    .map(|(c, _)| c),
+            )
+        })
+        .collect();
+    let xs = || curves.iter().flatten().map(|p| p.0);
+    let ys = || {
+        curves.iter().flatten().map(|p| p.1).chain(
+            all.iter()
+                .chain(by_group.iter().flatten())
+                .flat_map(|b| [b.1 - b.2, b.1 + b.2]),
+        )
+    };
+    let x_range = x_axis_range(xs());
+    let y_range = y_axis_range(ys());
+    let mean_label = format!("mean of {} agents, ± 1 std", agents.len());
+    for (panel, area) in [(0, &left), (1, &right)] {
+        let x_step = nice_step(x_range.end - x_range.start, 6);
+        let y_step = nice_step(y_range.end - y_range.start, 6);
+        let x_fmt = move |v: &f64| compact(*v, x_step);
+        let y_fmt = move |v: &f64| compact(*v, y_step);
+        let mut chart = ChartBuilder::on(area)
+            .margin(14)
+            .margin_right(28)
+            .x_label_area_size(50)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x_range.clone(), y_range.clone())
+            .map_err(plot_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("env steps per agent")
+            .y_desc("mean episode return")
+            .x_labels(7)
+            .y_labels(7)
+            .x_label_formatter(&x_fmt)
+            .y_label_formatter(&y_fmt)
+            .label_style((FONT, 14))
+            .axis_desc_style((FONT, 16))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .light_line_style(RGBColor(242, 242, 242))
+            .max_light_lines(1)
+            .draw()
+            .map_err(plot_err)?;
+        if curves.iter().all(Vec::is_empty) {
+            draw_no_data(&chart, &x_range, &y_range)?;
+            continue;
+        }
+        let bands: Vec<(RGBColor, String, &Band)> = if panel == 0 {
+            for (a, pts) in agents.iter().zip(&curves) {
+                let colour = SERIES_COLOURS[a.group % SERIES_COLOURS.len()];
+                chart
+                    .draw_series(LineSeries::new(
+                        pts.iter().copied(),
+                        colour.mix(0.35).stroke_width(1),
+                    ))
+                    .map_err(plot_err)?;
+            }
+            vec![(BLACK, mean_label.clone(), &all)]
+        } else {
+            by_group
+                .iter()
+                .enumerate()
+                .map(|(g, b)| {
+                    let label = groups.get(g).cloned().unwrap_or_else(|| mean_label.clone());
+                    (SERIES_COLOURS[g % SERIES_COLOURS.len()], label, b)
+                })
+                .collect()
+        };
+        for (colour, label, band) in bands {
+            if band.is_empty() {
+                continue;
+            }
+            let outline: Vec<(f64, f64)> = band
+                .iter()
+                .map(|b| (b.0, b.1 + b.2))
+                .chain(band.iter().rev().map(|b| (b.0, b.1 - b.2)))
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    colour.mix(0.15).filled(),
+                )))
+                .map_err(plot_err)?;
+            let style = colour.stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(band.iter().map(|b| (b.0, b.1)), style))
+                .map_err(plot_err)?
+                .label(label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .margin(12)
+            .label_font((FONT, 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(170, 170, 170))
+            .draw()
+            .map_err(plot_err)?;
+    }
+    root.present().map_err(plot_err)
+}
+
 /// Empty axes alone look like a rendering bug; say why they are empty.
 fn draw_no_data(
     chart: &ChartContext<'_, BitMapBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
@@ -430,6 +604,29 @@ mod tests {
             .count();
         assert!(dark > 2000, "only {dark} dark pixels");
         fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn population_curve_png_draws_agents_mean_and_band() {
+        let path = temp_path("population");
+        let agents: Vec<AgentCurve> = (0..6)
+            .map(|k| AgentCurve {
+                group: k % 2,
+                points: rising("a", 30 - k, 100.0 + 40.0 * k as f64).points,
+            })
+            .collect();
+        let groups = vec!["train.lr=0.001".to_string(), "train.lr=0.01".to_string()];
+        population_curve_png(&path, "population", &agents, &groups).expect("plot");
+        let (w, h, rgb) = decode_png(&path);
+        assert_eq!((w, h), (WIDTH, HEIGHT));
+        // The black population mean and both groups' colours are drawn.
+        for colour in [BLACK, SERIES_COLOURS[0], SERIES_COLOURS[1]] {
+            let c = [colour.0, colour.1, colour.2];
+            assert!(rgb.chunks(3).any(|p| p == c), "{c:?} missing");
+        }
+        // Degenerate inputs still give a picture.
+        population_curve_png(&path, "empty", &[], &[]).expect("empty plot");
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]

@@ -1,6 +1,9 @@
 //! A run's directory: `config.toml` (resolved), `metrics.csv` and
 //! `metrics.jsonl` (one row per update, appended and flushed as each update
 //! ends), `curve.png`, `summary.json` and `checkpoints/update-NNNNNN.safetensors`.
+//! A population's directory has the same files for the population as a whole
+//! (metrics are the mean over its agents) and one such directory per agent in
+//! `agents/agent-NNNN`, holding that agent's config, metrics and checkpoints.
 
 use crate::config::Config;
 use crate::metrics::Metrics;
@@ -98,6 +101,31 @@ impl RunDir {
             .filter(|p| p.file_name().is_some_and(|n| n == "checkpoints"))
             .and_then(Path::parent)
             .map(Path::to_path_buf)
+    }
+
+    /// Agent `k`'s own run directory inside a population's
+    /// (`agents/agent-NNNN`): a single-agent run directory of its own.
+    pub fn agent_path(&self, k: usize) -> PathBuf {
+        self.path.join("agents").join(format!("agent-{k:04}"))
+    }
+
+    /// Whether this directory holds a population (agent directories).
+    pub fn is_population(&self) -> bool {
+        self.path.join("agents").is_dir()
+    }
+
+    /// The population directory an agent's run directory sits in, with the agent's index.
+    pub fn population_of(agent_dir: &Path) -> Option<(PathBuf, usize)> {
+        let k = agent_dir
+            .file_name()?
+            .to_str()?
+            .strip_prefix("agent-")?
+            .parse()
+            .ok()?;
+        let agents = agent_dir.parent()?;
+        (agents.file_name()? == "agents" && agents.parent()?.join("config.toml").exists())
+            .then(|| (agents.parent().map(Path::to_path_buf), k))
+            .and_then(|(p, k)| p.map(|p| (p, k)))
     }
 
     /// `summary.json`, when there is a readable one.

@@ -156,7 +156,10 @@ impl Trainer {
         let mut states = Vec::new();
         let mut maps = Vec::new();
         for (k, ck) in cks.iter().enumerate() {
-            if ck.update != cks[0].update || ck.config != trainer.agents[k].cfg {
+            // The run's total may have changed since (--updates on a resume).
+            let mut own = trainer.agents[k].cfg.clone();
+            own.train.updates = ck.config.train.updates;
+            if ck.update != cks[0].update || ck.config != own {
                 bail!(
                     "the checkpoint of agent {k} (update {}) does not belong to this population at update {}",
                     ck.update,

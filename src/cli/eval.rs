@@ -15,12 +15,55 @@ use std::path::{Path, PathBuf};
 const EVAL_SEED_OFFSET: u32 = 1_000_003;
 
 /// The checkpoint (a file, or a run directory's newest) and the config to evaluate it under.
+/// The run directory `--checkpoint DIR` (with `--agent K`) names: agent K's
+/// own directory in a population, else DIR itself.
+fn run_dir_of(ck: &CheckpointArgs) -> anyhow::Result<RunDir> {
+    let dir = RunDir::open(&ck.checkpoint)?;
+    if !dir.is_population() {
+        if let Some(k) = ck.agent {
+            bail!(
+                "--agent {k}: {} is not a population's run directory",
+                ck.checkpoint.display()
+            );
+        }
+        return Ok(dir);
+    }
+    let agents = std::fs::read_dir(dir.path.join("agents"))
+        .map(|d| d.count())
+        .unwrap_or(0);
+    let best = dir
+        .read_summary()
+        .and_then(|s| s["agents"][0]["agent"].as_u64())
+        .map_or(String::new(), |b| {
+            format!("; summary.json ranks agent {b} first")
+        });
+    match ck.agent {
+        None => bail!(
+            "{} holds a population of {agents} agents: pick one with --agent K (0..={}){best}",
+            ck.checkpoint.display(),
+            agents.saturating_sub(1)
+        ),
+        Some(k) if k as usize >= agents => bail!(
+            "--agent {k} is out of range: the population in {} has {agents} agents (0..={})",
+            ck.checkpoint.display(),
+            agents.saturating_sub(1)
+        ),
+        Some(k) => RunDir::open(&dir.agent_path(k as usize)),
+    }
+}
+
 fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
     let path = if ck.checkpoint.is_dir() {
-        RunDir::open(&ck.checkpoint)?
-            .latest_checkpoint()
-            .with_context(|| format!("{} has no checkpoints", ck.checkpoint.display()))?
+        let dir = run_dir_of(ck)?;
+        dir.latest_checkpoint()
+            .with_context(|| format!("{} has no checkpoints", dir.path.display()))?
     } else {
+        if let Some(k) = ck.agent {
+            bail!(
+                "--agent {k} picks an agent of a population's run directory, not of the checkpoint file {}",
+                ck.checkpoint.display()
+            );
+        }
         ck.checkpoint.clone()
     };
     let checkpoint = Checkpoint::load(&path)?;

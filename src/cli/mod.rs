@@ -72,6 +72,9 @@ pub struct CheckpointArgs {
     /// Checkpoint file, or a run directory (its newest checkpoint)
     #[arg(long, value_name = "FILE_OR_DIR")]
     pub checkpoint: PathBuf,
+    /// In a population's run directory: the agent to take (summary.json ranks them)
+    #[arg(long, value_name = "K")]
+    pub agent: Option<u32>,
     /// Take the most likely action instead of sampling
     #[arg(long)]
     pub greedy: bool,

@@ -6,7 +6,7 @@ use anyhow::{bail, Context};
 use gridnav::checkpoint::Checkpoint;
 use gridnav::config::{value_name, Config};
 use gridnav::metrics::Metrics;
-use gridnav::plot::{curve_png, CurvePoint, Series};
+use gridnav::plot::{curve_png, population_curve_png, AgentCurve, CurvePoint, Series};
 use gridnav::run_dir::RunDir;
 use gridnav::trainer::Trainer;
 use std::io::Write;
@@ -20,6 +20,10 @@ pub struct TrainArgs {
     pub device: DeviceArgs,
     pub updates: Option<u32>,
     pub seed: Option<u32>,
+    /// Agents trained side by side (population.agents).
+    pub agents: Option<u32>,
+    /// Per-agent values, each KEY=V1,V2,... (appended to population.sweep).
+    pub sweeps: Vec<String>,
     pub out: Option<PathBuf>,
     pub resume: Option<PathBuf>,
     pub output: Output,
@@ -36,7 +40,15 @@ fn resume_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, Pa
     if !from.exists() {
         bail!("--resume {}: no such file or directory", from.display());
     }
-    match (out, RunDir::of_checkpoint(from)) {
+    let run = RunDir::of_checkpoint(from);
+    if let (None, Some((pop, k))) = (out, run.as_deref().and_then(RunDir::population_of)) {
+        bail!(
+            "{} is agent {k}'s checkpoint in the population {}: resume the population with --resume {1}, or continue this agent alone with --out NEW_DIR",
+            from.display(),
+            pop.display()
+        );
+    }
+    match (out, run) {
         (Some(o), _) => Ok((from.to_path_buf(), o.to_path_buf())),
         (None, Some(run)) => Ok((from.to_path_buf(), run.to_path_buf())),
         (None, None) => bail!(
@@ -46,33 +58,96 @@ fn resume_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, Pa
     }
 }
 
+/// A population's config and its agents' newest checkpoints of one update.
+fn population_checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, PathBuf)>)> {
+    let path = dir.path.join("config.toml");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let cfg = Config::from_toml(&text).with_context(|| format!("{}", path.display()))?;
+    let k_agents = cfg.population.agents as usize;
+    let agent_dirs: Vec<RunDir> = (0..k_agents)
+        .map(|k| RunDir {
+            path: dir.agent_path(k),
+        })
+        .collect();
+    // Every agent is checkpointed at the same updates; take the newest they all have.
+    let update = agent_dirs
+        .iter()
+        .map(|d| d.checkpoints().last().map_or(0, |c| c.0))
+        .min()
+        .unwrap_or(0);
+    if update == 0 {
+        bail!("{} has no checkpoints to resume from", dir.path.display());
+    }
+    let cks = agent_dirs
+        .iter()
+        .map(|d| {
+            let p = d.checkpoint_path(update);
+            Ok((Checkpoint::load(&p)?, p))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    Ok((cfg, cks))
+}
+
+/// The sweep's value names of an agent, e.g. {"train.lr": "0.001"}.
+fn sweep_values(cfg: &Config, agent: &Config) -> serde_json::Map<String, serde_json::Value> {
+    let table = toml::Table::try_from(agent).expect("a config always serialises");
+    let mut values = serde_json::Map::new();
+    for s in cfg.sweeps().unwrap_or_default() {
+        if let Some((sec, key)) = s.key.split_once('.') {
+            let v = &table[sec][key];
+            values.insert(s.key.clone(), serde_json::to_value(v).unwrap_or_default());
+        }
+    }
+    values
+}
+
 pub fn train(a: TrainArgs) -> Result<(), Failure> {
     let out = a.output;
-    // The run's config, and its checkpoint when it continues one.
+    // The run's config, and its agents' checkpoints when it continues one.
     let (cfg, resumed, dir) = match &a.resume {
         Some(from) => {
             let c = &a.cfg;
-            if c.preset.is_some() || c.config.is_some() || !c.sets.is_empty() || a.seed.is_some() {
+            if c.preset.is_some()
+                || c.config.is_some()
+                || !c.sets.is_empty()
+                || a.seed.is_some()
+                || a.agents.is_some()
+                || !a.sweeps.is_empty()
+            {
                 return Err(Failure::Input(anyhow::anyhow!(
-                    "--resume continues the checkpoint's own config: drop --preset/--config/--set/--seed (--updates N sets a new total)"
+                    "--resume continues the checkpoint's own config: drop --preset/--config/--set/--seed/--agents/--sweep (--updates N sets a new total)"
                 )));
             }
-            let (ck_path, dir_path) = input(resume_source(from, a.out.as_deref()))?;
-            let ck = input(Checkpoint::load(&ck_path))?;
-            let mut cfg = ck.config.clone();
+            let population = from.is_dir() && RunDir { path: from.clone() }.is_population();
+            let (cfg, cks, source, dir_path) = if population {
+                let (cfg, cks) = input(population_checkpoints(&RunDir { path: from.clone() }))?;
+                (
+                    cfg,
+                    cks,
+                    Some(from.clone()),
+                    a.out.clone().unwrap_or(from.clone()),
+                )
+            } else {
+                let (ck_path, dir_path) = input(resume_source(from, a.out.as_deref()))?;
+                let ck = input(Checkpoint::load(&ck_path))?;
+                let source = RunDir::of_checkpoint(&ck_path);
+                (ck.config.clone(), vec![(ck, ck_path)], source, dir_path)
+            };
+            let mut cfg = cfg;
             if let Some(u) = a.updates {
                 cfg = input(cfg.with_overrides(&[format!("train.updates={u}")]))?;
             }
-            if ck.update >= cfg.train.updates {
+            let (ck0, ck0_path) = &cks[0];
+            if ck0.update >= cfg.train.updates {
                 return Err(Failure::Input(anyhow::anyhow!(
                     "{} is at update {} of {}: nothing left to run (--updates N sets a new total)",
-                    ck_path.display(),
-                    ck.update,
+                    ck0_path.display(),
+                    ck0.update,
                     cfg.train.updates
                 )));
             }
             // The run the checkpoint came from, when it sits in one.
-            let source = RunDir::of_checkpoint(&ck_path);
             let dir = if source.as_deref() == Some(dir_path.as_path()) || a.out.is_none() {
                 input(RunDir::open(&dir_path))?
             } else {
@@ -80,12 +155,28 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
                 let d = input(RunDir::create(&dir_path))?;
                 if let Some(src) = &source {
                     input(d.copy_metrics_from(src))?;
+                    if population {
+                        let src = RunDir { path: src.clone() };
+                        for k in 0..cks.len() {
+                            let to = input(RunDir::create(&d.agent_path(k)))?;
+                            input(to.copy_metrics_from(&src.agent_path(k)))?;
+                        }
+                    }
                 }
                 d
             };
             // Checkpoints past the one resumed belong to the run being replaced.
-            dir.remove_checkpoints_after(ck.update);
-            (cfg, Some((ck, ck_path)), Some(dir))
+            let update = ck0.update;
+            dir.remove_checkpoints_after(update);
+            for k in 0..cks.len() {
+                if population {
+                    RunDir {
+                        path: dir.agent_path(k),
+                    }
+                    .remove_checkpoints_after(update);
+                }
+            }
+            (cfg, Some(cks), Some(dir))
         }
         None => {
             let mut sets = a.cfg.sets.clone();
@@ -95,16 +186,31 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             if let Some(s) = a.seed {
                 sets.push(format!("train.seed={s}"));
             }
-            let cfg = input(
+            if let Some(k) = a.agents {
+                sets.push(format!("population.agents={k}"));
+            }
+            let mut cfg = input(
                 ConfigArgs {
                     sets,
                     ..a.cfg.clone()
                 }
                 .load(),
             )?;
+            if !a.sweeps.is_empty() {
+                let combos_before = cfg.combinations().unwrap_or(1);
+                cfg.population.sweep.extend(a.sweeps.iter().cloned());
+                if a.agents.is_none() && cfg.population.agents as usize == combos_before {
+                    // One agent per combination unless --agents says more
+                    // (population.agents = 1 resolves to the combinations).
+                    cfg.population.agents = 1;
+                }
+                cfg = input(cfg.with_overrides(&[]).context("--sweep"))?;
+            }
             (cfg, None, None)
         }
     };
+    let k_agents = cfg.population.agents as usize;
+    let population = k_agents > 1;
     // A bad map file is bad input: say so before any engine starts (a resumed
     // run takes its maps from the checkpoint).
     let bank = match resumed {
@@ -115,7 +221,8 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     let engine_name = opened.engine.describe();
     input(gridnav::trainer::check_fits(&cfg, &*opened.engine))?;
     let mut trainer = match &resumed {
-        Some((ck, path)) => {
+        Some(cks) => {
+            let (ck, path) = &cks[0];
             if ck.engine != opened.engine.results_id() && !out.quiet {
                 eprintln!(
                     "note: {} was written on {}, resuming on {engine_name}: the run goes on, but not bit for bit as it would have",
@@ -123,7 +230,8 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
                     ck.engine
                 );
             }
-            run(Trainer::from_checkpoint(ck, opened.engine))?
+            let cks: Vec<Checkpoint> = cks.iter().map(|c| c.0.clone()).collect();
+            run(Trainer::from_checkpoints(cfg.clone(), &cks, opened.engine))?
         }
         None => run(Trainer::with_map_bank(cfg.clone(), opened.engine, bank))?,
     };
@@ -149,14 +257,39 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     };
     input(dir.write_config(&cfg))?;
     let mut log = input(dir.metrics_log(start_update))?;
+    // A population's agents each have a run directory of their own.
+    let mut agent_dirs = Vec::new();
+    let mut agent_logs = Vec::new();
+    if population {
+        // Checkpoints live in the agents' directories.
+        let _ = std::fs::remove_dir(dir.path.join("checkpoints"));
+        for k in 0..k_agents {
+            let path = dir.agent_path(k);
+            let d = if path.join("config.toml").exists() {
+                input(RunDir::open(&path))?
+            } else {
+                input(RunDir::create(&path))?
+            };
+            input(d.write_config(trainer.agent_config(k)))?;
+            agent_logs.push(input(d.metrics_log(start_update))?);
+            agent_dirs.push(d);
+        }
+    }
     let t = &cfg.train;
     if !out.quiet {
         let e = &cfg.env;
+        let who = if population {
+            format!(
+                "{k_agents} agents x {} envs",
+                t.num_envs / cfg.population.agents
+            )
+        } else {
+            format!("{} envs", t.num_envs)
+        };
         eprintln!(
-            "gridnav {}: {} on {engine_name}, {} envs x {} steps, {}x{} {} map, updates {}..{} -> {}",
+            "gridnav {}: {} on {engine_name}, {who} x {} steps, {}x{} {} map, updates {}..{} -> {}",
             env!("CARGO_PKG_VERSION"),
             value_name(&t.algo),
-            t.num_envs,
             t.rollout_len,
             e.width,
             e.height,
@@ -186,44 +319,147 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     let log_every = (t.updates / 10).max(1);
     let mut stdout = std::io::stdout().lock();
     let mut last: Option<Metrics> = None;
-    let mut last_ck: Option<PathBuf> = resumed.as_ref().map(|r| r.1.clone());
-    let summary =
-        |trainer: &Trainer, last: &Option<Metrics>, status: &str, ck: &Option<PathBuf>| {
-            let wall = started.elapsed().as_secs_f64();
-            let steps = trainer.env_steps_done() - steps_before;
-            serde_json::json!({
-                "status": status,
+    let mut agent_last: Vec<Option<Metrics>> = vec![None; k_agents];
+    // The newest checkpoint: its update and (one agent) file.
+    let mut last_ck: Option<(u32, PathBuf)> =
+        resumed.as_ref().map(|r| (r[0].0.update, r[0].1.clone()));
+    let ck_name = |ck: &Option<(u32, PathBuf)>| {
+        ck.as_ref().map(|(u, p)| {
+            if population {
+                format!(
+                    "{}/agents/agent-*/checkpoints/update-{u:06}.safetensors",
+                    dir.path.display()
+                )
+            } else {
+                p.display().to_string()
+            }
+        })
+    };
+    let agent_table = |trainer: &Trainer,
+                       agent_last: &[Option<Metrics>],
+                       ck: &Option<(u32, PathBuf)>| {
+        let mut rows: Vec<serde_json::Value> = (0..k_agents)
+            .map(|k| {
+                let ac = trainer.agent_config(k);
+                let m = &agent_last[k];
+                serde_json::json!({
+                    "agent": k,
+                    "seed": ac.train.seed,
+                    "values": sweep_values(&cfg, ac),
+                    "status": if trainer.agent_stopped(k).is_some() { "stopped" } else { "learning" },
+                    "stopped": trainer.agent_stopped(k),
+                    "final_return": m.as_ref().and_then(|m| m.mean_return),
+                    "final": m,
+                    "checkpoint": ck.as_ref().map(|(u, _)| {
+                        RunDir { path: dir.agent_path(k) }.checkpoint_path(*u).display().to_string()
+                    }),
+                })
+            })
+            .collect();
+        // Best final return first; agents with none (or stopped) last.
+        rows.sort_by(|x, y| {
+            let r = |v: &serde_json::Value| {
+                if v["status"] == "learning" {
+                    v["final_return"].as_f64()
+                } else {
+                    None
+                }
+            };
+            r(y).partial_cmp(&r(x)).unwrap_or(std::cmp::Ordering::Equal)
+        });
+        for (i, row) in rows.iter_mut().enumerate() {
+            row["rank"] = (i + 1).into();
+        }
+        rows
+    };
+    let summary = |trainer: &Trainer,
+                   last: &Option<Metrics>,
+                   agent_last: &[Option<Metrics>],
+                   status: &str,
+                   ck: &Option<(u32, PathBuf)>| {
+        let wall = started.elapsed().as_secs_f64();
+        let steps = trainer.env_steps_done() - steps_before;
+        let mut s = serde_json::json!({
+            "status": status,
+            "gridnav_version": env!("CARGO_PKG_VERSION"),
+            "preset": preset,
+            "seed": cfg.train.seed,
+            "adapter": opened.adapter,
+            "backend": opened.backend,
+            "engine": engine_name,
+            "updates": trainer.updates_done(),
+            "env_steps": trainer.env_steps_done(),
+            "episodes": trainer.episodes_done(),
+            "resumed_from_update": resumed.as_ref().map(|r| r[0].0.update),
+            "wall_time_s": wall,
+            "sps": steps as f64 / wall.max(1e-9),
+            "final": last,
+            "checkpoint": ck_name(ck),
+        });
+        if population {
+            s["population"] = serde_json::json!({
+                "agents": k_agents,
+                "envs_per_agent": cfg.train.num_envs / cfg.population.agents,
+                "sweep": cfg.population.sweep,
+                "stopped": (0..k_agents).filter(|&k| trainer.agent_stopped(k).is_some()).count(),
+            });
+            s["agents"] = agent_table(trainer, agent_last, ck).into();
+        }
+        s
+    };
+    // Each agent's own summary.json, so its directory reads as a run of its own.
+    let write_agent_summaries = |trainer: &Trainer,
+                                 agent_last: &[Option<Metrics>],
+                                 status: &str,
+                                 ck: &Option<(u32, PathBuf)>|
+     -> anyhow::Result<()> {
+        for (k, d) in agent_dirs.iter().enumerate() {
+            let ac = trainer.agent_config(k);
+            d.write_summary(&serde_json::json!({
+                "status": if trainer.agent_stopped(k).is_some() { "stopped" } else { status },
+                "stopped": trainer.agent_stopped(k),
                 "gridnav_version": env!("CARGO_PKG_VERSION"),
                 "preset": preset,
-                "seed": cfg.train.seed,
-                "adapter": opened.adapter,
-                "backend": opened.backend,
+                "population": dir.path.display().to_string(),
+                "agent": k,
+                "seed": ac.train.seed,
+                "values": sweep_values(&cfg, ac),
                 "engine": engine_name,
                 "updates": trainer.updates_done(),
-                "env_steps": trainer.env_steps_done(),
-                "episodes": trainer.episodes_done(),
-                "resumed_from_update": resumed.as_ref().map(|r| r.0.update),
-                "wall_time_s": wall,
-                "sps": steps as f64 / wall.max(1e-9),
-                "final": last,
-                "checkpoint": ck.as_ref().map(|p| p.display().to_string()),
-            })
-        };
+                "final": agent_last[k],
+                "checkpoint": ck.as_ref().map(|(u, _)| d.checkpoint_path(*u).display().to_string()),
+            }))?;
+        }
+        Ok(())
+    };
+    let mut reported_stops = vec![false; k_agents];
     for u in start_update..t.updates {
         let m = match trainer.update() {
             Ok(m) => m,
             Err(e) => {
                 pb.abandon();
-                let _ = dir.write_summary(&summary(&trainer, &last, "failed", &last_ck));
-                let kept = last_ck
-                    .as_ref()
-                    .map_or("no checkpoint was written yet".into(), |p| {
-                        format!("the last good checkpoint is {}", p.display())
-                    });
+                let _ =
+                    dir.write_summary(&summary(&trainer, &last, &agent_last, "failed", &last_ck));
+                let _ = write_agent_summaries(&trainer, &agent_last, "failed", &last_ck);
+                let kept = ck_name(&last_ck).map_or("no checkpoint was written yet".into(), |p| {
+                    format!("the last good checkpoint is {p}")
+                });
                 return Err(Failure::Run(anyhow::anyhow!("{e:#}; {kept}")));
             }
         };
         run(log.append(&m))?;
+        for k in 0..agent_logs.len() {
+            if let Some(am) = &trainer.agent_metrics()[k] {
+                run(agent_logs[k].append(am))?;
+                agent_last[k] = Some(am.clone());
+            }
+            if let (Some(why), false) = (trainer.agent_stopped(k), reported_stops[k]) {
+                reported_stops[k] = true;
+                let line =
+                    format!("warning: agent {k} stopped learning at {why}; the other agents go on");
+                pb.suspend(|| eprintln!("{line}"));
+            }
+        }
         let done = u + 1;
         if out.json {
             let _ = writeln!(
@@ -249,44 +485,131 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         let interrupted = stop.load(Ordering::SeqCst) && done < t.updates;
         let every = cfg.run.checkpoint_every;
         if interrupted || done == t.updates || (every > 0 && done % every == 0) {
-            let path = dir.checkpoint_path(done);
-            let ck = run(trainer.checkpoint())?;
-            run(ck.save(&path).context("keeping the previous checkpoint"))?;
-            dir.prune_checkpoints(cfg.run.keep_checkpoints);
-            last_ck = Some(path);
-            if let Err(e) = write_curve(&dir, &cfg) {
+            let cks = run(trainer.agent_checkpoints())?;
+            let mut path = dir.checkpoint_path(done);
+            for (k, ck) in cks.iter().enumerate() {
+                let d = if population { &agent_dirs[k] } else { &dir };
+                path = d.checkpoint_path(done);
+                run(ck.save(&path).context("keeping the previous checkpoint"))?;
+                d.prune_checkpoints(cfg.run.keep_checkpoints);
+            }
+            last_ck = Some((done, path));
+            let curve = if population {
+                write_population_curve(&dir, &cfg, &agent_dirs, &trainer)
+            } else {
+                write_curve(&dir, &cfg)
+            };
+            if let Err(e) = curve {
                 pb.suspend(|| eprintln!("warning: {e:#}"));
             }
         }
         last = Some(m);
         if interrupted {
             pb.abandon();
-            run(dir.write_summary(&summary(&trainer, &last, "interrupted", &last_ck)))?;
+            run(dir.write_summary(&summary(
+                &trainer,
+                &last,
+                &agent_last,
+                "interrupted",
+                &last_ck,
+            )))?;
+            run(write_agent_summaries(
+                &trainer,
+                &agent_last,
+                "interrupted",
+                &last_ck,
+            ))?;
             return Err(Failure::Interrupted(format!(
                 "interrupted after update {done}: checkpoint {}; continue with `gridnav train --resume {}`",
-                last_ck.as_ref().expect("just written").display(),
+                ck_name(&last_ck).expect("just written"),
                 dir.path.display()
             )));
         }
     }
     pb.finish_and_clear();
-    run(dir.write_summary(&summary(&trainer, &last, "completed", &last_ck)))?;
+    let final_summary = summary(&trainer, &last, &agent_last, "completed", &last_ck);
+    run(dir.write_summary(&final_summary))?;
+    run(write_agent_summaries(
+        &trainer,
+        &agent_last,
+        "completed",
+        &last_ck,
+    ))?;
     if !out.quiet && !out.json {
-        eprintln!(
-            "run saved in {}: config.toml, metrics.csv, metrics.jsonl, curve.png, summary.json, {}",
-            dir.path.display(),
-            last_ck.map_or(String::new(), |p| p
-                .strip_prefix(&dir.path)
-                .unwrap_or(&p)
-                .display()
-                .to_string())
-        );
+        if population {
+            let best = &final_summary["agents"][0];
+            let values = best["values"].as_object().map_or(String::new(), |v| {
+                let parts: Vec<String> = v.iter().map(|(k, v)| format!("{k}={v}")).collect();
+                if parts.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", parts.join(", "))
+                }
+            });
+            eprintln!(
+                "best agent: {}{values}, seed {}, return {}; summary.json ranks all {k_agents}",
+                best["agent"],
+                best["seed"],
+                best["final_return"]
+                    .as_f64()
+                    .map_or("-".into(), |r| format!("{r:.2}"))
+            );
+            eprintln!(
+                "run saved in {}: config.toml, metrics.csv, metrics.jsonl, curve.png, summary.json, agents/agent-NNNN/ (config, metrics, checkpoints per agent)",
+                dir.path.display()
+            );
+        } else {
+            eprintln!(
+                "run saved in {}: config.toml, metrics.csv, metrics.jsonl, curve.png, summary.json, {}",
+                dir.path.display(),
+                last_ck.map_or(String::new(), |(_, p)| p
+                    .strip_prefix(&dir.path)
+                    .unwrap_or(&p)
+                    .display()
+                    .to_string())
+            );
+        }
     }
     Ok(())
 }
 
-/// `curve.png` from every row of `metrics.jsonl`.
-pub fn write_curve(dir: &RunDir, cfg: &Config) -> anyhow::Result<()> {
+/// `curve.png` of a population: each agent's curve from its own
+/// `metrics.jsonl`, coloured by sweep combination, under the mean and a band.
+fn write_population_curve(
+    dir: &RunDir,
+    cfg: &Config,
+    agent_dirs: &[RunDir],
+    trainer: &Trainer,
+) -> anyhow::Result<()> {
+    let sweeps = cfg.sweeps()?;
+    let combos: usize = sweeps.iter().map(|s| s.values.len()).product();
+    let groups: Vec<String> = (0..combos)
+        .map(|c| {
+            let v = sweep_values(cfg, trainer.agent_config(c));
+            v.iter()
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .filter(|s| !s.is_empty())
+        .collect();
+    let mut agents = Vec::new();
+    for (k, d) in agent_dirs.iter().enumerate() {
+        agents.push(AgentCurve {
+            group: k % combos,
+            points: curve_points(d)?,
+        });
+    }
+    let title = format!(
+        "{} agents x {}",
+        agent_dirs.len(),
+        curve_title(trainer.agent_config(0))
+    );
+    population_curve_png(&dir.path.join("curve.png"), &title, &agents, &groups)
+}
+
+/// The curve points of a run directory's `metrics.jsonl`.
+fn curve_points(dir: &RunDir) -> anyhow::Result<Vec<CurvePoint>> {
     let mut episodes = 0.0;
     let mut points = Vec::new();
     for row in dir.read_metrics()? {
@@ -299,12 +622,26 @@ pub fn write_curve(dir: &RunDir, cfg: &Config) -> anyhow::Result<()> {
             });
         }
     }
+    Ok(points)
+}
+
+/// `curve.png` from every row of `metrics.jsonl`.
+pub fn write_curve(dir: &RunDir, cfg: &Config) -> anyhow::Result<()> {
+    let series = [Series {
+        label: "mean episode return".into(),
+        points: curve_points(dir)?,
+    }];
+    curve_png(&dir.path.join("curve.png"), &curve_title(cfg), &series)
+}
+
+/// A curve's title: loss, dynamics, envs, map and seed.
+fn curve_title(cfg: &Config) -> String {
     let e = &cfg.env;
     let dynamics = match cfg.env.dynamics {
         gridnav::config::Dynamics::Grid => String::new(),
         d => format!("{}, ", value_name(&d)),
     };
-    let title = format!(
+    format!(
         "{}, {dynamics}{} envs, {}x{} {} map (density {}), seed {}",
         value_name(&cfg.train.algo),
         cfg.train.num_envs,
@@ -313,10 +650,5 @@ pub fn write_curve(dir: &RunDir, cfg: &Config) -> anyhow::Result<()> {
         value_name(&e.map),
         e.density,
         cfg.train.seed
-    );
-    let series = [Series {
-        label: "mean episode return".into(),
-        points,
-    }];
-    curve_png(&dir.path.join("curve.png"), &title, &series)
+    )
 }

@@ -1,0 +1,195 @@
+//! A population through the real binary: `train --agents --sweep` writes the
+//! population's files and one run directory per agent, eval and render take
+//! `--agent`, a resume goes on exactly, and bad input gets one line.
+
+mod common;
+use common::bin::*;
+use std::path::Path;
+
+/// metrics.jsonl rows of `dir` without the wall-clock rate.
+fn rows(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("sps");
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_population_run_writes_every_agent_and_resumes_exactly() {
+    let dir = tmp("population");
+    let d = dir.to_str().unwrap();
+    ok(&smoke_args(
+        &dir,
+        &["--agents", "4", "--sweep", "lr=3e-3,1e-2", "--updates", "8"],
+    ));
+    let s = summary(&dir);
+    assert_eq!(s["population"]["agents"], 4);
+    assert_eq!(s["population"]["envs_per_agent"], 16);
+    let agents = s["agents"].as_array().unwrap();
+    assert_eq!(agents.len(), 4);
+    // Ranked by final return, each with its own swept value and seed.
+    let returns: Vec<f64> = agents
+        .iter()
+        .map(|a| a["final_return"].as_f64().unwrap())
+        .collect();
+    assert!(returns.windows(2).all(|w| w[0] >= w[1]), "{returns:?}");
+    for a in agents {
+        let k = a["agent"].as_u64().unwrap();
+        assert_eq!(a["seed"], 1 + k);
+        assert_eq!(a["values"]["train.lr"], [0.003, 0.01][k as usize % 2]);
+        let own = dir.join("agents").join(format!("agent-{k:04}"));
+        let cfg = gridnav::config::Config::from_toml(
+            &std::fs::read_to_string(own.join("config.toml")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(cfg.train.lr, [0.003, 0.01][k as usize % 2]);
+        assert_eq!((cfg.train.num_envs, cfg.population.agents), (16, 1));
+        assert_eq!(rows(&own).len(), 8);
+        assert!(own.join("checkpoints/update-000008.safetensors").exists());
+        assert_eq!(summary(&own)["agent"], k);
+    }
+    // The population's rows are the agents' means.
+    let (pop, a0, a1) = (
+        rows(&dir),
+        rows(&dir.join("agents/agent-0000")),
+        rows(&dir.join("agents/agent-0001")),
+    );
+    assert_eq!(pop.len(), 8);
+    assert_eq!(pop[7]["env_steps"], 8 * 64 * 32);
+    let mean_entropy = (0..4)
+        .map(|k| {
+            rows(&dir.join(format!("agents/agent-{k:04}")))[7]["entropy"]
+                .as_f64()
+                .unwrap()
+        })
+        .sum::<f64>()
+        / 4.0;
+    assert!((pop[7]["entropy"].as_f64().unwrap() - mean_entropy).abs() < 1e-12);
+    assert_ne!(a0[7]["entropy"], a1[7]["entropy"]);
+    assert!(dir.join("curve.png").exists());
+
+    // eval and render pick an agent.
+    let o = ok(&[
+        "eval",
+        "--checkpoint",
+        d,
+        "--agent",
+        "1",
+        "--backend",
+        "cpu",
+        "--episodes",
+        "4",
+        "--json",
+    ]);
+    let e = stdout_json(&o);
+    assert!(
+        e["checkpoint"].as_str().unwrap().contains("agent-0001"),
+        "{e}"
+    );
+    ok(&[
+        "render",
+        "--checkpoint",
+        d,
+        "--agent",
+        "2",
+        "--ascii",
+        "--steps",
+        "3",
+        "--backend",
+        "cpu",
+    ]);
+    input_error(
+        &["eval", "--checkpoint", d, "--backend", "cpu"],
+        "holds a population of 4 agents: pick one with --agent K (0..=3)",
+    );
+    input_error(
+        &[
+            "eval",
+            "--checkpoint",
+            d,
+            "--agent",
+            "4",
+            "--backend",
+            "cpu",
+        ],
+        "--agent 4 is out of range",
+    );
+
+    // A resume from update 4 ends exactly where the uninterrupted run did.
+    let again = tmp("population-resumed");
+    let copy = Command::new("cp")
+        .args(["-r", d, again.to_str().unwrap()])
+        .status()
+        .unwrap();
+    assert!(copy.success());
+    for k in 0..4 {
+        for u in [6, 8] {
+            let p = again.join(format!(
+                "agents/agent-{k:04}/checkpoints/update-{u:06}.safetensors"
+            ));
+            std::fs::remove_file(p).unwrap();
+        }
+    }
+    ok(&[
+        "train",
+        "--resume",
+        again.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--quiet",
+    ]);
+    assert_eq!(rows(&again), pop);
+    for k in 0..4 {
+        let a = format!("agents/agent-{k:04}");
+        assert_eq!(rows(&again.join(&a)), rows(&dir.join(&a)), "agent {k}");
+        let ck = |root: &Path| {
+            gridnav::checkpoint::Checkpoint::load(
+                &root.join(&a).join("checkpoints/update-000008.safetensors"),
+            )
+            .unwrap()
+        };
+        assert_eq!(ck(&again), ck(&dir), "agent {k} checkpoint");
+    }
+    let _ = std::fs::remove_dir_all(&again);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+use std::process::Command;
+
+#[test]
+fn population_input_errors_are_one_line() {
+    let dir = tmp("population-errors");
+    input_error(
+        &smoke_args(&dir, &["--sweep", "agent.hidden=8,16"]),
+        "cannot sweep 'agent.hidden': it changes buffer shapes",
+    );
+    input_error(
+        &smoke_args(&dir, &["--sweep", "env.width=8,16"]),
+        "changes buffer shapes",
+    );
+    input_error(
+        &smoke_args(
+            &dir,
+            &[
+                "--agents",
+                "3",
+                "--set",
+                "train.num_envs=66",
+                "--sweep",
+                "lr=1e-3,1e-2",
+            ],
+        ),
+        "not a multiple of the sweep's 2 combinations",
+    );
+    input_error(
+        &smoke_args(&dir, &["--agents", "5"]),
+        "does not split evenly over population.agents = 5",
+    );
+    input_error(&smoke_args(&dir, &["--sweep", "lr"]), "expected key=v1,v2");
+    assert!(!dir.exists(), "no run directory for bad input");
+}
