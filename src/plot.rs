@@ -213,10 +213,11 @@ pub fn population_curve_png(
     write_png_rgb(path, WIDTH, HEIGHT, &rgb)
 }
 
-/// (x, mean, std) at each update index over the agents that reached it.
-fn mean_band<'a>(
-    curves: impl Iterator<Item = &'a Vec<(f64, f64)>> + Clone,
-) -> Vec<(f64, f64, f64)> {
+/// (x, mean, std) at each update index.
+type Band = Vec<(f64, f64, f64)>;
+
+/// The [`Band`] over the agents that reached each update index.
+fn mean_band<'a>(curves: impl Iterator<Item = &'a Vec<(f64, f64)>> + Clone) -> Band {
     let len = curves.clone().map(Vec::len).max().unwrap_or(0);
     (0..len)
         .filter_map(|i| {
