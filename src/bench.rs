@@ -240,6 +240,58 @@ pub fn measure(
     Ok(point)
 }
 
+/// Throughput of a population of `agents` agents at one number of envs per agent.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PopulationPoint {
+    pub agents: u32,
+    pub envs_per_agent: u32,
+    /// Whole `ppo` updates of all agents, env steps/s.
+    pub ppo_sps: Option<Spread>,
+    /// Seconds per update of the whole population.
+    pub update_s: Option<Spread>,
+    /// Median SPS over the median SPS of one agent alone (filled in by the
+    /// caller): K single runs one after another run at one agent's SPS, so
+    /// this is the speed-up of training them together.
+    pub gain_vs_single_runs: Option<f64>,
+}
+
+/// Whole `ppo` updates of a population of `agents` agents with `envs_per_agent`
+/// envs each, on a fresh engine built for that many agents.
+pub fn measure_population(
+    make_engine: &mut dyn FnMut(crate::shaders::ShaderDims) -> anyhow::Result<Box<dyn Engine>>,
+    o: &BenchOptions,
+    agents: u32,
+    envs_per_agent: u32,
+) -> anyhow::Result<PopulationPoint> {
+    let cfg = o.cfg.with_overrides(&[
+        "train.algo=\"ppo\"".into(),
+        format!("train.num_envs={}", agents * envs_per_agent),
+        format!("population.agents={agents}"),
+        "train.updates=1000000".into(),
+    ])?;
+    let mut trainer = Trainer::new(cfg.clone(), make_engine(cfg.shader_dims())?)?;
+    let (mut sps, mut secs) = (Vec::new(), Vec::new());
+    for rep in 0..o.warmup + o.reps {
+        let m = trainer.update()?;
+        if rep >= o.warmup {
+            sps.push(m.sps);
+            secs.push(trainer.last_timing().total_s);
+        }
+    }
+    Ok(PopulationPoint {
+        agents,
+        envs_per_agent,
+        ppo_sps: Spread::of(sps),
+        update_s: Spread::of(secs),
+        gain_vs_single_runs: None,
+    })
+}
+
+/// 1, 2, 4, ... up to `max` (and `max` itself when it is not a power of two).
+pub fn agent_counts(max: u32) -> Vec<u32> {
+    env_counts(1, max.max(1))
+}
+
 /// The split of the median-time update.
 fn median_split(mut v: Vec<UpdateSplit>) -> Option<UpdateSplit> {
     if v.is_empty() {

@@ -270,4 +270,44 @@ fn bench_json_has_every_figure_for_both_engines() {
         let b = points[0]["bytes_per_env"].as_f64().unwrap();
         assert!((1000.0..3000.0).contains(&b), "{b}");
     }
+    // --agents: populations of 1, 2, 3 agents at 8 envs each, on both engines.
+    let o = ok(&[
+        "bench",
+        "--json",
+        "--agents",
+        "3",
+        "--envs-per-agent",
+        "8",
+        "--rollout-len",
+        "16",
+        "--reps",
+        "1",
+        "--warmup",
+        "0",
+        "--backend",
+        "vulkan",
+        "--set",
+        "env.width=8",
+        "--set",
+        "env.height=8",
+    ]);
+    let v = stdout_json(&o);
+    assert_eq!(v["envs_per_agent"], 8);
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2, "the adapter and the CPU backend");
+    for r in results {
+        let points = r["population"].as_array().unwrap();
+        let ks: Vec<u64> = points
+            .iter()
+            .map(|p| p["agents"].as_u64().unwrap())
+            .collect();
+        assert_eq!(ks, [1, 2, 3]);
+        assert_eq!(points[0]["gain_vs_single_runs"], 1.0);
+        let one = points[0]["ppo_sps"]["median"].as_f64().unwrap();
+        for p in points {
+            let sps = p["ppo_sps"]["median"].as_f64().unwrap();
+            let gain = p["gain_vs_single_runs"].as_f64().unwrap();
+            assert!(sps > 0.0 && (gain - sps / one).abs() < 1e-9, "{p}");
+        }
+    }
 }

@@ -2,7 +2,10 @@
 //! adapter and, in the same run, the CPU backend.
 
 use super::{compact, input, run, ConfigArgs, DeviceArgs, Failure, Output};
-use gridnav::bench::{env_counts, measure, BenchOptions, Point, Spread};
+use gridnav::bench::{
+    agent_counts, env_counts, measure, measure_population, BenchOptions, Point, PopulationPoint,
+    Spread,
+};
 use gridnav::cpu_engine::CpuEngine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
@@ -34,17 +37,24 @@ pub struct BenchArgs {
     /// Skip the CPU backend's comparison figures
     #[arg(long)]
     pub no_cpu: bool,
+    /// Measure populations instead: ppo updates of 1, 2, 4, ... up to K agents at --envs-per-agent each, and the gain over K single runs
+    #[arg(long, value_name = "K")]
+    pub agents: Option<u32>,
+    /// Envs of each agent in the population sweep (--agents)
+    #[arg(long, default_value_t = 64)]
+    pub envs_per_agent: u32,
 }
 
-/// One engine to measure: a way to open it again (trainers take their own) and its names.
+/// One engine to measure: a way to open it again for given kernel sizes
+/// (trainers take their own engine) and its names.
 struct Target {
-    open: Box<dyn FnMut() -> anyhow::Result<Box<dyn Engine>>>,
+    open: Box<dyn FnMut(ShaderDims) -> anyhow::Result<Box<dyn Engine>>>,
     adapter: String,
     backend: String,
     driver: String,
 }
 
-fn targets(device: &DeviceArgs, dims: ShaderDims, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
+fn targets(device: &DeviceArgs, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
     let req = AdapterRequest::from_flags_and_env(device.backend, device.adapter.clone())?;
     let mut out = Vec::new();
     // Unlike `train`, a software rasterizer is measured too: that is the point.
@@ -52,7 +62,7 @@ fn targets(device: &DeviceArgs, dims: ShaderDims, no_cpu: bool) -> anyhow::Resul
         let info = a.get_info();
         let label = format!("{} ({:?})", info.name, info.backend);
         out.push(Target {
-            open: Box::new(move || {
+            open: Box::new(move |dims| {
                 let (device, queue) = adapter::open_device(&a)?;
                 Ok(Box::new(GpuEngine::new(device, queue, dims, label.clone())) as Box<dyn Engine>)
             }),
@@ -65,7 +75,7 @@ fn targets(device: &DeviceArgs, dims: ShaderDims, no_cpu: bool) -> anyhow::Resul
     }
     if req.backend == BackendChoice::Cpu || !no_cpu || out.is_empty() {
         out.push(Target {
-            open: Box::new(move || Ok(Box::new(CpuEngine::new(dims)) as Box<dyn Engine>)),
+            open: Box::new(move |dims| Ok(Box::new(CpuEngine::new(dims)) as Box<dyn Engine>)),
             adapter: "CPU backend".into(),
             backend: "cpu".into(),
             driver: format!("{} rayon threads", rayon::current_num_threads()),
@@ -102,7 +112,7 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
             .and_then(|c| c.with_overrides(&[format!("train.rollout_len={}", a.rollout_len)])),
     )?;
     let dims = cfg.shader_dims();
-    let mut targets = input(targets(device, dims, a.no_cpu))?;
+    let mut targets = input(targets(device, a.no_cpu))?;
     let opts = BenchOptions {
         cfg: cfg.clone(),
         reps: a.reps,
@@ -110,9 +120,12 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         max_train_envs: a.max_train_envs,
     };
     input(gridnav::mapfile::load(&cfg))?;
+    if let Some(k) = a.agents {
+        return bench_population(a, &cfg, &opts, &mut targets, k, out);
+    }
     let mut plans = Vec::new();
     for t in &mut targets {
-        let engine = run((t.open)())?;
+        let engine = run((t.open)(dims))?;
         let max = largest_fitting(&cfg, &*engine, a.max_envs);
         let counts = env_counts(a.min_envs.min(max), max);
         // Every size of the sweep must be a valid config (the minibatch divides N * T).
@@ -137,7 +150,8 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         let mut points: Vec<Point> = Vec::new();
         for &n in &counts {
             pb.set_message(format!("{} N = {n}", t.adapter));
-            let p = run(measure(&mut *engine, &mut t.open, &opts, n))?;
+            let open = &mut t.open;
+            let p = run(measure(&mut *engine, &mut || open(dims), &opts, n))?;
             pb.inc(1);
             if !out.json && !out.quiet {
                 pb.suspend(|| println!("{}", row(&t.adapter, &p)));
@@ -161,6 +175,90 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
             "reps": a.reps,
             "warmup": a.warmup,
             "config": toml::Value::try_from(&cfg).ok(),
+            "results": results,
+        });
+        println!("{v}");
+    }
+    Ok(())
+}
+
+/// `bench --agents K`: the population sweep on every target.
+fn bench_population(
+    a: &BenchArgs,
+    cfg: &gridnav::config::Config,
+    opts: &BenchOptions,
+    targets: &mut [Target],
+    max_agents: u32,
+    out: Output,
+) -> Result<(), Failure> {
+    let counts = agent_counts(max_agents);
+    // Every population of the sweep must be a valid config before anything runs.
+    for &k in &counts {
+        input(cfg.with_overrides(&[
+            format!("train.num_envs={}", k * a.envs_per_agent),
+            format!("population.agents={k}"),
+        ]))?;
+    }
+    if !out.json && !out.quiet {
+        println!(
+            "{:<22} {:>7} {:>9} {:>9} {:>10} {:>10}",
+            "engine", "agents", "envs", "ppo SPS", "update ms", "gain vs K"
+        );
+    }
+    let pb = out.progress((counts.len() * targets.len()) as u64, "populations");
+    let mut results = Vec::new();
+    for t in targets.iter_mut() {
+        let mut points: Vec<PopulationPoint> = Vec::new();
+        for &k in &counts {
+            pb.set_message(format!("{} K = {k}", t.adapter));
+            let mut p = run(measure_population(&mut t.open, opts, k, a.envs_per_agent))?;
+            let single = points.first().and_then(|s| s.ppo_sps).map(|s| s.median);
+            p.gain_vs_single_runs = match (p.ppo_sps, single) {
+                (Some(s), Some(one)) => Some(s.median / one),
+                (Some(_), None) if k == 1 => Some(1.0),
+                _ => None,
+            };
+            pb.inc(1);
+            if !out.json && !out.quiet {
+                let short: String = t
+                    .adapter
+                    .split(" (")
+                    .next()
+                    .unwrap_or("")
+                    .chars()
+                    .take(22)
+                    .collect();
+                let line = format!(
+                    "{:<22} {:>7} {:>9} {:>9} {:>10} {:>10}",
+                    short,
+                    k,
+                    k * a.envs_per_agent,
+                    p.ppo_sps.map_or("-".into(), |s| compact(s.median)),
+                    p.update_s
+                        .map_or("-".into(), |s| format!("{:.1}", s.median * 1e3)),
+                    p.gain_vs_single_runs
+                        .map_or("-".into(), |g| format!("{g:.2}x")),
+                );
+                pb.suspend(|| println!("{line}"));
+            }
+            points.push(p);
+        }
+        results.push(serde_json::json!({
+            "adapter": t.adapter,
+            "backend": t.backend,
+            "driver": t.driver,
+            "population": points,
+        }));
+    }
+    pb.finish_and_clear();
+    if out.json {
+        let v = serde_json::json!({
+            "gridnav_version": env!("CARGO_PKG_VERSION"),
+            "rollout_len": a.rollout_len,
+            "envs_per_agent": a.envs_per_agent,
+            "reps": a.reps,
+            "warmup": a.warmup,
+            "config": toml::Value::try_from(cfg).ok(),
             "results": results,
         });
         println!("{v}");
