@@ -35,6 +35,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let wg = linear_workgroup(wid, nwg);
     let agent = wg / gradp.minibatches;
     let m = wg - agent * gradp.minibatches;
+    // Past 65535 workgroups the dispatch is split over y and rounded up.
+    if agent >= gradp.agents {
+        return;
+    }
     let j = lid.x;
     let start = agent * gradp.batch + m * gradp.mb_size;
     var acc = 0.0;

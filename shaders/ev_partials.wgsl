@@ -24,6 +24,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let wg = linear_workgroup(wid, nwg);
     let agent = wg / EV_GROUPS;
     let g = wg - agent * EV_GROUPS;
+    // Past 65535 workgroups the dispatch is split over y and rounded up.
+    if agent >= N_AGENTS {
+        return;
+    }
     let j = lid.x;
     let n = gaep.envs_per_agent * gaep.rollout_len;
     var acc = vec4<f32>(0.0);

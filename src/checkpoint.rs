@@ -45,6 +45,9 @@ pub struct Checkpoint {
     /// The engine that wrote it, as [`crate::recording::Engine::results_id`]
     /// (bit-identical resumes need the same one).
     pub engine: String,
+    /// Why this agent of a population stopped learning, when it did (its
+    /// parameters are the last finite ones; a resume keeps it stopped).
+    pub stopped: Option<String>,
 }
 
 impl Checkpoint {
@@ -117,6 +120,7 @@ impl Checkpoint {
             ("engine", self.engine.clone()),
         ]
         .into_iter()
+        .chain(self.stopped.clone().map(|why| ("stopped", why)))
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         Ok(safetensors::serialize(views, Some(meta))?)
@@ -224,6 +228,7 @@ impl Checkpoint {
             maps: bytemuck::pod_collect_to_vec(maps),
             bank,
             engine: get("engine")?.to_string(),
+            stopped: meta.get("stopped").cloned(),
             config,
         })
     }

@@ -521,11 +521,22 @@ impl Config {
 
     /// The sweeps of `population.sweep`, parsed.
     pub fn sweeps(&self) -> anyhow::Result<Vec<Sweep>> {
-        self.population
+        let sweeps: Vec<Sweep> = self
+            .population
             .sweep
             .iter()
             .map(|s| Sweep::parse(s))
-            .collect()
+            .collect::<anyhow::Result<_>>()?;
+        for (i, s) in sweeps.iter().enumerate() {
+            if sweeps[..i].iter().any(|o| o.key == s.key) {
+                bail!(
+                    "'{}' is swept twice: give all its values in one sweep, {}=V1,V2,...",
+                    s.key,
+                    s.key
+                );
+            }
+        }
+        Ok(sweeps)
     }
 
     /// Each agent's own config: the single-agent run that agent k of this

@@ -268,6 +268,13 @@ pub fn gae(
     last_value: &[f32],
 ) -> anyhow::Result<Vec<[f32; 2]>> {
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
+    if p.envs_per_agent == 0 || agents.len() * p.envs_per_agent as usize != n {
+        anyhow::bail!(
+            "gae: {} agents' settings for {n} envs in blocks of {}",
+            agents.len(),
+            p.envs_per_agent
+        );
+    }
     let mut s = Scratch::new(engine);
     let gaep = s.buffer("gaep", BufferKind::Uniform, std::slice::from_ref(p))?;
     let trans = s.buffer("transitions", BufferKind::Storage, transitions)?;

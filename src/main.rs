@@ -36,7 +36,7 @@ enum Command {
         /// Number of updates (overrides train.updates; with --resume, the run's new total)
         #[arg(long)]
         updates: Option<u32>,
-        /// Seed (overrides train.seed); agent k of a population gets seed + k
+        /// Seed (overrides train.seed); agent k of a population gets seed + k unless the seed is swept
         #[arg(long)]
         seed: Option<u32>,
         /// Train K agents side by side, each on num_envs / K envs with its own networks, optimiser and seed

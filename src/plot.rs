@@ -213,20 +213,20 @@ pub fn population_curve_png(
     write_png_rgb(path, WIDTH, HEIGHT, &rgb)
 }
 
-/// (x, mean, std) at each update index.
+/// (x, mean, std) at each x of the agents' curves.
 type Band = Vec<(f64, f64, f64)>;
 
-/// The [`Band`] over the agents that reached each update index.
-fn mean_band<'a>(curves: impl Iterator<Item = &'a Vec<(f64, f64)>> + Clone) -> Band {
-    let len = curves.clone().map(Vec::len).max().unwrap_or(0);
-    (0..len)
-        .filter_map(|i| {
-            let at: Vec<(f64, f64)> = curves.clone().filter_map(|c| c.get(i).copied()).collect();
+/// The [`Band`] over the agents at each x (an update's env steps per agent,
+/// the same for every agent), whichever agents have a point there.
+fn mean_band<'a>(curves: impl Iterator<Item = &'a Vec<(f64, f64)>>) -> Band {
+    let mut all: Vec<(f64, f64)> = curves.flatten().copied().collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    all.chunk_by(|a, b| a.0 == b.0)
+        .map(|at| {
             let n = at.len() as f64;
-            let x = at.first()?.0;
             let mean = at.iter().map(|p| p.1).sum::<f64>() / n;
             let var = at.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / n;
-            Some((x, mean, var.sqrt()))
+            (at[0].0, mean, var.sqrt())
         })
         .collect()
 }
@@ -628,6 +628,18 @@ mod tests {
         // Degenerate inputs still give a picture.
         population_curve_png(&path, "empty", &[], &[]).expect("empty plot");
         let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn population_bands_average_agents_at_the_same_env_steps() {
+        // Agent b's first episode ends one update later than agent a's.
+        let a = vec![(1.0, 0.0), (2.0, 0.0), (3.0, 4.0)];
+        let b = vec![(2.0, 10.0), (3.0, 8.0)];
+        let band = mean_band([&a, &b].into_iter());
+        assert_eq!(
+            band,
+            vec![(1.0, 0.0, 0.0), (2.0, 5.0, 5.0), (3.0, 6.0, 2.0)]
+        );
     }
 
     #[test]

@@ -171,6 +171,7 @@ impl Trainer {
             a.adam = ck.adam.clone();
             a.episodes = ck.episodes;
             a.last_episode_stats = ck.last_episode_stats;
+            a.stopped = ck.stopped.clone();
             states.extend_from_slice(&ck.env_state);
             maps.extend_from_slice(&ck.maps);
         }
@@ -220,6 +221,7 @@ impl Trainer {
                 maps: maps[k * e * map_len..(k + 1) * e * map_len].to_vec(),
                 bank: self.bank.clone(),
                 engine: self.engine.results_id(),
+                stopped: a.stopped.clone(),
             })
             .collect())
     }
@@ -711,11 +713,12 @@ impl Trainer {
 /// buffer of `cfg` exceeds what `engine` can bind.
 pub fn check_fits(cfg: &Config, engine: &dyn Engine) -> anyhow::Result<()> {
     let dims = cfg.shader_dims();
-    let sizes = cfg.sizes();
+    // Every agent has the sizes of its own single run.
+    let sizes = cfg.agent_configs()?[0].sizes();
     let t = &cfg.train;
     let (n, tl) = (t.num_envs as u64, t.rollout_len as u64);
     let row = dims.agent_params() as u64 + N_STATS as u64;
-    let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
+    let n_blocks = dims.agents as u64 * sizes.minibatch.div_ceil(dims.grad_block()) as u64;
     let obs_bytes = tl * n * dims.obs_dim() as u64 * 4;
     let max = engine.max_storage_bytes();
     let per_env = tl * (dims.obs_dim() as u64 * 4).max(std::mem::size_of::<Transition>() as u64);
@@ -736,7 +739,8 @@ pub fn check_fits(cfg: &Config, engine: &dyn Engine) -> anyhow::Result<()> {
     }
     if n_blocks * row * 4 > max {
         bail!(
-            "the gradient partials of a {}-sample minibatch need {} bytes but {} binds at most {max}: use more minibatches",
+            "the gradient partials of {} agents' {}-sample minibatches need {} bytes but {} binds at most {max}: use more minibatches",
+            dims.agents,
             sizes.minibatch,
             n_blocks * row * 4,
             engine.describe()

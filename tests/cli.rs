@@ -307,6 +307,8 @@ fn bench_json_has_every_figure_for_both_engines() {
         for p in points {
             let sps = p["ppo_sps"]["median"].as_f64().unwrap();
             let gain = p["gain_vs_single_runs"].as_f64().unwrap();
+            assert_eq!(p["envs_per_agent"], 8, "{p}");
+            // The gain is over the one-agent row of the same engine.
             assert!(sps > 0.0 && (gain - sps / one).abs() < 1e-9, "{p}");
         }
     }

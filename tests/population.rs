@@ -110,6 +110,33 @@ fn population_agents_are_bit_identical_to_their_single_runs() {
         "population.sweep=[\"train.clip_coef=0.1,0.3\"]",
     ]);
     assert!(!big.shader_dims().params_in_uniform());
+    // 1024 agents of one env: 65536 explained-variance workgroups, past
+    // 65535, so the dispatch splits over y and the extra workgroups must idle.
+    let many = config(&[
+        "population.agents=1024",
+        "train.num_envs=1024",
+        "train.rollout_len=16",
+        "train.minibatches=1",
+        "train.epochs=1",
+        "train.updates=1",
+    ]);
+    for on_gpu in [false, true] {
+        let mut pop = trainer(&many, on_gpu);
+        pop.update().unwrap();
+        for k in [0, 1023] {
+            let mut single = trainer(pop.agent_config(k), on_gpu);
+            let m = single.update().unwrap();
+            assert_eq!(
+                no_clock(pop.agent_metrics()[k].as_ref().unwrap()),
+                no_clock(&m)
+            );
+            assert_eq!(
+                pop.agent_params(k),
+                single.params(),
+                "gpu {on_gpu}: agent {k} of 1024"
+            );
+        }
+    }
     for on_gpu in [false, true] {
         check_agents_match_single_runs(&ppo, on_gpu);
         check_agents_match_single_runs(&a2c, on_gpu);

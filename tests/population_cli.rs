@@ -162,6 +162,77 @@ fn a_population_run_writes_every_agent_and_resumes_exactly() {
 use std::process::Command;
 
 #[test]
+fn a_diverging_agent_stops_alone_and_stays_stopped_after_a_resume() {
+    let dir = tmp("population-nan");
+    let d = dir.to_str().unwrap();
+    // lr = 1e38 overflows agent 1's parameters in its first update.
+    let o = ok(&smoke_args(
+        &dir,
+        &[
+            "--sweep",
+            "lr=3e-3,1e38",
+            "--set",
+            "train.max_grad_norm=0",
+            "--updates",
+            "4",
+        ],
+    ));
+    let warn: Vec<String> = stderr_lines(&o)
+        .into_iter()
+        .filter(|l| l.starts_with("warning: agent 1 stopped learning at update 1,"))
+        .collect();
+    assert_eq!(warn.len(), 1, "{:?}", stderr_lines(&o));
+    let s = summary(&dir);
+    assert_eq!(s["population"]["stopped"], 1);
+    let last = &s["agents"][1];
+    assert_eq!(
+        (last["agent"].as_u64(), last["status"].as_str()),
+        (Some(1), Some("stopped"))
+    );
+    assert_eq!(s["agents"][0]["status"], "learning");
+    // The stopped agent's rows end where it stopped; the other's go on.
+    assert_eq!(rows(&dir.join("agents/agent-0000")).len(), 4);
+    assert_eq!(rows(&dir.join("agents/agent-0001")).len(), 0);
+    // Its checkpoint holds its last finite parameters and loads for eval.
+    ok(&[
+        "eval",
+        "--checkpoint",
+        d,
+        "--agent",
+        "1",
+        "--backend",
+        "cpu",
+        "--episodes",
+        "2",
+    ]);
+    // A resume keeps it stopped.
+    ok(&[
+        "train",
+        "--resume",
+        d,
+        "--updates",
+        "6",
+        "--backend",
+        "cpu",
+        "--quiet",
+    ]);
+    let s = summary(&dir);
+    assert_eq!(s["population"]["stopped"], 1);
+    assert_eq!(rows(&dir.join("agents/agent-0000")).len(), 6);
+    assert_eq!(rows(&dir.join("agents/agent-0001")).len(), 0);
+    // An agent's directory is not resumed on its own in place.
+    input_error(
+        &[
+            "train",
+            "--resume",
+            dir.join("agents/agent-0000").to_str().unwrap(),
+        ],
+        "is agent 0's directory in the population",
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn population_input_errors_are_one_line() {
     let dir = tmp("population-errors");
     input_error(
@@ -191,5 +262,9 @@ fn population_input_errors_are_one_line() {
         "does not split evenly over population.agents = 5",
     );
     input_error(&smoke_args(&dir, &["--sweep", "lr"]), "expected key=v1,v2");
+    input_error(
+        &smoke_args(&dir, &["--sweep", "lr=1,2", "--sweep", "train.lr=3"]),
+        "'train.lr' is swept twice",
+    );
     assert!(!dir.exists(), "no run directory for bad input");
 }

@@ -111,6 +111,11 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
             .load()
             .and_then(|c| c.with_overrides(&[format!("train.rollout_len={}", a.rollout_len)])),
     )?;
+    if cfg.population != gridnav::config::PopulationConfig::default() {
+        return Err(Failure::Input(anyhow::anyhow!(
+            "bench measures one agent, or populations with --agents K: drop population.* from the config"
+        )));
+    }
     let dims = cfg.shader_dims();
     let mut targets = input(targets(device, a.no_cpu))?;
     let opts = BenchOptions {

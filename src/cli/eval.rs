@@ -14,7 +14,6 @@ use std::path::{Path, PathBuf};
 /// used seed s, so s + this draws maps and targets the agent never saw.
 const EVAL_SEED_OFFSET: u32 = 1_000_003;
 
-/// The checkpoint (a file, or a run directory's newest) and the config to evaluate it under.
 /// The run directory `--checkpoint DIR` (with `--agent K`) names: agent K's
 /// own directory in a population, else DIR itself.
 fn run_dir_of(ck: &CheckpointArgs) -> anyhow::Result<RunDir> {
@@ -28,9 +27,12 @@ fn run_dir_of(ck: &CheckpointArgs) -> anyhow::Result<RunDir> {
         }
         return Ok(dir);
     }
-    let agents = std::fs::read_dir(dir.path.join("agents"))
-        .map(|d| d.count())
-        .unwrap_or(0);
+    let config = dir.path.join("config.toml");
+    let agents = std::fs::read_to_string(&config)
+        .ok()
+        .and_then(|t| Config::from_toml(&t).ok())
+        .map(|c| c.population.agents as usize)
+        .with_context(|| format!("cannot read the population's {}", config.display()))?;
     let best = dir
         .read_summary()
         .and_then(|s| s["agents"][0]["agent"].as_u64())
@@ -52,6 +54,7 @@ fn run_dir_of(ck: &CheckpointArgs) -> anyhow::Result<RunDir> {
     }
 }
 
+/// The checkpoint (a file, or a run directory's newest) and the config to evaluate it under.
 fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
     let path = if ck.checkpoint.is_dir() {
         let dir = run_dir_of(ck)?;
@@ -66,6 +69,13 @@ fn load(ck: &CheckpointArgs) -> anyhow::Result<(Checkpoint, PathBuf, Config)> {
         }
         ck.checkpoint.clone()
     };
+    if let Some(set) = ck
+        .sets
+        .iter()
+        .find(|s| s.trim_start().starts_with("population."))
+    {
+        bail!("--set {set}: evaluation runs one agent (pick a population's with --agent K)");
+    }
     let checkpoint = Checkpoint::load(&path)?;
     let cfg = checkpoint
         .config

@@ -31,6 +31,13 @@ pub struct TrainArgs {
 
 /// Where a resume starts: the checkpoint and the run directory it continues.
 fn resume_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, PathBuf)> {
+    if let (true, None, Some((pop, k))) = (from.is_dir(), out, RunDir::population_of(from)) {
+        bail!(
+            "{} is agent {k}'s directory in the population {}: resume the population with --resume {1}, or continue this agent alone with --out NEW_DIR",
+            from.display(),
+            pop.display()
+        );
+    }
     if from.is_dir() {
         let ck = RunDir::open(from)?
             .latest_checkpoint()
@@ -432,7 +439,10 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         }
         Ok(())
     };
-    let mut reported_stops = vec![false; k_agents];
+    // Agents that stopped before a resume were reported then.
+    let mut reported_stops: Vec<bool> = (0..k_agents)
+        .map(|k| trainer.agent_stopped(k).is_some())
+        .collect();
     for u in start_update..t.updates {
         let m = match trainer.update() {
             Ok(m) => m,
@@ -487,11 +497,15 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         if interrupted || done == t.updates || (every > 0 && done % every == 0) {
             let cks = run(trainer.agent_checkpoints())?;
             let mut path = dir.checkpoint_path(done);
+            let own = |k: usize| if population { &agent_dirs[k] } else { &dir };
             for (k, ck) in cks.iter().enumerate() {
-                let d = if population { &agent_dirs[k] } else { &dir };
-                path = d.checkpoint_path(done);
+                path = own(k).checkpoint_path(done);
                 run(ck.save(&path).context("keeping the previous checkpoint"))?;
-                d.prune_checkpoints(cfg.run.keep_checkpoints);
+            }
+            // Pruned only once every agent has this update, so a crash in
+            // between leaves an update that all agents share.
+            for k in 0..cks.len() {
+                own(k).prune_checkpoints(cfg.run.keep_checkpoints);
             }
             last_ck = Some((done, path));
             let curve = if population {
