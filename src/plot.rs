@@ -111,36 +111,13 @@ fn draw_panel(
     let all = || curves.iter().flatten();
     let x_range = x_axis_range(all().map(|p| p.0));
     let y_range = y_axis_range(all().map(|p| p.1));
-    let x_step = nice_step(x_range.end - x_range.start, 6);
-    let y_step = nice_step(y_range.end - y_range.start, 6);
-    let x_fmt = move |v: &f64| compact(*v, x_step);
-    let y_fmt = move |v: &f64| compact(*v, y_step);
-
-    let mut chart = ChartBuilder::on(area)
-        .margin(14)
-        .margin_right(28)
-        .x_label_area_size(50)
-        .y_label_area_size(70)
-        .build_cartesian_2d(x_range.clone(), y_range.clone())
-        .map_err(plot_err)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc("mean episode return")
-        .x_labels(7)
-        .y_labels(7)
-        .x_label_formatter(&x_fmt)
-        .y_label_formatter(&y_fmt)
-        .label_style((FONT, 14))
-        .axis_desc_style((FONT, 16))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .light_line_style(RGBColor(242, 242, 242))
-        .max_light_lines(1)
-        .draw()
-        .map_err(plot_err)?;
-    if curves.iter().all(Vec::is_empty) {
-        draw_no_data(&chart, &x_range, &y_range)?;
-    }
+    let mut chart = axes(
+        area,
+        &x_range,
+        &y_range,
+        x_desc,
+        curves.iter().all(Vec::is_empty),
+    )?;
 
     for (i, (s, pts)) in series.iter().zip(&curves).enumerate() {
         let colour = SERIES_COLOURS[i % SERIES_COLOURS.len()];
@@ -278,34 +255,9 @@ fn draw_population(
     let y_range = y_axis_range(ys());
     let mean_label = format!("mean of {} agents, ± 1 std", agents.len());
     for (panel, area) in [(0, &left), (1, &right)] {
-        let x_step = nice_step(x_range.end - x_range.start, 6);
-        let y_step = nice_step(y_range.end - y_range.start, 6);
-        let x_fmt = move |v: &f64| compact(*v, x_step);
-        let y_fmt = move |v: &f64| compact(*v, y_step);
-        let mut chart = ChartBuilder::on(area)
-            .margin(14)
-            .margin_right(28)
-            .x_label_area_size(50)
-            .y_label_area_size(70)
-            .build_cartesian_2d(x_range.clone(), y_range.clone())
-            .map_err(plot_err)?;
-        chart
-            .configure_mesh()
-            .x_desc("env steps per agent")
-            .y_desc("mean episode return")
-            .x_labels(7)
-            .y_labels(7)
-            .x_label_formatter(&x_fmt)
-            .y_label_formatter(&y_fmt)
-            .label_style((FONT, 14))
-            .axis_desc_style((FONT, 16))
-            .bold_line_style(RGBColor(215, 215, 215))
-            .light_line_style(RGBColor(242, 242, 242))
-            .max_light_lines(1)
-            .draw()
-            .map_err(plot_err)?;
-        if curves.iter().all(Vec::is_empty) {
-            draw_no_data(&chart, &x_range, &y_range)?;
+        let empty = curves.iter().all(Vec::is_empty);
+        let mut chart = axes(area, &x_range, &y_range, "env steps per agent", empty)?;
+        if empty {
             continue;
         }
         let bands: Vec<(RGBColor, String, &Band)> = if panel == 0 {
@@ -362,6 +314,49 @@ fn draw_population(
             .map_err(plot_err)?;
     }
     root.present().map_err(plot_err)
+}
+
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A panel's axes and grid, "no data yet" on them when `empty`.
+fn axes<'a, 'b>(
+    area: &'a Area<'b>,
+    x_range: &Range<f64>,
+    y_range: &Range<f64>,
+    x_desc: &str,
+    empty: bool,
+) -> Result<Chart<'a, 'b>> {
+    let x_step = nice_step(x_range.end - x_range.start, 6);
+    let y_step = nice_step(y_range.end - y_range.start, 6);
+    let x_fmt = move |v: &f64| compact(*v, x_step);
+    let y_fmt = move |v: &f64| compact(*v, y_step);
+    let mut chart = ChartBuilder::on(area)
+        .margin(14)
+        .margin_right(28)
+        .x_label_area_size(50)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x_range.clone(), y_range.clone())
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc("mean episode return")
+        .x_labels(7)
+        .y_labels(7)
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .light_line_style(RGBColor(242, 242, 242))
+        .max_light_lines(1)
+        .draw()
+        .map_err(plot_err)?;
+    if empty {
+        draw_no_data(&chart, x_range, y_range)?;
+    }
+    Ok(chart)
 }
 
 /// Empty axes alone look like a rendering bug; say why they are empty.

@@ -10,22 +10,20 @@ use gridnav::metrics::Metrics;
 use gridnav::trainer::Trainer;
 
 fn config(sets: &[&str]) -> Config {
-    let mut all: Vec<String> = [
-        "env.width=8",
-        "env.height=8",
-        "env.map=\"random\"",
-        "env.rays=4",
-        "env.max_steps=40",
-        "train.rollout_len=19",
-        "train.minibatches=2",
-        "train.epochs=2",
-        "train.updates=3",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    all.extend(sets.iter().map(|s| s.to_string()));
-    Config::default().with_overrides(&all).unwrap()
+    config_with(
+        &[
+            "env.width=8",
+            "env.height=8",
+            "env.map=\"random\"",
+            "env.rays=4",
+            "env.max_steps=40",
+            "train.rollout_len=19",
+            "train.minibatches=2",
+            "train.epochs=2",
+            "train.updates=3",
+        ],
+        sets,
+    )
 }
 
 fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {

@@ -6,17 +6,19 @@ mod common;
 use common::bin::*;
 use std::path::Path;
 
-/// metrics.jsonl rows of `dir` without the wall-clock rate.
-fn rows(dir: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            v.as_object_mut().unwrap().remove("sps");
-            v
-        })
-        .collect()
+/// `eval` of agent `k` of the population in `dir`, on the CPU backend.
+fn eval_agent(dir: &str, k: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "eval",
+        "--checkpoint",
+        dir,
+        "--agent",
+        k,
+        "--backend",
+        "cpu",
+    ];
+    args.extend(extra);
+    ok(&args)
 }
 
 #[test]
@@ -49,21 +51,21 @@ fn a_population_run_writes_every_agent_and_resumes_exactly() {
         .unwrap();
         assert_eq!(cfg.train.lr, [0.003, 0.01][k as usize % 2]);
         assert_eq!((cfg.train.num_envs, cfg.population.agents), (16, 1));
-        assert_eq!(rows(&own).len(), 8);
+        assert_eq!(metric_rows(&own).len(), 8);
         assert!(own.join("checkpoints/update-000008.safetensors").exists());
         assert_eq!(summary(&own)["agent"], k);
     }
     // The population's rows are the agents' means.
     let (pop, a0, a1) = (
-        rows(&dir),
-        rows(&dir.join("agents/agent-0000")),
-        rows(&dir.join("agents/agent-0001")),
+        metric_rows(&dir),
+        metric_rows(&dir.join("agents/agent-0000")),
+        metric_rows(&dir.join("agents/agent-0001")),
     );
     assert_eq!(pop.len(), 8);
     assert_eq!(pop[7]["env_steps"], 8 * 64 * 32);
     let mean_entropy = (0..4)
         .map(|k| {
-            rows(&dir.join(format!("agents/agent-{k:04}")))[7]["entropy"]
+            metric_rows(&dir.join(format!("agents/agent-{k:04}")))[7]["entropy"]
                 .as_f64()
                 .unwrap()
         })
@@ -74,18 +76,7 @@ fn a_population_run_writes_every_agent_and_resumes_exactly() {
     assert!(dir.join("curve.png").exists());
 
     // eval and render pick an agent.
-    let o = ok(&[
-        "eval",
-        "--checkpoint",
-        d,
-        "--agent",
-        "1",
-        "--backend",
-        "cpu",
-        "--episodes",
-        "4",
-        "--json",
-    ]);
+    let o = eval_agent(d, "1", &["--episodes", "4", "--json"]);
     let e = stdout_json(&o);
     assert!(
         e["checkpoint"].as_str().unwrap().contains("agent-0001"),
@@ -143,10 +134,14 @@ fn a_population_run_writes_every_agent_and_resumes_exactly() {
         "cpu",
         "--quiet",
     ]);
-    assert_eq!(rows(&again), pop);
+    assert_eq!(metric_rows(&again), pop);
     for k in 0..4 {
         let a = format!("agents/agent-{k:04}");
-        assert_eq!(rows(&again.join(&a)), rows(&dir.join(&a)), "agent {k}");
+        assert_eq!(
+            metric_rows(&again.join(&a)),
+            metric_rows(&dir.join(&a)),
+            "agent {k}"
+        );
         let ck = |root: &Path| {
             gridnav::checkpoint::Checkpoint::load(
                 &root.join(&a).join("checkpoints/update-000008.safetensors"),
@@ -191,20 +186,10 @@ fn a_diverging_agent_stops_alone_and_stays_stopped_after_a_resume() {
     );
     assert_eq!(s["agents"][0]["status"], "learning");
     // The stopped agent's rows end where it stopped; the other's go on.
-    assert_eq!(rows(&dir.join("agents/agent-0000")).len(), 4);
-    assert_eq!(rows(&dir.join("agents/agent-0001")).len(), 0);
+    assert_eq!(metric_rows(&dir.join("agents/agent-0000")).len(), 4);
+    assert_eq!(metric_rows(&dir.join("agents/agent-0001")).len(), 0);
     // Its checkpoint holds its last finite parameters and loads for eval.
-    ok(&[
-        "eval",
-        "--checkpoint",
-        d,
-        "--agent",
-        "1",
-        "--backend",
-        "cpu",
-        "--episodes",
-        "2",
-    ]);
+    eval_agent(d, "1", &["--episodes", "2"]);
     // A resume keeps it stopped.
     ok(&[
         "train",
@@ -218,8 +203,8 @@ fn a_diverging_agent_stops_alone_and_stays_stopped_after_a_resume() {
     ]);
     let s = summary(&dir);
     assert_eq!(s["population"]["stopped"], 1);
-    assert_eq!(rows(&dir.join("agents/agent-0000")).len(), 6);
-    assert_eq!(rows(&dir.join("agents/agent-0001")).len(), 0);
+    assert_eq!(metric_rows(&dir.join("agents/agent-0000")).len(), 6);
+    assert_eq!(metric_rows(&dir.join("agents/agent-0001")).len(), 0);
     // An agent's directory is not resumed on its own in place.
     input_error(
         &[

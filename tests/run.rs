@@ -10,19 +10,6 @@ fn train_smoke(out: &Path, extra: &[&str]) {
     ok(&smoke_args(out, extra));
 }
 
-/// metrics.jsonl rows without the wall-time figure.
-fn metric_rows(dir: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            v.as_object_mut().unwrap().remove("sps");
-            v
-        })
-        .collect()
-}
-
 fn png_size(path: &Path) -> (u32, u32) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
     let mut reader = decoder.read_info().unwrap();

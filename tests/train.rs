@@ -7,21 +7,19 @@ use gridnav::config::Config;
 use gridnav::trainer::Trainer;
 
 fn small(sets: &[&str]) -> Config {
-    let mut all: Vec<String> = [
-        "env.width=8",
-        "env.height=8",
-        "env.map=\"open\"",
-        "env.rays=4",
-        "train.num_envs=67",
-        "train.rollout_len=33",
-        "train.minibatches=3",
-        "train.updates=20",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    all.extend(sets.iter().map(|s| s.to_string()));
-    Config::default().with_overrides(&all).unwrap()
+    config_with(
+        &[
+            "env.width=8",
+            "env.height=8",
+            "env.map=\"open\"",
+            "env.rays=4",
+            "train.num_envs=67",
+            "train.rollout_len=33",
+            "train.minibatches=3",
+            "train.updates=20",
+        ],
+        sets,
+    )
 }
 
 fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {

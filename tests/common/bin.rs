@@ -61,6 +61,19 @@ pub fn stdout_json(o: &Output) -> serde_json::Value {
         .expect("one JSON object on stdout")
 }
 
+/// A run directory's `metrics.jsonl` rows without the wall-clock rate (`sps`).
+pub fn metric_rows(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .expect("metrics.jsonl")
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).expect("a JSON row");
+            v.as_object_mut().expect("an object").remove("sps");
+            v
+        })
+        .collect()
+}
+
 /// A run directory's `summary.json`.
 pub fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"))

@@ -37,6 +37,14 @@ pub fn gpu_engine(dims: ShaderDims) -> GpuEngine {
     GpuEngine::new(device, queue, dims, info.name)
 }
 
+/// The default config with `base` and then `extra` overrides (`section.key=value`).
+pub fn config_with(base: &[&str], extra: &[&str]) -> gridnav::config::Config {
+    let all: Vec<String> = base.iter().chain(extra).map(|s| s.to_string()).collect();
+    gridnav::config::Config::default()
+        .with_overrides(&all)
+        .unwrap()
+}
+
 /// |a - b| <= tol * max(1, |a|, |b|): relative for large values, absolute near zero.
 pub fn close(a: f32, b: f32, tol: f32) -> bool {
     (a - b).abs() <= tol * 1f32.max(a.abs()).max(b.abs())
