@@ -153,15 +153,7 @@ fn draw_panel(
         }
     }
     if legend {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .margin(12)
-            .label_font((FONT, 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(170, 170, 170))
-            .draw()
-            .map_err(plot_err)?;
+        draw_legend(&mut chart)?;
     }
     Ok(())
 }
@@ -303,15 +295,7 @@ fn draw_population(
                 .label(label)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .margin(12)
-            .label_font((FONT, 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(170, 170, 170))
-            .draw()
-            .map_err(plot_err)?;
+        draw_legend(&mut chart)?;
     }
     root.present().map_err(plot_err)
 }
@@ -357,6 +341,19 @@ fn axes<'a, 'b>(
         draw_no_data(&chart, x_range, y_range)?;
     }
     Ok(chart)
+}
+
+/// The series' labels, boxed in the lower right.
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .margin(12)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(170, 170, 170))
+        .draw()
+        .map_err(plot_err)
 }
 
 /// Empty axes alone look like a rendering bug; say why they are empty.
