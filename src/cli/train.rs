@@ -471,6 +471,16 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             }
         }
         let done = u + 1;
+        // A population's line also names its best agent this update.
+        let best = trainer
+            .agent_metrics()
+            .iter()
+            .enumerate()
+            .filter_map(|(k, am)| Some((k, am.as_ref()?.mean_return?)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .filter(|_| population)
+            .map_or(String::new(), |(k, r)| format!("  best {r:.2} (agent {k})"));
+        let line = format!("{}{best}", m.line());
         if out.json {
             let _ = writeln!(
                 stdout,
@@ -479,17 +489,17 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             );
         } else if out.bar {
             pb.set_message(format!(
-                "steps {}  sps {}  return {}",
+                "steps {}  sps {}  return {}{best}",
                 compact(m.env_steps as f64),
                 compact(m.sps),
                 m.mean_return.map_or("-".into(), |r| format!("{r:.2}"))
             ));
             pb.set_position((done - start_update) as u64);
             if done % log_every == 0 || done == t.updates {
-                pb.println(m.line());
+                pb.println(&line);
             }
         } else if !out.quiet || done == t.updates {
-            let _ = writeln!(stdout, "{}", m.line());
+            let _ = writeln!(stdout, "{line}");
         }
         // Ctrl-C during the last update just lets the run complete.
         let interrupted = stop.load(Ordering::SeqCst) && done < t.updates;
