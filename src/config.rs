@@ -4,6 +4,8 @@
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 
+pub use crate::population::{PopulationConfig, Sweep, SWEEPABLE};
+
 /// The embedded default config, as shipped in `configs/default.toml`.
 pub const DEFAULT_TOML: &str = include_str!("../configs/default.toml");
 
@@ -41,117 +43,6 @@ pub struct Config {
     /// Several agents trained side by side, and per-agent values (sweeps).
     #[serde(default)]
     pub population: PopulationConfig,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PopulationConfig {
-    /// Agents trained side by side (1..=1024), each on train.num_envs / agents envs with its own networks, Adam state, seed and metrics; 1 with a sweep means one per combination.
-    pub agents: u32,
-    /// Per-agent values, each "key=v1,v2,..." (a key of SWEEPABLE); agent k takes combination k mod the cross product's size.
-    pub sweep: Vec<String>,
-}
-
-impl Default for PopulationConfig {
-    fn default() -> Self {
-        PopulationConfig {
-            agents: 1,
-            sweep: Vec::new(),
-        }
-    }
-}
-
-/// The settings a sweep may give each agent its own value of: the rest are
-/// shared, since one set of kernels and buffers serves every agent.
-pub const SWEEPABLE: [&str; 16] = [
-    "train.lr",
-    "train.ent_coef",
-    "train.clip_coef",
-    "train.vf_coef",
-    "train.gamma",
-    "train.gae_lambda",
-    "train.max_grad_norm",
-    "train.seed",
-    "train.anneal_lr",
-    "train.adam_beta1",
-    "train.adam_beta2",
-    "train.adam_eps",
-    "env.progress",
-    "env.step_cost",
-    "env.collision",
-    "env.goal",
-];
-
-/// Settings that fix buffer or kernel shapes (named apart in the sweep error).
-const SHAPE_KEYS: [&str; 11] = [
-    "agent.hidden",
-    "env.width",
-    "env.height",
-    "env.rays",
-    "env.dynamics",
-    "env.map",
-    "train.num_envs",
-    "train.rollout_len",
-    "train.minibatches",
-    "train.minibatch_size",
-    "train.algo",
-];
-
-/// One `--sweep` entry: the full key and its values as TOML text.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Sweep {
-    pub key: String,
-    pub values: Vec<String>,
-}
-
-impl Sweep {
-    /// Reads "key=v1,v2,..."; `key` may leave out its section when that is unambiguous.
-    pub fn parse(text: &str) -> anyhow::Result<Sweep> {
-        let (key, values) = text.split_once('=').with_context(|| {
-            format!("sweep '{text}': expected key=v1,v2,..., e.g. train.lr=3e-4,1e-3")
-        })?;
-        let key = key.trim();
-        let full = if key.contains('.') {
-            key.to_string()
-        } else {
-            let found: Vec<String> = known_keys()
-                .into_iter()
-                .filter(|(_, k)| k == key)
-                .map(|(s, k)| format!("{s}.{k}"))
-                .collect();
-            match found.as_slice() {
-                [one] => one.clone(),
-                [] => bail!("sweep '{text}': no config key is called '{key}'"),
-                many => bail!(
-                    "sweep '{text}': '{key}' is ambiguous: use one of {}",
-                    many.join(", ")
-                ),
-            }
-        };
-        if !SWEEPABLE.contains(&full.as_str()) {
-            if let Some((s, k)) = full.split_once('.') {
-                check_key(s, k).with_context(|| format!("sweep '{text}'"))?;
-            }
-            let why = if SHAPE_KEYS.contains(&full.as_str()) {
-                "it changes buffer shapes, which every agent of a population shares"
-            } else {
-                "every agent of a population shares it"
-            };
-            bail!(
-                "cannot sweep '{full}': {why}; sweepable keys: {}",
-                SWEEPABLE.join(", ")
-            );
-        }
-        let values: Vec<String> = values
-            .split(',')
-            .map(|v| v.trim().to_string())
-            .filter(|v| !v.is_empty())
-            .collect();
-        if values.is_empty() {
-            bail!("sweep '{text}': give at least one value after '='");
-        }
-        Ok(Sweep { key: full, values })
-    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -397,11 +288,6 @@ impl Config {
         Ok(cfg)
     }
 
-    /// The number of value combinations of the sweeps (1 without any).
-    pub fn combinations(&self) -> anyhow::Result<usize> {
-        Ok(self.sweeps()?.iter().map(|s| s.values.len()).product())
-    }
-
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config always serialises")
     }
@@ -519,80 +405,6 @@ impl Config {
         self.agent_configs().map(|_| ())
     }
 
-    /// The sweeps of `population.sweep`, parsed.
-    pub fn sweeps(&self) -> anyhow::Result<Vec<Sweep>> {
-        let sweeps: Vec<Sweep> = self
-            .population
-            .sweep
-            .iter()
-            .map(|s| Sweep::parse(s))
-            .collect::<anyhow::Result<_>>()?;
-        for (i, s) in sweeps.iter().enumerate() {
-            if sweeps[..i].iter().any(|o| o.key == s.key) {
-                bail!(
-                    "'{}' is swept twice: give all its values in one sweep, {}=V1,V2,...",
-                    s.key,
-                    s.key
-                );
-            }
-        }
-        Ok(sweeps)
-    }
-
-    /// Each agent's own config: the single-agent run that agent k of this
-    /// population reproduces bit for bit. It has train.num_envs / agents envs,
-    /// the sweep's values of combination k mod C (the cross product's size C,
-    /// first sweep slowest), and seed train.seed + k, or when the seed is
-    /// swept the swept seed + 1000003 * (k / C).
-    pub fn agent_configs(&self) -> anyhow::Result<Vec<Config>> {
-        let sweeps = self.sweeps()?;
-        let combos = self.combinations()?;
-        let k_agents = self.population.agents as usize;
-        if k_agents % combos != 0 {
-            bail!(
-                "population.agents = {k_agents} is not a multiple of the sweep's {combos} combinations: use --agents {} (or a multiple)",
-                combos
-            );
-        }
-        let mut base = self.clone();
-        base.population = PopulationConfig::default();
-        base.train.num_envs = self.train.num_envs / self.population.agents;
-        if k_agents > 1 {
-            base.validate().map_err(|e| {
-                anyhow::anyhow!(
-                    "each of the {k_agents} agents has train.num_envs / agents = {} envs: {e}",
-                    base.train.num_envs
-                )
-            })?;
-        }
-        (0..k_agents)
-            .map(|k| {
-                let mut sets = Vec::new();
-                let mut rest = k % combos;
-                let mut seed_swept = false;
-                for (i, s) in sweeps.iter().enumerate() {
-                    let inner: usize = sweeps[i + 1..].iter().map(|s| s.values.len()).product();
-                    let v = &s.values[rest / inner];
-                    rest %= inner;
-                    seed_swept |= s.key == "train.seed";
-                    sets.push(format!("{}={v}", s.key));
-                }
-                let mut cfg = base.with_overrides(&sets).map_err(|e| {
-                    anyhow::anyhow!("agent {k} of the population ({}): {e}", sets.join(", "))
-                })?;
-                let replicate = (k / combos) as u32;
-                cfg.train.seed = if seed_swept {
-                    cfg.train
-                        .seed
-                        .wrapping_add(replicate.wrapping_mul(1_000_003))
-                } else {
-                    self.train.seed.wrapping_add(k as u32)
-                };
-                Ok(cfg)
-            })
-            .collect()
-    }
-
     /// The values this config gives the kernels' per-agent settings.
     pub fn agent_params(&self) -> crate::layout::AgentParams {
         let (e, t) = (&self.env, &self.train);
@@ -674,7 +486,7 @@ fn apply_sets(table: &mut toml::Table, sets: &[String]) -> anyhow::Result<()> {
 }
 
 /// Every `section.key` the schema knows, optional keys included.
-fn known_keys() -> Vec<(String, String)> {
+pub(crate) fn known_keys() -> Vec<(String, String)> {
     let mut cfg = Config::default();
     cfg.train.minibatch_size = Some(1);
     cfg.env.map_file = "maps.txt".into();
@@ -689,7 +501,7 @@ fn known_keys() -> Vec<(String, String)> {
 }
 
 /// Rejects a key the schema does not have, naming the closest one it does.
-fn check_key(section: &str, key: &str) -> anyhow::Result<()> {
+pub(crate) fn check_key(section: &str, key: &str) -> anyhow::Result<()> {
     let known = known_keys();
     if known.iter().any(|(s, k)| s == section && k == key) {
         return Ok(());

@@ -7,7 +7,8 @@
 //! of its own ([`cpu_engine::CpuEngine`]). The host runs Adam ([`adam`]).
 //!
 //! - [`config::Config`]: every setting, one doc line each.
-//! - [`trainer::Trainer`]: one update at a time, returning [`metrics::Metrics`].
+//! - [`trainer::Trainer`]: one update at a time, returning [`metrics::Metrics`],
+//!   for one agent or a population ([`population`]: K agents, sweeps).
 //! - [`kernels`]: each kernel on its own from host slices, on either backend.
 
 pub mod adam;
@@ -26,6 +27,7 @@ pub mod mapfile;
 pub mod metrics;
 pub mod model;
 pub mod plot;
+pub mod population;
 pub mod recording;
 pub mod render;
 pub mod run_dir;

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod population;
 pub mod train;
 
 use anyhow::Context;

@@ -1,12 +1,13 @@
 //! `gridnav train`: the update loop with its run directory, progress,
 //! checkpoints, resume and Ctrl-C.
 
+use super::population::{self, Population};
 use super::{compact, input, open_engine, run, ConfigArgs, DeviceArgs, Failure, Output};
 use anyhow::{bail, Context};
 use gridnav::checkpoint::Checkpoint;
 use gridnav::config::{value_name, Config};
 use gridnav::metrics::Metrics;
-use gridnav::plot::{curve_png, population_curve_png, AgentCurve, CurvePoint, Series};
+use gridnav::plot::{curve_png, CurvePoint, Series};
 use gridnav::run_dir::RunDir;
 use gridnav::trainer::Trainer;
 use std::io::Write;
@@ -65,50 +66,6 @@ fn resume_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, Pa
     }
 }
 
-/// A population's config and its agents' newest checkpoints of one update.
-fn population_checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, PathBuf)>)> {
-    let path = dir.path.join("config.toml");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let cfg = Config::from_toml(&text).with_context(|| format!("{}", path.display()))?;
-    let k_agents = cfg.population.agents as usize;
-    let agent_dirs: Vec<RunDir> = (0..k_agents)
-        .map(|k| RunDir {
-            path: dir.agent_path(k),
-        })
-        .collect();
-    // Every agent is checkpointed at the same updates; take the newest they all have.
-    let update = agent_dirs
-        .iter()
-        .map(|d| d.checkpoints().last().map_or(0, |c| c.0))
-        .min()
-        .unwrap_or(0);
-    if update == 0 {
-        bail!("{} has no checkpoints to resume from", dir.path.display());
-    }
-    let cks = agent_dirs
-        .iter()
-        .map(|d| {
-            let p = d.checkpoint_path(update);
-            Ok((Checkpoint::load(&p)?, p))
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    Ok((cfg, cks))
-}
-
-/// The sweep's value names of an agent, e.g. {"train.lr": "0.001"}.
-fn sweep_values(cfg: &Config, agent: &Config) -> serde_json::Map<String, serde_json::Value> {
-    let table = toml::Table::try_from(agent).expect("a config always serialises");
-    let mut values = serde_json::Map::new();
-    for s in cfg.sweeps().unwrap_or_default() {
-        if let Some((sec, key)) = s.key.split_once('.') {
-            let v = &table[sec][key];
-            values.insert(s.key.clone(), serde_json::to_value(v).unwrap_or_default());
-        }
-    }
-    values
-}
-
 pub fn train(a: TrainArgs) -> Result<(), Failure> {
     let out = a.output;
     // The run's config, and its agents' checkpoints when it continues one.
@@ -128,7 +85,7 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             }
             let population = from.is_dir() && RunDir { path: from.clone() }.is_population();
             let (cfg, cks, source, dir_path) = if population {
-                let (cfg, cks) = input(population_checkpoints(&RunDir { path: from.clone() }))?;
+                let (cfg, cks) = input(population::checkpoints(&RunDir { path: from.clone() }))?;
                 (
                     cfg,
                     cks,
@@ -265,23 +222,10 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     input(dir.write_config(&cfg))?;
     let mut log = input(dir.metrics_log(start_update))?;
     // A population's agents each have a run directory of their own.
-    let mut agent_dirs = Vec::new();
-    let mut agent_logs = Vec::new();
-    if population {
-        // Checkpoints live in the agents' directories.
-        let _ = std::fs::remove_dir(dir.path.join("checkpoints"));
-        for k in 0..k_agents {
-            let path = dir.agent_path(k);
-            let d = if path.join("config.toml").exists() {
-                input(RunDir::open(&path))?
-            } else {
-                input(RunDir::create(&path))?
-            };
-            input(d.write_config(trainer.agent_config(k)))?;
-            agent_logs.push(input(d.metrics_log(start_update))?);
-            agent_dirs.push(d);
-        }
-    }
+    let mut pop = match population {
+        true => Some(input(Population::open(&dir, &cfg, &trainer, start_update))?),
+        false => None,
+    };
     let t = &cfg.train;
     if !out.quiet {
         let e = &cfg.env;
@@ -326,7 +270,6 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     let log_every = (t.updates / 10).max(1);
     let mut stdout = std::io::stdout().lock();
     let mut last: Option<Metrics> = None;
-    let mut agent_last: Vec<Option<Metrics>> = vec![None; k_agents];
     // The newest checkpoint: its update and (one agent) file.
     let mut last_ck: Option<(u32, PathBuf)> =
         resumed.as_ref().map(|r| (r[0].0.update, r[0].1.clone()));
@@ -342,115 +285,63 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             }
         })
     };
-    let agent_table = |trainer: &Trainer,
-                       agent_last: &[Option<Metrics>],
-                       ck: &Option<(u32, PathBuf)>| {
-        let mut rows: Vec<serde_json::Value> = (0..k_agents)
-            .map(|k| {
-                let ac = trainer.agent_config(k);
-                let m = &agent_last[k];
-                serde_json::json!({
-                    "agent": k,
-                    "seed": ac.train.seed,
-                    "values": sweep_values(&cfg, ac),
-                    "status": if trainer.agent_stopped(k).is_some() { "stopped" } else { "learning" },
-                    "stopped": trainer.agent_stopped(k),
-                    "final_return": m.as_ref().and_then(|m| m.mean_return),
-                    "final": m,
-                    "checkpoint": ck.as_ref().map(|(u, _)| {
-                        RunDir { path: dir.agent_path(k) }.checkpoint_path(*u).display().to_string()
-                    }),
-                })
-            })
-            .collect();
-        // Best final return first; agents with none (or stopped) last.
-        rows.sort_by(|x, y| {
-            let r = |v: &serde_json::Value| {
-                if v["status"] == "learning" {
-                    v["final_return"].as_f64()
-                } else {
-                    None
-                }
-            };
-            r(y).partial_cmp(&r(x)).unwrap_or(std::cmp::Ordering::Equal)
-        });
-        for (i, row) in rows.iter_mut().enumerate() {
-            row["rank"] = (i + 1).into();
-        }
-        rows
-    };
+    let common = serde_json::json!({
+        "gridnav_version": env!("CARGO_PKG_VERSION"),
+        "preset": preset,
+        "adapter": opened.adapter,
+        "backend": opened.backend,
+        "engine": engine_name,
+    });
     let summary = |trainer: &Trainer,
+                   pop: &Option<Population>,
                    last: &Option<Metrics>,
-                   agent_last: &[Option<Metrics>],
                    status: &str,
                    ck: &Option<(u32, PathBuf)>| {
         let wall = started.elapsed().as_secs_f64();
         let steps = trainer.env_steps_done() - steps_before;
-        let mut s = serde_json::json!({
-            "status": status,
-            "gridnav_version": env!("CARGO_PKG_VERSION"),
-            "preset": preset,
-            "seed": cfg.train.seed,
-            "adapter": opened.adapter,
-            "backend": opened.backend,
-            "engine": engine_name,
-            "updates": trainer.updates_done(),
-            "env_steps": trainer.env_steps_done(),
-            "episodes": trainer.episodes_done(),
-            "resumed_from_update": resumed.as_ref().map(|r| r[0].0.update),
-            "wall_time_s": wall,
-            "sps": steps as f64 / wall.max(1e-9),
-            "final": last,
-            "checkpoint": ck_name(ck),
-        });
-        if population {
-            s["population"] = serde_json::json!({
-                "agents": k_agents,
-                "envs_per_agent": cfg.train.num_envs / cfg.population.agents,
-                "sweep": cfg.population.sweep,
-                "stopped": (0..k_agents).filter(|&k| trainer.agent_stopped(k).is_some()).count(),
-            });
-            s["agents"] = agent_table(trainer, agent_last, ck).into();
+        let mut s = common.clone();
+        for (key, v) in [
+            ("status", serde_json::json!(status)),
+            ("seed", cfg.train.seed.into()),
+            ("updates", trainer.updates_done().into()),
+            ("env_steps", trainer.env_steps_done().into()),
+            ("episodes", trainer.episodes_done().into()),
+            (
+                "resumed_from_update",
+                serde_json::json!(resumed.as_ref().map(|r| r[0].0.update)),
+            ),
+            ("wall_time_s", wall.into()),
+            ("sps", (steps as f64 / wall.max(1e-9)).into()),
+            ("final", serde_json::json!(last)),
+            ("checkpoint", serde_json::json!(ck_name(ck))),
+        ] {
+            s[key] = v;
+        }
+        if let Some(p) = pop {
+            p.add_to_summary(&mut s, trainer, ck.as_ref().map(|c| c.0));
         }
         s
     };
-    // Each agent's own summary.json, so its directory reads as a run of its own.
-    let write_agent_summaries = |trainer: &Trainer,
-                                 agent_last: &[Option<Metrics>],
-                                 status: &str,
-                                 ck: &Option<(u32, PathBuf)>|
-     -> anyhow::Result<()> {
-        for (k, d) in agent_dirs.iter().enumerate() {
-            let ac = trainer.agent_config(k);
-            d.write_summary(&serde_json::json!({
-                "status": if trainer.agent_stopped(k).is_some() { "stopped" } else { status },
-                "stopped": trainer.agent_stopped(k),
-                "gridnav_version": env!("CARGO_PKG_VERSION"),
-                "preset": preset,
-                "population": dir.path.display().to_string(),
-                "agent": k,
-                "seed": ac.train.seed,
-                "values": sweep_values(&cfg, ac),
-                "engine": engine_name,
-                "updates": trainer.updates_done(),
-                "final": agent_last[k],
-                "checkpoint": ck.as_ref().map(|(u, _)| d.checkpoint_path(*u).display().to_string()),
-            }))?;
+    // The run's summary.json and, in a population, every agent's.
+    let write_summaries = |trainer: &Trainer,
+                           pop: &Option<Population>,
+                           last: &Option<Metrics>,
+                           status: &str,
+                           ck: &Option<(u32, PathBuf)>|
+     -> anyhow::Result<serde_json::Value> {
+        let s = summary(trainer, pop, last, status, ck);
+        dir.write_summary(&s)?;
+        if let Some(p) = pop {
+            p.write_summaries(trainer, status, ck.as_ref().map(|c| c.0), &common)?;
         }
-        Ok(())
+        Ok(s)
     };
-    // Agents that stopped before a resume were reported then.
-    let mut reported_stops: Vec<bool> = (0..k_agents)
-        .map(|k| trainer.agent_stopped(k).is_some())
-        .collect();
     for u in start_update..t.updates {
         let m = match trainer.update() {
             Ok(m) => m,
             Err(e) => {
                 pb.abandon();
-                let _ =
-                    dir.write_summary(&summary(&trainer, &last, &agent_last, "failed", &last_ck));
-                let _ = write_agent_summaries(&trainer, &agent_last, "failed", &last_ck);
+                let _ = write_summaries(&trainer, &pop, &last, "failed", &last_ck);
                 let kept = ck_name(&last_ck).map_or("no checkpoint was written yet".into(), |p| {
                     format!("the last good checkpoint is {p}")
                 });
@@ -458,29 +349,16 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             }
         };
         run(log.append(&m))?;
-        for k in 0..agent_logs.len() {
-            if let Some(am) = &trainer.agent_metrics()[k] {
-                run(agent_logs[k].append(am))?;
-                agent_last[k] = Some(am.clone());
-            }
-            if let (Some(why), false) = (trainer.agent_stopped(k), reported_stops[k]) {
-                reported_stops[k] = true;
-                let line =
-                    format!("warning: agent {k} stopped learning at {why}; the other agents go on");
+        let mut best = String::new();
+        if let Some(p) = &mut pop {
+            for line in run(p.record(&trainer))? {
                 pb.suspend(|| eprintln!("{line}"));
             }
+            // A population's line also names its best agent of the update.
+            best = Population::best_of_update(&trainer);
         }
-        let done = u + 1;
-        // A population's line also names its best agent this update.
-        let best = trainer
-            .agent_metrics()
-            .iter()
-            .enumerate()
-            .filter_map(|(k, am)| Some((k, am.as_ref()?.mean_return?)))
-            .max_by(|a, b| a.1.total_cmp(&b.1))
-            .filter(|_| population)
-            .map_or(String::new(), |(k, r)| format!("  best {r:.2} (agent {k})"));
         let line = format!("{}{best}", m.line());
+        let done = u + 1;
         if out.json {
             let _ = writeln!(
                 stdout,
@@ -506,8 +384,8 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         let every = cfg.run.checkpoint_every;
         if interrupted || done == t.updates || (every > 0 && done % every == 0) {
             let cks = run(trainer.agent_checkpoints())?;
+            let own = |k: usize| pop.as_ref().map_or(&dir, |p| p.dir(k));
             let mut path = dir.checkpoint_path(done);
-            let own = |k: usize| if population { &agent_dirs[k] } else { &dir };
             for (k, ck) in cks.iter().enumerate() {
                 path = own(k).checkpoint_path(done);
                 run(ck.save(&path).context("keeping the previous checkpoint"))?;
@@ -518,10 +396,9 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
                 own(k).prune_checkpoints(cfg.run.keep_checkpoints);
             }
             last_ck = Some((done, path));
-            let curve = if population {
-                write_population_curve(&dir, &cfg, &agent_dirs, &trainer)
-            } else {
-                write_curve(&dir, &cfg)
+            let curve = match &pop {
+                Some(p) => p.write_curve(&trainer),
+                None => write_curve(&dir, &cfg),
             };
             if let Err(e) = curve {
                 pb.suspend(|| eprintln!("warning: {e:#}"));
@@ -530,16 +407,10 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         last = Some(m);
         if interrupted {
             pb.abandon();
-            run(dir.write_summary(&summary(
+            run(write_summaries(
                 &trainer,
+                &pop,
                 &last,
-                &agent_last,
-                "interrupted",
-                &last_ck,
-            )))?;
-            run(write_agent_summaries(
-                &trainer,
-                &agent_last,
                 "interrupted",
                 &last_ck,
             ))?;
@@ -551,33 +422,16 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         }
     }
     pb.finish_and_clear();
-    let final_summary = summary(&trainer, &last, &agent_last, "completed", &last_ck);
-    run(dir.write_summary(&final_summary))?;
-    run(write_agent_summaries(
+    let final_summary = run(write_summaries(
         &trainer,
-        &agent_last,
+        &pop,
+        &last,
         "completed",
         &last_ck,
     ))?;
     if !out.quiet && !out.json {
         if population {
-            let best = &final_summary["agents"][0];
-            let values = best["values"].as_object().map_or(String::new(), |v| {
-                let parts: Vec<String> = v.iter().map(|(k, v)| format!("{k}={v}")).collect();
-                if parts.is_empty() {
-                    String::new()
-                } else {
-                    format!(" ({})", parts.join(", "))
-                }
-            });
-            eprintln!(
-                "best agent: {}{values}, seed {}, return {}; summary.json ranks all {k_agents}",
-                best["agent"],
-                best["seed"],
-                best["final_return"]
-                    .as_f64()
-                    .map_or("-".into(), |r| format!("{r:.2}"))
-            );
+            eprintln!("{}", Population::best_line(&final_summary));
             eprintln!(
                 "run saved in {}: config.toml, metrics.csv, metrics.jsonl, curve.png, summary.json, agents/agent-NNNN/ (config, metrics, checkpoints per agent)",
                 dir.path.display()
@@ -597,43 +451,8 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-/// `curve.png` of a population: each agent's curve from its own
-/// `metrics.jsonl`, coloured by sweep combination, under the mean and a band.
-fn write_population_curve(
-    dir: &RunDir,
-    cfg: &Config,
-    agent_dirs: &[RunDir],
-    trainer: &Trainer,
-) -> anyhow::Result<()> {
-    let sweeps = cfg.sweeps()?;
-    let combos: usize = sweeps.iter().map(|s| s.values.len()).product();
-    let groups: Vec<String> = (0..combos)
-        .map(|c| {
-            let v = sweep_values(cfg, trainer.agent_config(c));
-            v.iter()
-                .map(|(k, v)| format!("{k}={v}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        })
-        .filter(|s| !s.is_empty())
-        .collect();
-    let mut agents = Vec::new();
-    for (k, d) in agent_dirs.iter().enumerate() {
-        agents.push(AgentCurve {
-            group: k % combos,
-            points: curve_points(d)?,
-        });
-    }
-    let title = format!(
-        "{} agents x {}",
-        agent_dirs.len(),
-        curve_title(trainer.agent_config(0))
-    );
-    population_curve_png(&dir.path.join("curve.png"), &title, &agents, &groups)
-}
-
 /// The curve points of a run directory's `metrics.jsonl`.
-fn curve_points(dir: &RunDir) -> anyhow::Result<Vec<CurvePoint>> {
+pub(super) fn curve_points(dir: &RunDir) -> anyhow::Result<Vec<CurvePoint>> {
     let mut episodes = 0.0;
     let mut points = Vec::new();
     for row in dir.read_metrics()? {
@@ -659,7 +478,7 @@ pub fn write_curve(dir: &RunDir, cfg: &Config) -> anyhow::Result<()> {
 }
 
 /// A curve's title: loss, dynamics, envs, map and seed.
-fn curve_title(cfg: &Config) -> String {
+pub(super) fn curve_title(cfg: &Config) -> String {
     let e = &cfg.env;
     let dynamics = match cfg.env.dynamics {
         gridnav::config::Dynamics::Grid => String::new(),
