@@ -1,4 +1,4 @@
-//! The `gridnav` command line: `train`, `eval`, `render`, `adapters`, `config`.
+//! The `gridnav` command line: `train`, `eval`, `render`, `bench`, `adapters`, `config`.
 
 mod cli;
 
@@ -29,7 +29,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train an agent and write a run directory (config, metrics, curve, summary, checkpoints)
+    /// Train an agent, or a population with --agents/--sweep, and write a run directory (config, metrics, curve, summary, checkpoints)
     Train {
         #[command(flatten)]
         cfg: ConfigArgs,
@@ -80,7 +80,7 @@ enum Command {
         #[arg(long)]
         ascii: bool,
     },
-    /// Measure throughput over a sweep of env counts on the best adapter (software ones included) and the CPU backend
+    /// Measure throughput over a sweep of env counts (or of population sizes, --agents) on the best adapter (software ones included) and the CPU backend
     Bench {
         #[command(flatten)]
         args: cli::bench::BenchArgs,
