@@ -393,9 +393,10 @@ impl Config {
         )?;
         if t.num_envs % pop.agents != 0 {
             bail!(
-                "train.num_envs = {} does not split evenly over population.agents = {}: each agent needs the same number of envs",
+                "train.num_envs = {} does not split evenly over population.agents = {}: each agent needs the same number of envs, e.g. --set train.num_envs={}",
                 t.num_envs,
-                pop.agents
+                pop.agents,
+                pop.agents * (t.num_envs / pop.agents).max(1)
             );
         }
         if pop.agents == 1 && pop.sweep.is_empty() {
