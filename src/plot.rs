@@ -212,8 +212,10 @@ fn draw_population(
         .titled(title, (FONT, 24).into_font().color(&BLACK))
         .map_err(plot_err)?;
     let (left, right) = body.split_horizontally(WIDTH / 2);
-    // Points per agent by update index; an agent's x is its own env steps.
-    let curves: Vec<Vec<(f64, f64)>> = agents
+    // Each agent's points against its own env steps. Long runs of few envs
+    // are noisy per update (the paper's one env: one episode each), so each
+    // agent's curve is its moving average, as the single-run plot's trend.
+    let raw: Vec<Vec<(f64, f64)>> = agents
         .iter()
         .map(|a| {
             a.points
@@ -221,6 +223,17 @@ fn draw_population(
                 .map(|p| (p.env_steps, p.mean_return))
                 .filter(|(x, y)| x.is_finite() && y.is_finite())
                 .collect()
+        })
+        .collect();
+    let window = raw.iter().map(Vec::len).max().unwrap_or(0) / 40;
+    let curves: Vec<Vec<(f64, f64)>> = raw
+        .iter()
+        .map(|pts| {
+            if window >= 2 {
+                moving_average(pts, window)
+            } else {
+                pts.clone()
+            }
         })
         .collect();
     let all = mean_band(curves.iter());
@@ -245,8 +258,18 @@ fn draw_population(
     };
     let x_range = x_axis_range(xs());
     let y_range = y_axis_range(ys());
-    let mean_label = format!("mean of {} agents, ± 1 std", agents.len());
+    let mut mean_label = format!("mean of {} agents, ± 1 std", agents.len());
+    if window >= 2 {
+        mean_label += &format!(" (each averaged over {window} updates)");
+    }
+    // Without sweep groups the right panel ranks the agents instead.
+    if groups.len() <= 1 {
+        draw_agent_levels(&right, &raw, window.max(1))?;
+    }
     for (panel, area) in [(0, &left), (1, &right)] {
+        if panel == 1 && groups.len() <= 1 {
+            continue;
+        }
         let empty = curves.iter().all(Vec::is_empty);
         let mut chart = axes(area, &x_range, &y_range, "env steps per agent", empty)?;
         if empty {
@@ -341,6 +364,33 @@ fn axes<'a, 'b>(
         draw_no_data(&chart, x_range, y_range)?;
     }
     Ok(chart)
+}
+
+/// Each agent's final level (the mean of its last `last` points), ranked
+/// best first, as bars.
+fn draw_agent_levels(area: &Area<'_>, curves: &[Vec<(f64, f64)>], last: usize) -> Result<()> {
+    let mut levels: Vec<f64> = curves
+        .iter()
+        .filter(|c| !c.is_empty())
+        .map(|c| {
+            let tail = &c[c.len().saturating_sub(last)..];
+            tail.iter().map(|p| p.1).sum::<f64>() / tail.len() as f64
+        })
+        .collect();
+    levels.sort_by(|a, b| b.total_cmp(a));
+    let n = levels.len().max(1) as f64;
+    let x_range = 0.5..n + 0.5;
+    let y_range = y_axis_range(levels.iter().copied().chain([0.0]));
+    let desc = format!("agents ranked by mean return of their last {last} updates");
+    let mut chart = axes(area, &x_range, &y_range, &desc, levels.is_empty())?;
+    let colour = SERIES_COLOURS[0];
+    chart
+        .draw_series(levels.iter().enumerate().map(|(i, &v)| {
+            let x = i as f64 + 1.0;
+            Rectangle::new([(x - 0.4, 0.0), (x + 0.4, v)], colour.mix(0.7).filled())
+        }))
+        .map_err(plot_err)?;
+    Ok(())
 }
 
 /// The series' labels, boxed in the lower right.
@@ -617,6 +667,20 @@ mod tests {
             let c = [colour.0, colour.1, colour.2];
             assert!(rgb.chunks(3).any(|p| p == c), "{c:?} missing");
         }
+        // Without sweep groups the right half ranks the agents as bars.
+        population_curve_png(&path, "seeds", &agents, &[]).expect("plot");
+        let (_, _, rgb) = decode_png(&path);
+        let c = SERIES_COLOURS[0];
+        let bar = [c.0, c.1, c.2].map(|v| 0.7 * v as f64 + 0.3 * 255.0);
+        let bar_pixels = rgb
+            .chunks(3)
+            .enumerate()
+            .filter(|(i, p)| {
+                (*i as u32 % WIDTH) > WIDTH / 2
+                    && p.iter().zip(bar).all(|(&v, b)| (v as f64 - b).abs() <= 2.0)
+            })
+            .count();
+        assert!(bar_pixels > 5000, "{bar_pixels} bar pixels");
         // Degenerate inputs still give a picture.
         population_curve_png(&path, "empty", &[], &[]).expect("empty plot");
         let _ = std::fs::remove_file(&path);

@@ -485,9 +485,10 @@ pub(super) fn curve_title(cfg: &Config) -> String {
         d => format!("{}, ", value_name(&d)),
     };
     format!(
-        "{}, {dynamics}{} envs, {}x{} {} map (density {}), seed {}",
+        "{}, {dynamics}{} env{}, {}x{} {} map (density {}), seed {}",
         value_name(&cfg.train.algo),
         cfg.train.num_envs,
+        if cfg.train.num_envs == 1 { "" } else { "s" },
         e.width,
         e.height,
         value_name(&e.map),
