@@ -237,10 +237,12 @@ fn bad_populations_are_refused_with_one_clear_line() {
     let err = |sets: &[&str]| {
         let mut all: Vec<String> = vec!["train.num_envs=64".into()];
         all.extend(sets.iter().map(|s| s.to_string()));
-        Config::default()
+        let e = Config::default()
             .with_overrides(&all)
             .unwrap_err()
-            .to_string()
+            .to_string();
+        assert!(!e.contains('\n'), "one line: {e}");
+        e
     };
     let e = err(&["population.sweep=[\"agent.hidden=8,16\"]"]);
     assert!(
