@@ -529,6 +529,8 @@ impl Trainer {
         let mut steps_taken = 0u32;
         let mut engine_s = 0.0;
         let mut perm = vec![0u32; k_agents * self.sizes.batch as usize];
+        // One agent's parameters before its Adam step (reused by every step).
+        let mut before: Vec<f32> = Vec::with_capacity(p);
         for epoch in 0..t.epochs {
             // Each agent's own shuffle of its own samples, as its single run
             // draws it, placed at their indices in the shared [T][N] buffers.
@@ -605,13 +607,16 @@ impl Trainer {
                     let params = &mut self.params[k * p..(k + 1) * p];
                     // Kept only with several agents: a stopped agent keeps its
                     // last finite parameters while the others go on.
-                    let before = (k_agents > 1).then(|| params.to_vec());
+                    if k_agents > 1 {
+                        before.clear();
+                        before.extend_from_slice(params);
+                    }
                     a.adam.step(params, &grad, lrs[k]);
                     if let Some(i) = params.iter().position(|p| !p.is_finite()) {
                         a.stopped = Some(format!(
                             "{at}: Adam made parameter {i} non-finite; lower train.lr"
                         ));
-                        if let Some(before) = before {
+                        if k_agents > 1 {
                             params.copy_from_slice(&before);
                         }
                     }
