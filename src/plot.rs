@@ -579,7 +579,7 @@ fn temp_sibling(path: &Path) -> Result<PathBuf> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn temp_path(tag: &str) -> PathBuf {
@@ -591,8 +591,8 @@ mod tests {
         ))
     }
 
-    /// Decodes a PNG and returns (width, height, rgb bytes).
-    fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
+    /// Decodes an RGB PNG and returns (width, height, rgb bytes); the render tests use it too.
+    pub(crate) fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
         let file = std::io::BufReader::new(File::open(path).expect("open png"));
         let mut reader = png::Decoder::new(file).read_info().expect("png header");
         let mut buf = vec![0; reader.output_buffer_size().expect("buffer size")];

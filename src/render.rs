@@ -736,6 +736,7 @@ fn write_frame<W: std::io::Write>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plot::tests::decode_png;
     use std::fs::{self, File};
     use std::io::BufReader;
     use std::path::PathBuf;
@@ -778,16 +779,6 @@ mod tests {
             targets,
             caption: "episode 1: return 4.5, 1 target, 0 collisions".into(),
         }
-    }
-
-    fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
-        let file = BufReader::new(File::open(path).expect("open"));
-        let mut reader = png::Decoder::new(file).read_info().expect("header");
-        let mut buf = vec![0; reader.output_buffer_size().expect("size")];
-        let info = reader.next_frame(&mut buf).expect("data");
-        assert_eq!(info.color_type, png::ColorType::Rgb);
-        buf.truncate(info.buffer_size());
-        (info.width, info.height, buf)
     }
 
     fn rgb_of(index: u8) -> [u8; 3] {
