@@ -132,8 +132,8 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             // Checkpoints past the one resumed belong to the run being replaced.
             let update = ck0.update;
             dir.remove_checkpoints_after(update);
-            for k in 0..cks.len() {
-                if population {
+            if population {
+                for k in 0..cks.len() {
                     RunDir {
                         path: dir.agent_path(k),
                     }
