@@ -56,7 +56,7 @@ pub struct Trace {
 }
 
 /// Summary statistics of a set of episodes.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Summary {
     pub episodes: u32,
     pub mean_return: f64,

@@ -30,6 +30,7 @@ pub mod plot;
 pub mod population;
 pub mod recording;
 pub mod render;
+pub mod run;
 pub mod run_dir;
 pub mod shaders;
 pub mod trainer;

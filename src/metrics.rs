@@ -1,8 +1,8 @@
 //! Per-update metrics with the fixed names of DESIGN section 3 (CSV columns, JSON keys).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Updates done, 1-based.
     pub update: u32,

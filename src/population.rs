@@ -123,6 +123,24 @@ impl Config {
         Ok(self.sweeps()?.iter().map(|s| s.values.len()).product())
     }
 
+    /// This config with `sweeps` (each `KEY=V1,V2,...`) appended to
+    /// `population.sweep`. Unless `agents_given` (the caller fixed
+    /// `population.agents`), a population sized to the old sweep gets one
+    /// agent per combination of the new one.
+    pub fn with_sweeps(&self, sweeps: &[String], agents_given: bool) -> anyhow::Result<Config> {
+        if sweeps.is_empty() {
+            return Ok(self.clone());
+        }
+        let mut cfg = self.clone();
+        let combos_before = cfg.combinations().unwrap_or(1);
+        cfg.population.sweep.extend(sweeps.iter().cloned());
+        if !agents_given && cfg.population.agents as usize == combos_before {
+            // population.agents = 1 resolves to the combinations.
+            cfg.population.agents = 1;
+        }
+        cfg.with_overrides(&[]).context("--sweep")
+    }
+
     /// The sweeps of `population.sweep`, parsed.
     pub fn sweeps(&self) -> anyhow::Result<Vec<Sweep>> {
         let sweeps: Vec<Sweep> = self

@@ -7,6 +7,7 @@
 
 use crate::config::Config;
 use crate::metrics::Metrics;
+use crate::run::summary::RunSummary;
 use anyhow::{bail, Context};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -128,10 +129,9 @@ impl RunDir {
             .and_then(|(p, k)| p.map(|p| (p, k)))
     }
 
-    /// `summary.json`, when there is a readable one.
-    pub fn read_summary(&self) -> Option<serde_json::Value> {
-        let text = std::fs::read_to_string(self.path.join("summary.json")).ok()?;
-        serde_json::from_str(&text).ok()
+    /// `summary.json`, when there is a readable one of this schema.
+    pub fn read_summary(&self) -> Option<RunSummary> {
+        RunSummary::read(&self.path.join("summary.json")).ok()
     }
 
     /// Removes the checkpoints of updates after `update`.
@@ -225,9 +225,8 @@ impl RunDir {
             .collect()
     }
 
-    pub fn write_summary(&self, summary: &serde_json::Value) -> anyhow::Result<()> {
-        let text = serde_json::to_string_pretty(summary)? + "\n";
-        crate::atomic::write_bytes(&self.path.join("summary.json"), text.as_bytes())
+    pub fn write_summary(&self, summary: &RunSummary) -> anyhow::Result<()> {
+        summary.write(&self.path.join("summary.json"))
     }
 }
 

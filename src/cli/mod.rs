@@ -3,7 +3,6 @@
 
 pub mod bench;
 pub mod eval;
-pub mod population;
 pub mod train;
 
 use anyhow::Context;
@@ -92,6 +91,15 @@ pub enum Failure {
     Input(anyhow::Error),
     Run(anyhow::Error),
     Interrupted(String),
+}
+
+impl From<gridnav::run::RunError> for Failure {
+    fn from(e: gridnav::run::RunError) -> Self {
+        match e {
+            gridnav::run::RunError::Input(e) => Failure::Input(e),
+            gridnav::run::RunError::Failed(e) => Failure::Run(e),
+        }
+    }
 }
 
 pub fn input<T>(r: anyhow::Result<T>) -> Result<T, Failure> {

@@ -1,17 +1,19 @@
-//! What `gridnav train` writes for a population (`--agents K`): one
-//! single-agent run directory per agent (`agents/agent-NNNN`, its config,
-//! metrics, summary and checkpoints), the agents' table in the population's
-//! summary, the population curve, and the checkpoints a resume reads back.
+//! What a population's run writes beside its own files: one single-agent
+//! run directory per agent (`agents/agent-NNNN`: its config, metrics,
+//! summary and checkpoints), the ranked agents table, the population curve,
+//! and the agents' checkpoints a resume reads back.
 
-use super::train::{curve_points, curve_title};
+use super::curve::{curve_points, curve_title};
+use super::summary::{AgentRow, PopulationInfo, Status};
+use super::Header;
+use crate::checkpoint::Checkpoint;
+use crate::config::Config;
+use crate::metrics::Metrics;
+use crate::plot::{population_curve_png, AgentCurve};
+use crate::run_dir::{MetricsLog, RunDir};
+use crate::trainer::Trainer;
 use anyhow::Context;
-use gridnav::checkpoint::Checkpoint;
-use gridnav::config::Config;
-use gridnav::metrics::Metrics;
-use gridnav::plot::{population_curve_png, AgentCurve};
-use gridnav::run_dir::{MetricsLog, RunDir};
-use gridnav::trainer::Trainer;
-use serde_json::{json, Map, Value};
+use serde_json::{Map, Value};
 use std::path::PathBuf;
 
 /// A population's config and its agents' newest checkpoints of one update.
@@ -44,13 +46,18 @@ pub fn checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, Pat
     Ok((cfg, cks))
 }
 
-/// The swept values of an agent, e.g. {"train.lr": 0.001}.
+/// The swept values of an agent, e.g. `{"train.lr": 0.001}`.
 pub fn sweep_values(cfg: &Config, agent: &Config) -> Map<String, Value> {
-    let table = toml::Table::try_from(agent).expect("a config always serialises");
     let mut values = Map::new();
+    let Ok(table) = toml::Table::try_from(agent) else {
+        return values;
+    };
     for s in cfg.sweeps().unwrap_or_default() {
-        if let Some((sec, key)) = s.key.split_once('.') {
-            let v = &table[sec][key];
+        if let Some(v) = s
+            .key
+            .split_once('.')
+            .and_then(|(sec, key)| table.get(sec)?.get(key))
+        {
             values.insert(s.key.clone(), serde_json::to_value(v).unwrap_or_default());
         }
     }
@@ -58,7 +65,7 @@ pub fn sweep_values(cfg: &Config, agent: &Config) -> Map<String, Value> {
 }
 
 /// The agents' directories, metrics files and last metrics during a run.
-pub struct Population {
+pub(super) struct Population {
     cfg: Config,
     root: PathBuf,
     dirs: Vec<RunDir>,
@@ -70,12 +77,7 @@ pub struct Population {
 impl Population {
     /// Opens (or makes) every agent's directory under `dir` and its metrics
     /// files from `start_update` on, and writes each agent's own config.
-    pub fn open(
-        dir: &RunDir,
-        cfg: &Config,
-        trainer: &Trainer,
-        start_update: u32,
-    ) -> anyhow::Result<Self> {
+    pub fn open(dir: &RunDir, trainer: &Trainer, start_update: u32) -> anyhow::Result<Self> {
         // Checkpoints live in the agents' directories.
         let _ = std::fs::remove_dir(dir.path.join("checkpoints"));
         let (mut dirs, mut logs) = (Vec::new(), Vec::new());
@@ -91,7 +93,7 @@ impl Population {
             dirs.push(d);
         }
         Ok(Population {
-            cfg: cfg.clone(),
+            cfg: trainer.config().clone(),
             root: dir.path.clone(),
             last: vec![None; dirs.len()],
             // Agents that stopped before a resume were reported then.
@@ -127,96 +129,80 @@ impl Population {
         Ok(warnings)
     }
 
-    /// "  best R (agent k)": the best return among the agents this update.
-    pub fn best_of_update(trainer: &Trainer) -> String {
-        trainer
-            .agent_metrics()
-            .iter()
-            .enumerate()
-            .filter_map(|(k, m)| Some((k, m.as_ref()?.mean_return?)))
-            .max_by(|a, b| a.1.total_cmp(&b.1))
-            .map_or(String::new(), |(k, r)| format!("  best {r:.2} (agent {k})"))
-    }
-
-    /// Adds `population` and the ranked `agents` table to the run's summary.
-    pub fn add_to_summary(&self, s: &mut Value, trainer: &Trainer, ck_update: Option<u32>) {
+    /// The population's shape and its agents ranked by final return (best first).
+    pub fn table(
+        &self,
+        trainer: &Trainer,
+        ck_update: Option<u32>,
+    ) -> (PopulationInfo, Vec<AgentRow>) {
         let k_agents = self.dirs.len();
-        s["population"] = json!({
-            "agents": k_agents,
-            "envs_per_agent": self.cfg.train.num_envs / self.cfg.population.agents,
-            "sweep": self.cfg.population.sweep,
-            "stopped": (0..k_agents).filter(|&k| trainer.agent_stopped(k).is_some()).count(),
-        });
-        let mut rows: Vec<Value> = (0..k_agents)
+        let stopped = (0..k_agents)
+            .filter(|&k| trainer.agent_stopped(k).is_some())
+            .count();
+        let info = PopulationInfo {
+            agents: k_agents as u32,
+            envs_per_agent: self.cfg.train.num_envs / self.cfg.population.agents,
+            sweep: self.cfg.population.sweep.clone(),
+            stopped: stopped as u32,
+        };
+        let mut rows: Vec<AgentRow> = (0..k_agents)
             .map(|k| {
                 let ac = trainer.agent_config(k);
                 let m = &self.last[k];
-                json!({
-                    "agent": k,
-                    "seed": ac.train.seed,
-                    "values": sweep_values(&self.cfg, ac),
-                    "status": if trainer.agent_stopped(k).is_some() { "stopped" } else { "learning" },
-                    "stopped": trainer.agent_stopped(k),
-                    "final_return": m.as_ref().and_then(|m| m.mean_return),
-                    "final": m,
-                    "checkpoint": ck_update.map(|u| self.dirs[k].checkpoint_path(u).display().to_string()),
-                })
+                let why = trainer.agent_stopped(k);
+                AgentRow {
+                    rank: 0,
+                    agent: k as u32,
+                    seed: ac.train.seed,
+                    values: sweep_values(&self.cfg, ac),
+                    status: if why.is_some() { "stopped" } else { "learning" }.into(),
+                    stopped: why.map(String::from),
+                    final_return: m.as_ref().and_then(|m| m.mean_return),
+                    final_metrics: m.clone(),
+                    checkpoint: ck_update
+                        .map(|u| self.dirs[k].checkpoint_path(u).display().to_string()),
+                }
             })
             .collect();
         // Best final return first; agents with none, or stopped, last.
-        let rank_key = |v: &Value| {
-            if v["status"] == "learning" {
-                v["final_return"].as_f64()
-            } else {
-                None
-            }
-        };
+        let rank_key = |r: &AgentRow| r.stopped.is_none().then_some(r.final_return).flatten();
         rows.sort_by(|x, y| {
             rank_key(y)
                 .partial_cmp(&rank_key(x))
                 .unwrap_or(std::cmp::Ordering::Equal)
         });
         for (i, row) in rows.iter_mut().enumerate() {
-            row["rank"] = (i + 1).into();
+            row.rank = i as u32 + 1;
         }
-        s["agents"] = rows.into();
+        (info, rows)
     }
 
-    /// Each agent's own `summary.json`, so its directory reads as a run of
-    /// its own: `common` (version, preset, engine) plus the agent's fields.
+    /// Each agent's own `summary.json`, so its directory reads as a run of its own.
     pub fn write_summaries(
         &self,
         trainer: &Trainer,
-        status: &str,
+        header: &Header,
+        status: Status,
         ck_update: Option<u32>,
-        common: &Value,
     ) -> anyhow::Result<()> {
         for (k, d) in self.dirs.iter().enumerate() {
             let ac = trainer.agent_config(k);
-            let mut s = common.clone();
-            for (key, v) in [
-                (
-                    "status",
-                    json!(if trainer.agent_stopped(k).is_some() {
-                        "stopped"
-                    } else {
-                        status
-                    }),
-                ),
-                ("stopped", json!(trainer.agent_stopped(k))),
-                ("population", json!(self.root.display().to_string())),
-                ("agent", json!(k)),
-                ("seed", json!(ac.train.seed)),
-                ("values", Value::Object(sweep_values(&self.cfg, ac))),
-                ("updates", json!(trainer.updates_done())),
-                ("final", json!(self.last[k])),
-                (
-                    "checkpoint",
-                    json!(ck_update.map(|u| d.checkpoint_path(u).display().to_string())),
-                ),
-            ] {
-                s[key] = v;
-            }
+            let why = trainer.agent_stopped(k);
+            let mut s = header.summary(
+                if why.is_some() {
+                    Status::Stopped
+                } else {
+                    status
+                },
+                ac.train.seed,
+                trainer.updates_done(),
+            );
+            s.final_metrics = self.last[k].clone();
+            s.checkpoint = ck_update.map(|u| d.checkpoint_path(u).display().to_string());
+            s.population_dir = Some(self.root.display().to_string());
+            s.agent = Some(k as u32);
+            s.values = Some(sweep_values(&self.cfg, ac));
+            s.stopped = why.map(String::from);
             d.write_summary(&s)?;
         }
         Ok(())
@@ -249,27 +235,5 @@ impl Population {
             curve_title(trainer.agent_config(0))
         );
         population_curve_png(&self.root.join("curve.png"), &title, &agents, &groups)
-    }
-
-    /// "best agent: k (values), seed s, return r; ..." from the final summary.
-    pub fn best_line(summary: &Value) -> String {
-        let best = &summary["agents"][0];
-        let values = best["values"].as_object().map_or(String::new(), |v| {
-            let parts: Vec<String> = v.iter().map(|(k, v)| format!("{k}={v}")).collect();
-            if parts.is_empty() {
-                String::new()
-            } else {
-                format!(" ({})", parts.join(", "))
-            }
-        });
-        format!(
-            "best agent: {}{values}, seed {}, return {}; summary.json ranks all {}",
-            best["agent"],
-            best["seed"],
-            best["final_return"]
-                .as_f64()
-                .map_or("-".into(), |r| format!("{r:.2}")),
-            summary["agents"].as_array().map_or(0, Vec::len)
-        )
     }
 }
