@@ -7,8 +7,9 @@
 //!
 //! ```no_run
 //! use gridnav::{backend, config::Config, gpu::adapter::AdapterRequest, run::{Plan, Run}};
-//! let plan = Plan::new(Config::preset("smoke")?, "smoke", Some("runs/smoke".into()))?;
-//! let mut run = Run::start(plan, backend::open(&AdapterRequest::default(), Config::preset("smoke")?.shader_dims())?)?;
+//! let cfg = Config::preset("smoke")?;
+//! let device = backend::open(&AdapterRequest::from_flags_and_env(None, None)?, cfg.shader_dims())?;
+//! let mut run = Run::start(Plan::new(cfg, "smoke", Some("runs/smoke".into()))?, device)?;
 //! while !run.is_finished() {
 //!     let step = run.step()?;
 //!     println!("{}", step.metrics.line());
