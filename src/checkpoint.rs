@@ -36,11 +36,11 @@ pub struct Checkpoint {
     pub params: Vec<f32>,
     /// Adam's moments and step.
     pub adam: Adam,
-    /// [N] env states.
+    /// `[N]` env states.
     pub env_state: Vec<EnvState>,
-    /// [N][2][map_words] free and reachable cells.
+    /// `[N][2][map_words]` free and reachable cells.
     pub maps: Vec<u32>,
-    /// [file_maps][map_words] the map file's maps the run trained on (empty unless env.map = "file").
+    /// `[file_maps][map_words]` the map file's maps the run trained on (empty unless env.map = "file").
     pub bank: Vec<u32>,
     /// The engine that wrote it, as [`crate::recording::Engine::results_id`]
     /// (bit-identical resumes need the same one).

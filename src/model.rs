@@ -10,7 +10,7 @@ use crate::shaders::ShaderDims;
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tensor {
     pub name: String,
-    /// [out, in] for weights, [out] for biases.
+    /// `[out, in]` for weights, `[out]` for biases.
     pub shape: Vec<usize>,
     /// Offset in the agent's parameter vector.
     pub offset: usize,
