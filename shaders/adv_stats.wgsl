@@ -4,8 +4,6 @@
 
 // #import shared/types
 
-const STAT_THREADS: u32 = 256u;
-
 @group(0) @binding(0) var<uniform> gradp: GradParams;
 // [K][batch] sample indices of this epoch, agent k's minibatch m at
 // k * batch + [m * mb_size, (m + 1) * mb_size).
@@ -15,10 +13,10 @@ const STAT_THREADS: u32 = 256u;
 // [K][minibatches] (mean, 1 / (std + 1e-8)), written.
 @group(0) @binding(3) var<storage, read_write> adv_norm: array<vec2<f32>>;
 
-var<workgroup> sums: array<f32, STAT_THREADS>;
+var<workgroup> sums: array<f32, ADV_STATS_THREADS>;
 
 fn tree_sum(j: u32) -> f32 {
-    for (var stride = STAT_THREADS / 2u; stride > 0u; stride /= 2u) {
+    for (var stride = ADV_STATS_THREADS / 2u; stride > 0u; stride /= 2u) {
         workgroupBarrier();
         if j < stride {
             sums[j] += sums[j + stride];
@@ -30,7 +28,7 @@ fn tree_sum(j: u32) -> f32 {
     return total;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(ADV_STATS_THREADS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let wg = linear_workgroup(wid, nwg);
     let agent = wg / gradp.minibatches;
@@ -42,13 +40,13 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let j = lid.x;
     let start = agent * gradp.batch + m * gradp.mb_size;
     var acc = 0.0;
-    for (var i = j; i < gradp.mb_size; i += STAT_THREADS) {
+    for (var i = j; i < gradp.mb_size; i += ADV_STATS_THREADS) {
         acc += adv_ret[perm[start + i]].x;
     }
     sums[j] = acc;
     let mean = tree_sum(j) * gradp.inv_mb;
     acc = 0.0;
-    for (var i = j; i < gradp.mb_size; i += STAT_THREADS) {
+    for (var i = j; i < gradp.mb_size; i += ADV_STATS_THREADS) {
         let d = adv_ret[perm[start + i]].x - mean;
         acc += d * d;
     }

@@ -6,9 +6,6 @@
 
 // #import shared/types
 
-const EV_GROUPS: u32 = 64u;
-const EV_THREADS: u32 = 256u;
-
 @group(0) @binding(0) var<uniform> gaep: GaeParams;
 // [T][N] values (and the rest of each transition).
 @group(0) @binding(1) var<storage, read> transitions: array<Transition>;
@@ -19,7 +16,7 @@ const EV_THREADS: u32 = 256u;
 
 var<workgroup> sums: array<vec4<f32>, EV_THREADS>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(EV_THREADS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let wg = linear_workgroup(wid, nwg);
     let agent = wg / EV_GROUPS;

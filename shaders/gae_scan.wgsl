@@ -8,8 +8,6 @@
 // #import shared/types
 // #import shared/gae
 
-const SCAN_THREADS: u32 = 256u;
-
 @group(0) @binding(0) var<uniform> gaep: GaeParams;
 // [T][N] rewards, values, flags and truncation bootstrap values.
 @group(0) @binding(1) var<storage, read> transitions: array<Transition>;
@@ -22,7 +20,7 @@ const SCAN_THREADS: u32 = 256u;
 
 var<workgroup> folds: array<vec2<f32>, SCAN_THREADS>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(SCAN_THREADS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let env = linear_workgroup(wid, nwg);
     let j = lid.x;

@@ -11,7 +11,6 @@
 // #import shared/layout
 // #import shared/mlp
 
-const GRAD_THREADS: u32 = 64u;
 // Per sample in workgroup memory: activations [x | a1 | a2 | c1 | c2] and
 // output gradients [d1 | d2 | dz | e1 | e2 | dv] (a = actor, c/e = critic).
 const ACT_X: u32 = 0u;
@@ -195,7 +194,7 @@ fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32) {
     }
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(GRAD_THREADS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let block = linear_workgroup(wid, nwg);
     let agent = block / gradp.n_blocks;

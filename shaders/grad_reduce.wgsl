@@ -6,8 +6,6 @@
 // #import shared/types
 // #import shared/layout
 
-const REDUCE_THREADS: u32 = 64u;
-
 @group(0) @binding(0) var<uniform> gradp: GradParams;
 // [K][n_blocks][GRAD_ROW] per-block sums from the grad kernel.
 @group(0) @binding(1) var<storage, read> partials: array<f32>;
@@ -16,7 +14,7 @@ const REDUCE_THREADS: u32 = 64u;
 
 var<workgroup> sums: array<f32, REDUCE_THREADS>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(REDUCE_THREADS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let wg = linear_workgroup(wid, nwg);
     let agent = wg / GRAD_ROW;

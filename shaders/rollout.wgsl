@@ -33,7 +33,7 @@
 // [K] each agent's own seed, reward coefficients and learning settings.
 @group(0) @binding(10) var<uniform> agents: array<AgentParams, N_AGENTS>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(ENV_THREADS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let env = linear_workgroup(wid, nwg) * 64u + lid.x;
     if env >= envp.n_envs {

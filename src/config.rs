@@ -1,6 +1,7 @@
 //! The one config struct (TOML, `deny_unknown_fields`), its embedded default
 //! (`configs/default.toml`), `--set section.key=value` overrides and validation.
 
+use crate::consts::{GEN_FILE, GEN_MAZE, GEN_OPEN, GEN_RANDOM, GEN_ROOMS, HEADINGS};
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 
@@ -615,11 +616,11 @@ impl Config {
             envs_per_agent,
             rollout_len: self.train.rollout_len,
             generator: match e.map {
-                MapKind::Open => crate::cpu::env::GEN_OPEN,
-                MapKind::Random => crate::cpu::env::GEN_RANDOM,
-                MapKind::Rooms => crate::cpu::env::GEN_ROOMS,
-                MapKind::Maze => crate::cpu::env::GEN_MAZE,
-                MapKind::File => crate::cpu::env::GEN_FILE,
+                MapKind::Open => GEN_OPEN,
+                MapKind::Random => GEN_RANDOM,
+                MapKind::Rooms => GEN_ROOMS,
+                MapKind::Maze => GEN_MAZE,
+                MapKind::File => GEN_FILE,
             },
             max_steps: e.max_steps,
             density: e.density,
@@ -627,12 +628,7 @@ impl Config {
             inv_h1: 1.0 / (e.height - 1) as f32,
             inv_ray: 1.0 / (2 * e.ray_range) as f32,
             ray_steps: 2 * e.ray_range,
-            dynamics: match e.dynamics {
-                Dynamics::Grid => crate::cpu::env::DYN_GRID,
-                Dynamics::Turtlebot => crate::cpu::env::DYN_TURTLEBOT,
-            },
-            turn_units: ((e.turn as f64 / std::f64::consts::TAU * crate::cpu::env::HEADINGS as f64)
-                .round() as u32)
+            turn_units: ((e.turn as f64 / std::f64::consts::TAU * HEADINGS as f64).round() as u32)
                 .max(1),
             speed_q: (e.speed as f64 * 4096.0).round() as i32,
             goal_r2: (e.goal_radius as f64 * 256.0).powi(2).round() as i32,
@@ -642,6 +638,7 @@ impl Config {
             _pad0: 0,
             _pad1: 0,
             _pad2: 0,
+            _pad3: 0,
             ray_dir,
         }
     }

@@ -4,6 +4,7 @@
 //! training, and reports that one episode.
 
 use crate::config::Config;
+use crate::consts::ENV_THREADS;
 use crate::layout::*;
 use crate::recording::{BufferId, BufferKind, Engine, Recording};
 use crate::shaders::{step_ranges, Kernel};
@@ -180,7 +181,7 @@ pub fn run_episodes(
         rec.upload(envp, &[p]);
         rec.dispatch(
             Kernel::EnvReset,
-            n.div_ceil(64),
+            n.div_ceil(ENV_THREADS),
             &[envp, state, maps, bank_buf, agents],
         );
         rec.download(state);
@@ -225,7 +226,7 @@ pub fn run_episodes(
                 rec.upload(id, &[r]);
                 rec.dispatch(
                     Kernel::Rollout,
-                    n.div_ceil(64),
+                    n.div_ceil(ENV_THREADS),
                     &[
                         envp, pbuf, state, maps, stats, obs, trans, last_value, id, bank_buf,
                         agents,

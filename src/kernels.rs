@@ -3,6 +3,7 @@
 //! against the CPU twins. Every call makes its buffers, runs one recording
 //! and frees them.
 
+use crate::consts::ENV_THREADS;
 use crate::layout::*;
 use crate::recording::{BufferId, BufferKind, Engine, Recording};
 use crate::shaders::{step_ranges, Kernel, ShaderDims};
@@ -118,7 +119,7 @@ pub fn env_reset(
     let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
     s.rec.dispatch(
         Kernel::EnvReset,
-        (n as u32).div_ceil(64),
+        (n as u32).div_ceil(ENV_THREADS),
         &[envp, state, maps, bank_buf, agents],
     );
     s.rec.download(state);
@@ -166,7 +167,7 @@ fn steps(
     let stats = s.zeroed("ep_stats", n * std::mem::size_of::<EpisodeStats>())?;
     let obs = s.zeroed("obs", t * n * od * 4)?;
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
-    let wg = (n as u32).div_ceil(64);
+    let wg = (n as u32).div_ceil(ENV_THREADS);
     let mut ranges = Vec::new();
     for r in step_ranges(p.rollout_len, d.rollout_chunk(p.ray_steps)) {
         ranges.push(s.buffer("range", BufferKind::Uniform, &[r])?);
@@ -284,7 +285,7 @@ pub fn gae(
     let (kernel, wg) = if scan {
         (Kernel::GaeScan, n as u32)
     } else {
-        (Kernel::GaeLoop, (n as u32).div_ceil(64))
+        (Kernel::GaeLoop, (n as u32).div_ceil(ENV_THREADS))
     };
     s.rec
         .dispatch(kernel, wg, &[gaep, trans, last, out, agents]);

@@ -17,7 +17,6 @@ pub struct EnvParams {
     pub inv_h1: f32,
     pub inv_ray: f32,
     pub ray_steps: u32,
-    pub dynamics: u32,
     pub turn_units: u32,
     pub speed_q: i32,
     pub goal_r2: i32,
@@ -28,6 +27,7 @@ pub struct EnvParams {
     pub _pad0: u32,
     pub _pad1: u32,
     pub _pad2: u32,
+    pub _pad3: u32,
     pub ray_dir: [[i32; 4]; 16],
 }
 
@@ -151,16 +151,3 @@ pub fn agent_sample(agent: u32, i: u32, n_envs: u32, envs_per_agent: u32) -> u32
     let t = i / envs_per_agent;
     t * n_envs + agent * envs_per_agent + (i - t * envs_per_agent)
 }
-
-/// `Transition::flags` bits (FLAG_* in types.wgsl).
-pub const FLAG_TERMINATED: u32 = 1;
-pub const FLAG_TRUNCATED: u32 = 2;
-/// `GradParams::loss` values (LOSS_* in types.wgsl).
-pub const LOSS_A2C: u32 = 0;
-pub const LOSS_PPO: u32 = 1;
-/// Loss statistics after the gradient (STAT_* in types.wgsl).
-pub const STAT_ACTOR_LOSS: usize = 0;
-pub const STAT_CRITIC_LOSS: usize = 1;
-pub const STAT_ENTROPY: usize = 2;
-pub const STAT_APPROX_KL: usize = 3;
-pub const STAT_CLIP_FRAC: usize = 4;

@@ -17,6 +17,7 @@ pub mod backend;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod consts;
 pub mod cpu;
 pub mod cpu_engine;
 pub mod evaluate;

@@ -4,16 +4,17 @@
 use crate::adam::{annealed_lr, clip_grad_norm, Adam};
 use crate::checkpoint::Checkpoint;
 use crate::config::{Algo, Config, GaeKernel, Sizes};
+use crate::consts::{
+    ENV_THREADS, EV_GROUPS, LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL,
+    STAT_CLIP_FRAC, STAT_CRITIC_LOSS, STAT_ENTROPY,
+};
 use crate::layout::*;
 use crate::metrics::Metrics;
 use crate::model::{init_params, HostRng};
 use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::{Kernel, ShaderDims, N_STATS};
+use crate::shaders::{Kernel, ShaderDims};
 use anyhow::{bail, Context};
 use std::time::Instant;
-
-/// Workgroups of the explained-variance partial sums (ev_partials.wgsl EV_GROUPS).
-const EV_GROUPS: usize = 64;
 
 /// The engine's buffers for one run; shapes in the comments (K agents, N
 /// envs in all, B = N / K * T samples per agent).
@@ -120,7 +121,7 @@ impl Trainer {
         let mut rec = Recording::default();
         rec.dispatch(
             Kernel::EnvReset,
-            n.div_ceil(64),
+            n.div_ceil(ENV_THREADS),
             &[b.envp, b.env_state, b.maps, b.bank, b.agents],
         );
         trainer
@@ -471,7 +472,7 @@ impl Trainer {
         for r in &b.ranges {
             rec.dispatch(
                 Kernel::Rollout,
-                n.div_ceil(64),
+                n.div_ceil(ENV_THREADS),
                 &[
                     b.envp,
                     b.params,
@@ -494,7 +495,7 @@ impl Trainer {
         if self.use_scan {
             rec.dispatch(Kernel::GaeScan, n, &gae);
         } else {
-            rec.dispatch(Kernel::GaeLoop, n.div_ceil(64), &gae);
+            rec.dispatch(Kernel::GaeLoop, n.div_ceil(ENV_THREADS), &gae);
         }
         rec.dispatch(
             Kernel::EvPartials,

@@ -4,6 +4,7 @@
 mod common;
 use common::*;
 use gridnav::config::{Config, MapKind};
+use gridnav::consts::FLAG_TRUNCATED;
 use gridnav::kernels::{self, Envs};
 use gridnav::layout::*;
 use gridnav::shaders::ShaderDims;
@@ -587,7 +588,8 @@ fn one_step(cfg: &Config, picture: &[&str], s: EnvState, actions: &[u32]) -> ker
 
 #[test]
 fn turtlebot_headings_are_cos_and_sin_to_2e4() {
-    use gridnav::cpu::env::{direction, HEADINGS};
+    use gridnav::consts::HEADINGS;
+    use gridnav::cpu::env::direction;
     for h in 0..HEADINGS {
         let a = std::f64::consts::TAU * h as f64 / HEADINGS as f64;
         let (c, s) = direction(h);

@@ -3,6 +3,7 @@
 
 mod common;
 use common::*;
+use gridnav::consts::{FLAG_TERMINATED, FLAG_TRUNCATED};
 use gridnav::kernels;
 use gridnav::layout::*;
 use gridnav::shaders::ShaderDims;

@@ -3,10 +3,13 @@
 
 mod common;
 use common::*;
+use gridnav::consts::{
+    LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_CRITIC_LOSS, STAT_ENTROPY,
+};
 use gridnav::kernels::{self, GradBatch};
 use gridnav::layout::*;
 use gridnav::model::tensors;
-use gridnav::shaders::{ShaderDims, N_STATS};
+use gridnav::shaders::ShaderDims;
 
 const DIMS: ShaderDims = ShaderDims {
     rays: 3,

@@ -4,8 +4,8 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
+use gridnav::consts::FLAG_TRUNCATED;
 use gridnav::kernels;
-use gridnav::layout::FLAG_TRUNCATED;
 use gridnav::model::init_params;
 
 #[test]

@@ -196,7 +196,6 @@ fn host_structs_match_naga_layout() {
             inv_h1,
             inv_ray,
             ray_steps,
-            dynamics,
             turn_units,
             speed_q,
             goal_r2,
@@ -206,6 +205,7 @@ fn host_structs_match_naga_layout() {
             _pad0,
             _pad1,
             _pad2,
+            _pad3,
             ray_dir
         ]
     );
@@ -255,5 +255,173 @@ fn host_structs_match_naga_layout() {
             seed, gamma, lambda, clip_coef, vf_coef, ent_coef, progress, step_cost, collision,
             goal, _pad0, _pad1
         ]
+    );
+}
+
+/// The prelude's constants as naga parses them: (name, value), sorted.
+fn prelude_consts(d: &ShaderDims) -> Vec<(String, u64)> {
+    let src = d.prelude();
+    let module = naga::front::wgsl::parse_str(&src)
+        .unwrap_or_else(|e| panic!("the prelude does not parse:\n{}", e.emit_to_string(&src)));
+    let mut out: Vec<(String, u64)> = module
+        .constants
+        .iter()
+        .map(|(_, c)| {
+            let name = c.name.clone().expect("a named constant");
+            match module.global_expressions[c.init] {
+                naga::Expression::Literal(naga::Literal::U32(v)) => (name, v as u64),
+                ref other => panic!("prelude constant {name} is {other:?}, not a u32 literal"),
+            }
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// What the prelude must say for `d`: every size and every shared constant,
+/// each read from the Rust item it stands for.
+fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
+    use gridnav::consts::*;
+    let maze_stack = if d.maze {
+        d.map_w.div_ceil(2) * d.map_h.div_ceil(2)
+    } else {
+        1
+    };
+    let mut v: Vec<(String, u64)> = [
+        ("OBS_DIM", d.obs_dim() as u64),
+        ("RAYS", d.rays as u64),
+        ("H1", d.h1 as u64),
+        ("H2", d.h2 as u64),
+        ("N_ACT", d.n_actions as u64),
+        ("MAP_W", d.map_w as u64),
+        ("MAP_H", d.map_h as u64),
+        ("GRAD_BLOCK", d.grad_block() as u64),
+        ("N_AGENTS", d.agents as u64),
+        (
+            "PARAM_VEC4S",
+            (d.agents * d.agent_params()).div_ceil(4) as u64,
+        ),
+        ("TURTLEBOT", d.turtlebot as u64),
+        ("MAZE_STACK", maze_stack as u64),
+        ("ROW_WORDS", d.row_words() as u64),
+        ("MAP_WORDS", d.map_words() as u64),
+        ("ACTOR_P", d.actor_params() as u64),
+        ("CRITIC_P", d.critic_params() as u64),
+        ("AGENT_P", d.agent_params() as u64),
+        ("GRAD_ROW", d.grad_row() as u64),
+        ("FLAG_TERMINATED", FLAG_TERMINATED as u64),
+        ("FLAG_TRUNCATED", FLAG_TRUNCATED as u64),
+        ("LOSS_A2C", LOSS_A2C as u64),
+        ("LOSS_PPO", LOSS_PPO as u64),
+        ("STAT_ACTOR_LOSS", STAT_ACTOR_LOSS as u64),
+        ("STAT_CRITIC_LOSS", STAT_CRITIC_LOSS as u64),
+        ("STAT_ENTROPY", STAT_ENTROPY as u64),
+        ("STAT_APPROX_KL", STAT_APPROX_KL as u64),
+        ("STAT_CLIP_FRAC", STAT_CLIP_FRAC as u64),
+        ("N_STATS", N_STATS as u64),
+        ("GEN_OPEN", GEN_OPEN as u64),
+        ("GEN_RANDOM", GEN_RANDOM as u64),
+        ("GEN_ROOMS", GEN_ROOMS as u64),
+        ("GEN_MAZE", GEN_MAZE as u64),
+        ("GEN_FILE", GEN_FILE as u64),
+        ("MAX_MAP_ATTEMPTS", MAX_MAP_ATTEMPTS as u64),
+        ("DRAW_MAP", DRAW_MAP as u64),
+        ("DRAW_TARGET", DRAW_TARGET as u64),
+        ("DRAW_ACTION", DRAW_ACTION as u64),
+        ("DRAW_OFFSET", DRAW_OFFSET as u64),
+        ("DRAW_TURN", DRAW_TURN as u64),
+        ("HEADINGS", HEADINGS as u64),
+        ("ENV_THREADS", ENV_THREADS as u64),
+        ("GRAD_THREADS", GRAD_THREADS as u64),
+        ("REDUCE_THREADS", REDUCE_THREADS as u64),
+        ("SCAN_THREADS", SCAN_THREADS as u64),
+        ("ADV_STATS_THREADS", ADV_STATS_THREADS as u64),
+        ("EV_THREADS", EV_THREADS as u64),
+        ("EV_GROUPS", EV_GROUPS as u64),
+    ]
+    .into_iter()
+    .map(|(n, v)| (n.to_string(), v))
+    .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn the_prelude_carries_the_rust_values() {
+    for d in dims_cases() {
+        assert_eq!(prelude_consts(&d), expected_prelude(&d), "{d:?}");
+        let prelude = d.prelude();
+        for kernel in Kernel::ALL {
+            assert!(
+                kernel.source(&d).starts_with(&prelude),
+                "{} does not start with the prelude",
+                kernel.name()
+            );
+        }
+    }
+}
+
+/// `file:line: NAME` for each `const NAME` in `src` that the prelude defines.
+fn redefinitions(file: &str, src: &str, prelude: &[(String, u64)]) -> Vec<String> {
+    let mut found = Vec::new();
+    for (i, line) in src.lines().enumerate() {
+        let code = line.split("//").next().unwrap_or("");
+        for decl in code.split(';') {
+            let Some(rest) = decl.trim_start().strip_prefix("const ") else {
+                continue;
+            };
+            let name: String = rest
+                .trim_start()
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                .collect();
+            if prelude.iter().any(|(n, _)| *n == name) {
+                found.push(format!("{file}:{}: {name}", i + 1));
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn the_redefinition_check_finds_a_copy() {
+    let prelude = prelude_consts(&dims_cases()[0]);
+    let src = "// const LOSS_PPO: u32 = 1u; is only a comment\nconst LOSS_PPO: u32 = 1u;\nfn f() {\n    const N_STATS = 5u;\n}\nconst OWN: u32 = 2u;\n";
+    assert_eq!(
+        redefinitions("x.wgsl", src, &prelude),
+        ["x.wgsl:2: LOSS_PPO", "x.wgsl:4: N_STATS"]
+    );
+}
+
+#[test]
+fn no_shader_defines_a_constant_the_prelude_emits() {
+    let prelude = prelude_consts(&dims_cases()[0]);
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let mut dirs = vec![root.clone()];
+    let (mut files, mut found) = (0, Vec::new());
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                dirs.push(path);
+            } else if path.extension().is_some_and(|e| e == "wgsl") {
+                let name = path.strip_prefix(&root).unwrap().display().to_string();
+                found.extend(redefinitions(
+                    &name,
+                    &std::fs::read_to_string(&path).unwrap(),
+                    &prelude,
+                ));
+                files += 1;
+            }
+        }
+    }
+    assert!(
+        files > Kernel::ALL.len(),
+        "found only {files} WGSL files under {root:?}"
+    );
+    assert!(
+        found.is_empty(),
+        "defined in src/consts.rs or src/shaders.rs and emitted by the prelude:\n{}",
+        found.join("\n")
     );
 }

@@ -4,25 +4,9 @@
 // MAP_WORDS words of free cells, then MAP_WORDS words of cells reachable from
 // the start). CPU twin: src/cpu/env.rs.
 
-// Draw numbers: the high byte names what a draw is for.
-const DRAW_MAP: u32 = 0x01000000u;
-const DRAW_TARGET: u32 = 0x02000000u;
-const DRAW_ACTION: u32 = 0x03000000u;
-const DRAW_OFFSET: u32 = 0x04000000u;
+// The draw numbers (DRAW_*), generator ids (GEN_*), MAX_MAP_ATTEMPTS and
+// HEADINGS come from the prelude (src/consts.rs).
 
-// After this many maps without a reachable target the generator gives an open map.
-const MAX_MAP_ATTEMPTS: u32 = 16u;
-
-const GEN_OPEN: u32 = 0u;
-const GEN_RANDOM: u32 = 1u;
-const GEN_ROOMS: u32 = 2u;
-const DYN_GRID: u32 = 0u;
-const DYN_TURTLEBOT: u32 = 1u;
-const DRAW_TURN: u32 = 0x05000000u;
-// turtlebot headings are whole 1/3600 turns, so turns of 30 degrees are exact.
-const HEADINGS: u32 = 3600u;
-const GEN_MAZE: u32 = 3u;
-const GEN_FILE: u32 = 4u;
 // The maze lattice: cells at even coordinates, walls between them.
 const MAZE_W: u32 = (MAP_W + 1u) / 2u;
 const MAZE_H: u32 = (MAP_H + 1u) / 2u;

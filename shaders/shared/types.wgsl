@@ -13,8 +13,6 @@ struct EnvParams {
     inv_h1: f32,
     inv_ray: f32,
     ray_steps: u32,
-    // DYN_GRID or DYN_TURTLEBOT (shared/env.wgsl).
-    dynamics: u32,
     // turtlebot: the turn per action in 1/3600 turns, the step length in
     // 1/4096 cells, goal_radius^2 in (1/256 cell)^2, 1 / (65536 W) and 1 / (65536 H).
     turn_units: u32,
@@ -27,6 +25,7 @@ struct EnvParams {
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
+    _pad3: u32,
     // (dx, dy, 0, 0): direction of each ray as 16.16 fixed point, scaled to a half-cell step.
     ray_dir: array<vec4<i32>, 16>,
 }
@@ -130,22 +129,6 @@ struct GradParams {
     minibatches: u32,
     _pad0: u32,
 }
-
-// Transition.flags bits.
-const FLAG_TERMINATED: u32 = 1u;
-const FLAG_TRUNCATED: u32 = 2u;
-
-// GradParams.loss values.
-const LOSS_A2C: u32 = 0u;
-const LOSS_PPO: u32 = 1u;
-
-// Loss statistics reduced after the gradient, in this order.
-const STAT_ACTOR_LOSS: u32 = 0u;
-const STAT_CRITIC_LOSS: u32 = 1u;
-const STAT_ENTROPY: u32 = 2u;
-const STAT_APPROX_KL: u32 = 3u;
-const STAT_CLIP_FRAC: u32 = 4u;
-const N_STATS: u32 = 5u;
 
 // The sample of agent `agent` at its own batch index `i` (t * envs_per_agent + e)
 // in a [T][N] buffer whose envs sit in per-agent blocks: t * N + agent * envs_per_agent + e.

@@ -1,13 +1,12 @@
 //! Twin of `shaders/adv_stats.wgsl`: per-minibatch advantage mean and
 //! 1/(std + 1e-8), summed in the kernel's order (strided partials, then a tree).
 
+use crate::consts::ADV_STATS_THREADS;
 use crate::layout::GradParams;
 use rayon::prelude::*;
 
-pub const STAT_THREADS: usize = 256;
-
-fn tree_sum(sums: &mut [f32; STAT_THREADS]) -> f32 {
-    let mut stride = STAT_THREADS / 2;
+fn tree_sum(sums: &mut [f32; ADV_STATS_THREADS]) -> f32 {
+    let mut stride = ADV_STATS_THREADS / 2;
     while stride > 0 {
         for j in 0..stride {
             sums[j] += sums[j + stride];
@@ -23,10 +22,10 @@ pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], wg: usize) 
     let m = wg - agent * p.minibatches as usize;
     let mb = p.mb_size as usize;
     let start = agent * p.batch as usize + m * mb;
-    let mut sums = [0.0f32; STAT_THREADS];
+    let mut sums = [0.0f32; ADV_STATS_THREADS];
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
-        for i in (j..mb).step_by(STAT_THREADS) {
+        for i in (j..mb).step_by(ADV_STATS_THREADS) {
             acc += adv_ret[perm[start + i] as usize][0];
         }
         *s = acc;
@@ -34,7 +33,7 @@ pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], wg: usize) 
     let mean = tree_sum(&mut sums) * p.inv_mb;
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
-        for i in (j..mb).step_by(STAT_THREADS) {
+        for i in (j..mb).step_by(ADV_STATS_THREADS) {
             let d = adv_ret[perm[start + i] as usize][0] - mean;
             acc += d * d;
         }

@@ -1,24 +1,12 @@
 //! Twin of `shaders/shared/env.wgsl`: the `grid` environment, one env at a time.
 
 use super::rng::{rng_u32, unit_f32};
+use crate::consts::{
+    DRAW_MAP, DRAW_TARGET, DRAW_TURN, GEN_FILE, GEN_MAZE, GEN_RANDOM, GEN_ROOMS, HEADINGS,
+    MAX_MAP_ATTEMPTS,
+};
 use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats};
 use crate::shaders::ShaderDims;
-
-pub const DRAW_MAP: u32 = 0x0100_0000;
-pub const DRAW_TARGET: u32 = 0x0200_0000;
-pub const DRAW_ACTION: u32 = 0x0300_0000;
-pub const DRAW_OFFSET: u32 = 0x0400_0000;
-pub const DRAW_TURN: u32 = 0x0500_0000;
-pub const DYN_GRID: u32 = 0;
-pub const DYN_TURTLEBOT: u32 = 1;
-/// turtlebot headings are whole 1/3600 turns.
-pub const HEADINGS: u32 = 3600;
-pub const MAX_MAP_ATTEMPTS: u32 = 16;
-pub const GEN_OPEN: u32 = 0;
-pub const GEN_RANDOM: u32 = 1;
-pub const GEN_ROOMS: u32 = 2;
-pub const GEN_MAZE: u32 = 3;
-pub const GEN_FILE: u32 = 4;
 
 /// One env as a kernel invocation sees it: the uniform, the sizes, its index
 /// and its own `[2][MAP_WORDS]` slice of the map buffer (free, then reachable).

@@ -1,6 +1,7 @@
 //! Twin of `shaders/env_reset.wgsl`.
 
-use super::env::{Env, DRAW_OFFSET};
+use super::env::Env;
+use crate::consts::DRAW_OFFSET;
 use crate::layout::{AgentParams, EnvParams, EnvState};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;

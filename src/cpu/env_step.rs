@@ -2,9 +2,8 @@
 
 use super::env::Env;
 use super::Shared;
-use crate::layout::{
-    AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED,
-};
+use crate::consts::FLAG_TRUNCATED;
+use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 

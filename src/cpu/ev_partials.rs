@@ -1,10 +1,8 @@
 //! Twin of `shaders/ev_partials.wgsl`.
 
+use crate::consts::{EV_GROUPS, EV_THREADS};
 use crate::layout::{agent_sample, GaeParams, Transition};
 use rayon::prelude::*;
-
-pub const EV_GROUPS: usize = 64;
-pub const EV_THREADS: usize = 256;
 
 /// Workgroup `wg`: agent `wg / EV_GROUPS`, its group `wg % EV_GROUPS`.
 pub fn workgroup(

@@ -4,10 +4,9 @@
 
 use super::gae::{gae_coefficients, GaeBindings};
 use super::Shared;
+use crate::consts::SCAN_THREADS;
 use crate::layout::{AgentParams, GaeParams, Transition};
 use rayon::prelude::*;
-
-pub const SCAN_THREADS: usize = 256;
 
 pub fn workgroup(
     p: &GaeParams,

@@ -3,8 +3,12 @@
 //! parameter's sum over the block in a fixed order.
 
 use super::mlp::{actor_head, critic_head, log_softmax, trunk_forward, NetLayout};
+use crate::consts::{
+    GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
+    STAT_CRITIC_LOSS, STAT_ENTROPY,
+};
 use crate::layout::*;
-use crate::shaders::{ShaderDims, N_STATS};
+use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
 /// Offsets of one sample's activations and output gradients (ACT_* and DEL_* in the WGSL).
@@ -247,9 +251,10 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     let local = block - agent * p.n_blocks as usize;
     let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
     let first = agent * p.batch as usize + p.mb_start as usize + local * nb;
-    let mut trs = [Transition::default(); 64];
-    let mut ars = [[0.0f32; 2]; 64];
-    let mut xs = [0.0f32; 64 * 20];
+    // A block holds at most GRAD_THREADS samples of at most 4 + 16 features.
+    let mut trs = [Transition::default(); GRAD_THREADS as usize];
+    let mut ars = [[0.0f32; 2]; GRAD_THREADS as usize];
+    let mut xs = [0.0f32; GRAD_THREADS as usize * 20];
     for (j, &sample) in inp.perm[first..first + count].iter().enumerate() {
         let sample = sample as usize;
         trs[j] = inp.transitions[sample];

@@ -1,11 +1,10 @@
 //! Twin of `shaders/grad_reduce.wgsl`: each entry summed over the blocks'
 //! partial rows in the kernel's order (strided partials, then a tree).
 
+use crate::consts::REDUCE_THREADS;
 use crate::layout::GradParams;
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
-
-pub const REDUCE_THREADS: usize = 64;
 
 /// Workgroup `wg`: agent `wg / row`, its entry `wg % row`.
 pub fn workgroup(p: &GradParams, partials: &[f32], row: usize, wg: usize) -> f32 {

@@ -1,14 +1,13 @@
 //! Twin of `shaders/rollout.wgsl`: the fused rollout, one env per invocation.
 
-use super::env::{Env, DRAW_ACTION};
+use super::env::Env;
 use super::mlp::{
     actor_head, critic_value, greedy_action, log_softmax, sample_action, trunk_forward,
 };
 use super::rng::unit_f32;
 use super::Shared;
-use crate::layout::{
-    AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition, FLAG_TRUNCATED,
-};
+use crate::consts::{DRAW_ACTION, FLAG_TRUNCATED};
+use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition};
 use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
