@@ -39,7 +39,7 @@ pub struct Config {
     pub agent: AgentConfig,
     /// Rollout, advantage and learning settings.
     pub train: TrainConfig,
-    /// Checkpointing of a run.
+    /// Checkpointing and logging of a run.
     pub run: RunConfig,
     /// Several agents trained side by side, and per-agent values (sweeps).
     #[serde(default)]
@@ -53,6 +53,8 @@ pub struct RunConfig {
     pub checkpoint_every: u32,
     /// Checkpoints kept in the run directory, the newest ones (1..=1000).
     pub keep_checkpoints: u32,
+    /// Write TensorBoard event files in the run directory, one scalar per metric per update.
+    pub tensorboard: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

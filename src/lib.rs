@@ -34,4 +34,5 @@ pub mod render;
 pub mod run;
 pub mod run_dir;
 pub mod shaders;
+pub mod tensorboard;
 pub mod trainer;

@@ -1,6 +1,7 @@
 //! A run's directory: `config.toml` (resolved), `metrics.csv` and
 //! `metrics.jsonl` (one row per update, appended and flushed as each update
-//! ends), `curve.png`, `summary.json` and `checkpoints/update-NNNNNN.safetensors`.
+//! ends), TensorBoard's `events.out.tfevents.*` ([`crate::tensorboard`]),
+//! `curve.png`, `summary.json` and `checkpoints/update-NNNNNN.safetensors`.
 //! A population's directory has the same files for the population as a whole
 //! (metrics are the mean over its agents) and one such directory per agent in
 //! `agents/agent-NNNN`, holding that agent's config, metrics and checkpoints.

@@ -143,11 +143,17 @@ fn show_step(
 
 /// Where a completed run was saved.
 fn saved_lines(summary: &RunSummary, dir: &Path) {
-    let files = "config.toml, metrics.csv, metrics.jsonl, curve.png, summary.json";
+    let events = gridnav::tensorboard::event_files(dir).is_ok_and(|f| !f.is_empty());
+    let tb = if events {
+        "events.out.tfevents.*, "
+    } else {
+        ""
+    };
+    let files = format!("config.toml, metrics.csv, metrics.jsonl, {tb}curve.png, summary.json");
     if let Some(best) = summary.best_line() {
         eprintln!("{best}");
         eprintln!(
-            "run saved in {}: {files}, agents/agent-NNNN/ (config, metrics, checkpoints per agent)",
+            "run saved in {}: {files}, agents/agent-NNNN/ (config, metrics, {tb}checkpoints per agent)",
             dir.display()
         );
         return;

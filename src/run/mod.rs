@@ -35,6 +35,7 @@ use crate::checkpoint::Checkpoint;
 use crate::config::{value_name, Config};
 use crate::metrics::Metrics;
 use crate::run_dir::{MetricsLog, RunDir};
+use crate::tensorboard::TensorBoardLog;
 use crate::trainer::{check_fits, Trainer};
 use population::Population;
 use resume::Resume;
@@ -181,6 +182,8 @@ pub struct Run {
     trainer: Trainer,
     dir: RunDir,
     log: MetricsLog,
+    /// The event files (`run.tensorboard`).
+    tb: Option<TensorBoardLog>,
     pop: Option<Population>,
     header: Header,
     resumed_from: Option<u32>,
@@ -239,6 +242,11 @@ impl Run {
         let start_update = trainer.updates_done();
         input(dir.write_config(&plan.cfg))?;
         let log = input(dir.metrics_log(start_update))?;
+        let tb = plan.cfg.run.tensorboard;
+        let tb = input(
+            tb.then(|| TensorBoardLog::open(&dir.path, start_update))
+                .transpose(),
+        )?;
         let pop = match trainer.agent_count() > 1 {
             true => Some(input(Population::open(&dir, &trainer, start_update))?),
             false => None,
@@ -252,6 +260,7 @@ impl Run {
             trainer,
             dir,
             log,
+            tb,
             pop,
             header: Header {
                 preset,
@@ -376,6 +385,9 @@ impl Run {
     fn step_inner(&mut self) -> Result<StepReport, RunError> {
         let m = failed(self.trainer.update())?;
         failed(self.log.append(&m))?;
+        if let Some(tb) = &mut self.tb {
+            failed(tb.append(&m))?;
+        }
         let mut warnings = match &mut self.pop {
             Some(p) => failed(p.record(&self.trainer))?,
             None => Vec::new(),

@@ -1,5 +1,5 @@
 //! What a population's run writes beside its own files: one single-agent
-//! run directory per agent (`agents/agent-NNNN`: its config, metrics,
+//! run directory per agent (`agents/agent-NNNN`: its config, metrics, event files,
 //! summary and checkpoints), the ranked agents table, the population curve,
 //! and the agents' checkpoints a resume reads back.
 
@@ -11,6 +11,7 @@ use crate::config::Config;
 use crate::metrics::Metrics;
 use crate::plot::{population_curve_png, AgentCurve};
 use crate::run_dir::{MetricsLog, RunDir};
+use crate::tensorboard::TensorBoardLog;
 use crate::trainer::Trainer;
 use anyhow::Context;
 use serde_json::{Map, Value};
@@ -70,6 +71,8 @@ pub(super) struct Population {
     root: PathBuf,
     dirs: Vec<RunDir>,
     logs: Vec<MetricsLog>,
+    /// Each agent's event files (none when `run.tensorboard` is off).
+    tb: Vec<TensorBoardLog>,
     last: Vec<Option<Metrics>>,
     reported: Vec<bool>,
 }
@@ -80,7 +83,7 @@ impl Population {
     pub fn open(dir: &RunDir, trainer: &Trainer, start_update: u32) -> anyhow::Result<Self> {
         // Checkpoints live in the agents' directories.
         let _ = std::fs::remove_dir(dir.path.join("checkpoints"));
-        let (mut dirs, mut logs) = (Vec::new(), Vec::new());
+        let (mut dirs, mut logs, mut tb) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..trainer.agent_count() {
             let path = dir.agent_path(k);
             let d = if path.join("config.toml").exists() {
@@ -90,6 +93,9 @@ impl Population {
             };
             d.write_config(trainer.agent_config(k))?;
             logs.push(d.metrics_log(start_update)?);
+            if trainer.config().run.tensorboard {
+                tb.push(TensorBoardLog::open(&path, start_update)?);
+            }
             dirs.push(d);
         }
         Ok(Population {
@@ -102,6 +108,7 @@ impl Population {
                 .collect(),
             dirs,
             logs,
+            tb,
         })
     }
 
@@ -117,6 +124,9 @@ impl Population {
         for k in 0..self.dirs.len() {
             if let Some(m) = &trainer.agent_metrics()[k] {
                 self.logs[k].append(m)?;
+                if let Some(tb) = self.tb.get_mut(k) {
+                    tb.append(m)?;
+                }
                 self.last[k] = Some(m.clone());
             }
             if let (Some(why), false) = (trainer.agent_stopped(k), self.reported[k]) {

@@ -82,10 +82,12 @@ impl Resume {
             let d = RunDir::create(&self.out)?;
             if let Some(src) = &self.source {
                 d.copy_metrics_from(src)?;
+                crate::tensorboard::copy_events(src, &d.path)?;
                 let src = RunDir { path: src.clone() };
                 for k in (0..agents).filter(|_| population) {
                     let to = RunDir::create(&d.agent_path(k))?;
                     to.copy_metrics_from(&src.agent_path(k))?;
+                    crate::tensorboard::copy_events(&src.agent_path(k), &to.path)?;
                 }
             }
             d
