@@ -10,6 +10,7 @@
 //! - [`trainer::Trainer`]: one update at a time, returning [`metrics::Metrics`],
 //!   for one agent or a population ([`population`]: K agents, sweeps).
 //! - [`kernels`]: each kernel on its own from host slices, on either backend.
+//! - [`tensorboard`]: a run's TensorBoard event files, one scalar per metric per update.
 
 pub mod adam;
 pub mod atomic;
