@@ -148,7 +148,7 @@ impl Checkpoint {
         if format != FORMAT {
             bail!("format '{format}' is not {FORMAT}");
         }
-        let config = Config::from_toml(get("config")?).context("its config")?;
+        let config = Config::from_saved_toml(get("config")?).context("its config")?;
         let num = |k: &str| -> anyhow::Result<u64> {
             get(k)?
                 .parse()

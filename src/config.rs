@@ -97,6 +97,8 @@ pub struct EnvConfig {
     pub map_file: String,
     /// Probability that a cell is blocked under `map = "random"` (0..=0.9).
     pub density: f32,
+    /// Smallest region reachable from the start, as a fraction of the map's free cells (0..=1): a map with less is redrawn (8 times at most, then the open map); a map file's maps must have it.
+    pub min_reachable: f32,
     /// Range sensors spread evenly around the robot (0..=16); obs_dim = 4 + rays.
     pub rays: u32,
     /// How far a ray reaches, in cells (1..=64).
@@ -119,6 +121,20 @@ pub struct EnvConfig {
     pub goal: f32,
     /// Bootstrap GAE through truncations from the final observation's value.
     pub bootstrap_truncation: bool,
+}
+
+impl EnvConfig {
+    /// `min_reachable` as the kernels compare it ([`min_reach_units`]).
+    pub fn min_reach_units(&self) -> u32 {
+        min_reach_units(self.min_reachable)
+    }
+}
+
+/// A fraction of the free cells in 1/65536: a map is kept when
+/// `reachable * 65536 >= min_reach_units * free`, exact integer arithmetic on
+/// every backend.
+pub fn min_reach_units(min_reachable: f32) -> u32 {
+    (min_reachable.clamp(0.0, 1.0) as f64 * 65536.0).round() as u32
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -232,6 +248,24 @@ impl Config {
         Self::resolve(None, Some(text), &[])
     }
 
+    /// A config a run saved (in a checkpoint or a run directory's
+    /// `config.toml`): [`Config::from_toml`], except that one saved before
+    /// `env.min_reachable` existed keeps drawing the maps it was trained on
+    /// (`min_reachable = 0`), so its resume continues the run bit for bit.
+    pub fn from_saved_toml(text: &str) -> anyhow::Result<Self> {
+        let saved = parse_table(text)?;
+        let has_key = saved
+            .get("env")
+            .and_then(|e| e.as_table())
+            .is_some_and(|e| e.contains_key("min_reachable"));
+        let sets = if has_key {
+            Vec::new()
+        } else {
+            vec!["env.min_reachable=0".to_string()]
+        };
+        Self::resolve(None, Some(text), &sets)
+    }
+
     /// The preset `name` (see [`PRESETS`]).
     pub fn preset(name: &str) -> anyhow::Result<Self> {
         Self::resolve(Some(name), None, &[])
@@ -327,6 +361,12 @@ impl Config {
         }
         if !(0.0..=0.9).contains(&e.density) {
             bail!("env.density = {} is out of range: use 0..=0.9", e.density);
+        }
+        if !(0.0..=1.0).contains(&e.min_reachable) {
+            bail!(
+                "env.min_reachable = {} is out of range: use 0..=1 (a fraction of the map's free cells; 0 keeps every map with a reachable target)",
+                e.min_reachable
+            );
         }
         for (name, v) in [
             ("env.progress", e.progress),
@@ -637,7 +677,7 @@ impl Config {
             inv_wfx: (1.0 / (65536.0 * e.width as f64)) as f32,
             inv_hfx: (1.0 / (65536.0 * e.height as f64)) as f32,
             file_maps: 0,
-            _pad0: 0,
+            min_reach: e.min_reach_units(),
             _pad1: 0,
             _pad2: 0,
             _pad3: 0,

@@ -60,6 +60,11 @@ shared_consts! {
     GEN_FILE: u32 = 4;
     /// Maps drawn without a reachable target before the generator gives an open map.
     MAX_MAP_ATTEMPTS: u32 = 16;
+    /// With `env.min_reachable` > 0: maps drawn at most (kept only with a
+    /// target and the start region) before the generator gives an open map,
+    /// the bound that keeps a reset within the loop budget
+    /// ([`crate::shaders::ShaderDims::reset_iterations`]).
+    REACH_ATTEMPTS: u32 = 8;
 
     // Draw numbers of the env random stream: the high byte names what a draw is for.
     /// The map generator's draws.

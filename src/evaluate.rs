@@ -143,7 +143,7 @@ pub fn run_episodes(
         tc * nb * std::mem::size_of::<Transition>() as u64,
     )?;
     let last_value = storage(e, "last_value", nb * 4)?;
-    let step_chunk = dims.rollout_chunk(2 * cfg.env.ray_range);
+    let step_chunk = dims.rollout_chunk(&cfg.env_params(1, 1));
     let mut ranges: Vec<BufferId> = Vec::new();
     for _ in 0..chunk.div_ceil(step_chunk) {
         ranges.push(e.create_buffer(

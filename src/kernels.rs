@@ -169,7 +169,7 @@ fn steps(
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
     let wg = (n as u32).div_ceil(ENV_THREADS);
     let mut ranges = Vec::new();
-    for r in step_ranges(p.rollout_len, d.rollout_chunk(p.ray_steps)) {
+    for r in step_ranges(p.rollout_len, d.rollout_chunk(p)) {
         ranges.push(s.buffer("range", BufferKind::Uniform, &[r])?);
     }
     let last = match policy {

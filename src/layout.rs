@@ -24,7 +24,8 @@ pub struct EnvParams {
     pub inv_hfx: f32,
     /// map = "file": maps in the map bank.
     pub file_maps: u32,
-    pub _pad0: u32,
+    /// `env.min_reachable` in 1/65536 ([`crate::config::EnvConfig::min_reach_units`]).
+    pub min_reach: u32,
     pub _pad1: u32,
     pub _pad2: u32,
     pub _pad3: u32,

@@ -1,7 +1,8 @@
 //! ASCII map files for `env.map = "file"`: `#` blocked, `.` free, the first
 //! line of a map its top row (y = H - 1), maps separated by blank lines. Each
 //! env draws one of them at every episode start. Bad files are one line
-//! naming the file, the line and the fix.
+//! naming the file, the line and the fix. A file's map cannot be redrawn into
+//! another shape, so `env.min_reachable` is checked here, at load, instead.
 
 use crate::config::{Config, MapKind};
 use anyhow::{bail, Context};
@@ -20,12 +21,13 @@ pub fn load(cfg: &Config) -> anyhow::Result<Vec<u32>> {
     }
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read env.map_file {}", path.display()))?;
-    parse(&text, cfg.env.width, cfg.env.height)
+    parse(&text, cfg.env.width, cfg.env.height, cfg.env.min_reachable)
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
-/// Parses maps of `w` x `h` cells; errors start with "line N".
-pub fn parse(text: &str, w: u32, h: u32) -> anyhow::Result<Vec<u32>> {
+/// Parses maps of `w` x `h` cells whose start region holds at least
+/// `min_reachable` of their free cells; errors start with "line N".
+pub fn parse(text: &str, w: u32, h: u32, min_reachable: f32) -> anyhow::Result<Vec<u32>> {
     let row_words = w.div_ceil(32) as usize;
     let mut bank = Vec::new();
     let mut maps = 0;
@@ -72,8 +74,16 @@ pub fn parse(text: &str, w: u32, h: u32) -> anyhow::Result<Vec<u32>> {
         if words[0] & 1 == 0 {
             bail!("line {}: map {maps} blocks the start cell (0,0), the first character of its last row", rows[rows.len() - 1].0);
         }
-        if reachable(&words, w, h, row_words) < 2 {
+        let reach = reachable(&words, w, h, row_words);
+        if reach < 2 {
             bail!("line {first}: in map {maps} no free cell is reachable from the start (0,0)");
+        }
+        let free: u32 = words.iter().map(|w| w.count_ones()).sum();
+        let units = crate::config::min_reach_units(min_reachable);
+        if !crate::cpu::env::map_accepted((reach as u32, free), units) {
+            bail!(
+                "line {first}: in map {maps} the start (0,0) reaches {reach} of its {free} free cells, under env.min_reachable = {min_reachable}: open the walls around it, block the cells it cannot reach, or lower env.min_reachable"
+            );
         }
         bank.extend(words);
         rows.clear();
@@ -117,14 +127,14 @@ mod tests {
     #[test]
     fn maps_parse_bottom_row_first_with_errors_naming_lines() {
         let text = "....\n.#..\n..#.\n....\n\n\n#...\n#...\n....\n....\n";
-        let bank = parse(text, 4, 4).unwrap();
+        let bank = parse(text, 4, 4, 0.5).unwrap();
         assert_eq!(bank.len(), 8);
         // Map 1, y = 2 (third line from the bottom is ".#.."): x = 1 blocked.
         assert_eq!(bank[2], 0b1101);
         assert_eq!(bank[1], 0b1011);
         // Map 2: the top two rows block x = 0.
         assert_eq!(&bank[4..8], &[0b1111, 0b1111, 0b1110, 0b1110]);
-        let err = |t: &str| parse(t, 4, 4).unwrap_err().to_string();
+        let err = |t: &str| parse(t, 4, 4, 0.5).unwrap_err().to_string();
         assert!(err("....\n....\n....\n....\n\n....\n...\n....\n....\n")
             .starts_with("line 7: a row of 3 cells in map 2 but env.width is 4"));
         assert!(err("....\n..x.\n....\n....\n").starts_with("line 2: 'x' in map 1"));
@@ -132,6 +142,14 @@ mod tests {
         assert!(err("....\n....\n##..\n.#..\n")
             .starts_with("line 1: in map 1 no free cell is reachable"));
         assert!(err("\n\n").starts_with("no maps"));
+        // Map 2 (from line 6): the start reaches 3 of its 11 free cells.
+        let pocket = "....\n....\n....\n....\n\n....\n....\n####\n...#\n";
+        assert_eq!(
+            err(pocket),
+            "line 6: in map 2 the start (0,0) reaches 3 of its 11 free cells, under env.min_reachable = 0.5: open the walls around it, block the cells it cannot reach, or lower env.min_reachable"
+        );
+        assert_eq!(parse(pocket, 4, 4, 0.27).unwrap().len(), 8);
+        assert!(parse(pocket, 4, 4, 0.28).is_err());
         assert!(
             err("....\n....\n....\n").starts_with("line 1: map 1 has 3 rows but env.height is 4")
         );

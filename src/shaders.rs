@@ -6,6 +6,7 @@
 use crate::consts::{
     ADV_STATS_THREADS, ENV_THREADS, EV_THREADS, GRAD_THREADS, N_STATS, REDUCE_THREADS, SCAN_THREADS,
 };
+use crate::layout::EnvParams;
 use std::fmt::Write as _;
 
 /// Every compute kernel; each has a CPU twin of the same name in `src/cpu/`.
@@ -198,25 +199,87 @@ pub const GRAD_WORKGROUP_BYTES: u32 = 16384;
 /// Steps per rollout (or env_step) dispatch at most; see `StepRange` in types.wgsl.
 pub const ROLLOUT_CHUNK: u32 = 16;
 
-/// Loop iterations a rollout dispatch may spend per invocation: well under
-/// llvmpipe's 65535, leaving room for env resets.
-const LOOP_BUDGET: u32 = 20_000;
+/// Loop iterations a rollout dispatch may spend per invocation on its steps,
+/// as before env resets were counted: dispatches never grew when they were.
+const STEP_BUDGET: u32 = 20_000;
+/// Loop iterations one invocation may run in all, steps and env resets:
+/// under llvmpipe's 65535, which the counts below overestimate (they assume
+/// the compiler unrolls no loop).
+pub const LOOP_LIMIT: u32 = 60_000;
+/// Sweeps the reset's cost model allows a flood fill: random maps settle in at
+/// most 11 (200,000 maps at each density from 0.05 to 0.9, on 16x16, 64x64,
+/// 64x4 and 4x64), rooms in 3; a sweep is a pass down the rows and back up.
+pub const FLOOD_SWEEPS: u32 = 16;
 
 impl ShaderDims {
     /// Steps per rollout dispatch: up to [`ROLLOUT_CHUNK`], fewer when one
     /// step's loops (three MLP passes and the rays, counted as if the
-    /// compiler unrolled nothing) would spend the loop budget.
-    pub fn rollout_chunk(&self, ray_steps: u32) -> u32 {
+    /// compiler unrolled nothing) would spend [`STEP_BUDGET`], or when the
+    /// steps and the env resets they may hold (one per `max_steps` steps)
+    /// would spend [`LOOP_LIMIT`].
+    pub fn rollout_chunk(&self, p: &EnvParams) -> u32 {
+        let (step, reset) = (self.step_iterations(p), self.reset_iterations(p));
+        let fits = |c: u32| {
+            c * step <= STEP_BUDGET && c * step + self.resets_in(c, p) * reset <= LOOP_LIMIT
+        };
+        (1..=ROLLOUT_CHUNK).rev().find(|&c| fits(c)).unwrap_or(1)
+    }
+
+    /// Env resets `steps` consecutive steps may hold at most: one per truncation.
+    pub fn resets_in(&self, steps: u32, p: &EnvParams) -> u32 {
+        steps.div_ceil(p.max_steps.max(1))
+    }
+
+    /// Loop iterations of one rollout step but its env reset: three MLP
+    /// passes (actor, critic, the bootstrap value), the rays, the
+    /// observation, and the turtlebot's CORDIC rotations.
+    pub fn step_iterations(&self, p: &EnvParams) -> u32 {
         let trunk = self.h1 * (self.obs_dim() + 1) + self.h2 * (self.h1 + 1);
-        let per_step = 3 * (trunk + self.n_actions * (self.h2 + 1))
-            + self.rays * ray_steps
+        3 * (trunk + self.n_actions * (self.h2 + 1))
+            + self.rays * p.ray_steps
             + 2 * self.obs_dim()
             + if self.turtlebot {
                 16 * (self.rays + 2)
             } else {
                 0
-            };
-        (LOOP_BUDGET / per_step).clamp(1, ROLLOUT_CHUNK)
+            }
+    }
+
+    /// Loop iterations of one env reset at most, counted from the loops of
+    /// `env_reset` in shaders/shared/env.wgsl as if none were unrolled.
+    /// Open maps, rooms and mazes are connected, so their first map is kept;
+    /// a map file's maps passed `env.min_reachable` at load. A random map may
+    /// be redrawn: with `min_reach` > 0 up to `REACH_ATTEMPTS` maps (each
+    /// flood-filled in at most [`FLOOD_SWEEPS`] sweeps), then the open map;
+    /// with 0, 16 maps without a target (whose fill stops after one sweep)
+    /// and then a kept map or the open one.
+    pub fn reset_iterations(&self, p: &EnvParams) -> u32 {
+        use crate::consts::{
+            GEN_FILE, GEN_MAZE, GEN_OPEN, GEN_RANDOM, GEN_ROOMS, MAX_MAP_ATTEMPTS, REACH_ATTEMPTS,
+        };
+        let (h, words) = (self.map_h, self.map_words());
+        // The y and word loops that write a mask row by row.
+        let rows = h + words;
+        let flood = |sweeps: u32| h + sweeps * (1 + 2 * h) + words;
+        let open = 1 + rows + flood(2);
+        let random = 1 + rows + 4 * words;
+        let target = 2 * words + 32;
+        let maps = match p.generator {
+            GEN_RANDOM if p.min_reach > 0 => REACH_ATTEMPTS * (random + flood(FLOOD_SWEEPS)) + open,
+            GEN_RANDOM => {
+                MAX_MAP_ATTEMPTS * (random + flood(1)) + random + flood(FLOOD_SWEEPS) + open
+            }
+            GEN_ROOMS => 1 + rows + flood(FLOOD_SWEEPS),
+            GEN_MAZE if self.maze => {
+                let lattice = self.map_w.div_ceil(2) * self.map_h.div_ceil(2);
+                1 + words + 2 * lattice * 5 + words
+            }
+            GEN_FILE => 1 + words + flood(FLOOD_SWEEPS),
+            GEN_OPEN => open,
+            // An unknown generator or a maze not built in: the open map.
+            _ => open,
+        };
+        maps + target
     }
 }
 

@@ -300,7 +300,7 @@ impl Trainer {
             ranges: Vec::new(),
         };
         let step_ranges =
-            crate::shaders::step_ranges(t.rollout_len, dims.rollout_chunk(2 * cfg.env.ray_range));
+            crate::shaders::step_ranges(t.rollout_len, dims.rollout_chunk(&cfg.env_params(1, 1)));
         for _ in &step_ranges {
             b.ranges.push(uniform(
                 &mut *engine,

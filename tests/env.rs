@@ -299,6 +299,8 @@ fn rays_measure_distance_to_obstacles_and_borders() {
 fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
     let mut cfg = config(16, 16, 0, 4, 1000, 1);
     cfg.env.density = 0.3;
+    // Redraws for a small start region would bias the density down.
+    cfg.env.min_reachable = 0.0;
     cfg.train.num_envs = 512;
     let d = cfg.shader_dims();
     let p = cfg.env_params(512, 512);

@@ -202,7 +202,7 @@ fn host_structs_match_naga_layout() {
             inv_wfx,
             inv_hfx,
             file_maps,
-            _pad0,
+            min_reach,
             _pad1,
             _pad2,
             _pad3,

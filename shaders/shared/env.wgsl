@@ -4,8 +4,8 @@
 // MAP_WORDS words of free cells, then MAP_WORDS words of cells reachable from
 // the start). CPU twin: src/cpu/env.rs.
 
-// The draw numbers (DRAW_*), generator ids (GEN_*), MAX_MAP_ATTEMPTS and
-// HEADINGS come from the prelude (src/consts.rs).
+// The draw numbers (DRAW_*), generator ids (GEN_*), MAX_MAP_ATTEMPTS,
+// REACH_ATTEMPTS and HEADINGS come from the prelude (src/consts.rs).
 
 // The maze lattice: cells at even coordinates, walls between them.
 const MAZE_W: u32 = (MAP_W + 1u) / 2u;
@@ -18,6 +18,13 @@ fn env_rand(env: u32, episode: u32, step: u32, draw: u32) -> u32 {
     let agent = env / envp.envs_per_agent;
     let local = env - agent * envp.envs_per_agent;
     return rng_u32(agents[agent].seed, local, episode, step, draw);
+}
+
+// env_rand's key for (episode, step): map draws share one, hashed once per map.
+fn env_key(env: u32, episode: u32, step: u32) -> u32 {
+    let agent = env / envp.envs_per_agent;
+    let local = env - agent * envp.envs_per_agent;
+    return rng_key(agents[agent].seed, local, episode, step);
 }
 
 fn free_base(env: u32) -> u32 {
@@ -53,11 +60,37 @@ fn store_row(base: u32, y: u32, row: vec2<u32>) {
     }
 }
 
-// Each cell joined with its left and right neighbours.
-fn spread_row(r: vec2<u32>) -> vec2<u32> {
-    let lo = r.x | (r.x << 1u) | (r.x >> 1u) | (r.y << 31u);
-    let hi = r.y | (r.y << 1u) | (r.y >> 1u) | (r.x >> 31u);
-    return vec2<u32>(lo, hi);
+// The cells of `free` joined to `seeds` (a subset) along runs towards higher
+// bits: adding the seeds carries up each run of free cells from its lowest
+// seed and stops at the first blocked cell.
+fn fill_up(free: u32, seeds: u32) -> u32 {
+    return (((free + seeds) ^ free) | seeds) & free;
+}
+
+fn fill_down(free: u32, seeds: u32) -> u32 {
+    return reverseBits(fill_up(reverseBits(free), reverseBits(seeds)));
+}
+
+// Every free cell of a row joined to a seed by free cells of the row, in a
+// fixed number of operations (the high word is 0 when MAP_W <= 32): one pass up
+// carrying into the high word, one down carrying into the low one.
+fn close_row(free: vec2<u32>, seeds: vec2<u32>) -> vec2<u32> {
+    let up_lo = fill_up(free.x, seeds.x);
+    let up_hi = fill_up(free.y, seeds.y | (free.y & (up_lo >> 31u)));
+    let down_hi = fill_down(free.y, seeds.y);
+    let down_lo = fill_down(free.x, seeds.x | (free.x & (down_hi << 31u)));
+    return vec2<u32>(up_lo | down_lo, up_hi | down_hi);
+}
+
+// The cells x < MAP_W of row word w.
+fn row_mask(w: u32) -> u32 {
+    let n = min(MAP_W - w * 32u, 32u);
+    return select((1u << (n & 31u)) - 1u, 0xFFFFFFFFu, n == 32u);
+}
+
+// Bit x & 31 when cell x lies in row word w.
+fn cell_bit(w: u32, x: u32) -> u32 {
+    return select(0u, 1u << (x & 31u), (x >> 5u) == w);
 }
 
 // Four rooms: a wall down column W/2 and one along row H/2, one doorway at a
@@ -73,14 +106,13 @@ fn generate_rooms(env: u32, episode: u32, attempt: u32) {
     let door_r = wx + 1u + env_rand(env, episode, 0u, key | 3u) % (MAP_W - wx - 1u);
     for (var y = 0u; y < MAP_H; y++) {
         for (var w = 0u; w < ROW_WORDS; w++) {
-            var bits = 0u;
-            for (var b = 0u; b < 32u; b++) {
-                let x = w * 32u + b;
-                let vertical = x == wx && y != door_lo && y != door_hi;
-                let horizontal = y == wy && x != door_l && x != door_r;
-                if x < MAP_W && !vertical && !horizontal {
-                    bits |= 1u << b;
-                }
+            // Row wy is wall but for its two doorways; column wx is wall but
+            // for its two (and is blocked where the walls cross).
+            var bits = row_mask(w) & ~cell_bit(w, wx);
+            if y == wy {
+                bits = cell_bit(w, door_l) | cell_bit(w, door_r);
+            } else if y == door_lo || y == door_hi {
+                bits = row_mask(w);
             }
             maps[base + y * ROW_WORDS + w] = bits;
         }
@@ -142,55 +174,68 @@ fn generate_file(env: u32, episode: u32, attempt: u32) {
     }
 }
 
-fn generate_free(env: u32, episode: u32, attempt: u32) {
-    if envp.generator == GEN_FILE && envp.file_maps > 0u && attempt < MAX_MAP_ATTEMPTS {
+// The free cells among the 32 of row word w of a random map: cell c is blocked
+// when its draw DRAW_MAP | attempt << 12 | c falls below the density, eight
+// draws a pass (cells past the row are drawn too, and masked off).
+fn random_word(key: u32, attempt: u32, y: u32, w: u32) -> u32 {
+    let draw = vec4<u32>(DRAW_MAP | (attempt << 12u));
+    let density = vec4<f32>(envp.density);
+    var bits = 0u;
+    for (var q = 0u; q < 32u; q += 8u) {
+        let cells = vec4<u32>(y * MAP_W + w * 32u + q) + vec4<u32>(0u, 1u, 2u, 3u);
+        let lo = unit_f32x4(pcg_hash4(vec4<u32>(key) ^ (draw | cells)));
+        let hi = unit_f32x4(pcg_hash4(vec4<u32>(key) ^ (draw | (cells + 4u))));
+        let b = select(vec4<u32>(0u), vec4<u32>(1u, 2u, 4u, 8u), lo >= density)
+            | select(vec4<u32>(0u), vec4<u32>(16u, 32u, 64u, 128u), hi >= density);
+        bits |= (b.x | b.y | b.z | b.w) << q;
+    }
+    return bits;
+}
+
+// The generator's map for this attempt, or the open map as the fallback.
+fn generate_free(env: u32, episode: u32, attempt: u32, fallback: bool) {
+    if envp.generator == GEN_FILE && envp.file_maps > 0u && !fallback {
         generate_file(env, episode, attempt);
         return;
     }
-    if envp.generator == GEN_ROOMS && attempt < MAX_MAP_ATTEMPTS {
+    if envp.generator == GEN_ROOMS && !fallback {
         generate_rooms(env, episode, attempt);
         return;
     }
-    if MAZE_STACK > 1u && envp.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
+    if MAZE_STACK > 1u && envp.generator == GEN_MAZE && !fallback {
         generate_maze(env, episode, attempt);
         return;
     }
     let base = free_base(env);
-    let random = envp.generator == GEN_RANDOM && attempt < MAX_MAP_ATTEMPTS;
+    let random = envp.generator == GEN_RANDOM && !fallback;
+    let key = env_key(env, episode, 0u);
     for (var y = 0u; y < MAP_H; y++) {
         for (var w = 0u; w < ROW_WORDS; w++) {
-            var bits = 0u;
-            for (var b = 0u; b < 32u; b++) {
-                let x = w * 32u + b;
-                let cell = y * MAP_W + x;
-                var blocked = false;
-                if random && cell != 0u && x < MAP_W {
-                    let u = unit_f32(env_rand(env, episode, 0u, DRAW_MAP | (attempt << 12u) | cell));
-                    blocked = u < envp.density;
-                }
-                if x < MAP_W && !blocked {
-                    bits |= 1u << b;
-                }
+            var bits = row_mask(w);
+            if random {
+                bits &= random_word(key, attempt, y, w);
+                // The start is always free.
+                bits |= select(0u, 1u, y == 0u && w == 0u);
             }
             maps[base + y * ROW_WORDS + w] = bits;
         }
     }
 }
 
-// Every free cell reachable; returns their number.
-fn reach_all_free(env: u32) -> u32 {
+// Every free cell reachable; returns (reachable, free) cell counts.
+fn reach_all_free(env: u32) -> vec2<u32> {
     var count = 0u;
     for (var i = 0u; i < MAP_WORDS; i++) {
         let bits = maps[free_base(env) + i];
         maps[reach_base(env) + i] = bits;
         count += countOneBits(bits);
     }
-    return count;
+    return vec2<u32>(count);
 }
 
 // Flood fill from (0,0) over free cells, row by row until nothing changes;
-// returns the number of reachable cells (the start included).
-fn flood_reach(env: u32) -> u32 {
+// returns (reachable, free) cell counts, the start among the reachable.
+fn flood_reach(env: u32) -> vec2<u32> {
     let fb = free_base(env);
     let rb = reach_base(env);
     for (var y = 0u; y < MAP_H; y++) {
@@ -206,31 +251,32 @@ fn flood_reach(env: u32) -> u32 {
             let y = select(2u * MAP_H - 1u - i, i, i < MAP_H);
             let free = load_row(fb, y);
             let old = load_row(rb, y);
-            var row = old;
+            var seeds = old;
             if y > 0u {
-                row |= load_row(rb, y - 1u);
+                seeds |= load_row(rb, y - 1u);
             }
             if y + 1u < MAP_H {
-                row |= load_row(rb, y + 1u);
+                seeds |= load_row(rb, y + 1u);
             }
-            row &= free;
-            var stable = false;
-            for (var k = 0u; k < MAP_W && !stable; k++) {
-                let next = spread_row(row) & free;
-                stable = all(next == row);
-                row = next;
-            }
+            let row = close_row(free, seeds & free);
             if any(row != old) {
                 store_row(rb, y, row);
                 changed = true;
             }
         }
     }
-    var count = 0u;
+    var count = vec2<u32>(0u);
     for (var i = 0u; i < MAP_WORDS; i++) {
-        count += countOneBits(maps[rb + i]);
+        count += vec2<u32>(countOneBits(maps[rb + i]), countOneBits(maps[fb + i]));
     }
     return count;
+}
+
+// A map is kept when a target can be drawn (another cell is reachable) and the
+// start's region holds at least min_reachable of the free cells (envp.min_reach
+// is that fraction in 1/65536: the test is exact integer arithmetic).
+fn map_accepted(cells: vec2<u32>) -> bool {
+    return cells.x > 1u && cells.x * 65536u >= envp.min_reach * cells.y;
 }
 
 // A uniformly random reachable cell other than the robot's.
@@ -278,15 +324,20 @@ fn env_reset(s: ptr<function, EnvState>, env: u32, episode: u32) {
     (*s).targets = 0u;
     (*s).collisions = 0u;
     (*s).ret = 0.0;
-    var has_target = false;
-    for (var attempt = 0u; attempt <= MAX_MAP_ATTEMPTS && !has_target; attempt++) {
-        generate_free(env, episode, attempt);
+    // min_reachable = 0 keeps the generator as it was before the setting:
+    // 16 maps drawn for a reachable target at most.
+    let attempts = select(MAX_MAP_ATTEMPTS, REACH_ATTEMPTS, envp.min_reach > 0u);
+    var accepted = false;
+    for (var attempt = 0u; attempt <= attempts && !accepted; attempt++) {
+        // After `attempts` maps, the open map: fully connected, always accepted.
+        let fallback = attempt == attempts;
+        generate_free(env, episode, attempt, fallback);
         // A maze is connected by construction; a flood fill through its
         // corridors would take a sweep per turn.
-        if MAZE_STACK > 1u && envp.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
-            has_target = reach_all_free(env) > 1u;
+        if MAZE_STACK > 1u && envp.generator == GEN_MAZE && !fallback {
+            accepted = map_accepted(reach_all_free(env));
         } else {
-            has_target = flood_reach(env) > 1u;
+            accepted = map_accepted(flood_reach(env));
         }
     }
     draw_target(s, env, 0u);

@@ -22,7 +22,8 @@ struct EnvParams {
     inv_hfx: f32,
     // map = "file": maps in the map bank.
     file_maps: u32,
-    _pad0: u32,
+    // env.min_reachable in 1/65536: the smallest start region, as a fraction of the free cells.
+    min_reach: u32,
     _pad1: u32,
     _pad2: u32,
     _pad3: u32,

@@ -1,9 +1,9 @@
 //! Twin of `shaders/shared/env.wgsl`: the `grid` environment, one env at a time.
 
-use super::rng::{rng_u32, unit_f32};
+use super::rng::{pcg_hash4, rng_key, rng_u32, unit_f32};
 use crate::consts::{
     DRAW_MAP, DRAW_TARGET, DRAW_TURN, GEN_FILE, GEN_MAZE, GEN_RANDOM, GEN_ROOMS, HEADINGS,
-    MAX_MAP_ATTEMPTS,
+    MAX_MAP_ATTEMPTS, REACH_ATTEMPTS,
 };
 use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats};
 use crate::shaders::ShaderDims;
@@ -31,6 +31,13 @@ impl Env<'_> {
         let agent = self.env / self.p.envs_per_agent;
         let local = self.env - agent * self.p.envs_per_agent;
         rng_u32(self.agents[agent as usize].seed, local, episode, step, draw)
+    }
+
+    /// WGSL: `env_key`.
+    fn env_key(&self, episode: u32, step: u32) -> u32 {
+        let agent = self.env / self.p.envs_per_agent;
+        let local = self.env - agent * self.p.envs_per_agent;
+        rng_key(self.agents[agent as usize].seed, local, episode, step)
     }
 
     fn free_base(&self) -> usize {
@@ -80,14 +87,11 @@ impl Env<'_> {
         let door_r = wx + 1 + self.env_rand(episode, 0, key | 3) % (map_w - wx - 1);
         for y in 0..map_h {
             for w in 0..rw {
-                let mut bits = 0u32;
-                for b in 0..32 {
-                    let x = w * 32 + b;
-                    let vertical = x == wx && y != door_lo && y != door_hi;
-                    let horizontal = y == wy && x != door_l && x != door_r;
-                    if x < map_w && !vertical && !horizontal {
-                        bits |= 1 << b;
-                    }
+                let mut bits = row_mask(map_w, w) & !cell_bit(w, wx);
+                if y == wy {
+                    bits = cell_bit(w, door_l) | cell_bit(w, door_r);
+                } else if y == door_lo || y == door_hi {
+                    bits = row_mask(map_w, w);
                 }
                 self.map[base + (y * rw + w) as usize] = bits;
             }
@@ -152,15 +156,16 @@ impl Env<'_> {
         }
     }
 
-    /// WGSL: `reach_all_free`.
-    fn reach_all_free(&mut self) -> u32 {
+    /// WGSL: `reach_all_free`; returns (reachable, free) cell counts.
+    fn reach_all_free(&mut self) -> (u32, u32) {
         let (fb, rb, words) = (
             self.free_base(),
             self.reach_base(),
             self.d.map_words() as usize,
         );
         self.map.copy_within(fb..fb + words, rb);
-        self.reach_count()
+        let count = self.reach_count();
+        (count, count)
     }
 
     /// WGSL: `generate_file`.
@@ -171,33 +176,45 @@ impl Env<'_> {
         self.map[base..base + words].copy_from_slice(&self.bank[m * words..(m + 1) * words]);
     }
 
-    pub fn generate_free(&mut self, episode: u32, attempt: u32) {
-        if self.p.generator == GEN_FILE && self.p.file_maps > 0 && attempt < MAX_MAP_ATTEMPTS {
+    /// WGSL: `random_word`.
+    fn random_word(&self, key: u32, attempt: u32, y: u32, w: u32) -> u32 {
+        let draw = DRAW_MAP | (attempt << 12);
+        let mut bits = 0u32;
+        for q in (0..32).step_by(8) {
+            let first = y * self.d.map_w + w * 32 + q;
+            let lo = pcg_hash4([0, 1, 2, 3].map(|i| key ^ (draw | (first + i))));
+            let hi = pcg_hash4([4, 5, 6, 7].map(|i| key ^ (draw | (first + i))));
+            for (i, h) in lo.iter().chain(&hi).enumerate() {
+                if unit_f32(*h) >= self.p.density {
+                    bits |= 1 << (q + i as u32);
+                }
+            }
+        }
+        bits
+    }
+
+    /// WGSL: `generate_free`.
+    pub fn generate_free(&mut self, episode: u32, attempt: u32, fallback: bool) {
+        if self.p.generator == GEN_FILE && self.p.file_maps > 0 && !fallback {
             return self.generate_file(episode, attempt);
         }
-        if self.p.generator == GEN_ROOMS && attempt < MAX_MAP_ATTEMPTS {
+        if self.p.generator == GEN_ROOMS && !fallback {
             return self.generate_rooms(episode, attempt);
         }
-        if self.d.maze && self.p.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
+        if self.d.maze && self.p.generator == GEN_MAZE && !fallback {
             return self.generate_maze(episode, attempt);
         }
         let base = self.free_base();
-        let random = self.p.generator == GEN_RANDOM && attempt < MAX_MAP_ATTEMPTS;
+        let random = self.p.generator == GEN_RANDOM && !fallback;
+        let key = self.env_key(episode, 0);
         let (map_w, rw) = (self.d.map_w, self.d.row_words());
         for y in 0..self.d.map_h {
             for w in 0..rw {
-                let mut bits = 0u32;
-                for b in 0..32 {
-                    let x = w * 32 + b;
-                    let cell = y * map_w + x;
-                    let mut blocked = false;
-                    if random && cell != 0 && x < map_w {
-                        let u =
-                            unit_f32(self.env_rand(episode, 0, DRAW_MAP | (attempt << 12) | cell));
-                        blocked = u < self.p.density;
-                    }
-                    if x < map_w && !blocked {
-                        bits |= 1 << b;
+                let mut bits = row_mask(map_w, w);
+                if random {
+                    bits &= self.random_word(key, attempt, y, w);
+                    if y == 0 && w == 0 {
+                        bits |= 1;
                     }
                 }
                 self.map[base + (y * rw + w) as usize] = bits;
@@ -205,10 +222,11 @@ impl Env<'_> {
         }
     }
 
-    /// Flood fill from (0,0); returns the number of reachable cells.
-    pub fn flood_reach(&mut self) -> u32 {
+    /// WGSL: `flood_reach`: flood fill from (0,0); returns (reachable, free) cell counts.
+    pub fn flood_reach(&mut self) -> (u32, u32) {
         let (fb, rb) = (self.free_base(), self.reach_base());
         let (map_w, map_h) = (self.d.map_w, self.d.map_h);
+        let words = self.d.map_words() as usize;
         for y in 0..map_h {
             self.store_row(rb, y, [0, 0]);
         }
@@ -222,22 +240,14 @@ impl Env<'_> {
                 let y = if i < map_h { i } else { 2 * map_h - 1 - i };
                 let free = self.load_row(fb, y);
                 let old = self.load_row(rb, y);
-                let mut row = old;
+                let mut seeds = old;
                 if y > 0 {
-                    row = or(row, self.load_row(rb, y - 1));
+                    seeds = or(seeds, self.load_row(rb, y - 1));
                 }
                 if y + 1 < map_h {
-                    row = or(row, self.load_row(rb, y + 1));
+                    seeds = or(seeds, self.load_row(rb, y + 1));
                 }
-                row = and(row, free);
-                let mut stable = false;
-                let mut k = 0;
-                while k < map_w && !stable {
-                    let next = and(spread_row(row), free);
-                    stable = next == row;
-                    row = next;
-                    k += 1;
-                }
+                let row = close_row(free, and(seeds, free));
                 if row != old {
                     self.store_row(rb, y, row);
                     changed = true;
@@ -245,7 +255,11 @@ impl Env<'_> {
             }
             sweep += 1;
         }
-        self.reach_count()
+        let free = self.map[fb..fb + words]
+            .iter()
+            .map(|w| w.count_ones())
+            .sum();
+        (self.reach_count(), free)
     }
 
     fn reach_count(&self) -> u32 {
@@ -296,16 +310,22 @@ impl Env<'_> {
         s.targets = 0;
         s.collisions = 0;
         s.ret = 0.0;
-        let mut has_target = false;
+        let attempts = if self.p.min_reach > 0 {
+            REACH_ATTEMPTS
+        } else {
+            MAX_MAP_ATTEMPTS
+        };
+        let mut accepted = false;
         let mut attempt = 0;
-        while attempt <= MAX_MAP_ATTEMPTS && !has_target {
-            self.generate_free(episode, attempt);
-            has_target =
-                if self.d.maze && self.p.generator == GEN_MAZE && attempt < MAX_MAP_ATTEMPTS {
-                    self.reach_all_free() > 1
-                } else {
-                    self.flood_reach() > 1
-                };
+        while attempt <= attempts && !accepted {
+            let fallback = attempt == attempts;
+            self.generate_free(episode, attempt, fallback);
+            let cells = if self.d.maze && self.p.generator == GEN_MAZE && !fallback {
+                self.reach_all_free()
+            } else {
+                self.flood_reach()
+            };
+            accepted = map_accepted(cells, self.p.min_reach);
             attempt += 1;
         }
         self.draw_target(s, 0);
@@ -479,10 +499,49 @@ fn and(a: [u32; 2], b: [u32; 2]) -> [u32; 2] {
     [a[0] & b[0], a[1] & b[1]]
 }
 
-fn spread_row(r: [u32; 2]) -> [u32; 2] {
-    let lo = r[0] | (r[0] << 1) | (r[0] >> 1) | (r[1] << 31);
-    let hi = r[1] | (r[1] << 1) | (r[1] >> 1) | (r[0] >> 31);
-    [lo, hi]
+/// WGSL: `map_accepted`: a target can be drawn, and the start's region of
+/// `reachable` cells holds at least `min_reach` / 65536 of the `free` ones.
+pub fn map_accepted((reachable, free): (u32, u32), min_reach: u32) -> bool {
+    // Wrapping, as u32 arithmetic in WGSL (no overflow below 4096 cells and min_reach <= 65536).
+    reachable > 1 && reachable.wrapping_mul(65536) >= min_reach.wrapping_mul(free)
+}
+
+/// WGSL: `fill_up`.
+fn fill_up(free: u32, seeds: u32) -> u32 {
+    ((free.wrapping_add(seeds) ^ free) | seeds) & free
+}
+
+/// WGSL: `fill_down`.
+fn fill_down(free: u32, seeds: u32) -> u32 {
+    fill_up(free.reverse_bits(), seeds.reverse_bits()).reverse_bits()
+}
+
+/// WGSL: `close_row`.
+fn close_row(free: [u32; 2], seeds: [u32; 2]) -> [u32; 2] {
+    let up_lo = fill_up(free[0], seeds[0]);
+    let up_hi = fill_up(free[1], seeds[1] | (free[1] & (up_lo >> 31)));
+    let down_hi = fill_down(free[1], seeds[1]);
+    let down_lo = fill_down(free[0], seeds[0] | (free[0] & (down_hi << 31)));
+    [up_lo | down_lo, up_hi | down_hi]
+}
+
+/// WGSL: `row_mask`: the cells x < `map_w` of row word `w`.
+fn row_mask(map_w: u32, w: u32) -> u32 {
+    let n = (map_w - w * 32).min(32);
+    if n == 32 {
+        u32::MAX
+    } else {
+        (1 << n) - 1
+    }
+}
+
+/// WGSL: `cell_bit`.
+fn cell_bit(w: u32, x: u32) -> u32 {
+    if x >> 5 == w {
+        1 << (x & 31)
+    } else {
+        0
+    }
 }
 
 /// WGSL: `direction`. cos and sin of heading `h` (1/3600 turns) in 16.16

@@ -6,8 +6,18 @@ pub fn pcg_hash(v: u32) -> u32 {
     (word >> 22) ^ word
 }
 
+/// WGSL: `pcg_hash4`.
+pub fn pcg_hash4(v: [u32; 4]) -> [u32; 4] {
+    v.map(pcg_hash)
+}
+
+/// WGSL: `rng_key`, the chain up to the draw number.
+pub fn rng_key(seed: u32, env: u32, episode: u32, step: u32) -> u32 {
+    pcg_hash(pcg_hash(pcg_hash(pcg_hash(seed) ^ env) ^ episode) ^ step)
+}
+
 pub fn rng_u32(seed: u32, env: u32, episode: u32, step: u32, draw: u32) -> u32 {
-    pcg_hash(pcg_hash(pcg_hash(pcg_hash(pcg_hash(seed) ^ env) ^ episode) ^ step) ^ draw)
+    pcg_hash(rng_key(seed, env, episode, step) ^ draw)
 }
 
 /// Uniform in [0, 1) with 24 bits: both the conversion and the scale are exact.

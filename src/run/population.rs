@@ -22,7 +22,7 @@ pub fn checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, Pat
     let path = dir.path.join("config.toml");
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
-    let cfg = Config::from_toml(&text).with_context(|| format!("{}", path.display()))?;
+    let cfg = Config::from_saved_toml(&text).with_context(|| format!("{}", path.display()))?;
     let agent_dirs: Vec<RunDir> = (0..cfg.population.agents as usize)
         .map(|k| RunDir {
             path: dir.agent_path(k),
