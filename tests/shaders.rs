@@ -325,6 +325,7 @@ fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
         ("GEN_MAZE", GEN_MAZE as u64),
         ("GEN_FILE", GEN_FILE as u64),
         ("MAX_MAP_ATTEMPTS", MAX_MAP_ATTEMPTS as u64),
+        ("REACH_ATTEMPTS", REACH_ATTEMPTS as u64),
         ("DRAW_MAP", DRAW_MAP as u64),
         ("DRAW_TARGET", DRAW_TARGET as u64),
         ("DRAW_ACTION", DRAW_ACTION as u64),
