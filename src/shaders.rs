@@ -214,7 +214,7 @@ pub const FLOOD_SWEEPS: u32 = 16;
 impl ShaderDims {
     /// Steps per rollout dispatch: up to [`ROLLOUT_CHUNK`], fewer when one
     /// step's loops (three MLP passes and the rays, counted as if the
-    /// compiler unrolled nothing) would spend [`STEP_BUDGET`], or when the
+    /// compiler unrolled nothing) would spend `STEP_BUDGET` (20,000), or when the
     /// steps and the env resets they may hold (one per `max_steps` steps)
     /// would spend [`LOOP_LIMIT`].
     pub fn rollout_chunk(&self, p: &EnvParams) -> u32 {
