@@ -75,7 +75,9 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
         let nrm = adv_norm[agent * gradp.minibatches + gradp.mb_index];
         adv = (adv - nrm.x) * nrm.y;
     }
-    let logp_a = logp[tr.action];
+    // Kept inside the array for a caller's transitions with an action past
+    // N_ACT (the module is built without bounds checks).
+    let logp_a = logp[min(tr.action, N_ACT - 1u)];
     let log_ratio = logp_a - tr.logp;
     let ratio = exp(log_ratio);
     var g_logp = 0.0;

@@ -5,7 +5,6 @@ use crate::cpu_engine::CpuEngine;
 use crate::gpu::adapter::{self, AdapterRequest};
 use crate::gpu::GpuEngine;
 use crate::recording::Engine;
-use crate::shaders::ShaderDims;
 
 pub struct Opened {
     pub engine: Box<dyn Engine>,
@@ -17,7 +16,8 @@ pub struct Opened {
     pub backend: String,
 }
 
-pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
+/// The engine `req` asks for; it runs kernels of any network or map size.
+pub fn open(req: &AdapterRequest) -> anyhow::Result<Opened> {
     let adapter = adapter::select(req)?;
     // Left to choose, prefer the CPU twins to a software rasterizer: on
     // lavapipe whole training runs several times slower than on the twins.
@@ -31,7 +31,7 @@ pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
         .map(|a| a.get_info().name);
     if let Some(name) = software {
         return Ok(Opened {
-            engine: Box::new(CpuEngine::new(dims)),
+            engine: Box::new(CpuEngine::new()),
             fallback_note: Some(format!(
                 "{name} is a software rasterizer: running on the faster CPU backend (--backend vulkan uses it anyway)"
             )),
@@ -45,7 +45,7 @@ pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
             let (device, queue) = adapter::open_device(&a)?;
             let label = format!("{} ({:?})", info.name, info.backend);
             Ok(Opened {
-                engine: Box::new(GpuEngine::new(device, queue, dims, label)),
+                engine: Box::new(GpuEngine::new(device, queue, label)),
                 fallback_note: None,
                 adapter: info.name.clone(),
                 backend: format!("{:?}", info.backend),
@@ -55,7 +55,7 @@ pub fn open(req: &AdapterRequest, dims: ShaderDims) -> anyhow::Result<Opened> {
             let note = (req.backend != adapter::BackendChoice::Cpu)
                 .then(|| "no GPU adapter found: training on the CPU backend".to_string());
             Ok(Opened {
-                engine: Box::new(CpuEngine::new(dims)),
+                engine: Box::new(CpuEngine::new()),
                 fallback_note: note,
                 adapter: "CPU backend".to_string(),
                 backend: "cpu".to_string(),

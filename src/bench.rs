@@ -124,13 +124,13 @@ fn kernel_rate(runs: &[(Profile, f64)], kernels: &[Kernel], work: f64) -> Option
     )
 }
 
-/// Every figure for N = `n` on `engine` (a fresh trainer gets `make_engine()`).
+/// Every figure for N = `n` on `engine`, which the trainers of the whole
+/// updates take in turn and give back.
 pub fn measure(
-    engine: &mut dyn Engine,
-    make_engine: &mut dyn FnMut() -> anyhow::Result<Box<dyn Engine>>,
+    mut engine: Box<dyn Engine>,
     o: &BenchOptions,
     n: u32,
-) -> anyhow::Result<Point> {
+) -> anyhow::Result<(Point, Box<dyn Engine>)> {
     let mut cfg = o.cfg.with_overrides(&[format!("train.num_envs={n}")])?;
     cfg.train.updates = 1_000_000;
     let d = cfg.shader_dims();
@@ -144,13 +144,13 @@ pub fn measure(
     let mut p = p;
     p.file_maps = bank.len() as u32 / d.map_words();
     let agents = [cfg.agent_params()];
-    let envs = kernels::env_reset(engine, &d, &p, &agents, &bank)?;
+    let envs = kernels::env_reset(&mut *engine, &d, &p, &agents, &bank)?;
 
-    let env_runs = repeat(engine, o, |e| {
+    let env_runs = repeat(&mut *engine, o, |e| {
         kernels::env_step(e, &d, &p, &agents, &envs, &actions).map(|_| ())
     })?;
     let mut last = None;
-    let rollout_runs = repeat(engine, o, |e| {
+    let rollout_runs = repeat(&mut *engine, o, |e| {
         last = Some(kernels::rollout(e, &d, &p, &agents, &params, &envs)?);
         Ok(())
     })?;
@@ -160,11 +160,11 @@ pub fn measure(
         envs_per_agent: n,
         ..cfg.gae_params()
     };
-    let loop_runs = repeat(engine, o, |e| {
-        kernels::gae(e, false, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
+    let loop_runs = repeat(&mut *engine, o, |e| {
+        kernels::gae(e, &d, false, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
     })?;
-    let scan_runs = repeat(engine, o, |e| {
-        kernels::gae(e, true, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
+    let scan_runs = repeat(&mut *engine, o, |e| {
+        kernels::gae(e, &d, true, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
     })?;
 
     let mut point = Point {
@@ -180,13 +180,13 @@ pub fn measure(
         ppo_split: None,
         bytes_per_env: None,
     };
-    if n > o.max_train_envs || crate::trainer::check_fits(&cfg, engine).is_err() {
-        return Ok(point);
+    if n > o.max_train_envs || crate::trainer::check_fits(&cfg, &*engine).is_err() {
+        return Ok((point, engine));
     }
 
     // Whole updates, each loss on a fresh trainer.
     let ppo = cfg.with_overrides(&["train.algo=\"ppo\"".into()])?;
-    let mut trainer = Trainer::new(ppo.clone(), make_engine()?)?;
+    let mut trainer = Trainer::new(ppo.clone(), engine)?;
     let mut sps = Vec::new();
     let mut grad = Vec::new();
     let mut splits = Vec::new();
@@ -218,7 +218,7 @@ pub fn measure(
         }
     }
     point.bytes_per_env = Some(trainer.buffer_bytes() as f64 / n as f64);
-    drop(trainer);
+    let engine = trainer.into_engine();
     point.ppo_sps = Spread::of(sps);
     point.grad_samples_per_s = Spread::of(grad);
     point.ppo_split = median_split(splits);
@@ -228,7 +228,7 @@ pub fn measure(
         "train.epochs=1".into(),
         "train.minibatches=1".into(),
     ])?;
-    let mut trainer = Trainer::new(a2c, make_engine()?)?;
+    let mut trainer = Trainer::new(a2c, engine)?;
     let mut sps = Vec::new();
     for rep in 0..o.warmup + o.reps {
         let m = trainer.update()?;
@@ -237,7 +237,7 @@ pub fn measure(
         }
     }
     point.a2c_sps = Spread::of(sps);
-    Ok(point)
+    Ok((point, trainer.into_engine()))
 }
 
 /// Throughput of a population of `agents` agents at one number of envs per agent.
@@ -256,20 +256,20 @@ pub struct PopulationPoint {
 }
 
 /// Whole `ppo` updates of a population of `agents` agents with `envs_per_agent`
-/// envs each, on a fresh engine built for that many agents.
+/// envs each on `engine`, which the population's trainer takes and gives back.
 pub fn measure_population(
-    make_engine: &mut dyn FnMut(crate::shaders::ShaderDims) -> anyhow::Result<Box<dyn Engine>>,
+    engine: Box<dyn Engine>,
     o: &BenchOptions,
     agents: u32,
     envs_per_agent: u32,
-) -> anyhow::Result<PopulationPoint> {
+) -> anyhow::Result<(PopulationPoint, Box<dyn Engine>)> {
     let cfg = o.cfg.with_overrides(&[
         "train.algo=\"ppo\"".into(),
         format!("train.num_envs={}", agents * envs_per_agent),
         format!("population.agents={agents}"),
         "train.updates=1000000".into(),
     ])?;
-    let mut trainer = Trainer::new(cfg.clone(), make_engine(cfg.shader_dims())?)?;
+    let mut trainer = Trainer::new(cfg, engine)?;
     let (mut sps, mut secs) = (Vec::new(), Vec::new());
     for rep in 0..o.warmup + o.reps {
         let m = trainer.update()?;
@@ -278,13 +278,14 @@ pub fn measure_population(
             secs.push(trainer.last_timing().total_s);
         }
     }
-    Ok(PopulationPoint {
+    let point = PopulationPoint {
         agents,
         envs_per_agent,
         ppo_sps: Spread::of(sps),
         update_s: Spread::of(secs),
         gain_vs_single_runs: None,
-    })
+    };
+    Ok((point, trainer.into_engine()))
 }
 
 /// 1, 2, 4, ... up to `max` (and `max` itself when it is not a power of two).

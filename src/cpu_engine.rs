@@ -1,24 +1,23 @@
 //! The CPU backend: buffers are plain word vectors and dispatches call the
 //! kernels' CPU twins (multi-threaded over envs, blocks or entries).
 
+use crate::contract::Ledger;
 use crate::recording::{BufferId, BufferKind, Engine, Profile, Recording, Step};
-use crate::shaders::ShaderDims;
-use anyhow::{bail, Context};
+use anyhow::Context;
 
+/// Serves kernels of any size: each dispatch names its own `ShaderDims`.
+#[derive(Default)]
 pub struct CpuEngine {
-    dims: ShaderDims,
+    /// Indexed like `buffers`: what the contract checks see of each.
+    ledger: Ledger,
     buffers: Vec<Option<Vec<u32>>>,
     /// Dispatch wall times, while profiling.
     profile: Option<Profile>,
 }
 
 impl CpuEngine {
-    pub fn new(dims: ShaderDims) -> Self {
-        CpuEngine {
-            dims,
-            buffers: Vec::new(),
-            profile: None,
-        }
+    pub fn new() -> Self {
+        Self::default()
     }
 
     fn buffer_mut(&mut self, id: BufferId) -> anyhow::Result<&mut Vec<u32>> {
@@ -32,40 +31,54 @@ impl CpuEngine {
 impl Engine for CpuEngine {
     fn create_buffer(
         &mut self,
-        _label: &str,
+        label: &str,
         bytes: u64,
-        _kind: BufferKind,
+        kind: BufferKind,
     ) -> anyhow::Result<BufferId> {
-        let words = bytes.div_ceil(16) as usize * 4;
+        // As WebGPU's guaranteed uniform binding size, so both engines refuse alike.
+        if kind == BufferKind::Uniform && bytes > 65536 {
+            anyhow::bail!("uniform buffer '{label}' of {bytes} bytes: uniforms hold at most 65536");
+        }
+        let words = usize::try_from(bytes.div_ceil(16))
+            .ok()
+            .and_then(|w| w.checked_mul(4))
+            .with_context(|| format!("buffer '{label}' of {bytes} bytes is too large"))?;
         self.buffers.push(Some(vec![0; words.max(4)]));
-        Ok(BufferId(self.buffers.len() - 1))
+        let id = self.ledger.create(bytes, kind);
+        debug_assert_eq!(id.0, self.buffers.len() - 1);
+        Ok(id)
     }
 
     fn release(&mut self, buffer: BufferId) {
         if let Some(b) = self.buffers.get_mut(buffer.0) {
             *b = None;
         }
+        self.ledger.release(buffer);
     }
 
     fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
+        // Nothing runs unless every step keeps its contract.
+        self.ledger.check(rec)?;
         let mut out = Vec::new();
         for step in &rec.steps {
             match step {
                 Step::Upload { buffer, data } => {
                     let buf = self.buffer_mut(*buffer)?;
                     let bytes: &mut [u8] = bytemuck::cast_slice_mut(buf);
-                    if data.len() > bytes.len() {
-                        bail!(
-                            "upload of {} bytes into a {}-byte buffer",
-                            data.len(),
-                            bytes.len()
-                        );
-                    }
                     bytes[..data.len()].copy_from_slice(data);
+                }
+                Step::Copy { src, dst } => {
+                    let from = std::mem::take(self.buffer_mut(*src)?);
+                    let copied = self
+                        .buffer_mut(*dst)
+                        .map(|to| to[..from.len()].copy_from_slice(&from));
+                    self.buffers[src.0] = Some(from);
+                    copied?;
                 }
                 Step::Dispatch {
                     kernel,
-                    workgroups,
+                    dims,
+                    workgroups: _,
                     bindings,
                 } => {
                     let mut taken = Vec::with_capacity(bindings.len());
@@ -76,7 +89,7 @@ impl Engine for CpuEngine {
                                 for (id, b) in taken {
                                     self.buffers[id.0] = Some(b);
                                 }
-                                bail!(
+                                anyhow::bail!(
                                     "{}: buffer {} is bound twice or was released",
                                     kernel.name(),
                                     id.0
@@ -87,7 +100,7 @@ impl Engine for CpuEngine {
                     let mut views: Vec<&mut [u32]> =
                         taken.iter_mut().map(|(_, b)| b.as_mut_slice()).collect();
                     let start = std::time::Instant::now();
-                    crate::cpu::dispatch(*kernel, &self.dims, *workgroups, &mut views);
+                    crate::cpu::run_checked(*kernel, dims, &mut views);
                     if let Some(p) = &mut self.profile {
                         p.add(*kernel, start.elapsed().as_secs_f64());
                     }

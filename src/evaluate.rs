@@ -5,9 +5,10 @@
 
 use crate::config::Config;
 use crate::consts::ENV_THREADS;
+use crate::kernels::Scratch;
 use crate::layout::*;
-use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::{step_ranges, Kernel};
+use crate::recording::{BufferId, BufferKind, Engine};
+use crate::shaders::{step_ranges, Kernel, ShaderDims};
 use anyhow::{bail, Context};
 
 /// Episodes run side by side. Fixed, so that episode i gets the same seed
@@ -95,15 +96,27 @@ pub fn run_episodes(
     opts: &EvalOptions,
     mut progress: impl FnMut(u32, u32),
 ) -> anyhow::Result<(Vec<Episode>, Vec<Trace>)> {
-    let dims = cfg.shader_dims();
+    // Evaluation runs one agent, whatever population the config came from.
+    let dims = ShaderDims {
+        agents: 1,
+        ..cfg.shader_dims()
+    };
+    crate::contract::check_dims(&dims)?;
     if params.len() != dims.agent_params() as usize {
-        bail!("the parameters do not match the network of the config");
+        bail!(
+            "{} parameters for the network of the config, which has {}",
+            params.len(),
+            dims.agent_params()
+        );
     }
     if opts.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
     let batch = opts.episodes.min(EVAL_BATCH);
     let max_steps = cfg.env.max_steps;
+    if max_steps == 0 {
+        bail!("env.max_steps must be at least 1");
+    }
     let chunk = max_steps.min(TIME_CHUNK);
     let (nb, tc) = (batch as u64, chunk as u64);
     let obs_bytes = tc * nb * dims.obs_dim() as u64 * 4;
@@ -113,57 +126,60 @@ pub fn run_episodes(
             engine.describe()
         );
     }
-    let mw = 2 * dims.map_words() as usize;
-    let storage = |e: &mut dyn Engine, label: &str, bytes: u64| {
-        e.create_buffer(label, bytes, BufferKind::Storage)
-    };
-    let e = &mut *engine;
-    let envp = e.create_buffer(
-        "envp",
-        std::mem::size_of::<EnvParams>() as u64,
-        BufferKind::Uniform,
-    )?;
-    let pbuf = storage(e, "params", params.len() as u64 * 4)?;
-    let agents = e.create_buffer(
-        "agents",
-        std::mem::size_of::<AgentParams>() as u64,
-        BufferKind::Uniform,
-    )?;
-    let state = storage(e, "env_state", nb * std::mem::size_of::<EnvState>() as u64)?;
-    let maps = storage(e, "maps", nb * mw as u64 * 4)?;
-    let stats = storage(
-        e,
-        "ep_stats",
-        nb * std::mem::size_of::<EpisodeStats>() as u64,
-    )?;
-    let obs = storage(e, "obs", obs_bytes)?;
-    let trans = storage(
-        e,
-        "transitions",
-        tc * nb * std::mem::size_of::<Transition>() as u64,
-    )?;
-    let last_value = storage(e, "last_value", nb * 4)?;
-    let step_chunk = dims.rollout_chunk(&cfg.env_params(1, 1));
-    let mut ranges: Vec<BufferId> = Vec::new();
-    for _ in 0..chunk.div_ceil(step_chunk) {
-        ranges.push(e.create_buffer(
-            "range",
-            std::mem::size_of::<StepRange>() as u64,
-            BufferKind::Uniform,
-        )?);
-    }
     let bank = match &opts.bank {
         Some(b) => b.clone(),
         None => crate::mapfile::load(cfg)?,
     };
-    let bank_buf = storage(
-        e,
-        "map_bank",
-        crate::kernels::bank_words(&bank).len() as u64 * 4,
+    if bank.len() % dims.map_words() as usize != 0 {
+        bail!(
+            "a map bank of {} words does not hold whole maps of {} words",
+            bank.len(),
+            dims.map_words()
+        );
+    }
+    let mw = 2 * dims.map_words() as usize;
+    // Every buffer goes back to the engine when `bufs` drops, failures included.
+    let mut bufs = Scratch::new(engine);
+    let uniform = |bufs: &mut Scratch, label: &str, bytes: usize| {
+        bufs.made(label, bytes as u64, BufferKind::Uniform)
+    };
+    let storage =
+        |bufs: &mut Scratch, label: &str, bytes: u64| bufs.made(label, bytes, BufferKind::Storage);
+    let envp = uniform(&mut bufs, "envp", std::mem::size_of::<EnvParams>())?;
+    let pbuf = bufs.buffer("params", BufferKind::Storage, params)?;
+    let agents = uniform(&mut bufs, "agents", std::mem::size_of::<AgentParams>())?;
+    let state = storage(
+        &mut bufs,
+        "env_state",
+        nb * std::mem::size_of::<EnvState>() as u64,
     )?;
-    let mut rec = Recording::default();
-    rec.upload(pbuf, params);
-    rec.upload(bank_buf, crate::kernels::bank_words(&bank));
+    let maps = storage(&mut bufs, "maps", nb * mw as u64 * 4)?;
+    let stats = storage(
+        &mut bufs,
+        "ep_stats",
+        nb * std::mem::size_of::<EpisodeStats>() as u64,
+    )?;
+    let obs = storage(&mut bufs, "obs", obs_bytes)?;
+    let trans = storage(
+        &mut bufs,
+        "transitions",
+        tc * nb * std::mem::size_of::<Transition>() as u64,
+    )?;
+    let last_value = storage(&mut bufs, "last_value", nb * 4)?;
+    let step_chunk = dims.rollout_chunk(&cfg.env_params(1, 1));
+    let mut ranges: Vec<BufferId> = Vec::new();
+    for _ in 0..chunk.div_ceil(step_chunk) {
+        ranges.push(uniform(
+            &mut bufs,
+            "range",
+            std::mem::size_of::<StepRange>(),
+        )?);
+    }
+    let bank_buf = bufs.buffer(
+        "map_bank",
+        BufferKind::Storage,
+        crate::kernels::bank_words(&bank),
+    )?;
     let mut episodes = Vec::with_capacity(opts.episodes as usize);
     let mut traces = Vec::new();
     let mut b = 0u32;
@@ -175,21 +191,19 @@ pub fn run_episodes(
             seed: opts.seed.wrapping_add(b.wrapping_mul(0x9E37_79B9)),
             ..cfg.agent_params()
         };
-        rec.upload(agents, &[agent]);
+        bufs.rec.upload(agents, &[agent]);
         p.file_maps = bank.len() as u32 / dims.map_words();
         p.rollout_len = chunk;
-        rec.upload(envp, &[p]);
-        rec.dispatch(
+        bufs.rec.upload(envp, &[p]);
+        bufs.rec.dispatch(
             Kernel::EnvReset,
+            &dims,
             n.div_ceil(ENV_THREADS),
             &[envp, state, maps, bank_buf, agents],
         );
-        rec.download(state);
-        rec.download(maps);
-        let out = engine
-            .run(&rec)
-            .context("starting the evaluation episodes")?;
-        rec = Recording::default();
+        bufs.rec.download(state);
+        bufs.rec.download(maps);
+        let out = bufs.flush().context("starting the evaluation episodes")?;
         let mut states: Vec<EnvState> =
             bytemuck::pod_collect_to_vec(&out[0][..n as usize * std::mem::size_of::<EnvState>()]);
         // Whole episodes from step 0, each one counted.
@@ -197,7 +211,7 @@ pub fn run_episodes(
             s.step = 0;
             s.counted = 1;
         }
-        rec.upload(state, &states);
+        bufs.rec.upload(state, &states);
         let map_words: Vec<u32> = bytemuck::pod_collect_to_vec(&out[1][..n as usize * mw * 4]);
         let tracing = if b == 0 {
             opts.traced.min(n) as usize
@@ -214,7 +228,7 @@ pub fn run_episodes(
         while done < max_steps {
             let len = (max_steps - done).min(chunk);
             p.rollout_len = len;
-            rec.upload(envp, &[p]);
+            bufs.rec.upload(envp, &[p]);
             // Traced episodes run a step per dispatch and read the env state
             // back after each: the robot's cell and target, whatever the
             // dynamics make of the observation.
@@ -223,9 +237,10 @@ pub fn run_episodes(
             for (i, mut r) in all.into_iter().enumerate() {
                 let id = ranges[i % ranges.len()];
                 r.greedy = opts.greedy as u32;
-                rec.upload(id, &[r]);
-                rec.dispatch(
+                bufs.rec.upload(id, &[r]);
+                bufs.rec.dispatch(
                     Kernel::Rollout,
+                    &dims,
                     n.div_ceil(ENV_THREADS),
                     &[
                         envp, pbuf, state, maps, stats, obs, trans, last_value, id, bank_buf,
@@ -233,11 +248,8 @@ pub fn run_episodes(
                     ],
                 );
                 if tracing > 0 {
-                    rec.download(state);
-                    let o = engine
-                        .run(&rec)
-                        .context("running the evaluation episodes")?;
-                    rec = Recording::default();
+                    bufs.rec.download(state);
+                    let o = bufs.flush().context("running the evaluation episodes")?;
                     let after: Vec<EnvState> = bytemuck::pod_collect_to_vec(
                         &o[0][..tracing * std::mem::size_of::<EnvState>()],
                     );
@@ -250,11 +262,8 @@ pub fn run_episodes(
                     }
                 }
             }
-            rec.download(stats);
-            let out = engine
-                .run(&rec)
-                .context("running the evaluation episodes")?;
-            rec = Recording::default();
+            bufs.rec.download(stats);
+            let out = bufs.flush().context("running the evaluation episodes")?;
             let st: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
                 &out[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
             );
@@ -262,7 +271,7 @@ pub fn run_episodes(
                 if s.steps != len {
                     bail!(
                         "{} stopped the rollout after {} of {len} steps (a driver loop limit?)",
-                        engine.describe(),
+                        bufs.engine.describe(),
                         s.steps
                     );
                 }
@@ -299,14 +308,6 @@ pub fn run_episodes(
         }
         b += 1;
         progress(episodes.len() as u32, opts.episodes);
-    }
-    for id in [
-        envp, pbuf, state, maps, stats, obs, trans, last_value, bank_buf,
-    ]
-    .into_iter()
-    .chain(ranges)
-    {
-        engine.release(id);
     }
     Ok((episodes, traces))
 }

@@ -7,16 +7,19 @@ use crate::consts::ENV_THREADS;
 use crate::layout::*;
 use crate::recording::{BufferId, BufferKind, Engine, Recording};
 use crate::shaders::{step_ranges, Kernel, ShaderDims};
+use anyhow::Context;
 use bytemuck::Pod;
 
-struct Scratch<'a> {
-    engine: &'a mut dyn Engine,
+/// Buffers made on a caller's engine for one call, and the recording that
+/// fills them; they go back when it drops.
+pub(crate) struct Scratch<'a> {
+    pub(crate) engine: &'a mut dyn Engine,
     ids: Vec<BufferId>,
-    rec: Recording,
+    pub(crate) rec: Recording,
 }
 
 impl<'a> Scratch<'a> {
-    fn new(engine: &'a mut dyn Engine) -> Self {
+    pub(crate) fn new(engine: &'a mut dyn Engine) -> Self {
         Scratch {
             engine,
             ids: Vec::new(),
@@ -24,7 +27,7 @@ impl<'a> Scratch<'a> {
         }
     }
 
-    fn buffer<T: Pod>(
+    pub(crate) fn buffer<T: Pod>(
         &mut self,
         label: &str,
         kind: BufferKind,
@@ -40,21 +43,41 @@ impl<'a> Scratch<'a> {
         Ok(id)
     }
 
-    fn zeroed(&mut self, label: &str, bytes: usize) -> anyhow::Result<BufferId> {
-        let id = self
-            .engine
-            .create_buffer(label, bytes as u64, BufferKind::Storage)?;
+    pub(crate) fn zeroed(&mut self, label: &str, bytes: usize) -> anyhow::Result<BufferId> {
+        self.made(label, bytes as u64, BufferKind::Storage)
+    }
+
+    /// A zeroed buffer of `bytes` bytes.
+    pub(crate) fn made(
+        &mut self,
+        label: &str,
+        bytes: u64,
+        kind: BufferKind,
+    ) -> anyhow::Result<BufferId> {
+        let id = self.engine.create_buffer(label, bytes, kind)?;
         self.ids.push(id);
         Ok(id)
     }
 
+    /// Runs the recording so far (and starts a new one).
+    pub(crate) fn flush(&mut self) -> anyhow::Result<Vec<Vec<u8>>> {
+        let rec = std::mem::take(&mut self.rec);
+        self.engine.run(&rec)
+    }
+
     fn run(mut self) -> anyhow::Result<Vec<Vec<u8>>> {
         let rec = std::mem::take(&mut self.rec);
-        let out = self.engine.run(&rec);
+        self.engine.run(&rec)
+    }
+}
+
+/// The buffers go back to the engine on every path, failures included: the
+/// caller's engine outlives the call.
+impl Drop for Scratch<'_> {
+    fn drop(&mut self) {
         for id in self.ids.drain(..) {
             self.engine.release(id);
         }
-        out
     }
 }
 
@@ -81,8 +104,24 @@ pub fn bank_words(bank: &[u32]) -> &[u32] {
     }
 }
 
-/// Fails unless `agents` holds the `d.agents` agents whose envs `p` splits into blocks.
-fn check_agents(d: &ShaderDims, p: &EnvParams, agents: &[AgentParams]) -> anyhow::Result<()> {
+/// Fails unless `agents` holds the `d.agents` agents whose envs `p` splits
+/// into blocks, `d` are sizes the kernels can be built for, and `bank` holds
+/// the `p.file_maps` maps the kernels will read.
+fn check_agents(
+    d: &ShaderDims,
+    p: &EnvParams,
+    agents: &[AgentParams],
+    bank: &[u32],
+) -> anyhow::Result<()> {
+    crate::contract::check_dims(d)?;
+    let mw = d.map_words() as usize;
+    if bank.len() % mw != 0 || bank.len() / mw < p.file_maps as usize {
+        anyhow::bail!(
+            "a map bank of {} words for {} maps of {mw} words",
+            bank.len(),
+            p.file_maps
+        );
+    }
     if agents.len() != d.agents as usize
         || p.envs_per_agent == 0
         || p.n_envs != d.agents * p.envs_per_agent
@@ -108,7 +147,7 @@ pub fn env_reset(
     agents: &[AgentParams],
     bank: &[u32],
 ) -> anyhow::Result<Envs> {
-    check_agents(d, p, agents)?;
+    check_agents(d, p, agents, bank)?;
     let n = p.n_envs as usize;
     let mw = 2 * d.map_words() as usize;
     let mut s = Scratch::new(engine);
@@ -119,6 +158,7 @@ pub fn env_reset(
     let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
     s.rec.dispatch(
         Kernel::EnvReset,
+        d,
         (n as u32).div_ceil(ENV_THREADS),
         &[envp, state, maps, bank_buf, agents],
     );
@@ -155,9 +195,22 @@ fn steps(
     envs: &Envs,
     policy: Result<&[f32], &[u32]>,
 ) -> anyhow::Result<Rollout> {
-    check_agents(d, p, agents)?;
+    check_agents(d, p, agents, &envs.bank)?;
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
     let od = d.obs_dim() as usize;
+    let mw = 2 * d.map_words() as usize;
+    if envs.states.len() != n || envs.maps.len() != n * mw {
+        anyhow::bail!(
+            "{} env states and {} map words for {n} envs of {mw} words each",
+            envs.states.len(),
+            envs.maps.len()
+        );
+    }
+    if let Err(actions) = policy {
+        if actions.len() != t * n {
+            anyhow::bail!("{} actions for {t} steps of {n} envs", actions.len());
+        }
+    }
     let mut s = Scratch::new(engine);
     let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let state = s.buffer("env_state", BufferKind::Storage, &envs.states)?;
@@ -187,6 +240,7 @@ fn steps(
             for r in ranges {
                 s.rec.dispatch(
                     Kernel::Rollout,
+                    d,
                     wg,
                     &[
                         envp, params, state, maps, stats, obs, trans, last, r, bank, agents,
@@ -200,6 +254,7 @@ fn steps(
             for r in ranges {
                 s.rec.dispatch(
                     Kernel::EnvStep,
+                    d,
                     wg,
                     &[
                         envp, state, maps, stats, actions, obs, trans, r, bank, agents,
@@ -262,6 +317,7 @@ pub fn env_step(
 /// or the scan kernel, each env with its agent's gamma and lambda.
 pub fn gae(
     engine: &mut dyn Engine,
+    d: &ShaderDims,
     scan: bool,
     p: &GaeParams,
     agents: &[AgentParams],
@@ -269,11 +325,23 @@ pub fn gae(
     last_value: &[f32],
 ) -> anyhow::Result<Vec<[f32; 2]>> {
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
-    if p.envs_per_agent == 0 || agents.len() * p.envs_per_agent as usize != n {
+    crate::contract::check_dims(d)?;
+    if p.envs_per_agent == 0
+        || agents.len() * p.envs_per_agent as usize != n
+        || agents.len() != d.agents as usize
+    {
         anyhow::bail!(
-            "gae: {} agents' settings for {n} envs in blocks of {}",
+            "gae: {} agents' settings for {n} envs in blocks of {}, kernels built for {} agents",
             agents.len(),
-            p.envs_per_agent
+            p.envs_per_agent,
+            d.agents
+        );
+    }
+    if transitions.len() != t * n || last_value.len() != n {
+        anyhow::bail!(
+            "gae: {} transitions and {} last values for {t} steps of {n} envs",
+            transitions.len(),
+            last_value.len()
         );
     }
     let mut s = Scratch::new(engine);
@@ -288,7 +356,7 @@ pub fn gae(
         (Kernel::GaeLoop, (n as u32).div_ceil(ENV_THREADS))
     };
     s.rec
-        .dispatch(kernel, wg, &[gaep, trans, last, out, agents]);
+        .dispatch(kernel, d, wg, &[gaep, trans, last, out, agents]);
     s.rec.download(out);
     Ok(cast(&s.run()?[0], n * t))
 }
@@ -314,18 +382,22 @@ pub struct GradBatch<'a> {
 /// `p.minibatches` minibatches of `p.mb_size` each: [K][minibatches].
 pub fn adv_stats(
     engine: &mut dyn Engine,
+    d: &ShaderDims,
     p: &GradParams,
     perm: &[u32],
     adv_ret: &[[f32; 2]],
 ) -> anyhow::Result<Vec<[f32; 2]>> {
-    let groups = p.agents * p.minibatches;
+    let groups = p
+        .agents
+        .checked_mul(p.minibatches)
+        .context("adv_stats: too many minibatches")?;
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let perm = s.buffer("perm", BufferKind::Storage, perm)?;
     let ar = s.buffer("adv_ret", BufferKind::Storage, adv_ret)?;
     let out = s.zeroed("adv_norm", groups as usize * 8)?;
     s.rec
-        .dispatch(Kernel::AdvStats, groups, &[gradp, perm, ar, out]);
+        .dispatch(Kernel::AdvStats, d, groups, &[gradp, perm, ar, out]);
     s.rec.download(out);
     Ok(cast(&s.run()?[0], groups as usize))
 }
@@ -353,8 +425,36 @@ pub fn grad(
             d.agent_params()
         );
     }
+    crate::contract::check_dims(d)?;
     let k = d.agents as usize;
     let row = d.grad_row();
+    let samples = b.transitions.len();
+    if b.adv_ret.len() != samples || b.obs.len() != samples * d.obs_dim() as usize {
+        anyhow::bail!(
+            "grad: {} transitions, {} (advantage, return) pairs and {} observation floats: one each per sample ({} floats per observation)",
+            samples,
+            b.adv_ret.len(),
+            b.obs.len(),
+            d.obs_dim()
+        );
+    }
+    if let Some(tr) = b.transitions.iter().find(|t| t.action >= d.n_actions) {
+        anyhow::bail!(
+            "grad: action {} of a policy with {} actions",
+            tr.action,
+            d.n_actions
+        );
+    }
+    if p.norm_adv == 1
+        && (p.mb_index >= p.minibatches || adv_norm.len() != k * p.minibatches as usize)
+    {
+        anyhow::bail!(
+            "grad: {} advantage statistics for {k} agents x {} minibatches (minibatch {})",
+            adv_norm.len(),
+            p.minibatches,
+            p.mb_index
+        );
+    }
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let params = s.buffer("params", BufferKind::Storage, b.params)?;
@@ -376,11 +476,13 @@ pub fn grad(
     let out = s.zeroed("grad", k * row * 4)?;
     s.rec.dispatch(
         Kernel::Grad,
+        d,
         k as u32 * p.n_blocks,
         &[gradp, params, obs, trans, ar, perm, norm, partials, agents],
     );
     s.rec.dispatch(
         Kernel::GradReduce,
+        d,
         (k * row) as u32,
         &[gradp, partials, out],
     );

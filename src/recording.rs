@@ -2,7 +2,7 @@
 //! that either backend runs: [`crate::gpu::GpuEngine`] on a wgpu device, or
 //! [`crate::cpu_engine::CpuEngine`] on the CPU twins.
 
-use crate::shaders::Kernel;
+use crate::shaders::{Kernel, ShaderDims};
 use bytemuck::Pod;
 
 /// A buffer owned by an engine.
@@ -20,14 +20,18 @@ pub enum BufferKind {
 pub enum Step {
     /// Write `data` at the start of `buffer`.
     Upload { buffer: BufferId, data: Vec<u8> },
-    /// Run `kernel` over `workgroups` workgroups with `bindings` in `@binding` order.
+    /// Run `kernel`, built for `dims`, over `workgroups` workgroups with
+    /// `bindings` in `@binding` order.
     Dispatch {
         kernel: Kernel,
+        dims: ShaderDims,
         workgroups: u32,
         bindings: Vec<BufferId>,
     },
     /// Read the whole buffer back; results come back in recording order.
     Download { buffer: BufferId },
+    /// Copy all of storage buffer `src` to the start of storage buffer `dst` (at least as large).
+    Copy { src: BufferId, dst: BufferId },
 }
 
 #[derive(Debug, Default)]
@@ -43,18 +47,23 @@ impl Recording {
         });
     }
 
-    pub fn dispatch(&mut self, kernel: Kernel, workgroups: u32, bindings: &[BufferId]) {
-        debug_assert_eq!(
-            bindings.len(),
-            kernel.bindings().len(),
-            "{} binding count",
-            kernel.name()
-        );
+    pub fn dispatch(
+        &mut self,
+        kernel: Kernel,
+        dims: &ShaderDims,
+        workgroups: u32,
+        bindings: &[BufferId],
+    ) {
         self.steps.push(Step::Dispatch {
             kernel,
+            dims: *dims,
             workgroups,
             bindings: bindings.to_vec(),
         });
+    }
+
+    pub fn copy(&mut self, src: BufferId, dst: BufferId) {
+        self.steps.push(Step::Copy { src, dst });
     }
 
     pub fn download(&mut self, buffer: BufferId) {
@@ -62,7 +71,11 @@ impl Recording {
     }
 }
 
-/// A backend that owns buffers and runs recordings.
+/// A backend that owns buffers and runs recordings. One engine serves
+/// kernels of any [`ShaderDims`]: each dispatch names its own, and pipelines
+/// are built on first use and kept per (kernel, dims). `run` checks every
+/// step against [`crate::contract`] before any runs, and fails rather than
+/// run a dispatch outside its buffers.
 pub trait Engine {
     /// A zeroed buffer of `bytes` bytes (rounded up to a multiple of 16).
     fn create_buffer(

@@ -56,6 +56,33 @@ struct Buffers {
     bank: BufferId,
 }
 
+impl Buffers {
+    fn all(&self) -> Vec<BufferId> {
+        let mut ids = vec![
+            self.envp,
+            self.agents,
+            self.params,
+            self.env_state,
+            self.maps,
+            self.ep_stats,
+            self.obs,
+            self.transitions,
+            self.last_value,
+            self.gaep,
+            self.adv_ret,
+            self.ev_out,
+            self.perm,
+            self.adv_norm,
+            self.gradp,
+            self.partials,
+            self.grad,
+            self.bank,
+        ];
+        ids.extend(&self.ranges);
+        ids
+    }
+}
+
 /// One agent of the run: the single-agent run it reproduces bit for bit
 /// (its own config), its optimiser and what it carries between updates.
 #[derive(Clone, Debug)]
@@ -121,6 +148,7 @@ impl Trainer {
         let mut rec = Recording::default();
         rec.dispatch(
             Kernel::EnvReset,
+            &trainer.dims,
             n.div_ceil(ENV_THREADS),
             &[b.envp, b.env_state, b.maps, b.bank, b.agents],
         );
@@ -154,6 +182,8 @@ impl Trainer {
         // The maps a file-map run trained on travel with its checkpoints.
         let mut trainer = Self::with_buffers(cfg, engine, cks[0].bank.clone())?;
         let p = trainer.dims.agent_params() as usize;
+        let e = (trainer.cfg.train.num_envs / trainer.cfg.population.agents) as usize;
+        let map_len = 2 * trainer.dims.map_words() as usize;
         let mut states = Vec::new();
         let mut maps = Vec::new();
         for (k, ck) in cks.iter().enumerate() {
@@ -166,6 +196,21 @@ impl Trainer {
                     ck.update,
                     cks[0].update
                 );
+            }
+            let sizes = [
+                ("parameters", ck.params.len(), p),
+                ("Adam first moments", ck.adam.m.len(), p),
+                ("Adam second moments", ck.adam.v.len(), p),
+                ("env states", ck.env_state.len(), e),
+                ("map words", ck.maps.len(), e * map_len),
+            ];
+            if let Some((what, got, want)) = sizes.iter().find(|(_, got, want)| got != want) {
+                bail!(
+                    "the checkpoint of agent {k} holds {got} {what} where its config needs {want}"
+                );
+            }
+            if ck.bank != cks[0].bank {
+                bail!("the checkpoint of agent {k} holds other file maps than agent 0's");
             }
             trainer.params[k * p..(k + 1) * p].copy_from_slice(&ck.params);
             let a = &mut trainer.agents[k];
@@ -245,6 +290,16 @@ impl Trainer {
         let agent_cfgs = cfg.agent_configs()?;
         let k_agents = agent_cfgs.len() as u64;
         let dims = cfg.shader_dims();
+        crate::contract::check_dims(&dims)?;
+        let mw = dims.map_words() as usize;
+        if bank.len() % mw != 0 || (cfg.env.map == crate::config::MapKind::File) == bank.is_empty()
+        {
+            bail!(
+                "a map bank of {} words for env.map = {:?} with maps of {mw} words: a file-map run needs whole maps, any other none",
+                bank.len(),
+                cfg.env.map
+            );
+        }
         let sizes = agent_cfgs[0].sizes();
         let t = &cfg.train;
         let (n, tl) = (t.num_envs as u64, t.rollout_len as u64);
@@ -418,6 +473,15 @@ impl Trainer {
         self.last_timing
     }
 
+    /// Gives the engine back with this run's buffers released, e.g. to start
+    /// another run (of any network or map size) on the same device.
+    pub fn into_engine(mut self) -> Box<dyn Engine> {
+        for id in self.b.all() {
+            self.engine.release(id);
+        }
+        self.engine
+    }
+
     /// The engine, e.g. to switch profiling on.
     pub fn engine_mut(&mut self) -> &mut dyn Engine {
         &mut *self.engine
@@ -446,6 +510,7 @@ impl Trainer {
     pub fn update(&mut self) -> anyhow::Result<Metrics> {
         let start = Instant::now();
         let t = self.cfg.train.clone();
+        let dims = self.dims;
         let b = &self.b;
         self.update += 1;
         let (n, tl) = (t.num_envs, t.rollout_len);
@@ -472,6 +537,7 @@ impl Trainer {
         for r in &b.ranges {
             rec.dispatch(
                 Kernel::Rollout,
+                &dims,
                 n.div_ceil(ENV_THREADS),
                 &[
                     b.envp,
@@ -493,12 +559,13 @@ impl Trainer {
         // ADVANTAGE: GAE newest to oldest, and the explained variance's sums.
         let gae = [b.gaep, b.transitions, b.last_value, b.adv_ret, b.agents];
         if self.use_scan {
-            rec.dispatch(Kernel::GaeScan, n, &gae);
+            rec.dispatch(Kernel::GaeScan, &dims, n, &gae);
         } else {
-            rec.dispatch(Kernel::GaeLoop, n.div_ceil(ENV_THREADS), &gae);
+            rec.dispatch(Kernel::GaeLoop, &dims, n.div_ceil(ENV_THREADS), &gae);
         }
         rec.dispatch(
             Kernel::EvPartials,
+            &dims,
             (k_agents * EV_GROUPS) as u32,
             &[b.gaep, b.transitions, b.adv_ret, b.ev_out],
         );
@@ -547,6 +614,7 @@ impl Trainer {
                 rec.upload(b.gradp, &[gradp]);
                 rec.dispatch(
                     Kernel::AdvStats,
+                    &dims,
                     k_agents as u32 * self.sizes.minibatches,
                     &[b.gradp, b.perm, b.adv_ret, b.adv_norm],
                 );
@@ -557,6 +625,7 @@ impl Trainer {
                 rec.upload(b.gradp, &[gradp]);
                 rec.dispatch(
                     Kernel::Grad,
+                    &dims,
                     k_agents as u32 * n_blocks,
                     &[
                         b.gradp,
@@ -572,6 +641,7 @@ impl Trainer {
                 );
                 rec.dispatch(
                     Kernel::GradReduce,
+                    &dims,
                     (k_agents * row) as u32,
                     &[b.gradp, b.partials, b.grad],
                 );
@@ -718,6 +788,7 @@ impl Trainer {
 /// Fails, naming the largest `train.num_envs` that would fit, when a
 /// buffer of `cfg` exceeds what `engine` can bind.
 pub fn check_fits(cfg: &Config, engine: &dyn Engine) -> anyhow::Result<()> {
+    cfg.validate()?;
     let dims = cfg.shader_dims();
     // Every agent has the sizes of its own single run.
     let sizes = cfg.agent_configs()?[0].sizes();

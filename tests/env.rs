@@ -140,7 +140,7 @@ fn walls_obstacles_and_target_redraw() {
     // left (border), down (border), right, up (obstacle), right, up, up, up, right (target), up (border).
     let actions = [2, 1, 3, 0, 3, 0, 0, 0, 3, 0];
     let out =
-        kernels::env_step(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &envs, &actions).unwrap();
+        kernels::env_step(&mut *cpu(), &d, &p, &[cfg.agent_params()], &envs, &actions).unwrap();
     let path: Vec<(i32, i32)> = (0..10)
         .map(|t| {
             let (x, y, _, _) = pos(&d, &out.obs, t);
@@ -226,7 +226,7 @@ fn truncation_counts_the_episode_and_resets() {
         };
         let envs = one_env(&d, free_mask(&d, &["....", "....", "....", "...."]), s);
         let out = kernels::env_step(
-            &mut *cpu(d),
+            &mut *cpu(),
             &d,
             &p,
             &[cfg.agent_params()],
@@ -289,7 +289,7 @@ fn rays_measure_distance_to_obstacles_and_borders() {
         ..Default::default()
     };
     let envs = one_env(&d, free_mask(&d, &PICTURE), s);
-    let out = kernels::env_step(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &envs, &[0]).unwrap();
+    let out = kernels::env_step(&mut *cpu(), &d, &p, &[cfg.agent_params()], &envs, &[0]).unwrap();
     let rays = &out.obs[4..8];
     // +x: blocked at the first half step; +y: free for the whole range; -x: border at the second; -y: free.
     assert_eq!(rays, &[0.25, 1.0, 0.5, 1.0]);
@@ -304,7 +304,7 @@ fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
     cfg.train.num_envs = 512;
     let d = cfg.shader_dims();
     let p = cfg.env_params(512, 512);
-    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &[]).unwrap();
+    let envs = kernels::env_reset(&mut *cpu(), &d, &p, &[cfg.agent_params()], &[]).unwrap();
     let mw = d.map_words() as usize;
     let (mut blocked, mut cells) = (0usize, 0usize);
     for e in 0..512 {
@@ -359,8 +359,8 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
         cfg.env.density = density;
         let d = cfg.shader_dims();
         let p = cfg.env_params(n, n);
-        let mut g = gpu(d);
-        let mut c = cpu(d);
+        let mut g = gpu();
+        let mut c = cpu();
         let start_c = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
         let start_g = kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap();
         assert_eq!(start_g, start_c, "env_reset {w}x{h}");
@@ -403,7 +403,7 @@ fn generated(map: &str, w: u32, h: u32, n: u32) -> (ShaderDims, kernels::Envs) {
     let p = cfg.env_params(n, n);
     (
         d,
-        kernels::env_reset(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &[]).unwrap(),
+        kernels::env_reset(&mut *cpu(), &d, &p, &[cfg.agent_params()], &[]).unwrap(),
     )
 }
 
@@ -501,7 +501,7 @@ fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
                 .unwrap();
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
-            let (mut g, mut c) = (gpu(d), cpu(d));
+            let (mut g, mut c) = (gpu(), cpu());
             let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
             assert_eq!(
                 kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap(),
@@ -538,7 +538,7 @@ fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
                 .unwrap();
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
-            let (mut g, mut c) = (gpu(d), cpu(d));
+            let (mut g, mut c) = (gpu(), cpu());
             let start_c = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
             let start_g = kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap();
             assert_eq!(start_g, start_c, "{map} env_reset {w}x{h}");
@@ -585,7 +585,7 @@ fn one_step(cfg: &Config, picture: &[&str], s: EnvState, actions: &[u32]) -> ker
     let mut p = cfg.env_params(1, 1);
     p.rollout_len = actions.len() as u32;
     let envs = one_env(&d, free_mask(&d, picture), s);
-    kernels::env_step(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &envs, actions).unwrap()
+    kernels::env_step(&mut *cpu(), &d, &p, &[cfg.agent_params()], &envs, actions).unwrap()
 }
 
 #[test]
@@ -670,7 +670,7 @@ fn turtlebot_bumps_draw_uniform_headings() {
     p.rollout_len = 1;
     let mut s = robot(1.5, 1.5, 1800, (3, 3));
     let mut headings = Vec::new();
-    let mut engine = cpu(d);
+    let mut engine = cpu();
     for draw in 0..2000u32 {
         // Fresh (episode, step) keys, and never the episode's last step.
         s.episode = draw / 900;
@@ -713,7 +713,7 @@ fn file_maps_are_drawn_per_episode_from_the_file() {
     assert_eq!(bank.len(), 2 * d.map_words() as usize);
     let mut p = cfg.env_params(300, 300);
     p.file_maps = 2;
-    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &bank).unwrap();
+    let envs = kernels::env_reset(&mut *cpu(), &d, &p, &[cfg.agent_params()], &bank).unwrap();
     let mw = d.map_words() as usize;
     let mut counts = [0; 2];
     for e in 0..300 {
@@ -743,7 +743,7 @@ fn gpu_file_maps_are_bit_exact_with_cpu_twin() {
         let n = 45;
         let mut p = cfg.env_params(n, n);
         p.file_maps = 2;
-        let (mut g, mut c) = (gpu(d), cpu(d));
+        let (mut g, mut c) = (gpu(), cpu());
         let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &bank).unwrap();
         assert_eq!(
             kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &bank).unwrap(),

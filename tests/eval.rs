@@ -31,7 +31,7 @@ fn greedy_actions_follow_the_largest_logit() {
             params[t.offset..t.offset + 4].copy_from_slice(&[0.0, 0.0, 0.0, 0.5]);
         }
     }
-    for mut engine in [cpu(d), gpu(d)] {
+    for mut engine in [cpu(), gpu()] {
         let opts = EvalOptions {
             episodes: 3,
             greedy: true,
@@ -75,9 +75,9 @@ fn gpu_evaluation_matches_cpu_backend_and_runs_whole_episodes() {
         traced: 2,
         bank: None,
     };
-    let (ec, tc) = run_episodes(&c, &params, &mut *cpu(d), &opts, |_, _| {}).unwrap();
+    let (ec, tc) = run_episodes(&c, &params, &mut *cpu(), &opts, |_, _| {}).unwrap();
     let mut calls = Vec::new();
-    let (eg, tg) = run_episodes(&c, &params, &mut *gpu(d), &opts, |done, total| {
+    let (eg, tg) = run_episodes(&c, &params, &mut *gpu(), &opts, |done, total| {
         calls.push((done, total))
     })
     .unwrap();
@@ -99,7 +99,7 @@ fn gpu_evaluation_matches_cpu_backend_and_runs_whole_episodes() {
     }
     // Another seed, other maps.
     let other = EvalOptions { seed: 100, ..opts };
-    let (eo, to) = run_episodes(&c, &params, &mut *cpu(d), &other, |_, _| {}).unwrap();
+    let (eo, to) = run_episodes(&c, &params, &mut *cpu(), &other, |_, _| {}).unwrap();
     assert_ne!(to[0].free, tc[0].free);
     assert_ne!(eo, ec);
 }

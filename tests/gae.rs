@@ -117,7 +117,19 @@ fn flat(v: &[[f32; 2]]) -> Vec<f32> {
 }
 
 fn run(engine: &mut dyn gridnav::recording::Engine, scan: bool, c: &Case) -> Vec<f32> {
-    flat(&kernels::gae(engine, scan, &c.p, &c.agents, &c.transitions, &c.last_value).unwrap())
+    let d = dims(c.agents.len() as u32);
+    flat(
+        &kernels::gae(
+            engine,
+            &d,
+            scan,
+            &c.p,
+            &c.agents,
+            &c.transitions,
+            &c.last_value,
+        )
+        .unwrap(),
+    )
 }
 
 #[test]
@@ -132,7 +144,7 @@ fn cpu_twins_match_cleanrl_reference() {
     ] {
         let c = case(n, t, seed, boot, k);
         let want = flat(&reference(&c));
-        let mut e = cpu(dims(k));
+        let mut e = cpu();
         assert_close(
             &format!("loop N={n} T={t}"),
             &run(&mut *e, false, &c),
@@ -150,8 +162,9 @@ fn cpu_twins_match_cleanrl_reference() {
 
 #[test]
 fn gpu_kernels_match_cpu_twins() {
-    let mut gpus = [gpu(dims(1)), gpu(dims(7))];
-    let mut c_engine = cpu(dims(1));
+    // One engine serves every agent count.
+    let mut g_engine = gpu();
+    let mut c_engine = cpu();
     for (n, t, seed, k) in [
         (7, 123, 11, 1),
         (1, 1000, 12, 1),
@@ -160,10 +173,9 @@ fn gpu_kernels_match_cpu_twins() {
         (7, 300, 15, 7),
     ] {
         let c = case(n, t, seed, true, k);
-        let g = &mut gpus[(k > 1) as usize];
         let want = flat(&reference(&c));
         for scan in [false, true] {
-            let got = run(&mut **g, scan, &c);
+            let got = run(&mut *g_engine, scan, &c);
             assert_close(
                 &format!("gpu scan={scan} N={n} T={t} vs twin"),
                 &got,

@@ -191,14 +191,14 @@ fn adv_norm(
 ) -> Vec<[f32; 2]> {
     // adv_stats reads minibatch m at m * mb_size; shift the permutation so minibatch 0 starts at mb_start.
     let perm: Vec<u32> = d.perm[g.mb_start as usize..].to_vec();
-    kernels::adv_stats(engine, g, &perm, &d.adv_ret).unwrap()
+    kernels::adv_stats(engine, &DIMS, g, &perm, &d.adv_ret).unwrap()
 }
 
 #[test]
 fn adv_stats_match_direct_mean_and_std() {
     let d = data(100, 7);
     let g = grad_params(LOSS_PPO, 13, 37);
-    let got = adv_norm(&mut *cpu(DIMS), &d, &g)[0];
+    let got = adv_norm(&mut *cpu(), &d, &g)[0];
     let advs: Vec<f64> = (0..37)
         .map(|i| d.adv_ret[d.perm[13 + i] as usize][0] as f64)
         .collect();
@@ -215,7 +215,7 @@ fn adv_stats_match_direct_mean_and_std() {
         got[1],
         1.0 / std
     );
-    let gpu_got = adv_norm(&mut *gpu(DIMS), &d, &g)[0];
+    let gpu_got = adv_norm(&mut *gpu(), &d, &g)[0];
     assert_close("adv_stats gpu vs cpu", &gpu_got, &got, 1e-5);
 }
 
@@ -224,7 +224,7 @@ fn cpu_gradient_matches_finite_differences() {
     for (loss_kind, seed) in [(LOSS_A2C, 1), (LOSS_PPO, 2), (LOSS_PPO, 3)] {
         let d = data(100, seed);
         let g = grad_params(loss_kind, 13, 37);
-        let mut e = cpu(DIMS);
+        let mut e = cpu();
         let norm = adv_norm(&mut *e, &d, &g);
         let got = kernels::grad(&mut *e, &DIMS, &g, &batch(&d), &norm).unwrap();
         let p64: Vec<f64> = d.params.iter().map(|&v| v as f64).collect();
@@ -254,7 +254,7 @@ fn cpu_gradient_matches_finite_differences() {
 fn loss_statistics_match_reference() {
     let d = data(64, 9);
     let g = grad_params(LOSS_A2C, 0, 64);
-    let got = kernels::grad(&mut *cpu(DIMS), &DIMS, &g, &batch(&d), &[]).unwrap();
+    let got = kernels::grad(&mut *cpu(), &DIMS, &g, &batch(&d), &[]).unwrap();
     let stats = &got[DIMS.agent_params() as usize..];
     assert_eq!(stats.len(), N_STATS);
     // With ent_coef = 0 the a2c loss is actor + critic; recompute both from the f64 loss.
@@ -281,11 +281,7 @@ fn loss_statistics_match_reference() {
 /// A population's gradient: K agents, each with its own parameters, clip
 /// range, coefficients, sample order and advantage normalisation, in one
 /// dispatch; agent k's row must be exactly what a one-agent call gives.
-fn check_population_gradient(
-    engine_k: &mut dyn gridnav::recording::Engine,
-    engine_1: &mut dyn gridnav::recording::Engine,
-    what: &str,
-) {
+fn check_population_gradient(engine: &mut dyn gridnav::recording::Engine, what: &str) {
     const K: usize = 3;
     let dk = ShaderDims {
         agents: K as u32,
@@ -317,7 +313,7 @@ fn check_population_gradient(
             mb_index: 1,
             ..grad_params(loss_kind, mb, mb)
         };
-        let norm = kernels::adv_stats(engine_k, &g, &perm, &shared.adv_ret).unwrap();
+        let norm = kernels::adv_stats(engine, &dk, &g, &perm, &shared.adv_ret).unwrap();
         assert_eq!(norm.len(), K * 3);
         let b = GradBatch {
             params: &params,
@@ -325,13 +321,13 @@ fn check_population_gradient(
             perm: &perm,
             ..batch(shared)
         };
-        let all = kernels::grad(engine_k, &dk, &g, &b, &norm).unwrap();
+        let all = kernels::grad(engine, &dk, &g, &b, &norm).unwrap();
         let row = DIMS.grad_row();
         assert_eq!(all.len(), K * row);
         for k in 0..K {
             let g1 = GradParams { agents: 1, ..g };
             let perm_k = &perm[k * batch_k..(k + 1) * batch_k];
-            let norm_k = kernels::adv_stats(engine_1, &g1, perm_k, &shared.adv_ret).unwrap();
+            let norm_k = kernels::adv_stats(engine, &DIMS, &g1, perm_k, &shared.adv_ret).unwrap();
             assert_eq!(
                 norm_k[..],
                 norm[k * 3..(k + 1) * 3],
@@ -343,7 +339,7 @@ fn check_population_gradient(
                 perm: perm_k,
                 ..batch(shared)
             };
-            let want = kernels::grad(engine_1, &DIMS, &g1, &one, &norm_k).unwrap();
+            let want = kernels::grad(engine, &DIMS, &g1, &one, &norm_k).unwrap();
             assert_eq!(
                 &all[k * row..(k + 1) * row],
                 &want[..],
@@ -357,16 +353,16 @@ fn check_population_gradient(
 
 #[test]
 fn population_gradient_on_cpu_is_each_agents_own() {
-    let dk = ShaderDims { agents: 3, ..DIMS };
-    check_population_gradient(&mut *cpu(dk), &mut *cpu(DIMS), "cpu");
+    // One engine serves both agent counts.
+    let mut e = cpu();
+    check_population_gradient(&mut *e, "cpu");
 }
 
 #[test]
 fn gpu_gradient_matches_cpu_twin() {
-    let dk = ShaderDims { agents: 3, ..DIMS };
-    check_population_gradient(&mut *gpu(dk), &mut *gpu(DIMS), "gpu");
-    let mut g_engine = gpu(DIMS);
-    let mut c_engine = cpu(DIMS);
+    let mut g_engine = gpu();
+    check_population_gradient(&mut *g_engine, "gpu");
+    let mut c_engine = cpu();
     for (loss_kind, seed, start, size) in [
         (LOSS_A2C, 4, 13, 37),
         (LOSS_PPO, 5, 0, 100),

@@ -37,7 +37,7 @@ fn reset(cfg: &Config, n: u32) -> (ShaderDims, Envs) {
     let d = cfg.shader_dims();
     let bank = gridnav::mapfile::load(cfg).unwrap();
     let p = params(cfg, n, &bank);
-    let envs = kernels::env_reset(&mut *cpu(d), &d, &p, &[cfg.agent_params()], &bank).unwrap();
+    let envs = kernels::env_reset(&mut *cpu(), &d, &p, &[cfg.agent_params()], &bank).unwrap();
     (d, envs)
 }
 
@@ -244,7 +244,7 @@ fn min_reachable_zero_draws_the_maps_of_the_generator_before_it() {
         let d = cfg.shader_dims();
         let bank = gridnav::mapfile::load(&cfg).unwrap();
         let p = params(&cfg, n, &bank);
-        let mut c = cpu(d);
+        let mut c = cpu();
         let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &bank).unwrap();
         let mut rng = TestRng::new(11);
         let actions: Vec<u32> = (0..40 * n).map(|_| rng.below(d.n_actions)).collect();
@@ -337,7 +337,7 @@ fn connected_generators_never_redraw() {
         let bank = gridnav::mapfile::load(&cfg).unwrap();
         let n = if w * h > 1000 { 9 } else { 41 };
         let p = params(&cfg, n, &bank);
-        let mut c = cpu(d);
+        let mut c = cpu();
         let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &bank).unwrap();
         let mut rng = TestRng::new(5);
         let actions: Vec<u32> = (0..30 * n).map(|_| rng.below(d.n_actions)).collect();
@@ -491,7 +491,7 @@ fn gpu_every_generator_is_bit_exact_with_min_reachable() {
             let d = cfg.shader_dims();
             let bank = gridnav::mapfile::load(&cfg).unwrap();
             let p = params(&cfg, n, &bank);
-            let (mut g, mut c) = (gpu(d), cpu(d));
+            let (mut g, mut c) = (gpu(), cpu());
             let a = [cfg.agent_params()];
             let start = kernels::env_reset(&mut *c, &d, &p, &a, &bank).unwrap();
             let what = format!("{map} {dynamics} {w}x{h}");
@@ -546,7 +546,7 @@ fn gpu_worst_case_resets_fit_llvmpipe_s_loop_budget() {
         let p = params(&cfg, n, &[]);
         let a = [cfg.agent_params()];
         let weights = gridnav::model::init_params(&d, cfg.agent.init, 9);
-        let (mut g, mut c) = (gpu(d), cpu(d));
+        let (mut g, mut c) = (gpu(), cpu());
         let what = format!("{dynamics} {network:?}");
         let start = kernels::env_reset(&mut *c, &d, &p, &a, &[]).unwrap();
         same_envs(

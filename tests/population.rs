@@ -27,8 +27,7 @@ fn config(sets: &[&str]) -> Config {
 }
 
 fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {
-    let d = cfg.shader_dims();
-    Trainer::new(cfg.clone(), if on_gpu { gpu(d) } else { cpu(d) }).unwrap()
+    Trainer::new(cfg.clone(), if on_gpu { gpu() } else { cpu() }).unwrap()
 }
 
 /// Metrics with the wall-clock rate left out (the rest is deterministic).

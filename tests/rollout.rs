@@ -29,7 +29,7 @@ fn gpu_rollout_matches_cpu_twin() {
         let d = cfg.shader_dims();
         let p = cfg.env_params(n, n);
         let params = init_params(&d, cfg.agent.init, 3);
-        let (mut g, mut c) = (gpu(d), cpu(d));
+        let (mut g, mut c) = (gpu(), cpu());
         let envs = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
         let rc = kernels::rollout(&mut *c, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();
         let rg = kernels::rollout(&mut *g, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();
@@ -107,8 +107,8 @@ fn kernels_without_naga_runtime_checks_compute_what_the_checked_build_does() {
     let d = cfg.shader_dims();
     let p = cfg.env_params(37, 37);
     let params = init_params(&d, cfg.agent.init, 9);
-    let mut fast = gpu_engine(d);
-    let mut checked = gpu_engine(d).with_runtime_checks(true);
+    let mut fast = gpu_engine();
+    let mut checked = gpu_engine().with_runtime_checks(true);
     let envs = kernels::env_reset(&mut fast, &d, &p, &[cfg.agent_params()], &[]).unwrap();
     let a = kernels::rollout(&mut fast, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();
     let b = kernels::rollout(&mut checked, &d, &p, &[cfg.agent_params()], &params, &envs).unwrap();

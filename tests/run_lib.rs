@@ -12,12 +12,12 @@ use gridnav::run::{Plan, Run, RunError, RunSummary, Status};
 use std::path::Path;
 use std::sync::atomic::Ordering;
 
-fn cpu(cfg: &Config) -> Opened {
+fn cpu() -> Opened {
     let req = AdapterRequest {
         backend: BackendChoice::Cpu,
         name: None,
     };
-    backend::open(&req, cfg.shader_dims()).expect("the CPU backend")
+    backend::open(&req).expect("the CPU backend")
 }
 
 fn checkpoint_files(dir: &Path) -> Vec<String> {
@@ -74,7 +74,7 @@ fn a_library_run_stopped_and_resumed_writes_what_gridnav_train_writes() {
 
     // Start, three updates, then a stop request during the third.
     let plan = Plan::new(cfg.clone(), "smoke", Some(lib_dir.clone())).unwrap();
-    let mut run = Run::start(plan, cpu(&cfg)).unwrap();
+    let mut run = Run::start(plan, cpu()).unwrap();
     assert_eq!((run.start_update(), run.total_updates()), (0, 6));
     for u in 1..=3 {
         assert!(!run.is_finished());
@@ -95,7 +95,7 @@ fn a_library_run_stopped_and_resumed_writes_what_gridnav_train_writes() {
 
     // Resume from the directory and run to the end.
     let plan = Plan::resume(&lib_dir, None, None).unwrap();
-    let mut run = Run::start(plan, cpu(&cfg)).unwrap();
+    let mut run = Run::start(plan, cpu()).unwrap();
     assert_eq!(run.start_update(), 3);
     let mut updates = Vec::new();
     while !run.is_finished() {

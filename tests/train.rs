@@ -23,8 +23,7 @@ fn small(sets: &[&str]) -> Config {
 }
 
 fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {
-    let d = cfg.shader_dims();
-    Trainer::new(cfg.clone(), if on_gpu { gpu(d) } else { cpu(d) }).unwrap()
+    Trainer::new(cfg.clone(), if on_gpu { gpu() } else { cpu() }).unwrap()
 }
 
 #[test]
@@ -175,9 +174,8 @@ fn a_run_restored_from_checkpoint_bytes_continues_bit_for_bit() {
         drop(first);
         let ck = Checkpoint::from_bytes(&bytes).unwrap();
         assert_eq!(ck.update, 3);
-        let d = cfg.shader_dims();
         let mut resumed =
-            Trainer::from_checkpoint(&ck, if on_gpu { gpu(d) } else { cpu(d) }).unwrap();
+            Trainer::from_checkpoint(&ck, if on_gpu { gpu() } else { cpu() }).unwrap();
         for _ in 0..3 {
             let (a, b) = (whole.update().unwrap(), resumed.update().unwrap());
             assert_eq!(
@@ -211,7 +209,6 @@ fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
                     format!("env.map_file=\"{maps}\""),
                 ])
                 .unwrap();
-            let d = cfg.shader_dims();
             let mut outcomes = Vec::new();
             for on_gpu in [false, true] {
                 let mut t = trainer(&cfg, on_gpu);
@@ -226,7 +223,7 @@ fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
                     traced: 1,
                     bank: None,
                 };
-                let mut engine = if on_gpu { gpu(d) } else { cpu(d) };
+                let mut engine = if on_gpu { gpu() } else { cpu() };
                 let (eps, traces) =
                     run_episodes(&cfg, t.params(), &mut *engine, &opts, |_, _| {}).unwrap();
                 assert_eq!(

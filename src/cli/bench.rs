@@ -10,7 +10,6 @@ use gridnav::cpu_engine::CpuEngine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
 use gridnav::recording::Engine;
-use gridnav::shaders::ShaderDims;
 
 #[derive(clap::Args, Clone)]
 pub struct BenchArgs {
@@ -45,27 +44,23 @@ pub struct BenchArgs {
     pub envs_per_agent: u32,
 }
 
-/// One engine to measure: a way to open it again for given kernel sizes
-/// (trainers take their own engine) and its names.
+/// One engine to measure, opened once for every size of the sweep, and its names.
 struct Target {
-    open: Box<dyn FnMut(ShaderDims) -> anyhow::Result<Box<dyn Engine>>>,
+    engine: Box<dyn Engine>,
     adapter: String,
     backend: String,
     driver: String,
 }
 
-fn targets(device: &DeviceArgs, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
-    let req = AdapterRequest::from_flags_and_env(device.backend, device.adapter.clone())?;
+fn targets(req: &AdapterRequest, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
     let mut out = Vec::new();
     // Unlike `train`, a software rasterizer is measured too: that is the point.
-    if let Some(a) = adapter::select(&req)? {
+    if let Some(a) = adapter::select(req)? {
         let info = a.get_info();
         let label = format!("{} ({:?})", info.name, info.backend);
+        let (device, queue) = adapter::open_device(&a)?;
         out.push(Target {
-            open: Box::new(move |dims| {
-                let (device, queue) = adapter::open_device(&a)?;
-                Ok(Box::new(GpuEngine::new(device, queue, dims, label.clone())) as Box<dyn Engine>)
-            }),
+            engine: Box::new(GpuEngine::new(device, queue, label)),
             adapter: info.name.clone(),
             backend: format!("{:?}", info.backend),
             driver: format!("{} {}", info.driver, info.driver_info)
@@ -75,7 +70,7 @@ fn targets(device: &DeviceArgs, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
     }
     if req.backend == BackendChoice::Cpu || !no_cpu || out.is_empty() {
         out.push(Target {
-            open: Box::new(move |dims| Ok(Box::new(CpuEngine::new(dims)) as Box<dyn Engine>)),
+            engine: Box::new(CpuEngine::new()),
             adapter: "CPU backend".into(),
             backend: "cpu".into(),
             driver: format!("{} rayon threads", rayon::current_num_threads()),
@@ -116,8 +111,11 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
             "bench measures one agent, or populations with --agents K: drop population.* from the config"
         )));
     }
-    let dims = cfg.shader_dims();
-    let mut targets = input(targets(device, a.no_cpu))?;
+    let req = input(AdapterRequest::from_flags_and_env(
+        device.backend,
+        device.adapter.clone(),
+    ))?;
+    let targets = run(targets(&req, a.no_cpu))?;
     let opts = BenchOptions {
         cfg: cfg.clone(),
         reps: a.reps,
@@ -126,26 +124,26 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
     };
     input(gridnav::mapfile::load(&cfg))?;
     if let Some(k) = a.agents {
-        return bench_population(a, &cfg, &opts, &mut targets, k, out);
+        return bench_population(a, &cfg, &opts, targets, k, out);
     }
     let mut plans = Vec::new();
-    for t in &mut targets {
-        let engine = run((t.open)(dims))?;
-        let max = largest_fitting(&cfg, &*engine, a.max_envs);
+    for t in &targets {
+        let max = largest_fitting(&cfg, &*t.engine, a.max_envs);
         let counts = env_counts(a.min_envs.min(max), max);
         // Every size of the sweep must be a valid config (the minibatch divides N * T).
         for &n in &counts {
             input(cfg.with_overrides(&[format!("train.num_envs={n}")]))?;
         }
-        plans.push((engine, counts));
+        plans.push(counts);
     }
     if !out.json && !out.quiet {
         println!("{}", header());
     }
-    let total: usize = plans.iter().map(|p| p.1.len()).sum();
+    let total: usize = plans.iter().map(Vec::len).sum();
     let pb = out.progress(total as u64, "env counts");
     let mut results = Vec::new();
-    for (t, (mut engine, counts)) in targets.iter_mut().zip(plans) {
+    for (t, counts) in targets.into_iter().zip(plans) {
+        let mut engine = t.engine;
         let timing = {
             engine.set_profiling(true);
             let p = engine.take_profile();
@@ -155,8 +153,8 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         let mut points: Vec<Point> = Vec::new();
         for &n in &counts {
             pb.set_message(format!("{} N = {n}", t.adapter));
-            let open = &mut t.open;
-            let p = run(measure(&mut *engine, &mut || open(dims), &opts, n))?;
+            let (p, back) = run(measure(engine, &opts, n))?;
+            engine = back;
             pb.inc(1);
             if !out.json && !out.quiet {
                 pb.suspend(|| println!("{}", row(&t.adapter, &p)));
@@ -192,7 +190,7 @@ fn bench_population(
     a: &BenchArgs,
     cfg: &gridnav::config::Config,
     opts: &BenchOptions,
-    targets: &mut [Target],
+    targets: Vec<Target>,
     max_agents: u32,
     out: Output,
 ) -> Result<(), Failure> {
@@ -212,11 +210,13 @@ fn bench_population(
     }
     let pb = out.progress((counts.len() * targets.len()) as u64, "populations");
     let mut results = Vec::new();
-    for t in targets.iter_mut() {
+    for t in targets {
+        let mut engine = t.engine;
         let mut points: Vec<PopulationPoint> = Vec::new();
         for &k in &counts {
             pb.set_message(format!("{} K = {k}", t.adapter));
-            let mut p = run(measure_population(&mut t.open, opts, k, a.envs_per_agent))?;
+            let (mut p, back) = run(measure_population(engine, opts, k, a.envs_per_agent))?;
+            engine = back;
             let single = points.first().and_then(|s| s.ppo_sps).map(|s| s.median);
             p.gain_vs_single_runs = match (p.ppo_sps, single) {
                 (Some(s), Some(one)) => Some(s.median / one),

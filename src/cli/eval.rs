@@ -1,7 +1,7 @@
 //! `gridnav eval` and `gridnav render`: full episodes of a checkpoint's agent
 //! on seeds it never trained on.
 
-use super::{input, open_engine, run, CheckpointArgs, DeviceArgs, Failure, Output};
+use super::{input, open_device, run, CheckpointArgs, DeviceArgs, Failure, Output};
 use anyhow::bail;
 use gridnav::evaluate::{summarise, Trace};
 use gridnav::render::{render_ascii, render_gif, render_png, EpisodeTrace};
@@ -22,7 +22,7 @@ pub fn eval(
     let t = trained(ck)?;
     let (checkpoint, path, cfg) = (&t.checkpoint, &t.path, &t.cfg);
     let opts = input(t.options(cfg, episodes, ck.greedy, ck.seed, 0))?;
-    let mut opened = open_engine(device, cfg.shader_dims(), out)?;
+    let mut opened = open_device(device, out)?;
     let pb = out.progress(episodes as u64, "episodes");
     let (eps, _) = run(t.run_episodes(cfg, &mut *opened.engine, &opts, |done, _| {
         pb.set_position(done as u64)
@@ -75,25 +75,11 @@ pub fn generalization(
     let t = trained(ck)?;
     let maps = gridnav::run::held_out_maps(&t.cfg).len();
     let pb = out.progress(maps as u64, "maps");
-    let table = t.generalization(
-        episodes,
-        ck.greedy,
-        ck.seed,
-        |i, c| {
-            // The first map notes a software-rasterizer fallback; the rest are quiet.
-            let quiet = Output {
-                quiet: out.quiet || i > 0,
-                ..out
-            };
-            open_engine(device, c.shader_dims(), quiet)
-                .map(|o| o.engine)
-                .map_err(|f| match f {
-                    Failure::Input(e) | Failure::Run(e) => e,
-                    Failure::Interrupted(m) => anyhow::anyhow!(m),
-                })
-        },
-        |done| pb.set_position(done as u64),
-    );
+    // One device serves every held-out map's kernels.
+    let mut opened = open_device(device, out)?;
+    let table = t.generalization(episodes, ck.greedy, ck.seed, &mut *opened.engine, |done| {
+        pb.set_position(done as u64)
+    });
     let table = run(table)?;
     pb.finish_and_clear();
     run(t.record_generalization(&table))?;
@@ -197,7 +183,7 @@ pub fn render(
     let kind = render_target(&file, ascii)?;
     let t = trained(ck)?;
     let opts = input(t.options(&t.cfg, episodes, ck.greedy, ck.seed, episodes))?;
-    let mut opened = open_engine(device, t.cfg.shader_dims(), out)?;
+    let mut opened = open_device(device, out)?;
     let (_, traces) = run(t.run_episodes(&t.cfg, &mut *opened.engine, &opts, |_, _| {}))?;
     let steps = steps.unwrap_or(t.cfg.env.max_steps) as usize;
     let pictures: Vec<EpisodeTrace> = traces

@@ -145,19 +145,25 @@ impl Output {
     }
 }
 
-/// The engine for `dims` on the requested adapter, saying so on stderr.
-pub fn open_engine(device: &DeviceArgs, dims: ShaderDims, out: Output) -> Result<Opened, Failure> {
+/// The engine on the requested adapter (for kernels of any size), saying so on stderr.
+pub fn open_device(device: &DeviceArgs, out: Output) -> Result<Opened, Failure> {
     let req = input(AdapterRequest::from_flags_and_env(
         device.backend,
         device.adapter.clone(),
     ))?;
-    let opened = input(backend::open(&req, dims))?;
+    let opened = input(backend::open(&req))?;
     if let Some(note) = &opened.fallback_note {
         if !out.quiet {
             eprintln!("{note}");
         }
     }
     Ok(opened)
+}
+
+/// [`open_device`], for the callers not yet rid of the sizes the engine
+/// no longer needs (cli/train.rs): the engine serves every size.
+pub fn open_engine(device: &DeviceArgs, _dims: ShaderDims, out: Output) -> Result<Opened, Failure> {
+    open_device(device, out)
 }
 
 pub fn list_adapters() {

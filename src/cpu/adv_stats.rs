@@ -44,16 +44,18 @@ pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], wg: usize) 
     [mean, 1.0 / (var_unbiased.sqrt() + 1e-8)]
 }
 
-/// Bindings as in the WGSL: gradp, perm, adv_ret, adv_norm. One workgroup per agent and minibatch.
-pub fn run(workgroups: u32, b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::AdvStatsBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(b: &mut [&mut [u32]]) {
     let [gradp, perm, adv_ret, adv_norm] = b else {
-        panic!("adv_stats takes 4 bindings")
+        unreachable!("adv_stats takes 4 bindings, as super::dispatch checked")
     };
     let p: GradParams = super::uniform(gradp);
     let perm: &[u32] = perm;
     let adv_ret: &[[f32; 2]] = super::view(adv_ret);
     let out: &mut [[f32; 2]] = super::view_mut(adv_norm);
-    out[..workgroups as usize]
+    // The GPU's workgroups past the last agent's minibatches return at once.
+    out[..(p.agents * p.minibatches) as usize]
         .par_iter_mut()
         .enumerate()
         .for_each(|(m, o)| *o = workgroup(&p, perm, adv_ret, m));

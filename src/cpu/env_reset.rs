@@ -30,10 +30,11 @@ pub fn main(
     *state = s;
 }
 
-/// Bindings as in the WGSL: envp, env_state, maps.
-pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::EnvResetBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, env_state, maps, bank, agents] = b else {
-        panic!("env_reset takes 5 bindings")
+        unreachable!("env_reset takes 5 bindings, as super::dispatch checked")
     };
     let bank: &[u32] = bank;
     let agents: &[AgentParams] = super::view(agents);

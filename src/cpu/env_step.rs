@@ -68,11 +68,12 @@ pub fn main(
     *ep_stats = stats;
 }
 
-/// Bindings as in the WGSL: envp, env_state, maps, ep_stats, actions, obs, transitions, range.
-pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::EnvStepBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, env_state, maps, ep_stats, actions, obs, transitions, range, bank, agents] = b
     else {
-        panic!("env_step takes 10 bindings")
+        unreachable!("env_step takes 10 bindings, as super::dispatch checked")
     };
     let range: StepRange = super::uniform(range);
     let p: EnvParams = super::uniform(envp);

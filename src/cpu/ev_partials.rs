@@ -39,16 +39,18 @@ pub fn workgroup(
     sums[0]
 }
 
-/// Bindings as in the WGSL: gaep, transitions, adv_ret, ev_out.
-pub fn run(workgroups: u32, b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::EvPartialsBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(d: &crate::shaders::ShaderDims, b: &mut [&mut [u32]]) {
     let [gaep, transitions, adv_ret, ev_out] = b else {
-        panic!("ev_partials takes 4 bindings")
+        unreachable!("ev_partials takes 4 bindings, as super::dispatch checked")
     };
     let p: GaeParams = super::uniform(gaep);
     let transitions: &[Transition] = super::view(transitions);
     let adv_ret: &[[f32; 2]] = super::view(adv_ret);
     let out: &mut [[f32; 4]] = super::view_mut(ev_out);
-    out[..workgroups as usize]
+    // The GPU's workgroups past the last agent's groups return at once.
+    out[..d.agents as usize * EV_GROUPS]
         .par_iter_mut()
         .enumerate()
         .for_each(|(g, o)| *o = workgroup(&p, transitions, adv_ret, g));

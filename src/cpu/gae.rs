@@ -51,9 +51,9 @@ pub struct GaeBindings<'a> {
 }
 
 impl<'a> GaeBindings<'a> {
-    pub fn new(b: &'a mut [&mut [u32]]) -> Self {
+    pub(crate) fn new(b: &'a mut [&mut [u32]]) -> Self {
         let [gaep, transitions, last_value, adv_ret, agents] = b else {
-            panic!("the GAE kernels take 5 bindings")
+            unreachable!("the GAE kernels take 5 bindings, as super::dispatch checked")
         };
         GaeBindings {
             p: super::uniform(gaep),

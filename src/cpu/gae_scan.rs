@@ -57,8 +57,9 @@ pub fn workgroup(
     }
 }
 
-/// Bindings as in the WGSL: gaep, transitions, last_value, adv_ret.
-pub fn run(b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::GaeBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(b: &mut [&mut [u32]]) {
     let g = GaeBindings::new(b);
     (0..g.p.n_envs as usize)
         .into_par_iter()

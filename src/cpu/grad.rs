@@ -111,7 +111,9 @@ fn sample_backward(
         let nrm = inp.adv_norm[agent * p.minibatches as usize + p.mb_index as usize];
         adv = (adv - nrm[0]) * nrm[1];
     }
-    let logp_a = logp[tr.action as usize];
+    // An action past the policy's (a caller's transitions) reads the last
+    // one, as the WGSL does, instead of past the array.
+    let logp_a = logp[(tr.action as usize).min(na - 1)];
     let log_ratio = logp_a - tr.logp;
     let ratio = log_ratio.exp();
     let (g_logp, actor_loss) = if p.loss == LOSS_A2C {
@@ -307,10 +309,11 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     }
 }
 
-/// Bindings as in the WGSL: gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials, agents.
-pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::GradBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials, agents] = b else {
-        panic!("grad takes 9 bindings")
+        unreachable!("grad takes 9 bindings, as super::dispatch checked")
     };
     let p: GradParams = super::uniform(gradp);
     let inp = GradInputs {

@@ -29,10 +29,11 @@ pub fn workgroup(p: &GradParams, partials: &[f32], row: usize, wg: usize) -> f32
     sums[0]
 }
 
-/// Bindings as in the WGSL: gradp, partials, grad_out.
-pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::GradReduceBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [gradp, partials, grad_out] = b else {
-        panic!("grad_reduce takes 3 bindings")
+        unreachable!("grad_reduce takes 3 bindings, as super::dispatch checked")
     };
     let p: GradParams = super::uniform(gradp);
     let row = d.grad_row();

@@ -19,6 +19,7 @@ pub mod mlp;
 pub mod rng;
 pub mod rollout;
 
+use crate::contract::{check_dispatch, Bound, Contents};
 use crate::shaders::{Kernel, ShaderDims};
 use std::marker::PhantomData;
 
@@ -53,18 +54,42 @@ impl<'a, T: Copy> Shared<'a, T> {
     }
 }
 
-/// Runs `kernel` over `workgroups` workgroups with `bindings` in `@binding` order.
-pub fn dispatch(kernel: Kernel, dims: &ShaderDims, workgroups: u32, bindings: &mut [&mut [u32]]) {
+/// Runs `kernel`, built for `dims`, over `workgroups` workgroups with
+/// `bindings` in `@binding` order, after checking them against the kernel's
+/// contract ([`crate::contract::check_dispatch`]): a dispatch that would
+/// index past a buffer, or whose workgroups do not cover its work, fails
+/// before anything runs.
+pub fn dispatch(
+    kernel: Kernel,
+    dims: &ShaderDims,
+    workgroups: u32,
+    bindings: &mut [&mut [u32]],
+) -> anyhow::Result<()> {
+    let bound: Vec<Bound> = bindings
+        .iter()
+        .map(|b| Bound {
+            bytes: b.len() as u64 * 4,
+            kind: None,
+            contents: Contents::Data(bytemuck::cast_slice(b)),
+        })
+        .collect();
+    check_dispatch(kernel, dims, workgroups, &bound)?;
+    run_checked(kernel, dims, bindings);
+    Ok(())
+}
+
+/// [`dispatch`] for bindings already checked (the CPU engine checks whole recordings).
+pub(crate) fn run_checked(kernel: Kernel, dims: &ShaderDims, bindings: &mut [&mut [u32]]) {
     match kernel {
         Kernel::EnvReset => env_reset::run(dims, bindings),
         Kernel::EnvStep => env_step::run(dims, bindings),
         Kernel::Rollout => rollout::run(dims, bindings),
         Kernel::GaeLoop => gae_loop::run(bindings),
         Kernel::GaeScan => gae_scan::run(bindings),
-        Kernel::AdvStats => adv_stats::run(workgroups, bindings),
+        Kernel::AdvStats => adv_stats::run(bindings),
         Kernel::Grad => grad::run(dims, bindings),
         Kernel::GradReduce => grad_reduce::run(dims, bindings),
-        Kernel::EvPartials => ev_partials::run(workgroups, bindings),
+        Kernel::EvPartials => ev_partials::run(dims, bindings),
     }
 }
 

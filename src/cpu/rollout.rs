@@ -95,12 +95,13 @@ pub fn main(
     *ep_stats = stats;
 }
 
-/// Bindings as in the WGSL: envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range.
-pub fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+/// The kernel over buffers in the order of [`crate::bindings::RolloutBindings`], which
+/// [`super::dispatch`] checked against the kernel's contract.
+pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range, bank, agents] =
         b
     else {
-        panic!("rollout takes 11 bindings")
+        unreachable!("rollout takes 11 bindings, as super::dispatch checked")
     };
     let bank: &[u32] = bank;
     let agents: &[AgentParams] = super::view(agents);

@@ -2,26 +2,33 @@
 
 pub mod adapter;
 
+use crate::contract::Ledger;
 use crate::recording::{split_workgroups, BufferId, BufferKind, Engine, Profile, Recording, Step};
 use crate::shaders::{Binding, Kernel, ShaderDims};
 use anyhow::{anyhow, bail};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-struct Pipeline {
-    pipeline: wgpu::ComputePipeline,
-    layout: wgpu::BindGroupLayout,
+/// A kernel's bind-group layout depends on its sizes only through where the
+/// parameters sit ([`Binding::Params`]: a uniform when they fit one).
+type LayoutKey = (Kernel, bool);
+
+fn layout_key(kernel: Kernel, dims: &ShaderDims) -> LayoutKey {
+    (kernel, dims.params_in_uniform())
 }
 
 pub struct GpuEngine {
     device: wgpu::Device,
     queue: wgpu::Queue,
-    dims: ShaderDims,
     label: String,
-    pipelines: HashMap<Kernel, Pipeline>,
-    buffers: Vec<Option<(wgpu::Buffer, BufferKind)>>,
+    /// Built on first use, for every size a dispatch asks for.
+    pipelines: HashMap<(Kernel, ShaderDims), wgpu::ComputePipeline>,
+    layouts: HashMap<LayoutKey, wgpu::BindGroupLayout>,
+    buffers: Vec<Option<wgpu::Buffer>>,
+    /// Indexed like `buffers`: what the contract checks see of each.
+    ledger: Ledger,
     staging: HashMap<(usize, usize), wgpu::Buffer>,
-    bind_groups: HashMap<(Kernel, Vec<usize>), wgpu::BindGroup>,
+    bind_groups: HashMap<(LayoutKey, Vec<usize>), wgpu::BindGroup>,
     /// Errors wgpu reported outside an error scope, and device loss.
     fault: Arc<Mutex<Option<String>>>,
     /// Dispatch times from timestamp queries, while profiling.
@@ -44,8 +51,9 @@ struct Timestamps {
 
 impl GpuEngine {
     /// An engine on `device` and `queue`, which the caller chose (tests and
-    /// benchmarks pick the adapter); `label` names it in logs.
-    pub fn new(device: wgpu::Device, queue: wgpu::Queue, dims: ShaderDims, label: String) -> Self {
+    /// benchmarks pick the adapter); `label` names it in logs. It runs
+    /// kernels of any size: each dispatch names its own.
+    pub fn new(device: wgpu::Device, queue: wgpu::Queue, label: String) -> Self {
         let fault = Arc::new(Mutex::new(None::<String>));
         let f = fault.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
@@ -62,10 +70,11 @@ impl GpuEngine {
         GpuEngine {
             device,
             queue,
-            dims,
             label,
             pipelines: HashMap::new(),
+            layouts: HashMap::new(),
             buffers: Vec::new(),
+            ledger: Ledger::default(),
             staging: HashMap::new(),
             bind_groups: HashMap::new(),
             fault,
@@ -81,7 +90,6 @@ impl GpuEngine {
     pub fn with_runtime_checks(mut self, on: bool) -> Self {
         self.runtime_checks = on;
         self.pipelines.clear();
-        self.bind_groups.clear();
         self
     }
 
@@ -140,33 +148,16 @@ impl GpuEngine {
         Ok(out)
     }
 
-    fn pipeline(&mut self, kernel: Kernel) -> anyhow::Result<&Pipeline> {
-        if !self.pipelines.contains_key(&kernel) {
-            let p = self.scoped(kernel.name(), |e| e.build_pipeline(kernel))?;
-            self.pipelines.insert(kernel, p);
+    fn layout(
+        &mut self,
+        kernel: Kernel,
+        dims: &ShaderDims,
+    ) -> anyhow::Result<wgpu::BindGroupLayout> {
+        let key = layout_key(kernel, dims);
+        if let Some(l) = self.layouts.get(&key) {
+            return Ok(l.clone());
         }
-        Ok(&self.pipelines[&kernel])
-    }
-
-    fn build_pipeline(&self, kernel: Kernel) -> Pipeline {
-        let source = kernel.source(&self.dims);
-        let desc = wgpu::ShaderModuleDescriptor {
-            label: Some(kernel.name()),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
-        };
-        let module = if self.runtime_checks {
-            self.device.create_shader_module(desc)
-        } else {
-            // SAFETY: every index a kernel computes is bounded by the sizes the
-            // host sized its buffers from (n_envs, T, the prelude's constants),
-            // and every loop by a constant or a uniform; the tests hold every
-            // kernel against its CPU twin at odd sizes, and the rollout with and
-            // without naga's checks. Removing the checks is worth 1.1-1.3x.
-            unsafe {
-                self.device
-                    .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
-            }
-        };
+        let params_uniform = key.1;
         let entries: Vec<wgpu::BindGroupLayoutEntry> = kernel
             .bindings()
             .iter()
@@ -179,9 +170,7 @@ impl GpuEngine {
                         Binding::Uniform => wgpu::BufferBindingType::Uniform,
                         Binding::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
                         Binding::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
-                        Binding::Params if self.dims.params_in_uniform() => {
-                            wgpu::BufferBindingType::Uniform
-                        }
+                        Binding::Params if params_uniform => wgpu::BufferBindingType::Uniform,
                         Binding::Params => wgpu::BufferBindingType::Storage { read_only: true },
                     },
                     has_dynamic_offset: false,
@@ -190,21 +179,66 @@ impl GpuEngine {
                 count: None,
             })
             .collect();
-        let layout = self
-            .device
-            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some(kernel.name()),
-                entries: &entries,
-            });
+        let layout = self.scoped(kernel.name(), |e| {
+            e.device
+                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some(kernel.name()),
+                    entries: &entries,
+                })
+        })?;
+        self.layouts.insert(key, layout.clone());
+        Ok(layout)
+    }
+
+    fn pipeline(
+        &mut self,
+        kernel: Kernel,
+        dims: &ShaderDims,
+    ) -> anyhow::Result<wgpu::ComputePipeline> {
+        if let Some(p) = self.pipelines.get(&(kernel, *dims)) {
+            return Ok(p.clone());
+        }
+        let layout = self.layout(kernel, dims)?;
+        let p = self.scoped(kernel.name(), |e| e.build_pipeline(kernel, dims, &layout))?;
+        self.pipelines.insert((kernel, *dims), p.clone());
+        Ok(p)
+    }
+
+    fn build_pipeline(
+        &self,
+        kernel: Kernel,
+        dims: &ShaderDims,
+        layout: &wgpu::BindGroupLayout,
+    ) -> wgpu::ComputePipeline {
+        let source = kernel.source(dims);
+        let desc = wgpu::ShaderModuleDescriptor {
+            label: Some(kernel.name()),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        };
+        let module = if self.runtime_checks {
+            self.device.create_shader_module(desc)
+        } else {
+            // SAFETY: every index a kernel computes is bounded by its sizes
+            // (`dims`, compiled in) and its uniforms, and every index it reads
+            // from a buffer by what that buffer indexes: `Engine::run` checks
+            // both against the buffers bound before anything runs
+            // (crate::contract); every loop is bounded by a constant or a
+            // uniform. The tests hold every kernel against its CPU twin at odd
+            // sizes, the rollout with and without naga's checks, and hand each
+            // contract mismatched buffers. Removing the checks is worth 1.1-1.3x.
+            unsafe {
+                self.device
+                    .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
+            }
+        };
         let pipeline_layout = self
             .device
             .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                 label: Some(kernel.name()),
-                bind_group_layouts: &[Some(&layout)],
+                bind_group_layouts: &[Some(layout)],
                 immediate_size: 0,
             });
-        let pipeline = self
-            .device
+        self.device
             .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(kernel.name()),
                 layout: Some(&pipeline_layout),
@@ -212,28 +246,30 @@ impl GpuEngine {
                 entry_point: Some("main"),
                 compilation_options: Default::default(),
                 cache: None,
-            });
-        Pipeline { pipeline, layout }
+            })
     }
 
     fn buffer(&self, id: BufferId) -> anyhow::Result<&wgpu::Buffer> {
         self.buffers
             .get(id.0)
             .and_then(Option::as_ref)
-            .map(|(b, _)| b)
             .ok_or_else(|| anyhow!("buffer {} was released", id.0))
     }
 
     fn bind_group(
         &mut self,
         kernel: Kernel,
+        dims: &ShaderDims,
         bindings: &[BufferId],
     ) -> anyhow::Result<wgpu::BindGroup> {
-        let key = (kernel, bindings.iter().map(|b| b.0).collect::<Vec<_>>());
+        let key = (
+            layout_key(kernel, dims),
+            bindings.iter().map(|b| b.0).collect::<Vec<_>>(),
+        );
         if let Some(bg) = self.bind_groups.get(&key) {
             return Ok(bg.clone());
         }
-        let layout = self.pipeline(kernel)?.layout.clone();
+        let layout = self.layout(kernel, dims)?;
         let mut entries = Vec::with_capacity(bindings.len());
         for (i, id) in bindings.iter().enumerate() {
             entries.push(wgpu::BindGroupEntry {
@@ -292,16 +328,19 @@ impl Engine for GpuEngine {
                 mapped_at_creation: false,
             })
         })?;
-        self.buffers.push(Some((buffer, kind)));
-        Ok(BufferId(self.buffers.len() - 1))
+        self.buffers.push(Some(buffer));
+        let id = self.ledger.create(bytes, kind);
+        debug_assert_eq!(id.0, self.buffers.len() - 1);
+        Ok(id)
     }
 
     fn release(&mut self, buffer: BufferId) {
         if let Some(slot) = self.buffers.get_mut(buffer.0) {
-            if let Some((b, _)) = slot.take() {
+            if let Some(b) = slot.take() {
                 b.destroy();
             }
         }
+        self.ledger.release(buffer);
         self.bind_groups
             .retain(|(_, ids), _| !ids.contains(&buffer.0));
         self.staging.retain(|(id, _), _| *id != buffer.0);
@@ -309,6 +348,9 @@ impl Engine for GpuEngine {
 
     fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
         self.check_fault()?;
+        self.check_params_uniform(rec)?;
+        // Nothing runs unless every step keeps its contract.
+        self.ledger.check(rec)?;
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let result = self.run_steps(rec);
         let scope_error = pollster::block_on(scope.pop());
@@ -350,6 +392,40 @@ impl Engine for GpuEngine {
 }
 
 impl GpuEngine {
+    /// Parameters bound as a uniform must sit in a buffer made to be one
+    /// (storage buffers up to the adapter's uniform size are).
+    fn check_params_uniform(&self, rec: &Recording) -> anyhow::Result<()> {
+        for step in &rec.steps {
+            let Step::Dispatch {
+                kernel,
+                dims,
+                bindings,
+                ..
+            } = step
+            else {
+                continue;
+            };
+            if !dims.params_in_uniform() {
+                continue;
+            }
+            for (i, (id, b)) in bindings.iter().zip(kernel.bindings()).enumerate() {
+                if *b != Binding::Params {
+                    continue;
+                }
+                if let Some(buf) = self.buffers.get(id.0).and_then(Option::as_ref) {
+                    if !buf.usage().contains(wgpu::BufferUsages::UNIFORM) {
+                        bail!(
+                            "{} binding {i} (params): a buffer of {} bytes cannot be bound as the uniform these kernel sizes read it from",
+                            kernel.name(),
+                            buf.size()
+                        );
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn run_steps(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
         let new_encoder = |d: &wgpu::Device| {
             d.create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -385,13 +461,19 @@ impl GpuEngine {
                     }
                     self.queue.write_buffer(self.buffer(*buffer)?, 0, data);
                 }
+                Step::Copy { src, dst } => {
+                    let (src, dst) = (self.buffer(*src)?, self.buffer(*dst)?);
+                    encoder.copy_buffer_to_buffer(src, 0, dst, 0, src.size());
+                    encoded = true;
+                }
                 Step::Dispatch {
                     kernel,
+                    dims,
                     workgroups,
                     bindings,
                 } => {
-                    let bg = self.bind_group(*kernel, bindings)?;
-                    let pipeline = &self.pipeline(*kernel)?.pipeline;
+                    let bg = self.bind_group(*kernel, dims, bindings)?;
+                    let pipeline = self.pipeline(*kernel, dims)?;
                     let (x, y) = split_workgroups(*workgroups);
                     let i = timed.len() as u32;
                     let timestamp_writes = timer.as_ref().filter(|t| i < t.3).map(|t| {
@@ -406,7 +488,7 @@ impl GpuEngine {
                         label: Some(kernel.name()),
                         timestamp_writes,
                     });
-                    pass.set_pipeline(pipeline);
+                    pass.set_pipeline(&pipeline);
                     pass.set_bind_group(0, &bg, &[]);
                     pass.dispatch_workgroups(x, y, 1);
                     drop(pass);

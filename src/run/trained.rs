@@ -113,22 +113,21 @@ impl Trained {
         run_episodes(cfg, &self.checkpoint.params, engine, opts, progress)
     }
 
-    /// Evaluates on every held-out map ([`held_out_maps`]), `engine_for`
-    /// giving the engine for each map's config; `progress` is told after each map.
+    /// Evaluates on every held-out map ([`held_out_maps`]) on `engine`,
+    /// which serves every map's sizes; `progress` is told after each map.
     pub fn generalization(
         &self,
         episodes: u32,
         greedy: bool,
         seed: Option<u32>,
-        mut engine_for: impl FnMut(usize, &Config) -> anyhow::Result<Box<dyn Engine>>,
+        engine: &mut dyn Engine,
         mut progress: impl FnMut(usize),
     ) -> anyhow::Result<Generalization> {
         let mut maps = Vec::new();
         for (i, (name, sets)) in held_out_maps(&self.cfg).into_iter().enumerate() {
             let cfg = self.cfg.with_overrides(&sets)?;
             let opts = self.options(&cfg, episodes, greedy, seed, 0)?;
-            let mut engine = engine_for(i, &cfg)?;
-            let (eps, _) = self.run_episodes(&cfg, &mut *engine, &opts, |_, _| {})?;
+            let (eps, _) = self.run_episodes(&cfg, engine, &opts, |_, _| {})?;
             maps.push(MapResult {
                 map: name,
                 summary: summarise(&eps),

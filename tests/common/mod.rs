@@ -9,17 +9,16 @@ use gridnav::cpu_engine::CpuEngine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
 use gridnav::recording::Engine;
-use gridnav::shaders::ShaderDims;
 
-pub fn cpu(dims: ShaderDims) -> Box<dyn Engine> {
-    Box::new(CpuEngine::new(dims))
+pub fn cpu() -> Box<dyn Engine> {
+    Box::new(CpuEngine::new())
 }
 
-pub fn gpu(dims: ShaderDims) -> Box<dyn Engine> {
-    Box::new(gpu_engine(dims))
+pub fn gpu() -> Box<dyn Engine> {
+    Box::new(gpu_engine())
 }
 
-pub fn gpu_engine(dims: ShaderDims) -> GpuEngine {
+pub fn gpu_engine() -> GpuEngine {
     let req = AdapterRequest::from_flags_and_env(None, None).expect("adapter request");
     let req = if req.backend == BackendChoice::Cpu {
         AdapterRequest {
@@ -34,7 +33,7 @@ pub fn gpu_engine(dims: ShaderDims) -> GpuEngine {
         .expect("GPU tests need a wgpu adapter: install Mesa's lavapipe (apt-get install mesa-vulkan-drivers libvulkan1)");
     let info = a.get_info();
     let (device, queue) = adapter::open_device(&a).expect("device");
-    GpuEngine::new(device, queue, dims, info.name)
+    GpuEngine::new(device, queue, info.name)
 }
 
 /// The default config with `base` and then `extra` overrides (`section.key=value`).

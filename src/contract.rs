@@ -1,0 +1,610 @@
+//! What a dispatch needs of the buffers it is given, checked before anything
+//! runs. The GPU kernels are built without bounds checks (src/gpu/mod.rs), and
+//! the CPU twins index with Rust's checks, which panic: so every index a kernel
+//! computes from its sizes (`ShaderDims`, the uniforms it is bound) must land
+//! inside the buffers it is bound, and every index it reads from a buffer
+//! (a minibatch's sample order) inside the buffer it indexes. Both engines run
+//! the same checks, so a recording that breaks them fails the same way on both,
+//! and before any of its steps ran.
+
+use crate::consts::ENV_THREADS;
+use crate::layout::*;
+use crate::recording::{BufferId, BufferKind, Recording, Step};
+use crate::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
+use anyhow::{bail, Context};
+use bytemuck::Pod;
+use std::collections::HashMap;
+use std::mem::size_of;
+
+/// Workgroups of the explained-variance partial sums per agent (ev_partials.wgsl EV_GROUPS).
+const EV_GROUPS: u64 = crate::consts::EV_GROUPS as u64;
+
+/// Fails unless the kernels can be built for `d`: the sizes the config allows.
+pub fn check_dims(d: &ShaderDims) -> anyhow::Result<()> {
+    let in_range = |what: &str, v: u32, lo: u32, hi: u32| {
+        if v < lo || v > hi {
+            bail!("kernel sizes: {what} = {v} is out of range {lo}..={hi}");
+        }
+        Ok(())
+    };
+    in_range("rays", d.rays, 0, 16)?;
+    in_range("hidden units h1", d.h1, 1, 64)?;
+    in_range("hidden units h2", d.h2, 1, 64)?;
+    in_range("map width", d.map_w, 4, 64)?;
+    in_range("map height", d.map_h, 4, 64)?;
+    in_range("agents", d.agents, 1, MAX_AGENTS)?;
+    let actions = if d.turtlebot { 2 } else { 4 };
+    if d.n_actions != actions {
+        bail!(
+            "kernel sizes: {} actions, but the {} dynamics have {actions}",
+            d.n_actions,
+            if d.turtlebot { "turtlebot" } else { "grid" }
+        );
+    }
+    Ok(())
+}
+
+/// What the host knows of one bound buffer's contents.
+#[derive(Clone, Copy, Debug)]
+pub enum Contents<'a> {
+    /// The buffer itself (the CPU twins' slices).
+    Data(&'a [u8]),
+    /// What the engine's ledger kept: a uniform's bytes, and the largest
+    /// word ever uploaded (`None` once a kernel wrote the buffer).
+    Tracked {
+        uniform: &'a [u8],
+        max_word: Option<u32>,
+    },
+}
+
+/// One buffer as a dispatch binds it.
+#[derive(Clone, Copy, Debug)]
+pub struct Bound<'a> {
+    /// Bytes the buffer was made with.
+    pub bytes: u64,
+    /// How it was made; `None` for a bare slice (no kind to compare).
+    pub kind: Option<BufferKind>,
+    pub contents: Contents<'a>,
+}
+
+impl Bound<'_> {
+    fn uniform<T: Pod>(&self) -> Option<T> {
+        let bytes = match self.contents {
+            Contents::Data(d) => d,
+            Contents::Tracked { uniform, .. } => uniform,
+        };
+        let n = size_of::<T>();
+        (bytes.len() >= n).then(|| bytemuck::pod_read_unaligned(&bytes[..n]))
+    }
+
+    fn max_word(&self) -> Option<u32> {
+        match self.contents {
+            Contents::Data(d) => Some(max_word(d)),
+            Contents::Tracked { max_word, .. } => max_word,
+        }
+    }
+}
+
+/// The largest little-endian u32 word of `bytes` (0 when empty).
+pub fn max_word(bytes: &[u8]) -> u32 {
+    bytes
+        .chunks_exact(4)
+        .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+        .max()
+        .unwrap_or(0)
+}
+
+/// The binding names of `kernel`, as the WGSL declares them, in `@binding` order.
+fn binding_name(kernel: Kernel, i: usize) -> &'static str {
+    crate::bindings::names(kernel)
+        .get(i)
+        .copied()
+        .unwrap_or("?")
+}
+
+/// One kernel's checks over its bound buffers.
+struct Checker<'a, 'b> {
+    kernel: Kernel,
+    bound: &'a [Bound<'b>],
+}
+
+impl Checker<'_, '_> {
+    fn at(&self, i: usize) -> String {
+        format!(
+            "{} binding {i} ({})",
+            self.kernel.name(),
+            binding_name(self.kernel, i)
+        )
+    }
+
+    /// Binding `i` holds at least `bytes` bytes; `what` says why it must.
+    fn need(&self, i: usize, bytes: u128, what: impl FnOnce() -> String) -> anyhow::Result<()> {
+        let have = self.bound[i].bytes;
+        if (have as u128) < bytes {
+            bail!(
+                "{}: the buffer has {have} bytes, the kernel uses {bytes} ({})",
+                self.at(i),
+                what()
+            );
+        }
+        Ok(())
+    }
+
+    fn uniform<T: Pod>(&self, i: usize) -> anyhow::Result<T> {
+        self.need(i, size_of::<T>() as u128, || {
+            std::any::type_name::<T>()
+                .rsplit("::")
+                .next()
+                .unwrap_or("struct")
+                .to_string()
+        })?;
+        self.bound[i]
+            .uniform()
+            .with_context(|| format!("{}: its contents are unknown", self.at(i)))
+    }
+
+    /// Every word of index buffer `i` is below `limit` (elements of what it indexes).
+    fn indices_below(&self, i: usize, limit: u128, what: &str) -> anyhow::Result<()> {
+        match self.bound[i].max_word() {
+            Some(m) if (m as u128) < limit => Ok(()),
+            Some(m) => bail!(
+                "{}: holds sample index {m}, but {what} has {limit} samples",
+                self.at(i)
+            ),
+            None => bail!(
+                "{}: a kernel wrote this buffer, so its indices cannot be checked: upload the sample order",
+                self.at(i)
+            ),
+        }
+    }
+
+    /// The agents uniform: the WGSL declares `array<AgentParams, N_AGENTS>`.
+    fn agents(&self, i: usize, d: &ShaderDims) -> anyhow::Result<()> {
+        self.need(
+            i,
+            d.agents as u128 * size_of::<AgentParams>() as u128,
+            || format!("{} agents' settings", d.agents),
+        )
+    }
+
+    /// The agents' parameters, `[K][agent_params]` f32.
+    fn params(&self, i: usize, d: &ShaderDims) -> anyhow::Result<()> {
+        self.need(i, d.agents as u128 * d.agent_params() as u128 * 4, || {
+            format!("{} agents of {} parameters", d.agents, d.agent_params())
+        })
+    }
+
+    fn covers(&self, workgroups: u32, needed: u128, what: &str) -> anyhow::Result<()> {
+        if (workgroups as u128) < needed {
+            bail!(
+                "{}: {workgroups} workgroups do not cover the work: {what} needs {needed}",
+                self.kernel.name()
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Envs in blocks of `epa` per agent must name agents the kernels were built for.
+fn check_agent_blocks(kernel: Kernel, d: &ShaderDims, n: u32, epa: u32) -> anyhow::Result<()> {
+    if epa == 0 {
+        bail!("{}: envs_per_agent is 0", kernel.name());
+    }
+    let agents = n.div_ceil(epa);
+    if agents > d.agents {
+        bail!(
+            "{}: {n} envs in blocks of {epa} make {agents} agents, but the kernels are built for {}",
+            kernel.name(),
+            d.agents
+        );
+    }
+    Ok(())
+}
+
+/// Fails unless `kernel` over `workgroups` workgroups, built for `d`, stays
+/// inside the buffers `bound` (in `@binding` order) and covers its work.
+pub fn check_dispatch(
+    kernel: Kernel,
+    d: &ShaderDims,
+    workgroups: u32,
+    bound: &[Bound],
+) -> anyhow::Result<()> {
+    check_dims(d)?;
+    let kinds = kernel.bindings();
+    if bound.len() != kinds.len() {
+        bail!(
+            "{}: {} buffers bound, the kernel declares {}",
+            kernel.name(),
+            bound.len(),
+            kinds.len()
+        );
+    }
+    let c = Checker { kernel, bound };
+    for (i, (b, want)) in bound.iter().zip(kinds).enumerate() {
+        let want = match want {
+            Binding::Uniform => BufferKind::Uniform,
+            _ => BufferKind::Storage,
+        };
+        if let Some(kind) = b.kind {
+            if kind != want {
+                bail!(
+                    "{}: a {kind:?} buffer where the kernel binds {want:?}",
+                    c.at(i)
+                );
+            }
+        }
+    }
+    let u = |v: u32| v as u128;
+    let od = u(d.obs_dim());
+    let mw = u(d.map_words());
+    match kernel {
+        Kernel::EnvReset | Kernel::EnvStep | Kernel::Rollout => {
+            let p: EnvParams = c.uniform(0)?;
+            let n = u(p.n_envs);
+            check_agent_blocks(kernel, d, p.n_envs, p.envs_per_agent)?;
+            if p.max_steps == 0 {
+                bail!("{}: max_steps is 0", kernel.name());
+            }
+            c.covers(
+                workgroups,
+                n.div_ceil(ENV_THREADS as u128),
+                "one invocation per env",
+            )?;
+            // Positions of env_state, maps, map_bank and agents, then the stepping ones.
+            let (state, maps, bank, agents) = match kernel {
+                Kernel::EnvReset => (1, 2, 3, 4),
+                Kernel::EnvStep => (1, 2, 8, 9),
+                _ => (2, 3, 9, 10),
+            };
+            c.need(state, n * size_of::<EnvState>() as u128, || {
+                format!("{n} env states")
+            })?;
+            c.need(maps, n * 2 * mw * 4, || {
+                format!("{n} envs x 2 masks x {mw} words")
+            })?;
+            c.need(bank, u(p.file_maps) * mw * 4, || {
+                format!("{} file maps x {mw} words", p.file_maps)
+            })?;
+            c.agents(agents, d)?;
+            if kernel == Kernel::EnvReset {
+                return Ok(());
+            }
+            let (stats, obs, trans, range) = match kernel {
+                Kernel::EnvStep => (3, 5, 6, 7),
+                _ => (4, 5, 6, 8),
+            };
+            let r: StepRange = c.uniform(range)?;
+            if r.t_begin > r.t_end {
+                bail!(
+                    "{}: step range {}..{} runs backwards",
+                    kernel.name(),
+                    r.t_begin,
+                    r.t_end
+                );
+            }
+            let rows = u(r.t_end) * n;
+            c.need(stats, n * size_of::<EpisodeStats>() as u128, || {
+                format!("{n} episode statistics")
+            })?;
+            c.need(obs, rows * od * 4, || {
+                format!("{} steps x {n} envs x {od} features", r.t_end)
+            })?;
+            c.need(trans, rows * size_of::<Transition>() as u128, || {
+                format!("{} steps x {n} envs", r.t_end)
+            })?;
+            if kernel == Kernel::EnvStep {
+                c.need(4, rows * 4, || {
+                    format!("{} steps x {n} envs of actions", r.t_end)
+                })?;
+            } else {
+                c.params(1, d)?;
+                c.need(7, n * 4, || format!("{n} values"))?;
+            }
+        }
+        Kernel::GaeLoop | Kernel::GaeScan => {
+            let p: GaeParams = c.uniform(0)?;
+            let (n, t) = (u(p.n_envs), u(p.rollout_len));
+            check_agent_blocks(kernel, d, p.n_envs, p.envs_per_agent)?;
+            if kernel == Kernel::GaeScan {
+                c.covers(workgroups, n, "one workgroup per env")?;
+            } else {
+                c.covers(
+                    workgroups,
+                    n.div_ceil(ENV_THREADS as u128),
+                    "one invocation per env",
+                )?;
+            }
+            c.need(1, t * n * size_of::<Transition>() as u128, || {
+                format!("{t} steps x {n} envs")
+            })?;
+            c.need(2, n * 4, || format!("{n} values"))?;
+            c.need(3, t * n * 8, || format!("{t} steps x {n} envs"))?;
+            c.agents(4, d)?;
+        }
+        Kernel::EvPartials => {
+            let p: GaeParams = c.uniform(0)?;
+            let (n, t, epa) = (u(p.n_envs), u(p.rollout_len), u(p.envs_per_agent));
+            if p.envs_per_agent == 0 {
+                bail!("{}: envs_per_agent is 0", kernel.name());
+            }
+            let k = u(d.agents);
+            c.covers(workgroups, k * EV_GROUPS as u128, "each agent's groups")?;
+            // Agent k's last sample sits at (T - 1) * N + k * epa + epa - 1.
+            let reach = if t == 0 { 0 } else { (t - 1) * n + k * epa };
+            let what = || format!("{k} agents x {epa} envs over {t} steps of {n} envs");
+            c.need(1, reach * size_of::<Transition>() as u128, what)?;
+            c.need(2, reach * 8, what)?;
+            c.need(3, k * EV_GROUPS as u128 * 16, || {
+                format!("{k} agents x {EV_GROUPS} partial sums")
+            })?;
+        }
+        Kernel::AdvStats => {
+            let p: GradParams = c.uniform(0)?;
+            if p.minibatches == 0 {
+                bail!("{}: minibatches is 0", kernel.name());
+            }
+            let groups = u(p.agents) * u(p.minibatches);
+            c.covers(workgroups, groups, "one workgroup per agent and minibatch")?;
+            if p.agents > 0 {
+                let last = u(p.agents - 1) * u(p.batch) + u(p.minibatches) * u(p.mb_size);
+                c.need(1, last * 4, || {
+                    format!(
+                        "{} agents' orders of {} samples, {} minibatches of {}",
+                        p.agents, p.batch, p.minibatches, p.mb_size
+                    )
+                })?;
+                c.indices_below(1, c.bound[2].bytes as u128 / 8, "adv_ret")?;
+            }
+            c.need(3, groups * 8, || format!("{groups} minibatches"))?;
+        }
+        Kernel::Grad => {
+            let p: GradParams = c.uniform(0)?;
+            let block = u(d.grad_block());
+            if p.n_blocks == 0 {
+                bail!("{}: n_blocks is 0", kernel.name());
+            }
+            if p.agents > d.agents {
+                bail!(
+                    "{}: {} agents in the minibatch, the kernels are built for {}",
+                    kernel.name(),
+                    p.agents,
+                    d.agents
+                );
+            }
+            if u(p.n_blocks) * block < u(p.mb_size) {
+                bail!(
+                    "{}: {} blocks of {block} samples do not cover a minibatch of {}",
+                    kernel.name(),
+                    p.n_blocks,
+                    p.mb_size
+                );
+            }
+            let (k, nb) = (u(p.agents), u(p.n_blocks));
+            c.covers(workgroups, k * nb, "each agent's blocks")?;
+            c.params(1, d)?;
+            if p.agents > 0 && p.mb_size > 0 {
+                let last = (k - 1) * u(p.batch) + u(p.mb_start) + u(p.mb_size);
+                c.need(5, last * 4, || {
+                    format!(
+                        "{k} agents' orders of {} samples, minibatch {}..{}",
+                        p.batch,
+                        p.mb_start,
+                        p.mb_start + p.mb_size
+                    )
+                })?;
+                let samples = (c.bound[2].bytes as u128 / (od * 4))
+                    .min(c.bound[3].bytes as u128 / size_of::<Transition>() as u128)
+                    .min(c.bound[4].bytes as u128 / 8);
+                c.indices_below(5, samples, "obs_buf, transitions or adv_ret")?;
+            }
+            if p.norm_adv == 1 {
+                if p.mb_index >= p.minibatches {
+                    bail!(
+                        "{}: minibatch {} of {}",
+                        kernel.name(),
+                        p.mb_index,
+                        p.minibatches
+                    );
+                }
+                c.need(6, k * u(p.minibatches) * 8, || {
+                    format!("{k} agents x {} minibatches", p.minibatches)
+                })?;
+            }
+            c.need(7, k * nb * u(d.grad_row() as u32) * 4, || {
+                format!("{k} agents x {nb} blocks x {} floats", d.grad_row())
+            })?;
+            c.agents(8, d)?;
+        }
+        Kernel::GradReduce => {
+            let p: GradParams = c.uniform(0)?;
+            let (k, nb, row) = (u(p.agents), u(p.n_blocks), u(d.grad_row() as u32));
+            c.covers(workgroups, k * row, "one workgroup per agent and entry")?;
+            c.need(1, k * nb * row * 4, || {
+                format!("{k} agents x {nb} blocks x {row} floats")
+            })?;
+            c.need(2, k * row * 4, || format!("{k} agents x {row} floats"))?;
+        }
+    }
+    Ok(())
+}
+
+/// What an engine's ledger keeps of one buffer.
+#[derive(Clone, Debug)]
+struct Entry {
+    bytes: u64,
+    kind: BufferKind,
+    /// A uniform's contents (uploads land at its start).
+    uniform: Vec<u8>,
+    /// The largest word in the buffer; `None` once a kernel wrote it.
+    max_word: Option<u32>,
+    /// Bytes from the start that may be nonzero.
+    extent: u64,
+}
+
+impl Entry {
+    fn upload(&mut self, data: &[u8]) {
+        if self.kind == BufferKind::Uniform {
+            self.uniform[..data.len()].copy_from_slice(data);
+        }
+        let m = max_word(data);
+        let len = data.len() as u64;
+        // Past `extent` the buffer is still zero.
+        if len >= self.extent {
+            self.max_word = Some(m);
+            self.extent = len;
+        } else {
+            self.max_word = self.max_word.map(|old| old.max(m));
+        }
+    }
+
+    /// A kernel wrote it: any of its bytes may hold anything.
+    fn written(&mut self) {
+        self.max_word = None;
+        self.extent = self.bytes;
+    }
+}
+
+/// Sizes, kinds and host-known contents of an engine's buffers, indexed by
+/// [`BufferId`]: what [`check_dispatch`] needs on an engine whose buffers the
+/// host cannot read (and uses on the CPU too, so both fail alike).
+#[derive(Debug, Default)]
+pub struct Ledger {
+    entries: Vec<Option<Entry>>,
+}
+
+impl Ledger {
+    /// Records a new zeroed buffer; its id is the next index.
+    pub fn create(&mut self, bytes: u64, kind: BufferKind) -> BufferId {
+        let uniform = match kind {
+            BufferKind::Uniform => vec![0; bytes as usize],
+            BufferKind::Storage => Vec::new(),
+        };
+        self.entries.push(Some(Entry {
+            bytes,
+            kind,
+            uniform,
+            max_word: Some(0),
+            extent: 0,
+        }));
+        BufferId(self.entries.len() - 1)
+    }
+
+    pub fn release(&mut self, id: BufferId) {
+        if let Some(e) = self.entries.get_mut(id.0) {
+            *e = None;
+        }
+    }
+
+    /// Bytes buffer `id` was made with.
+    pub fn bytes(&self, id: BufferId) -> Option<u64> {
+        self.entries.get(id.0)?.as_ref().map(|e| e.bytes)
+    }
+
+    /// Checks every step of `rec` in order, as its uploads and dispatches
+    /// would leave the buffers, and on success keeps what they leave.
+    pub fn check(&mut self, rec: &Recording) -> anyhow::Result<()> {
+        let mut touched: HashMap<usize, Entry> = HashMap::new();
+        fn entry<'a>(
+            entries: &'a [Option<Entry>],
+            touched: &'a mut HashMap<usize, Entry>,
+            id: BufferId,
+        ) -> anyhow::Result<&'a mut Entry> {
+            match touched.entry(id.0) {
+                std::collections::hash_map::Entry::Occupied(o) => Ok(o.into_mut()),
+                std::collections::hash_map::Entry::Vacant(v) => {
+                    let e = entries
+                        .get(id.0)
+                        .and_then(Option::as_ref)
+                        .with_context(|| format!("buffer {} was released or never made", id.0))?;
+                    Ok(v.insert(e.clone()))
+                }
+            }
+        }
+        for (s, step) in rec.steps.iter().enumerate() {
+            let at = || format!("step {s} of the recording");
+            match step {
+                Step::Upload { buffer, data } => {
+                    let e = entry(&self.entries, &mut touched, *buffer).with_context(at)?;
+                    if data.len() as u64 > e.bytes {
+                        bail!(
+                            "{}: upload of {} bytes into buffer {} of {} bytes",
+                            at(),
+                            data.len(),
+                            buffer.0,
+                            e.bytes
+                        );
+                    }
+                    e.upload(data);
+                }
+                Step::Download { buffer } => {
+                    entry(&self.entries, &mut touched, *buffer).with_context(at)?;
+                }
+                Step::Dispatch {
+                    kernel,
+                    dims,
+                    workgroups,
+                    bindings,
+                } => {
+                    for (i, a) in bindings.iter().enumerate() {
+                        if bindings[..i].contains(a) {
+                            bail!("{}: {} binds buffer {} twice", at(), kernel.name(), a.0);
+                        }
+                        entry(&self.entries, &mut touched, *a)
+                            .with_context(|| format!("{}: {}", at(), kernel.name()))?;
+                    }
+                    let bound: Vec<Bound> = bindings
+                        .iter()
+                        .map(|id| {
+                            let e = &touched[&id.0];
+                            Bound {
+                                bytes: e.bytes,
+                                kind: Some(e.kind),
+                                contents: Contents::Tracked {
+                                    uniform: &e.uniform,
+                                    max_word: e.max_word,
+                                },
+                            }
+                        })
+                        .collect();
+                    check_dispatch(*kernel, dims, *workgroups, &bound).with_context(at)?;
+                    for (id, b) in bindings.iter().zip(kernel.bindings()) {
+                        if *b == Binding::ReadWrite {
+                            touched.get_mut(&id.0).expect("checked above").written();
+                        }
+                    }
+                }
+                Step::Copy { src, dst } => {
+                    let from = entry(&self.entries, &mut touched, *src)
+                        .with_context(at)?
+                        .clone();
+                    let to = entry(&self.entries, &mut touched, *dst).with_context(at)?;
+                    let storage =
+                        from.kind == BufferKind::Storage && to.kind == BufferKind::Storage;
+                    if from.bytes > to.bytes || !storage || src == dst {
+                        bail!(
+                            "{}: copies go between two storage buffers, the destination at least as large: buffer {} ({} bytes, {:?}) into buffer {} ({} bytes, {:?})",
+                            at(),
+                            src.0,
+                            from.bytes,
+                            from.kind,
+                            dst.0,
+                            to.bytes,
+                            to.kind
+                        );
+                    }
+                    // Past the copied bytes the destination keeps what it had.
+                    if from.bytes >= to.extent {
+                        to.max_word = from.max_word;
+                        to.extent = from.extent;
+                    } else {
+                        to.max_word = from.max_word.zip(to.max_word).map(|(a, b)| a.max(b));
+                    }
+                }
+            }
+        }
+        for (i, e) in touched {
+            self.entries[i] = Some(e);
+        }
+        Ok(())
+    }
+}
