@@ -2,7 +2,7 @@
 //! kernels' CPU twins (multi-threaded over envs, blocks or entries).
 
 use crate::contract::Ledger;
-use crate::recording::{BufferId, BufferKind, Engine, Profile, Recording, Step};
+use crate::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step};
 use anyhow::Context;
 
 /// Serves kernels of any size: each dispatch names its own `ShaderDims`.
@@ -39,11 +39,16 @@ impl Engine for CpuEngine {
         if kind == BufferKind::Uniform && bytes > 65536 {
             anyhow::bail!("uniform buffer '{label}' of {bytes} bytes: uniforms hold at most 65536");
         }
+        let too_large = || format!("buffer '{label}' of {bytes} bytes does not fit in memory");
         let words = usize::try_from(bytes.div_ceil(16))
             .ok()
             .and_then(|w| w.checked_mul(4))
-            .with_context(|| format!("buffer '{label}' of {bytes} bytes is too large"))?;
-        self.buffers.push(Some(vec![0; words.max(4)]));
+            .with_context(too_large)?
+            .max(4);
+        let mut buf = Vec::new();
+        buf.try_reserve_exact(words).ok().with_context(too_large)?;
+        buf.resize(words, 0);
+        self.buffers.push(Some(buf));
         let id = self.ledger.create(bytes, kind);
         debug_assert_eq!(id.0, self.buffers.len() - 1);
         Ok(id)
@@ -56,7 +61,7 @@ impl Engine for CpuEngine {
         self.ledger.release(buffer);
     }
 
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
+    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
         // Nothing runs unless every step keeps its contract.
         self.ledger.check(rec)?;
         let mut out = Vec::new();
@@ -110,11 +115,11 @@ impl Engine for CpuEngine {
                 }
                 Step::Download { buffer } => {
                     let buf = self.buffer_mut(*buffer)?;
-                    out.push(bytemuck::cast_slice(buf).to_vec());
+                    out.push((*buffer, bytemuck::cast_slice(buf).to_vec()));
                 }
             }
         }
-        Ok(out)
+        Ok(Downloads::new(out))
     }
 
     fn describe(&self) -> String {

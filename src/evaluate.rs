@@ -3,12 +3,13 @@
 //! offset), runs `max_steps` steps through the same rollout kernel as
 //! training, and reports that one episode.
 
+use crate::bindings::{EnvResetBindings, RolloutBindings};
 use crate::config::Config;
 use crate::consts::ENV_THREADS;
 use crate::kernels::Scratch;
 use crate::layout::*;
 use crate::recording::{BufferId, BufferKind, Engine};
-use crate::shaders::{step_ranges, Kernel, ShaderDims};
+use crate::shaders::{step_ranges, ShaderDims};
 use anyhow::{bail, Context};
 
 /// Episodes run side by side. Fixed, so that episode i gets the same seed
@@ -196,23 +197,26 @@ pub fn run_episodes(
         p.rollout_len = chunk;
         bufs.rec.upload(envp, &[p]);
         bufs.rec.dispatch(
-            Kernel::EnvReset,
             &dims,
             n.div_ceil(ENV_THREADS),
-            &[envp, state, maps, bank_buf, agents],
+            EnvResetBindings {
+                envp,
+                env_state: state,
+                maps,
+                map_bank: bank_buf,
+                agents,
+            },
         );
-        bufs.rec.download(state);
-        bufs.rec.download(maps);
-        let out = bufs.flush().context("starting the evaluation episodes")?;
-        let mut states: Vec<EnvState> =
-            bytemuck::pod_collect_to_vec(&out[0][..n as usize * std::mem::size_of::<EnvState>()]);
+        let (state_id, maps_id) = (bufs.rec.download(state), bufs.rec.download(maps));
+        let mut out = bufs.flush().context("starting the evaluation episodes")?;
+        let mut states: Vec<EnvState> = out.take(state_id, n as usize)?;
         // Whole episodes from step 0, each one counted.
         for s in &mut states {
             s.step = 0;
             s.counted = 1;
         }
         bufs.rec.upload(state, &states);
-        let map_words: Vec<u32> = bytemuck::pod_collect_to_vec(&out[1][..n as usize * mw * 4]);
+        let map_words: Vec<u32> = out.take(maps_id, n as usize * mw)?;
         let tracing = if b == 0 {
             opts.traced.min(n) as usize
         } else {
@@ -239,20 +243,26 @@ pub fn run_episodes(
                 r.greedy = opts.greedy as u32;
                 bufs.rec.upload(id, &[r]);
                 bufs.rec.dispatch(
-                    Kernel::Rollout,
                     &dims,
                     n.div_ceil(ENV_THREADS),
-                    &[
-                        envp, pbuf, state, maps, stats, obs, trans, last_value, id, bank_buf,
+                    RolloutBindings {
+                        envp,
+                        params: pbuf,
+                        env_state: state,
+                        maps,
+                        ep_stats: stats,
+                        obs_buf: obs,
+                        transitions: trans,
+                        last_value,
+                        range: id,
+                        map_bank: bank_buf,
                         agents,
-                    ],
+                    },
                 );
                 if tracing > 0 {
-                    bufs.rec.download(state);
-                    let o = bufs.flush().context("running the evaluation episodes")?;
-                    let after: Vec<EnvState> = bytemuck::pod_collect_to_vec(
-                        &o[0][..tracing * std::mem::size_of::<EnvState>()],
-                    );
+                    let after_id = bufs.rec.download(state);
+                    let mut o = bufs.flush().context("running the evaluation episodes")?;
+                    let after: Vec<EnvState> = o.take(after_id, tracing)?;
                     // The state after the episode's last step is the next episode's start.
                     if done + r.t_end < max_steps {
                         for ((path, targets), s) in paths.iter_mut().zip(&after) {
@@ -262,11 +272,9 @@ pub fn run_episodes(
                     }
                 }
             }
-            bufs.rec.download(stats);
-            let out = bufs.flush().context("running the evaluation episodes")?;
-            let st: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
-                &out[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
-            );
+            let stats_id = bufs.rec.download(stats);
+            let mut out = bufs.flush().context("running the evaluation episodes")?;
+            let st: Vec<EpisodeStats> = out.take(stats_id, n as usize)?;
             for (sum, s) in sums.iter_mut().zip(&st) {
                 if s.steps != len {
                     bail!(

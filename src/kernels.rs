@@ -3,10 +3,11 @@
 //! against the CPU twins. Every call makes its buffers, runs one recording
 //! and frees them.
 
+use crate::bindings::*;
 use crate::consts::ENV_THREADS;
 use crate::layout::*;
-use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::{step_ranges, Kernel, ShaderDims};
+use crate::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
+use crate::shaders::{step_ranges, ShaderDims};
 use anyhow::Context;
 use bytemuck::Pod;
 
@@ -60,12 +61,12 @@ impl<'a> Scratch<'a> {
     }
 
     /// Runs the recording so far (and starts a new one).
-    pub(crate) fn flush(&mut self) -> anyhow::Result<Vec<Vec<u8>>> {
+    pub(crate) fn flush(&mut self) -> anyhow::Result<Downloads> {
         let rec = std::mem::take(&mut self.rec);
         self.engine.run(&rec)
     }
 
-    fn run(mut self) -> anyhow::Result<Vec<Vec<u8>>> {
+    fn run(mut self) -> anyhow::Result<Downloads> {
         let rec = std::mem::take(&mut self.rec);
         self.engine.run(&rec)
     }
@@ -79,10 +80,6 @@ impl Drop for Scratch<'_> {
             self.engine.release(id);
         }
     }
-}
-
-fn cast<T: Pod>(bytes: &[u8], n: usize) -> Vec<T> {
-    bytemuck::pod_collect_to_vec(&bytes[..n * std::mem::size_of::<T>()])
 }
 
 /// Env state and maps `[N][2][map_words]` of every env.
@@ -157,17 +154,21 @@ pub fn env_reset(
     let bank_buf = s.buffer("map_bank", BufferKind::Storage, bank_words(bank))?;
     let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
     s.rec.dispatch(
-        Kernel::EnvReset,
         d,
         (n as u32).div_ceil(ENV_THREADS),
-        &[envp, state, maps, bank_buf, agents],
+        EnvResetBindings {
+            envp,
+            env_state: state,
+            maps,
+            map_bank: bank_buf,
+            agents,
+        },
     );
-    s.rec.download(state);
-    s.rec.download(maps);
-    let out = s.run()?;
+    let (state, maps) = (s.rec.download(state), s.rec.download(maps));
+    let mut out = s.run()?;
     Ok(Envs {
-        states: cast(&out[0], n),
-        maps: cast(&out[1], n * mw),
+        states: out.take(state, n)?,
+        maps: out.take(maps, n * mw)?,
         bank: bank.to_vec(),
     })
 }
@@ -236,54 +237,68 @@ fn steps(
                 );
             }
             let params = s.buffer("params", BufferKind::Storage, params)?;
-            let last = s.zeroed("last_value", n * 4)?;
-            for r in ranges {
+            let last_value = s.zeroed("last_value", n * 4)?;
+            for range in ranges {
                 s.rec.dispatch(
-                    Kernel::Rollout,
                     d,
                     wg,
-                    &[
-                        envp, params, state, maps, stats, obs, trans, last, r, bank, agents,
-                    ],
+                    RolloutBindings {
+                        envp,
+                        params,
+                        env_state: state,
+                        maps,
+                        ep_stats: stats,
+                        obs_buf: obs,
+                        transitions: trans,
+                        last_value,
+                        range,
+                        map_bank: bank,
+                        agents,
+                    },
                 );
             }
-            Some(last)
+            Some(last_value)
         }
         Err(actions) => {
             let actions = s.buffer("actions", BufferKind::Storage, actions)?;
-            for r in ranges {
+            for range in ranges {
                 s.rec.dispatch(
-                    Kernel::EnvStep,
                     d,
                     wg,
-                    &[
-                        envp, state, maps, stats, actions, obs, trans, r, bank, agents,
-                    ],
+                    EnvStepBindings {
+                        envp,
+                        env_state: state,
+                        maps,
+                        ep_stats: stats,
+                        actions,
+                        obs_buf: obs,
+                        transitions: trans,
+                        range,
+                        map_bank: bank,
+                        agents,
+                    },
                 );
             }
             None
         }
     };
-    for b in [state, maps, stats, obs, trans] {
-        s.rec.download(b);
-    }
-    if let Some(l) = last {
-        s.rec.download(l);
-    }
-    let out = s.run()?;
+    let rec = &mut s.rec;
+    let (state, maps, stats) = (rec.download(state), rec.download(maps), rec.download(stats));
+    let (obs, trans) = (rec.download(obs), rec.download(trans));
+    let last = last.map(|l| rec.download(l));
+    let mut out = s.run()?;
     Ok(Rollout {
         envs: Envs {
-            states: cast(&out[0], n),
-            maps: cast(&out[1], envs.maps.len()),
+            states: out.take(state, n)?,
+            maps: out.take(maps, envs.maps.len())?,
             bank: envs.bank.clone(),
         },
-        ep_stats: cast(&out[2], n),
-        obs: cast(&out[3], t * n * od),
-        transitions: cast(&out[4], t * n),
-        last_value: if last.is_some() {
-            cast(&out[5], n)
-        } else {
-            vec![0.0; n]
+        ep_stats: out.take(stats, n)?,
+        obs: out.take(obs, t * n * od)?,
+        transitions: out.take(trans, t * n)?,
+        last_value: match last {
+            Some(l) => out.take(l, n)?,
+            None => vec![0.0; n],
         },
     })
 }
@@ -348,17 +363,23 @@ pub fn gae(
     let gaep = s.buffer("gaep", BufferKind::Uniform, std::slice::from_ref(p))?;
     let trans = s.buffer("transitions", BufferKind::Storage, transitions)?;
     let last = s.buffer("last_value", BufferKind::Storage, last_value)?;
-    let out = s.zeroed("adv_ret", n * t * 8)?;
+    let adv_ret = s.zeroed("adv_ret", n * t * 8)?;
     let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
-    let (kernel, wg) = if scan {
-        (Kernel::GaeScan, n as u32)
-    } else {
-        (Kernel::GaeLoop, (n as u32).div_ceil(ENV_THREADS))
+    let b = GaeBindings {
+        gaep,
+        transitions: trans,
+        last_value: last,
+        adv_ret,
+        agents,
     };
-    s.rec
-        .dispatch(kernel, d, wg, &[gaep, trans, last, out, agents]);
-    s.rec.download(out);
-    Ok(cast(&s.run()?[0], n * t))
+    if scan {
+        s.rec.dispatch(d, n as u32, KernelCall::GaeScan(b));
+    } else {
+        s.rec
+            .dispatch(d, (n as u32).div_ceil(ENV_THREADS), KernelCall::GaeLoop(b));
+    }
+    let out = s.rec.download(adv_ret);
+    s.run()?.take(out, n * t)
 }
 
 /// The samples of one minibatch gradient call.
@@ -395,11 +416,19 @@ pub fn adv_stats(
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let perm = s.buffer("perm", BufferKind::Storage, perm)?;
     let ar = s.buffer("adv_ret", BufferKind::Storage, adv_ret)?;
-    let out = s.zeroed("adv_norm", groups as usize * 8)?;
-    s.rec
-        .dispatch(Kernel::AdvStats, d, groups, &[gradp, perm, ar, out]);
-    s.rec.download(out);
-    Ok(cast(&s.run()?[0], groups as usize))
+    let adv_norm = s.zeroed("adv_norm", groups as usize * 8)?;
+    s.rec.dispatch(
+        d,
+        groups,
+        AdvStatsBindings {
+            gradp,
+            perm,
+            adv_ret: ar,
+            adv_norm,
+        },
+    );
+    let out = s.rec.download(adv_norm);
+    s.run()?.take(out, groups as usize)
 }
 
 /// The gradient of each agent's loss over its minibatch (`p.n_blocks` must
@@ -412,6 +441,7 @@ pub fn grad(
     b: &GradBatch,
     adv_norm: &[[f32; 2]],
 ) -> anyhow::Result<Vec<f32>> {
+    crate::contract::check_dims(d)?;
     if p.agents != d.agents
         || b.agents.len() != d.agents as usize
         || b.params.len() != (d.agents * d.agent_params()) as usize
@@ -425,7 +455,6 @@ pub fn grad(
             d.agent_params()
         );
     }
-    crate::contract::check_dims(d)?;
     let k = d.agents as usize;
     let row = d.grad_row();
     let samples = b.transitions.len();
@@ -436,6 +465,18 @@ pub fn grad(
             b.adv_ret.len(),
             b.obs.len(),
             d.obs_dim()
+        );
+    }
+    let perm_needed = (k as u64 - 1) * p.batch as u64 + p.mb_start as u64 + p.mb_size as u64;
+    if p.n_blocks != p.mb_size.div_ceil(d.grad_block()) || (b.perm.len() as u64) < perm_needed {
+        anyhow::bail!(
+            "grad: a minibatch of {} in {} blocks (it takes {} of {}), and {} sample indices where {k} agents' batches of {} need {perm_needed}",
+            p.mb_size,
+            p.n_blocks,
+            p.mb_size.div_ceil(d.grad_block()),
+            d.grad_block(),
+            b.perm.len(),
+            p.batch
         );
     }
     if let Some(tr) = b.transitions.iter().find(|t| t.action >= d.n_actions) {
@@ -473,19 +514,31 @@ pub fn grad(
     )?;
     let agents = s.buffer("agents", BufferKind::Uniform, b.agents)?;
     let partials = s.zeroed("partials", k * p.n_blocks as usize * row * 4)?;
-    let out = s.zeroed("grad", k * row * 4)?;
+    let grad_out = s.zeroed("grad", k * row * 4)?;
     s.rec.dispatch(
-        Kernel::Grad,
         d,
         k as u32 * p.n_blocks,
-        &[gradp, params, obs, trans, ar, perm, norm, partials, agents],
+        GradBindings {
+            gradp,
+            params,
+            obs_buf: obs,
+            transitions: trans,
+            adv_ret: ar,
+            perm,
+            adv_norm: norm,
+            partials,
+            agents,
+        },
     );
     s.rec.dispatch(
-        Kernel::GradReduce,
         d,
         (k * row) as u32,
-        &[gradp, partials, out],
+        GradReduceBindings {
+            gradp,
+            partials,
+            grad_out,
+        },
     );
-    s.rec.download(out);
-    Ok(cast(&s.run()?[0], k * row))
+    let out = s.rec.download(grad_out);
+    s.run()?.take(out, k * row)
 }

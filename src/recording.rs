@@ -2,7 +2,9 @@
 //! that either backend runs: [`crate::gpu::GpuEngine`] on a wgpu device, or
 //! [`crate::cpu_engine::CpuEngine`] on the CPU twins.
 
+use crate::bindings::KernelCall;
 use crate::shaders::{Kernel, ShaderDims};
+use anyhow::{bail, Context};
 use bytemuck::Pod;
 
 /// A buffer owned by an engine.
@@ -16,7 +18,7 @@ pub enum BufferKind {
     Storage,
 }
 
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub enum Step {
     /// Write `data` at the start of `buffer`.
     Upload { buffer: BufferId, data: Vec<u8> },
@@ -28,15 +30,86 @@ pub enum Step {
         workgroups: u32,
         bindings: Vec<BufferId>,
     },
-    /// Read the whole buffer back; results come back in recording order.
+    /// Read the whole buffer back (into [`Downloads`], at this step's [`DownloadId`]).
     Download { buffer: BufferId },
     /// Copy all of storage buffer `src` to the start of storage buffer `dst` (at least as large).
     Copy { src: BufferId, dst: BufferId },
 }
 
-#[derive(Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct Recording {
     pub steps: Vec<Step>,
+}
+
+/// Where a download's bytes sit in the [`Downloads`] of the run of its recording.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DownloadId {
+    /// Downloads before it in its recording.
+    index: usize,
+    buffer: BufferId,
+}
+
+/// What a run's downloads read back, in recording order; look one up by the
+/// [`DownloadId`] that [`Recording::download`] gave.
+#[derive(Debug, Default)]
+pub struct Downloads {
+    items: Vec<(BufferId, Option<Vec<u8>>)>,
+}
+
+impl Downloads {
+    /// The bytes each download step read, in recording order (for engines).
+    pub fn new(items: Vec<(BufferId, Vec<u8>)>) -> Self {
+        Downloads {
+            items: items.into_iter().map(|(b, d)| (b, Some(d))).collect(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    /// The raw bytes of download `id` (the whole buffer, rounded up to 16 bytes).
+    pub fn bytes(&self, id: DownloadId) -> anyhow::Result<&[u8]> {
+        match self.items.get(id.index) {
+            Some((b, Some(bytes))) if *b == id.buffer => Ok(bytes),
+            Some((b, None)) if *b == id.buffer => {
+                bail!("download {} of buffer {} was already taken", id.index, b.0)
+            }
+            _ => bail!(
+                "download {} of buffer {} is not in this run's downloads",
+                id.index,
+                id.buffer.0
+            ),
+        }
+    }
+
+    /// The first `len` elements of download `id`.
+    pub fn get<T: Pod>(&self, id: DownloadId, len: usize) -> anyhow::Result<Vec<T>> {
+        let bytes = self.bytes(id)?;
+        let want = len
+            .checked_mul(std::mem::size_of::<T>())
+            .context("download length overflows")?;
+        if bytes.len() < want {
+            bail!(
+                "buffer {} read back {} bytes, fewer than {len} elements of {} bytes",
+                id.buffer.0,
+                bytes.len(),
+                std::mem::size_of::<T>()
+            );
+        }
+        Ok(bytemuck::pod_collect_to_vec(&bytes[..want]))
+    }
+
+    /// [`Downloads::get`], freeing the download's bytes.
+    pub fn take<T: Pod>(&mut self, id: DownloadId, len: usize) -> anyhow::Result<Vec<T>> {
+        let out = self.get(id, len)?;
+        self.items[id.index].1 = None;
+        Ok(out)
+    }
 }
 
 impl Recording {
@@ -47,18 +120,15 @@ impl Recording {
         });
     }
 
-    pub fn dispatch(
-        &mut self,
-        kernel: Kernel,
-        dims: &ShaderDims,
-        workgroups: u32,
-        bindings: &[BufferId],
-    ) {
+    /// Runs a kernel, built for `dims`, over `workgroups` workgroups on the
+    /// buffers of its bindings struct (`crate::bindings`).
+    pub fn dispatch(&mut self, dims: &ShaderDims, workgroups: u32, call: impl Into<KernelCall>) {
+        let call = call.into();
         self.steps.push(Step::Dispatch {
-            kernel,
+            kernel: call.kernel(),
             dims: *dims,
             workgroups,
-            bindings: bindings.to_vec(),
+            bindings: call.buffers(),
         });
     }
 
@@ -66,8 +136,15 @@ impl Recording {
         self.steps.push(Step::Copy { src, dst });
     }
 
-    pub fn download(&mut self, buffer: BufferId) {
+    /// Reads `buffer` back when the recording runs; the id finds its bytes.
+    pub fn download(&mut self, buffer: BufferId) -> DownloadId {
+        let index = self
+            .steps
+            .iter()
+            .filter(|s| matches!(s, Step::Download { .. }))
+            .count();
         self.steps.push(Step::Download { buffer });
+        DownloadId { index, buffer }
     }
 }
 
@@ -86,8 +163,8 @@ pub trait Engine {
     ) -> anyhow::Result<BufferId>;
     /// Frees a buffer; its id must not be used again.
     fn release(&mut self, buffer: BufferId);
-    /// Runs every step in order and returns the downloads in order.
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>>;
+    /// Runs every step in order and returns what the downloads read.
+    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads>;
     /// One line naming the backend and device, for logs and summaries.
     fn describe(&self) -> String;
     /// What the engine's results depend on: two engines with the same id

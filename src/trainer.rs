@@ -2,6 +2,7 @@
 //! recordings that run on either engine; Adam on the host.
 
 use crate::adam::{annealed_lr, clip_grad_norm, Adam};
+use crate::bindings::*;
 use crate::checkpoint::Checkpoint;
 use crate::config::{Algo, Config, GaeKernel, Sizes};
 use crate::consts::{
@@ -11,8 +12,8 @@ use crate::consts::{
 use crate::layout::*;
 use crate::metrics::Metrics;
 use crate::model::{init_params, HostRng};
-use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::{Kernel, ShaderDims};
+use crate::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
+use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
 use std::time::Instant;
 
@@ -57,6 +58,82 @@ struct Buffers {
 }
 
 impl Buffers {
+    fn env_reset(&self) -> EnvResetBindings {
+        EnvResetBindings {
+            envp: self.envp,
+            env_state: self.env_state,
+            maps: self.maps,
+            map_bank: self.bank,
+            agents: self.agents,
+        }
+    }
+
+    fn rollout(&self, range: BufferId) -> RolloutBindings {
+        RolloutBindings {
+            envp: self.envp,
+            params: self.params,
+            env_state: self.env_state,
+            maps: self.maps,
+            ep_stats: self.ep_stats,
+            obs_buf: self.obs,
+            transitions: self.transitions,
+            last_value: self.last_value,
+            range,
+            map_bank: self.bank,
+            agents: self.agents,
+        }
+    }
+
+    fn gae(&self) -> GaeBindings {
+        GaeBindings {
+            gaep: self.gaep,
+            transitions: self.transitions,
+            last_value: self.last_value,
+            adv_ret: self.adv_ret,
+            agents: self.agents,
+        }
+    }
+
+    fn ev_partials(&self) -> EvPartialsBindings {
+        EvPartialsBindings {
+            gaep: self.gaep,
+            transitions: self.transitions,
+            adv_ret: self.adv_ret,
+            ev_out: self.ev_out,
+        }
+    }
+
+    fn adv_stats(&self) -> AdvStatsBindings {
+        AdvStatsBindings {
+            gradp: self.gradp,
+            perm: self.perm,
+            adv_ret: self.adv_ret,
+            adv_norm: self.adv_norm,
+        }
+    }
+
+    fn grad(&self) -> GradBindings {
+        GradBindings {
+            gradp: self.gradp,
+            params: self.params,
+            obs_buf: self.obs,
+            transitions: self.transitions,
+            adv_ret: self.adv_ret,
+            perm: self.perm,
+            adv_norm: self.adv_norm,
+            partials: self.partials,
+            agents: self.agents,
+        }
+    }
+
+    fn grad_reduce(&self) -> GradReduceBindings {
+        GradReduceBindings {
+            gradp: self.gradp,
+            partials: self.partials,
+            grad_out: self.grad,
+        }
+    }
+
     fn all(&self) -> Vec<BufferId> {
         let mut ids = vec![
             self.envp,
@@ -146,12 +223,7 @@ impl Trainer {
         let n = trainer.cfg.train.num_envs;
         let b = &trainer.b;
         let mut rec = Recording::default();
-        rec.dispatch(
-            Kernel::EnvReset,
-            &trainer.dims,
-            n.div_ceil(ENV_THREADS),
-            &[b.envp, b.env_state, b.maps, b.bank, b.agents],
-        );
+        rec.dispatch(&trainer.dims, n.div_ceil(ENV_THREADS), b.env_reset());
         trainer
             .engine
             .run(&rec)
@@ -172,7 +244,7 @@ impl Trainer {
         cks: &[Checkpoint],
         engine: Box<dyn Engine>,
     ) -> anyhow::Result<Self> {
-        if cks.len() != cfg.population.agents as usize {
+        if cks.is_empty() || cks.len() != cfg.population.agents as usize {
             bail!(
                 "{} agent checkpoints for a population of {}",
                 cks.len(),
@@ -237,18 +309,15 @@ impl Trainer {
     /// single-agent run that agent reproduces (env states read back from the engine).
     pub fn agent_checkpoints(&mut self) -> anyhow::Result<Vec<Checkpoint>> {
         let mut rec = Recording::default();
-        rec.download(self.b.env_state);
-        rec.download(self.b.maps);
-        let out = self
+        let (state_id, maps_id) = (rec.download(self.b.env_state), rec.download(self.b.maps));
+        let mut out = self
             .engine
             .run(&rec)
             .context("reading the env state back")?;
         let e = (self.cfg.train.num_envs / self.cfg.population.agents) as usize;
         let map_len = 2 * self.dims.map_words() as usize;
-        let states: Vec<EnvState> = bytemuck::pod_collect_to_vec(
-            &out[0][..self.cfg.train.num_envs as usize * std::mem::size_of::<EnvState>()],
-        );
-        let maps: Vec<u32> = bytemuck::pod_collect_to_vec(&out[1][..states.len() * map_len * 4]);
+        let states: Vec<EnvState> = out.take(state_id, self.cfg.train.num_envs as usize)?;
+        let maps: Vec<u32> = out.take(maps_id, states.len() * map_len)?;
         let p = self.dims.agent_params() as usize;
         let steps_per_update = (e * self.cfg.train.rollout_len as usize) as u64;
         Ok(self
@@ -535,41 +604,18 @@ impl Trainer {
             rec.upload(b.params, &self.params);
         }
         for r in &b.ranges {
-            rec.dispatch(
-                Kernel::Rollout,
-                &dims,
-                n.div_ceil(ENV_THREADS),
-                &[
-                    b.envp,
-                    b.params,
-                    b.env_state,
-                    b.maps,
-                    b.ep_stats,
-                    b.obs,
-                    b.transitions,
-                    b.last_value,
-                    *r,
-                    b.bank,
-                    b.agents,
-                ],
-            );
+            rec.dispatch(&dims, n.div_ceil(ENV_THREADS), b.rollout(*r));
         }
-        rec.download(b.ep_stats);
+        let ep_id = rec.download(b.ep_stats);
 
         // ADVANTAGE: GAE newest to oldest, and the explained variance's sums.
-        let gae = [b.gaep, b.transitions, b.last_value, b.adv_ret, b.agents];
         if self.use_scan {
-            rec.dispatch(Kernel::GaeScan, &dims, n, &gae);
+            rec.dispatch(&dims, n, KernelCall::GaeScan(b.gae()));
         } else {
-            rec.dispatch(Kernel::GaeLoop, &dims, n.div_ceil(ENV_THREADS), &gae);
+            rec.dispatch(&dims, n.div_ceil(ENV_THREADS), KernelCall::GaeLoop(b.gae()));
         }
-        rec.dispatch(
-            Kernel::EvPartials,
-            &dims,
-            (k_agents * EV_GROUPS) as u32,
-            &[b.gaep, b.transitions, b.adv_ret, b.ev_out],
-        );
-        rec.download(b.ev_out);
+        rec.dispatch(&dims, (k_agents * EV_GROUPS) as u32, b.ev_partials());
+        let ev_id = rec.download(b.ev_out);
 
         // LEARN: epochs x minibatches of gradient on the device, Adam here.
         let ppo = t.algo == Algo::Ppo;
@@ -593,7 +639,7 @@ impl Trainer {
         let row = self.dims.grad_row();
         let mut stat_sums = vec![[0.0f64; N_STATS]; k_agents];
         let mut grad_norm_sums = vec![0.0f64; k_agents];
-        let mut first_out: Option<Vec<Vec<u8>>> = None;
+        let mut first_out: Option<Downloads> = None;
         let mut steps_taken = 0u32;
         let mut engine_s = 0.0;
         let mut perm = vec![0u32; k_agents * self.sizes.batch as usize];
@@ -613,48 +659,26 @@ impl Trainer {
             if gradp.norm_adv == 1 {
                 rec.upload(b.gradp, &[gradp]);
                 rec.dispatch(
-                    Kernel::AdvStats,
                     &dims,
                     k_agents as u32 * self.sizes.minibatches,
-                    &[b.gradp, b.perm, b.adv_ret, b.adv_norm],
+                    b.adv_stats(),
                 );
             }
             for m in 0..self.sizes.minibatches {
                 gradp.mb_start = m * mb;
                 gradp.mb_index = m;
                 rec.upload(b.gradp, &[gradp]);
-                rec.dispatch(
-                    Kernel::Grad,
-                    &dims,
-                    k_agents as u32 * n_blocks,
-                    &[
-                        b.gradp,
-                        b.params,
-                        b.obs,
-                        b.transitions,
-                        b.adv_ret,
-                        b.perm,
-                        b.adv_norm,
-                        b.partials,
-                        b.agents,
-                    ],
-                );
-                rec.dispatch(
-                    Kernel::GradReduce,
-                    &dims,
-                    (k_agents * row) as u32,
-                    &[b.gradp, b.partials, b.grad],
-                );
-                rec.download(b.grad);
+                rec.dispatch(&dims, k_agents as u32 * n_blocks, b.grad());
+                rec.dispatch(&dims, (k_agents * row) as u32, b.grad_reduce());
+                let grad_id = rec.download(b.grad);
                 let submitted = Instant::now();
                 let mut out = self.engine.run(&rec)?;
                 engine_s += submitted.elapsed().as_secs_f64();
                 rec = Recording::default();
-                let grad_bytes = out.pop().expect("grad download");
+                let all: Vec<f32> = out.take(grad_id, k_agents * row)?;
                 if first_out.is_none() {
                     first_out = Some(out);
                 }
-                let all: Vec<f32> = bytemuck::pod_collect_to_vec(&grad_bytes[..k_agents * row * 4]);
                 let at = format!(
                     "update {}, epoch {}, minibatch {}",
                     self.update,
@@ -710,12 +734,9 @@ impl Trainer {
         // The last parameter upload is left in `rec`; the next update uploads them.
         self.params_dirty = true;
 
-        let first = first_out.expect("at least one minibatch");
-        let ep: Vec<EpisodeStats> = bytemuck::pod_collect_to_vec(
-            &first[0][..n as usize * std::mem::size_of::<EpisodeStats>()],
-        );
-        let ev: Vec<[f32; 4]> =
-            bytemuck::pod_collect_to_vec(&first[1][..k_agents * EV_GROUPS * 16]);
+        let mut first = first_out.context("an update has at least one minibatch")?;
+        let ep: Vec<EpisodeStats> = first.take(ep_id, n as usize)?;
+        let ev: Vec<[f32; 4]> = first.take(ev_id, k_agents * EV_GROUPS)?;
         if let Some(short) = ep.iter().position(|s| s.steps != tl) {
             bail!(
                 "update {}: env {short} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",

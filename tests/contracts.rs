@@ -346,7 +346,7 @@ fn the_kernels_api_refuses_slices_that_do_not_fit() {
                 &norm,
             ),
             name,
-            "do not cover",
+            "in 1 blocks (it takes",
         );
     });
 }
@@ -481,12 +481,10 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
         let ids = b.ids;
         // The valid recording runs.
         let mut ok = Recording::default();
-        ok.steps.extend(start.steps.iter().map(clone_step));
+        ok.steps.extend(start.steps.iter().cloned());
         ok.steps.push(dispatch(Kernel::Rollout, &d, 2, &ids));
-        ok.download(ids[4]);
-        let out = e.run(&ok).unwrap();
-        let stats: Vec<EpisodeStats> =
-            bytemuck::pod_collect_to_vec(&out[0][..70 * std::mem::size_of::<EpisodeStats>()]);
+        let stats_id = ok.download(ids[4]);
+        let stats: Vec<EpisodeStats> = e.run(&ok).unwrap().take(stats_id, 70).unwrap();
         assert!(stats.iter().all(|s| s.steps == 8), "{name}");
 
         let with = |step: Step| {
@@ -687,31 +685,6 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
         )));
         must_fail(r, name, "do not cover");
     });
-}
-
-fn clone_step(s: &Step) -> Step {
-    match s {
-        Step::Upload { buffer, data } => Step::Upload {
-            buffer: *buffer,
-            data: data.clone(),
-        },
-        Step::Dispatch {
-            kernel,
-            dims,
-            workgroups,
-            bindings,
-        } => Step::Dispatch {
-            kernel: *kernel,
-            dims: *dims,
-            workgroups: *workgroups,
-            bindings: bindings.clone(),
-        },
-        Step::Download { buffer } => Step::Download { buffer: *buffer },
-        Step::Copy { src, dst } => Step::Copy {
-            src: *src,
-            dst: *dst,
-        },
-    }
 }
 
 /// The CPU twins' own entry point checks too.

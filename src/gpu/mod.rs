@@ -3,7 +3,9 @@
 pub mod adapter;
 
 use crate::contract::Ledger;
-use crate::recording::{split_workgroups, BufferId, BufferKind, Engine, Profile, Recording, Step};
+use crate::recording::{
+    split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step,
+};
 use crate::shaders::{Binding, Kernel, ShaderDims};
 use anyhow::{anyhow, bail};
 use std::collections::HashMap;
@@ -346,7 +348,7 @@ impl Engine for GpuEngine {
         self.staging.retain(|(id, _), _| *id != buffer.0);
     }
 
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
+    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
         self.check_fault()?;
         self.check_params_uniform(rec)?;
         // Nothing runs unless every step keeps its contract.
@@ -426,7 +428,7 @@ impl GpuEngine {
         Ok(())
     }
 
-    fn run_steps(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
+    fn run_steps(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
         let new_encoder = |d: &wgpu::Device| {
             d.create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("gridnav"),
@@ -532,14 +534,14 @@ impl GpuEngine {
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| anyhow!("waiting for the GPU: {e}"))?;
         let mut out = Vec::with_capacity(staged.len());
-        for b in &staged {
+        for (b, (id, _)) in staged.iter().zip(&downloads) {
             let bytes = b
                 .slice(..)
                 .get_mapped_range()
                 .map_err(|e| anyhow!("reading back a buffer: {e}"))?
                 .to_vec();
             b.unmap();
-            out.push(bytes);
+            out.push((BufferId(*id), bytes));
         }
         if let Some(readback) = times {
             let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(
@@ -556,6 +558,6 @@ impl GpuEngine {
                 }
             }
         }
-        Ok(out)
+        Ok(Downloads::new(out))
     }
 }
