@@ -85,13 +85,19 @@ impl Bound<'_> {
     }
 }
 
-/// The largest little-endian u32 word of `bytes` (0 when empty).
+/// The largest little-endian u32 word of `bytes` (0 when empty). Every
+/// storage upload is scanned (a sample order of 8M words each epoch): as
+/// words when aligned, which the compiler vectorises.
 pub fn max_word(bytes: &[u8]) -> u32 {
-    bytes
-        .chunks_exact(4)
-        .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
-        .max()
-        .unwrap_or(0)
+    let whole = bytes.len() / 4 * 4;
+    match bytemuck::try_cast_slice::<u8, u32>(&bytes[..whole]) {
+        Ok(words) => words.iter().copied().max(),
+        Err(_) => bytes
+            .chunks_exact(4)
+            .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+            .max(),
+    }
+    .unwrap_or(0)
 }
 
 /// The binding names of `kernel`, as the WGSL declares them, in `@binding` order.

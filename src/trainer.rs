@@ -1,5 +1,8 @@
-//! One update at a time (DESIGN section 3): ROLLOUT, ADVANTAGE, LEARN, as
-//! recordings that run on either engine; Adam on the host.
+//! One update at a time (DESIGN section 3), in its phases: ROLLOUT and
+//! ADVANTAGE recorded to go out with the first LEARN submission, LEARN (one
+//! submission per minibatch, Adam on the host), METRICS; as recordings that
+//! run on either engine. An update works on a copy of what it changes and
+//! keeps it only when it succeeds.
 
 use crate::adam::{annealed_lr, clip_grad_norm, Adam};
 use crate::bindings::*;
@@ -12,7 +15,7 @@ use crate::consts::{
 use crate::layout::*;
 use crate::metrics::Metrics;
 use crate::model::{init_params, HostRng};
-use crate::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
+use crate::recording::{BufferId, BufferKind, DownloadId, Downloads, Engine, Recording};
 use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
 use std::time::Instant;
@@ -29,6 +32,10 @@ struct Buffers {
     env_state: BufferId,
     /// [N][2][map_words]
     maps: BufferId,
+    /// `env_state` and `maps` as the update's rollout found them, to put
+    /// back when the update fails.
+    env_state_before: BufferId,
+    maps_before: BufferId,
     /// [N]
     ep_stats: BufferId,
     /// [T][N][obs_dim]
@@ -141,6 +148,8 @@ impl Buffers {
             self.params,
             self.env_state,
             self.maps,
+            self.env_state_before,
+            self.maps_before,
             self.ep_stats,
             self.obs,
             self.transitions,
@@ -161,10 +170,17 @@ impl Buffers {
 }
 
 /// One agent of the run: the single-agent run it reproduces bit for bit
-/// (its own config), its optimiser and what it carries between updates.
+/// (its own config) and what it carries between updates.
 #[derive(Clone, Debug)]
 struct Agent {
     cfg: Config,
+    state: AgentState,
+}
+
+/// What an agent carries between updates; an update works on a copy
+/// ([`Staged`]) and keeps it only when the update succeeds.
+#[derive(Clone, Debug)]
+struct AgentState {
     adam: Adam,
     episodes: u64,
     last_episode_stats: [Option<f64>; 3],
@@ -184,7 +200,6 @@ pub struct Trainer {
     b: Buffers,
     /// [K][agent_params]
     params: Vec<f32>,
-    params_dirty: bool,
     agents: Vec<Agent>,
     update: u32,
     use_scan: bool,
@@ -285,11 +300,12 @@ impl Trainer {
                 bail!("the checkpoint of agent {k} holds other file maps than agent 0's");
             }
             trainer.params[k * p..(k + 1) * p].copy_from_slice(&ck.params);
-            let a = &mut trainer.agents[k];
-            a.adam = ck.adam.clone();
-            a.episodes = ck.episodes;
-            a.last_episode_stats = ck.last_episode_stats;
-            a.stopped = ck.stopped.clone();
+            trainer.agents[k].state = AgentState {
+                adam: ck.adam.clone(),
+                episodes: ck.episodes,
+                last_episode_stats: ck.last_episode_stats,
+                stopped: ck.stopped.clone(),
+            };
             states.extend_from_slice(&ck.env_state);
             maps.extend_from_slice(&ck.maps);
         }
@@ -328,15 +344,15 @@ impl Trainer {
                 config: a.cfg.clone(),
                 update: self.update,
                 env_steps: steps_per_update * self.update as u64,
-                episodes: a.episodes,
-                last_episode_stats: a.last_episode_stats,
+                episodes: a.state.episodes,
+                last_episode_stats: a.state.last_episode_stats,
                 params: self.params[k * p..(k + 1) * p].to_vec(),
-                adam: a.adam.clone(),
+                adam: a.state.adam.clone(),
                 env_state: states[k * e..(k + 1) * e].to_vec(),
                 maps: maps[k * e * map_len..(k + 1) * e * map_len].to_vec(),
                 bank: self.bank.clone(),
                 engine: self.engine.results_id(),
-                stopped: a.stopped.clone(),
+                stopped: a.state.stopped.clone(),
             })
             .collect())
     }
@@ -396,6 +412,12 @@ impl Trainer {
             params: storage(e, "params", k_agents * p * 4)?,
             env_state: storage(e, "env_state", n * std::mem::size_of::<EnvState>() as u64)?,
             maps: storage(e, "maps", n * 2 * dims.map_words() as u64 * 4)?,
+            env_state_before: storage(
+                e,
+                "env_state_before",
+                n * std::mem::size_of::<EnvState>() as u64,
+            )?,
+            maps_before: storage(e, "maps_before", n * 2 * dims.map_words() as u64 * 4)?,
             ep_stats: storage(
                 e,
                 "ep_stats",
@@ -440,11 +462,13 @@ impl Trainer {
                 let at = &a.train;
                 params.extend(init_params(&agent_dims, a.agent.init, at.seed));
                 Agent {
-                    adam: Adam::new(p as usize, at.adam_beta1, at.adam_beta2, at.adam_eps),
+                    state: AgentState {
+                        adam: Adam::new(p as usize, at.adam_beta1, at.adam_beta2, at.adam_eps),
+                        episodes: 0,
+                        last_episode_stats: [None; 3],
+                        stopped: None,
+                    },
                     cfg: a,
-                    episodes: 0,
-                    last_episode_stats: [None; 3],
-                    stopped: None,
                 }
             })
             .collect();
@@ -476,7 +500,6 @@ impl Trainer {
             engine,
             b,
             params,
-            params_dirty: true,
             last_agent_metrics: vec![None; agents.len()],
             agents,
             update: 0,
@@ -515,12 +538,12 @@ impl Trainer {
 
     /// Agent `k`'s optimiser state.
     pub fn agent_adam(&self, k: usize) -> &Adam {
-        &self.agents[k].adam
+        &self.agents[k].state.adam
     }
 
     /// Why agent `k` stopped learning (a non-finite gradient or parameter), if it did.
     pub fn agent_stopped(&self, k: usize) -> Option<&str> {
-        self.agents[k].stopped.as_deref()
+        self.agents[k].state.stopped.as_deref()
     }
 
     /// Each agent's metrics of the last update (`None` for a stopped agent).
@@ -568,7 +591,7 @@ impl Trainer {
 
     /// Episodes finished so far, all envs together.
     pub fn episodes_done(&self) -> u64 {
-        self.agents.iter().map(|a| a.episodes).sum()
+        self.agents.iter().map(|a| a.state.episodes).sum()
     }
 
     /// Runs one update of every agent and returns the run's metrics: with one
@@ -576,13 +599,98 @@ impl Trainer {
     /// (env steps, SPS and episodes summed); [`Trainer::agent_metrics`] has each.
     /// With several agents, one whose gradient or parameters turn non-finite
     /// stops learning and the others go on; with one, that is an error.
+    ///
+    /// An update that fails changes nothing the trainer holds: updates done,
+    /// parameters, Adam states, episode counts, stopped agents and last
+    /// metrics are as before, and the envs on the engine are put back as the
+    /// rollout found them (they are copied aside first), so a checkpoint or
+    /// another try continues from the state before the failed update. Only
+    /// the rollout's scratch (observations, transitions, advantages) and the
+    /// parameter buffer differ, and the next update overwrites both before it
+    /// reads them. An engine that fails before its first run returns, or mid
+    /// first run (a lost device), cannot say what ran: then the envs are left
+    /// as they are.
     pub fn update(&mut self) -> anyhow::Result<Metrics> {
         let start = Instant::now();
-        let t = self.cfg.train.clone();
-        let dims = self.dims;
-        let b = &self.b;
-        self.update += 1;
-        let (n, tl) = (t.num_envs, t.rollout_len);
+        let update = self.update + 1;
+        let mut staged = Staged {
+            params: self.params.clone(),
+            states: self.agents.iter().map(|a| a.state.clone()).collect(),
+        };
+        let (rec, reads) = self.record_rollout_and_advantage();
+        let mut rolled_out = false;
+        let result = self
+            .learn(update, rec, &mut staged, &mut rolled_out)
+            .and_then(|learned| self.metrics(update, start, reads, learned, &mut staged));
+        match result {
+            Ok(done) => {
+                self.update = update;
+                self.params = staged.params;
+                for (a, s) in self.agents.iter_mut().zip(staged.states) {
+                    a.state = s;
+                }
+                self.last_agent_metrics = done.agent_metrics;
+                self.last_timing = done.timing;
+                Ok(done.metrics)
+            }
+            Err(e) if rolled_out => match self.restore_envs() {
+                Ok(()) => Err(e),
+                Err(r) => Err(e.context(format!(
+                    "and putting the envs back failed too ({r:#}): this trainer's envs are past its update count"
+                ))),
+            },
+            Err(e) => Err(e),
+        }
+    }
+
+    /// ROLLOUT and ADVANTAGE, recorded to go out with the first LEARN
+    /// submission: the envs are copied aside, every env runs T steps under
+    /// its agent's current policy, then GAE newest to oldest and the
+    /// explained variance's partial sums.
+    fn record_rollout_and_advantage(&self) -> (Recording, RolloutReads) {
+        let (b, dims) = (&self.b, &self.dims);
+        let n = self.cfg.train.num_envs;
+        let mut rec = Recording::default();
+        rec.upload(b.params, &self.params);
+        rec.copy(b.env_state, b.env_state_before);
+        rec.copy(b.maps, b.maps_before);
+        for r in &b.ranges {
+            rec.dispatch(dims, n.div_ceil(ENV_THREADS), b.rollout(*r));
+        }
+        let ep_stats = rec.download(b.ep_stats);
+        if self.use_scan {
+            rec.dispatch(dims, n, KernelCall::GaeScan(b.gae()));
+        } else {
+            rec.dispatch(dims, n.div_ceil(ENV_THREADS), KernelCall::GaeLoop(b.gae()));
+        }
+        let groups = (self.agents.len() * EV_GROUPS) as u32;
+        rec.dispatch(dims, groups, b.ev_partials());
+        let ev = rec.download(b.ev_out);
+        (rec, RolloutReads { ep_stats, ev })
+    }
+
+    /// Puts the envs back as the last rollout found them.
+    fn restore_envs(&mut self) -> anyhow::Result<()> {
+        let mut rec = Recording::default();
+        rec.copy(self.b.env_state_before, self.b.env_state);
+        rec.copy(self.b.maps_before, self.b.maps);
+        self.engine.run(&rec)?;
+        Ok(())
+    }
+
+    /// LEARN: epochs x minibatches of gradient on the engine, one submission
+    /// each (the first also carries `rec`, the rollout and GAE), Adam here on
+    /// `staged`. `rolled_out` is set once the first submission ran.
+    fn learn(
+        &mut self,
+        update: u32,
+        mut rec: Recording,
+        staged: &mut Staged,
+        rolled_out: &mut bool,
+    ) -> anyhow::Result<Learned> {
+        let t = &self.cfg.train;
+        let (b, dims) = (&self.b, &self.dims);
+        let n = t.num_envs;
         let k_agents = self.agents.len();
         let e = n / k_agents as u32;
         let lrs: Vec<f64> = self
@@ -591,36 +699,15 @@ impl Trainer {
             .map(|a| {
                 let at = &a.cfg.train;
                 if at.anneal_lr {
-                    annealed_lr(at.lr, self.update, at.updates)
+                    annealed_lr(at.lr, update, at.updates)
                 } else {
                     at.lr
                 }
             })
             .collect();
-
-        // ROLLOUT: every env runs T steps under its agent's current policy.
-        let mut rec = Recording::default();
-        if self.params_dirty {
-            rec.upload(b.params, &self.params);
-        }
-        for r in &b.ranges {
-            rec.dispatch(&dims, n.div_ceil(ENV_THREADS), b.rollout(*r));
-        }
-        let ep_id = rec.download(b.ep_stats);
-
-        // ADVANTAGE: GAE newest to oldest, and the explained variance's sums.
-        if self.use_scan {
-            rec.dispatch(&dims, n, KernelCall::GaeScan(b.gae()));
-        } else {
-            rec.dispatch(&dims, n.div_ceil(ENV_THREADS), KernelCall::GaeLoop(b.gae()));
-        }
-        rec.dispatch(&dims, (k_agents * EV_GROUPS) as u32, b.ev_partials());
-        let ev_id = rec.download(b.ev_out);
-
-        // LEARN: epochs x minibatches of gradient on the device, Adam here.
         let ppo = t.algo == Algo::Ppo;
         let mb = self.sizes.minibatch;
-        let n_blocks = mb.div_ceil(self.dims.grad_block());
+        let n_blocks = mb.div_ceil(dims.grad_block());
         let mut gradp = GradParams {
             agents: k_agents as u32,
             mb_start: 0,
@@ -635,13 +722,16 @@ impl Trainer {
             minibatches: self.sizes.minibatches,
             _pad0: 0,
         };
-        let p = self.dims.agent_params() as usize;
-        let row = self.dims.grad_row();
-        let mut stat_sums = vec![[0.0f64; N_STATS]; k_agents];
-        let mut grad_norm_sums = vec![0.0f64; k_agents];
-        let mut first_out: Option<Downloads> = None;
-        let mut steps_taken = 0u32;
-        let mut engine_s = 0.0;
+        let p = dims.agent_params() as usize;
+        let row = dims.grad_row();
+        let mut learned = Learned {
+            first: None,
+            stat_sums: vec![[0.0f64; N_STATS]; k_agents],
+            grad_norm_sums: vec![0.0f64; k_agents],
+            steps: 0,
+            engine_s: 0.0,
+            lrs,
+        };
         let mut perm = vec![0u32; k_agents * self.sizes.batch as usize];
         // One agent's parameters before its Adam step (reused by every step).
         let mut before: Vec<f32> = Vec::with_capacity(p);
@@ -649,7 +739,7 @@ impl Trainer {
             // Each agent's own shuffle of its own samples, as its single run
             // draws it, placed at their indices in the shared [T][N] buffers.
             for (k, a) in self.agents.iter().enumerate() {
-                let order = permutation(self.sizes.batch, a.cfg.train.seed, self.update, epoch);
+                let order = permutation(self.sizes.batch, a.cfg.train.seed, update, epoch);
                 let out = &mut perm[k * order.len()..(k + 1) * order.len()];
                 for (o, i) in out.iter_mut().zip(order) {
                     *o = agent_sample(k as u32, i, n, e);
@@ -659,7 +749,7 @@ impl Trainer {
             if gradp.norm_adv == 1 {
                 rec.upload(b.gradp, &[gradp]);
                 rec.dispatch(
-                    &dims,
+                    dims,
                     k_agents as u32 * self.sizes.minibatches,
                     b.adv_stats(),
                 );
@@ -668,47 +758,45 @@ impl Trainer {
                 gradp.mb_start = m * mb;
                 gradp.mb_index = m;
                 rec.upload(b.gradp, &[gradp]);
-                rec.dispatch(&dims, k_agents as u32 * n_blocks, b.grad());
-                rec.dispatch(&dims, (k_agents * row) as u32, b.grad_reduce());
+                rec.dispatch(dims, k_agents as u32 * n_blocks, b.grad());
+                rec.dispatch(dims, (k_agents * row) as u32, b.grad_reduce());
                 let grad_id = rec.download(b.grad);
                 let submitted = Instant::now();
-                let mut out = self.engine.run(&rec)?;
-                engine_s += submitted.elapsed().as_secs_f64();
+                let run = self.engine.run(&rec);
+                learned.engine_s += submitted.elapsed().as_secs_f64();
+                let mut out = run?;
+                *rolled_out = true;
                 rec = Recording::default();
                 let all: Vec<f32> = out.take(grad_id, k_agents * row)?;
-                if first_out.is_none() {
-                    first_out = Some(out);
+                if learned.first.is_none() {
+                    learned.first = Some(out);
                 }
-                let at = format!(
-                    "update {}, epoch {}, minibatch {}",
-                    self.update,
-                    epoch + 1,
-                    m + 1
-                );
-                for (k, a) in self.agents.iter_mut().enumerate() {
-                    if a.stopped.is_some() {
+                let at = format!("update {update}, epoch {}, minibatch {}", epoch + 1, m + 1);
+                for (k, (a, s)) in self.agents.iter().zip(&mut staged.states).enumerate() {
+                    if s.stopped.is_some() {
                         continue;
                     }
                     let (grad, stats) = all[k * row..(k + 1) * row].split_at(p);
                     let mut grad = grad.to_vec();
                     if grad.iter().any(|g| !g.is_finite()) {
-                        a.stopped = Some(format!("{at}: the gradient is not finite (NaN or Inf); lower train.lr or set train.max_grad_norm"));
+                        s.stopped = Some(format!("{at}: the gradient is not finite (NaN or Inf); lower train.lr or set train.max_grad_norm"));
                         continue;
                     }
-                    grad_norm_sums[k] += clip_grad_norm(&mut grad, a.cfg.train.max_grad_norm);
-                    for (s, v) in stat_sums[k].iter_mut().zip(stats) {
-                        *s += *v as f64;
+                    learned.grad_norm_sums[k] +=
+                        clip_grad_norm(&mut grad, a.cfg.train.max_grad_norm);
+                    for (sum, v) in learned.stat_sums[k].iter_mut().zip(stats) {
+                        *sum += *v as f64;
                     }
-                    let params = &mut self.params[k * p..(k + 1) * p];
+                    let params = &mut staged.params[k * p..(k + 1) * p];
                     // Kept only with several agents: a stopped agent keeps its
                     // last finite parameters while the others go on.
                     if k_agents > 1 {
                         before.clear();
                         before.extend_from_slice(params);
                     }
-                    a.adam.step(params, &grad, lrs[k]);
+                    s.adam.step(params, &grad, learned.lrs[k]);
                     if let Some(i) = params.iter().position(|p| !p.is_finite()) {
-                        a.stopped = Some(format!(
+                        s.stopped = Some(format!(
                             "{at}: Adam made parameter {i} non-finite; lower train.lr"
                         ));
                         if k_agents > 1 {
@@ -717,93 +805,156 @@ impl Trainer {
                     }
                 }
                 if k_agents == 1 {
-                    if let Some(why) = &self.agents[0].stopped {
+                    if let Some(why) = &staged.states[0].stopped {
                         bail!("{why}");
                     }
                 }
-                if self.agents.iter().all(|a| a.stopped.is_some()) {
+                if staged.states.iter().all(|s| s.stopped.is_some()) {
                     bail!(
                         "every agent stopped learning; agent 0: {}",
-                        self.agents[0].stopped.as_deref().unwrap_or_default()
+                        staged.states[0].stopped.as_deref().unwrap_or_default()
                     );
                 }
-                rec.upload(b.params, &self.params);
-                steps_taken += 1;
+                rec.upload(b.params, &staged.params);
+                learned.steps += 1;
             }
         }
-        // The last parameter upload is left in `rec`; the next update uploads them.
-        self.params_dirty = true;
+        // The last parameter upload is left in `rec`: the next update's
+        // first submission uploads the parameters anyway.
+        Ok(learned)
+    }
 
-        let mut first = first_out.context("an update has at least one minibatch")?;
-        let ep: Vec<EpisodeStats> = first.take(ep_id, n as usize)?;
-        let ev: Vec<[f32; 4]> = first.take(ev_id, k_agents * EV_GROUPS)?;
+    /// METRICS: the episodes that ended and the explained variance, from the
+    /// first submission's downloads, with the loss statistics `learned` summed.
+    fn metrics(
+        &self,
+        update: u32,
+        start: Instant,
+        reads: RolloutReads,
+        learned: Learned,
+        staged: &mut Staged,
+    ) -> anyhow::Result<UpdateDone> {
+        let t = &self.cfg.train;
+        let (n, tl) = (t.num_envs, t.rollout_len);
+        let k_agents = self.agents.len();
+        let e = n / k_agents as u32;
+        let mut first = learned
+            .first
+            .context("an update has at least one minibatch")?;
+        let ep: Vec<EpisodeStats> = first.take(reads.ep_stats, n as usize)?;
+        let ev: Vec<[f32; 4]> = first.take(reads.ev, k_agents * EV_GROUPS)?;
         if let Some(short) = ep.iter().position(|s| s.steps != tl) {
             bail!(
-                "update {}: env {short} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",
-                self.update,
+                "update {update}: env {short} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",
                 ep[short].steps,
                 self.engine.describe()
             );
         }
         let elapsed = start.elapsed().as_secs_f64();
-        self.last_timing = UpdateTiming {
+        let timing = UpdateTiming {
             total_s: elapsed,
-            engine_s,
+            engine_s: learned.engine_s,
         };
         let agent_steps = e as u64 * tl as u64;
         let batch = self.sizes.batch as f64;
-        let steps = steps_taken as f64;
+        let steps = learned.steps as f64;
         let mut all_episodes = 0u32;
-        for (k, a) in self.agents.iter_mut().enumerate() {
+        let mut agent_metrics = Vec::with_capacity(k_agents);
+        for (k, s) in staged.states.iter_mut().enumerate() {
             let (mut episodes, mut ret, mut targets, mut collisions) = (0u64, 0.0f64, 0u64, 0u64);
-            for s in &ep[k * e as usize..(k + 1) * e as usize] {
-                episodes += s.episodes as u64;
-                ret += s.ret as f64;
-                targets += s.targets as u64;
-                collisions += s.collisions as u64;
+            for st in &ep[k * e as usize..(k + 1) * e as usize] {
+                episodes += st.episodes as u64;
+                ret += st.ret as f64;
+                targets += st.targets as u64;
+                collisions += st.collisions as u64;
             }
             if episodes > 0 {
                 let n_ep = episodes as f64;
-                a.last_episode_stats = [
+                s.last_episode_stats = [
                     Some(ret / n_ep),
                     Some(targets as f64 / n_ep),
                     Some(collisions as f64 / n_ep),
                 ];
             }
-            a.episodes += episodes;
+            s.episodes += episodes;
             all_episodes += episodes as u32;
             let rows = &ev[k * EV_GROUPS..(k + 1) * EV_GROUPS];
             let sum = |c: usize| rows.iter().map(|r| r[c] as f64).sum::<f64>();
             let var_y = sum(1) / batch - (sum(0) / batch).powi(2);
             let var_e = sum(3) / batch - (sum(2) / batch).powi(2);
-            let st = &stat_sums[k];
-            self.last_agent_metrics[k] = a.stopped.is_none().then(|| Metrics {
-                update: self.update,
-                env_steps: agent_steps * self.update as u64,
+            let st = &learned.stat_sums[k];
+            agent_metrics.push(s.stopped.is_none().then(|| Metrics {
+                update,
+                env_steps: agent_steps * update as u64,
                 sps: agent_steps as f64 / elapsed.max(1e-9),
                 episodes: episodes as u32,
-                mean_return: a.last_episode_stats[0],
-                targets_per_episode: a.last_episode_stats[1],
-                collisions_per_episode: a.last_episode_stats[2],
+                mean_return: s.last_episode_stats[0],
+                targets_per_episode: s.last_episode_stats[1],
+                collisions_per_episode: s.last_episode_stats[2],
                 actor_loss: st[STAT_ACTOR_LOSS] / steps,
                 critic_loss: st[STAT_CRITIC_LOSS] / steps,
                 entropy: st[STAT_ENTROPY] / steps,
                 approx_kl: st[STAT_APPROX_KL] / steps,
                 clip_frac: st[STAT_CLIP_FRAC] / steps,
                 explained_variance: (var_y > 0.0).then(|| 1.0 - var_e / var_y),
-                grad_norm: grad_norm_sums[k] / steps,
-                lr: lrs[k],
-            });
+                grad_norm: learned.grad_norm_sums[k] / steps,
+                lr: learned.lrs[k],
+            }));
         }
-        if k_agents == 1 {
-            return Ok(self.last_agent_metrics[0].clone().expect("a live agent"));
-        }
-        let mut m = Metrics::mean(self.last_agent_metrics.iter().flatten());
-        m.env_steps = self.env_steps_done();
-        m.sps = (n as f64 * tl as f64) / elapsed.max(1e-9);
-        m.episodes = all_episodes;
-        Ok(m)
+        let metrics = if k_agents == 1 {
+            agent_metrics[0]
+                .clone()
+                .context("a run of one agent that stopped learning")?
+        } else {
+            let mut m = Metrics::mean(agent_metrics.iter().flatten());
+            m.env_steps = n as u64 * tl as u64 * update as u64;
+            m.sps = (n as f64 * tl as f64) / elapsed.max(1e-9);
+            m.episodes = all_episodes;
+            m
+        };
+        Ok(UpdateDone {
+            metrics,
+            agent_metrics,
+            timing,
+        })
     }
+}
+
+/// What an update changes, kept aside until it succeeded.
+struct Staged {
+    /// `[K][agent_params]`
+    params: Vec<f32>,
+    states: Vec<AgentState>,
+}
+
+/// Where the first submission's downloads sit.
+struct RolloutReads {
+    /// `[N]` episode statistics.
+    ep_stats: DownloadId,
+    /// `[K][EV_GROUPS]` explained-variance partial sums.
+    ev: DownloadId,
+}
+
+/// What LEARN gathered over an update's minibatches.
+struct Learned {
+    /// The first submission's downloads (the rollout's and GAE's).
+    first: Option<Downloads>,
+    /// Per agent, the loss statistics summed over its steps.
+    stat_sums: Vec<[f64; N_STATS]>,
+    grad_norm_sums: Vec<f64>,
+    /// Gradient steps taken.
+    steps: u32,
+    /// Seconds inside `Engine::run`.
+    engine_s: f64,
+    /// Each agent's learning rate in this update.
+    lrs: Vec<f64>,
+}
+
+/// A finished update, for the trainer to keep.
+struct UpdateDone {
+    metrics: Metrics,
+    agent_metrics: Vec<Option<Metrics>>,
+    timing: UpdateTiming,
 }
 
 /// Fails, naming the largest `train.num_envs` that would fit, when a
