@@ -509,6 +509,14 @@ impl Ledger {
     /// Checks every step of `rec` in order, as its uploads and dispatches
     /// would leave the buffers, and on success keeps what they leave.
     pub fn check(&mut self, rec: &Recording) -> anyhow::Result<()> {
+        let checked = self.check_only(rec)?;
+        self.commit(checked);
+        Ok(())
+    }
+
+    /// [`Ledger::check`] without keeping anything yet: what `rec` leaves,
+    /// for [`Ledger::commit`] once the engine is sure it runs all of it.
+    pub fn check_only(&self, rec: &Recording) -> anyhow::Result<Checked> {
         let mut touched: HashMap<usize, Entry> = HashMap::new();
         fn entry<'a>(
             entries: &'a [Option<Entry>],
@@ -608,9 +616,19 @@ impl Ledger {
                 }
             }
         }
-        for (i, e) in touched {
-            self.entries[i] = Some(e);
+        Ok(Checked(touched))
+    }
+
+    /// Keeps what a checked recording leaves in its buffers.
+    pub fn commit(&mut self, checked: Checked) {
+        for (i, e) in checked.0 {
+            if let Some(slot) = self.entries.get_mut(i) {
+                *slot = Some(e);
+            }
         }
-        Ok(())
     }
 }
+
+/// What a checked recording leaves in the buffers it touches.
+#[derive(Debug)]
+pub struct Checked(HashMap<usize, Entry>);

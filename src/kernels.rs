@@ -135,7 +135,7 @@ fn check_agents(
 }
 
 /// Starts `p.n_envs` envs (map, target, random step offset) of the agents
-/// `agents` ([K], their envs in blocks of `p.envs_per_agent`); `bank` holds
+/// `agents` (`[K]`, their envs in blocks of `p.envs_per_agent`); `bank` holds
 /// the map file's maps when `p.generator` is the file's (else empty).
 pub fn env_reset(
     engine: &mut dyn Engine,
@@ -178,13 +178,13 @@ pub fn env_reset(
 pub struct Rollout {
     /// The envs after the last step.
     pub envs: Envs,
-    /// [N] episodes that ended.
+    /// `[N]` episodes that ended.
     pub ep_stats: Vec<EpisodeStats>,
-    /// [T][N][obs_dim] observations.
+    /// `[T][N][obs_dim]` observations.
     pub obs: Vec<f32>,
-    /// [T][N] transitions.
+    /// `[T][N]` transitions.
     pub transitions: Vec<Transition>,
-    /// [N] value after the last step (0 for `env_step`).
+    /// `[N]` value after the last step (0 for `env_step`).
     pub last_value: Vec<f32>,
 }
 
@@ -304,7 +304,7 @@ fn steps(
 }
 
 /// The fused rollout: T steps of every env under the policy in `params`
-/// ([K][agent_params]; agent k's envs are block k of `p.envs_per_agent`).
+/// (`[K][agent_params]`; agent k's envs are block k of `p.envs_per_agent`).
 pub fn rollout(
     engine: &mut dyn Engine,
     d: &ShaderDims,
@@ -316,7 +316,7 @@ pub fn rollout(
     steps(engine, d, p, agents, envs, Ok(params))
 }
 
-/// The environment alone: T steps of every env with `actions` ([T][N]).
+/// The environment alone: T steps of every env with `actions` (`[T][N]`).
 pub fn env_step(
     engine: &mut dyn Engine,
     d: &ShaderDims,
@@ -328,7 +328,7 @@ pub fn env_step(
     steps(engine, d, p, agents, envs, Err(actions))
 }
 
-/// GAE over [T][N] transitions: (advantage, return) per sample, by the loop
+/// GAE over `[T][N]` transitions: (advantage, return) per sample, by the loop
 /// or the scan kernel, each env with its agent's gamma and lambda.
 pub fn gae(
     engine: &mut dyn Engine,
@@ -384,23 +384,23 @@ pub fn gae(
 
 /// The samples of one minibatch gradient call.
 pub struct GradBatch<'a> {
-    /// [K][agent_params] parameters.
+    /// `[K][agent_params]` parameters.
     pub params: &'a [f32],
-    /// [K] each agent's clip range and loss coefficients.
+    /// `[K]` each agent's clip range and loss coefficients.
     pub agents: &'a [AgentParams],
-    /// [batch][obs_dim] observations.
+    /// `[batch][obs_dim]` observations.
     pub obs: &'a [f32],
-    /// [batch] transitions (action, old log-prob, old value).
+    /// `[batch]` transitions (action, old log-prob, old value).
     pub transitions: &'a [Transition],
-    /// [batch] (advantage, return).
+    /// `[batch]` (advantage, return).
     pub adv_ret: &'a [[f32; 2]],
-    /// [K][p.batch] sample indices of each agent; agent k's minibatch is
+    /// `[K][p.batch]` sample indices of each agent; agent k's minibatch is
     /// `perm[k * batch + mb_start..][..mb_size]`.
     pub perm: &'a [u32],
 }
 
 /// Per-minibatch advantage (mean, 1/(std + 1e-8)) of `p.agents` agents'
-/// `p.minibatches` minibatches of `p.mb_size` each: [K][minibatches].
+/// `p.minibatches` minibatches of `p.mb_size` each: `[K][minibatches]`.
 pub fn adv_stats(
     engine: &mut dyn Engine,
     d: &ShaderDims,
@@ -433,7 +433,7 @@ pub fn adv_stats(
 
 /// The gradient of each agent's loss over its minibatch (`p.n_blocks` must
 /// be `mb_size.div_ceil(grad_block)`), each followed by the N_STATS loss
-/// statistics: [K][grad_row].
+/// statistics: `[K][grad_row]`.
 pub fn grad(
     engine: &mut dyn Engine,
     d: &ShaderDims,

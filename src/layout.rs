@@ -146,7 +146,7 @@ pub struct GradParams {
 }
 
 /// Twin of `agent_sample` (types.wgsl): the sample of `agent` at its own
-/// batch index `i` (t * envs_per_agent + e) in a [T][N] buffer whose envs sit
+/// batch index `i` (t * envs_per_agent + e) in a `[T][N]` buffer whose envs sit
 /// in per-agent blocks.
 pub fn agent_sample(agent: u32, i: u32, n_envs: u32, envs_per_agent: u32) -> u32 {
     let t = i / envs_per_agent;

@@ -24,43 +24,43 @@ use std::time::Instant;
 /// envs in all, B = N / K * T samples per agent).
 struct Buffers {
     envp: BufferId,
-    /// [K] AgentParams
+    /// `[K]` AgentParams
     agents: BufferId,
-    /// [K][agent_params]
+    /// `[K][agent_params]`
     params: BufferId,
-    /// [N]
+    /// `[N]`
     env_state: BufferId,
-    /// [N][2][map_words]
+    /// `[N][2][map_words]`
     maps: BufferId,
     /// `env_state` and `maps` as the update's rollout found them, to put
     /// back when the update fails.
     env_state_before: BufferId,
     maps_before: BufferId,
-    /// [N]
+    /// `[N]`
     ep_stats: BufferId,
-    /// [T][N][obs_dim]
+    /// `[T][N][obs_dim]`
     obs: BufferId,
-    /// [T][N]
+    /// `[T][N]`
     transitions: BufferId,
-    /// [N]
+    /// `[N]`
     last_value: BufferId,
     gaep: BufferId,
-    /// [T][N] (advantage, return)
+    /// `[T][N]` (advantage, return)
     adv_ret: BufferId,
-    /// [K][EV_GROUPS] partial sums
+    /// `[K][EV_GROUPS]` partial sums
     ev_out: BufferId,
-    /// [K][B] sample order of the epoch
+    /// `[K][B]` sample order of the epoch
     perm: BufferId,
-    /// [K][minibatches] (mean, 1/(std + eps))
+    /// `[K][minibatches]` (mean, 1/(std + eps))
     adv_norm: BufferId,
     gradp: BufferId,
-    /// [K][n_blocks][agent_params + N_STATS]
+    /// `[K][n_blocks][agent_params + N_STATS]`
     partials: BufferId,
     /// One StepRange uniform per rollout dispatch.
     ranges: Vec<BufferId>,
-    /// [K][agent_params + N_STATS]
+    /// `[K][agent_params + N_STATS]`
     grad: BufferId,
-    /// [file_maps][map_words] the map file's maps (one word when unused).
+    /// `[file_maps][map_words]` the map file's maps (one word when unused).
     bank: BufferId,
 }
 
@@ -198,7 +198,7 @@ pub struct Trainer {
     sizes: Sizes,
     engine: Box<dyn Engine>,
     b: Buffers,
-    /// [K][agent_params]
+    /// `[K][agent_params]`
     params: Vec<f32>,
     agents: Vec<Agent>,
     update: u32,
@@ -206,7 +206,7 @@ pub struct Trainer {
     last_timing: UpdateTiming,
     last_agent_metrics: Vec<Option<Metrics>>,
     buffer_bytes: u64,
-    /// [file_maps][map_words] the map file's maps (empty for other generators).
+    /// `[file_maps][map_words]` the map file's maps (empty for other generators).
     bank: Vec<u32>,
 }
 
@@ -514,7 +514,7 @@ impl Trainer {
         &self.cfg
     }
 
-    /// Every agent's parameters, [K][agent_params] (layout of one agent in
+    /// Every agent's parameters, `[K][agent_params]` (layout of one agent in
     /// [`crate::model::tensors`]).
     pub fn params(&self) -> &[f32] {
         &self.params

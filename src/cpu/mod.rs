@@ -25,7 +25,7 @@ use std::marker::PhantomData;
 
 /// A buffer that parallel invocations write at disjoint indices, as a GPU
 /// kernel writes its storage buffers: each invocation owns the indices it
-/// writes (one env's column of a [T][N] buffer, say), so no two threads ever
+/// writes (one env's column of a `[T][N]` buffer, say), so no two threads ever
 /// touch the same element. Indexing is bounds-checked.
 pub struct Shared<'a, T> {
     ptr: *mut T,

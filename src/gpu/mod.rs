@@ -7,7 +7,7 @@ use crate::recording::{
     split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step,
 };
 use crate::shaders::{Binding, Kernel, ShaderDims};
-use anyhow::{anyhow, bail};
+use anyhow::{anyhow, bail, Context};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
@@ -351,10 +351,14 @@ impl Engine for GpuEngine {
     fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
         self.check_fault()?;
         self.check_params_uniform(rec)?;
-        // Nothing runs unless every step keeps its contract.
-        self.ledger.check(rec)?;
+        // Nothing runs unless every step keeps its contract and every
+        // pipeline and bind group it needs is built: past that point only a
+        // lost device stops a run part way, and that error sticks.
+        let checked = self.ledger.check_only(rec)?;
+        let prepared = self.prepare(rec)?;
+        self.ledger.commit(checked);
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let result = self.run_steps(rec);
+        let result = self.run_steps(rec, prepared);
         let scope_error = pollster::block_on(scope.pop());
         if let Some(e) = scope_error {
             bail!("wgpu validation error: {e}");
@@ -428,7 +432,33 @@ impl GpuEngine {
         Ok(())
     }
 
-    fn run_steps(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
+    /// The pipeline and bind group of every dispatch of `rec`, in order.
+    fn prepare(
+        &mut self,
+        rec: &Recording,
+    ) -> anyhow::Result<Vec<(wgpu::ComputePipeline, wgpu::BindGroup)>> {
+        let mut out = Vec::new();
+        for step in &rec.steps {
+            if let Step::Dispatch {
+                kernel,
+                dims,
+                bindings,
+                ..
+            } = step
+            {
+                let bg = self.bind_group(*kernel, dims, bindings)?;
+                out.push((self.pipeline(*kernel, dims)?, bg));
+            }
+        }
+        Ok(out)
+    }
+
+    fn run_steps(
+        &mut self,
+        rec: &Recording,
+        prepared: Vec<(wgpu::ComputePipeline, wgpu::BindGroup)>,
+    ) -> anyhow::Result<Downloads> {
+        let mut prepared = prepared.into_iter();
         let new_encoder = |d: &wgpu::Device| {
             d.create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("gridnav"),
@@ -469,13 +499,11 @@ impl GpuEngine {
                     encoded = true;
                 }
                 Step::Dispatch {
-                    kernel,
-                    dims,
-                    workgroups,
-                    bindings,
+                    kernel, workgroups, ..
                 } => {
-                    let bg = self.bind_group(*kernel, dims, bindings)?;
-                    let pipeline = self.pipeline(*kernel, dims)?;
+                    let (pipeline, bg) = prepared
+                        .next()
+                        .context("a dispatch prepared for every one recorded")?;
                     let (x, y) = split_workgroups(*workgroups);
                     let i = timed.len() as u32;
                     let timestamp_writes = timer.as_ref().filter(|t| i < t.3).map(|t| {
