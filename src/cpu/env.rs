@@ -12,12 +12,12 @@ use crate::shaders::ShaderDims;
 /// and its own `[2][MAP_WORDS]` slice of the map buffer (free, then reachable).
 pub struct Env<'a> {
     pub p: &'a EnvParams,
-    /// [K] the agents' own settings; this env's agent is `env / envs_per_agent`.
+    /// `[K]` the agents' own settings; this env's agent is `env / envs_per_agent`.
     pub agents: &'a [AgentParams],
     pub d: &'a ShaderDims,
     pub env: u32,
     pub map: &'a mut [u32],
-    /// [file_maps][MAP_WORDS] the map file's maps (empty unless map = "file").
+    /// `[file_maps][MAP_WORDS]` the map file's maps (empty unless map = "file").
     pub bank: &'a [u32],
 }
 
