@@ -9,7 +9,6 @@ use anyhow::Context;
 use gridnav::backend::{self, Opened};
 use gridnav::config::Config;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
-use gridnav::shaders::ShaderDims;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -158,12 +157,6 @@ pub fn open_device(device: &DeviceArgs, out: Output) -> Result<Opened, Failure> 
         }
     }
     Ok(opened)
-}
-
-/// [`open_device`], for the callers not yet rid of the sizes the engine
-/// no longer needs (cli/train.rs): the engine serves every size.
-pub fn open_engine(device: &DeviceArgs, _dims: ShaderDims, out: Output) -> Result<Opened, Failure> {
-    open_device(device, out)
 }
 
 pub fn list_adapters() {

@@ -1,7 +1,7 @@
 //! `gridnav train`: flags into a [`Plan`], then the library's [`Run`] with a
 //! progress display.
 
-use super::{compact, input, open_engine, run, ConfigArgs, DeviceArgs, Failure, Output};
+use super::{compact, input, open_device, run, ConfigArgs, DeviceArgs, Failure, Output};
 use anyhow::Context;
 use gridnav::run::{Plan, Run, RunSummary, Status, StepReport};
 use indicatif::ProgressBar;
@@ -64,7 +64,7 @@ fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
 pub fn train(a: TrainArgs) -> Result<(), Failure> {
     let out = a.output;
     let plan = plan(&a)?;
-    let opened = open_engine(&a.device, plan.config().shader_dims(), out)?;
+    let opened = open_device(&a.device, out)?;
     let mut r = Run::start(plan, opened)?;
     if !out.quiet {
         for note in r.notes() {
