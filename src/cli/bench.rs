@@ -95,7 +95,8 @@ fn largest_fitting(cfg: &gridnav::config::Config, engine: &dyn Engine, max: u32)
     n
 }
 
-pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Failure> {
+/// The config measured: the flags' config at `--rollout-len`, one agent.
+fn bench_config(a: &BenchArgs) -> Result<gridnav::config::Config, Failure> {
     if a.reps == 0 || a.min_envs == 0 || a.max_envs < a.min_envs {
         return Err(Failure::Input(anyhow::anyhow!(
             "--reps must be >= 1 and 1 <= --min-envs <= --max-envs"
@@ -111,6 +112,26 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
             "bench measures one agent, or populations with --agents K: drop population.* from the config"
         )));
     }
+    Ok(cfg)
+}
+
+/// The env counts to measure on `engine`: up to the largest that fits, each a valid config.
+fn sweep_counts(
+    a: &BenchArgs,
+    cfg: &gridnav::config::Config,
+    engine: &dyn Engine,
+) -> Result<Vec<u32>, Failure> {
+    let max = largest_fitting(cfg, engine, a.max_envs);
+    let counts = env_counts(a.min_envs.min(max), max);
+    // Every size of the sweep must be a valid config (the minibatch divides N * T).
+    for &n in &counts {
+        input(cfg.with_overrides(&[format!("train.num_envs={n}")]))?;
+    }
+    Ok(counts)
+}
+
+pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Failure> {
+    let cfg = bench_config(a)?;
     let req = input(AdapterRequest::from_flags_and_env(
         device.backend,
         device.adapter.clone(),
@@ -126,16 +147,10 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
     if let Some(k) = a.agents {
         return bench_population(a, &cfg, &opts, targets, k, out);
     }
-    let mut plans = Vec::new();
-    for t in &targets {
-        let max = largest_fitting(&cfg, &*t.engine, a.max_envs);
-        let counts = env_counts(a.min_envs.min(max), max);
-        // Every size of the sweep must be a valid config (the minibatch divides N * T).
-        for &n in &counts {
-            input(cfg.with_overrides(&[format!("train.num_envs={n}")]))?;
-        }
-        plans.push(counts);
-    }
+    let plans = targets
+        .iter()
+        .map(|t| sweep_counts(a, &cfg, &*t.engine))
+        .collect::<Result<Vec<_>, _>>()?;
     if !out.json && !out.quiet {
         println!("{}", header());
     }
@@ -225,25 +240,7 @@ fn bench_population(
             };
             pb.inc(1);
             if !out.json && !out.quiet {
-                let short: String = t
-                    .adapter
-                    .split(" (")
-                    .next()
-                    .unwrap_or("")
-                    .chars()
-                    .take(22)
-                    .collect();
-                let line = format!(
-                    "{:<22} {:>7} {:>9} {:>9} {:>10} {:>10}",
-                    short,
-                    k,
-                    k * a.envs_per_agent,
-                    p.ppo_sps.map_or("-".into(), |s| compact(s.median)),
-                    p.update_s
-                        .map_or("-".into(), |s| format!("{:.1}", s.median * 1e3)),
-                    p.gain_vs_single_runs
-                        .map_or("-".into(), |g| format!("{g:.2}x")),
-                );
+                let line = population_row(&t.adapter, k, a.envs_per_agent, &p);
                 pb.suspend(|| println!("{line}"));
             }
             points.push(p);
@@ -269,6 +266,28 @@ fn bench_population(
         println!("{v}");
     }
     Ok(())
+}
+
+/// One population point as a table row.
+fn population_row(adapter: &str, k: u32, envs_per_agent: u32, p: &PopulationPoint) -> String {
+    let short: String = adapter
+        .split(" (")
+        .next()
+        .unwrap_or("")
+        .chars()
+        .take(22)
+        .collect();
+    format!(
+        "{:<22} {:>7} {:>9} {:>9} {:>10} {:>10}",
+        short,
+        k,
+        k * envs_per_agent,
+        p.ppo_sps.map_or("-".into(), |s| compact(s.median)),
+        p.update_s
+            .map_or("-".into(), |s| format!("{:.1}", s.median * 1e3)),
+        p.gain_vs_single_runs
+            .map_or("-".into(), |g| format!("{g:.2}x")),
+    )
 }
 
 pub fn header() -> String {
