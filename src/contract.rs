@@ -86,11 +86,17 @@ impl Bound<'_> {
 }
 
 /// The largest little-endian u32 word of `bytes` (0 when empty). Every
-/// storage upload is scanned (a sample order of 8M words each epoch): as
-/// words when aligned, which the compiler vectorises.
+/// storage upload is scanned (a sample order of 8M words each epoch), as
+/// words when aligned, which the compiler vectorises, and on every core
+/// when large.
 pub fn max_word(bytes: &[u8]) -> u32 {
+    use rayon::prelude::*;
     let whole = bytes.len() / 4 * 4;
     match bytemuck::try_cast_slice::<u8, u32>(&bytes[..whole]) {
+        Ok(words) if words.len() >= 1 << 18 => words
+            .par_chunks(1 << 16)
+            .map(|c| c.iter().copied().max().unwrap_or(0))
+            .max(),
         Ok(words) => words.iter().copied().max(),
         Err(_) => bytes
             .chunks_exact(4)

@@ -708,3 +708,37 @@ fn the_cpu_dispatch_checks_its_workgroups() {
     let e = gridnav::cpu::dispatch(Kernel::EnvReset, &s.d, 2, &mut b[..4]).unwrap_err();
     assert!(format!("{e:#}").contains("4 buffers bound"), "{e:#}");
 }
+
+/// The ledger's scan of uploaded words, aligned or not, small or large.
+#[test]
+fn max_word_finds_the_largest_word() {
+    use gridnav::contract::max_word;
+    let mut rng = TestRng::new(3);
+    let words: Vec<u32> = (0..(1 << 19) + 5).map(|_| rng.below(1 << 30)).collect();
+    let mut bytes: Vec<u8> = vec![0];
+    bytes.extend_from_slice(bytemuck::cast_slice(&words));
+    let naive = |b: &[u8]| {
+        b.chunks_exact(4)
+            .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+            .max()
+            .unwrap_or(0)
+    };
+    for (lo, hi) in [
+        (1, 1),
+        (1, 4),
+        (1, 5),
+        (1, 13),
+        (0, 13),
+        (1, bytes.len()),
+        (0, bytes.len()),
+    ] {
+        assert_eq!(
+            max_word(&bytes[lo..hi]),
+            naive(&bytes[lo..hi]),
+            "{lo}..{hi}"
+        );
+    }
+    let mut big = words.clone();
+    big[(1 << 19) - 7] = u32::MAX;
+    assert_eq!(max_word(bytemuck::cast_slice(&big)), u32::MAX);
+}
