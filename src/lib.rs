@@ -39,3 +39,4 @@ pub mod run_dir;
 pub mod shaders;
 pub mod tensorboard;
 pub mod trainer;
+pub mod vec_env;

@@ -1,0 +1,430 @@
+//! A persistent vector of envs on an engine, stepped one step at a time with
+//! the caller's actions: what a Gymnasium or SB3 vector env (`python/`) sits
+//! on. Its buffers are made once; every step uploads the actions, runs the
+//! `env_step` kernel over all envs and reads back rewards, states and the
+//! observation after the step.
+//!
+//! Episode ends are the caller's: the kernel runs with no step limit, so an
+//! env at `max_steps` is reported truncated with its final observation
+//! still in place, and starts its next episode only when the caller resets
+//! it ([`VecEnv::reset_envs`], or the reset mask of [`VecEnv::step`]). A
+//! reset is the kernel's own auto-reset, run by its CPU twin on the host's
+//! copy of the envs, so the trajectories are those of
+//! [`crate::kernels::env_step`] with the same seed, episode after episode.
+//!
+//! `env_step` writes the observation *before* each step it takes, so the
+//! observation after a step comes from a second dispatch on a scratch copy
+//! of the states (whose own step is thrown away).
+
+use crate::config::Config;
+use crate::consts::ENV_THREADS;
+use crate::cpu::env::Env;
+use crate::layout::*;
+use crate::recording::{BufferId, BufferKind, Engine, Recording};
+use crate::shaders::{Kernel, ShaderDims};
+use anyhow::{bail, Context};
+
+/// One episode that ended at a step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeEnd {
+    /// The env it ran in.
+    pub env: usize,
+    /// Sum of its rewards.
+    pub ret: f32,
+    /// Steps it lasted.
+    pub length: u32,
+    pub targets: u32,
+    pub collisions: u32,
+}
+
+/// What one step of all envs gives back.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepOut {
+    /// `[N][obs_dim]` the observation after the step (the final one of an
+    /// env that was truncated; the first of its new episode for an env the
+    /// step's reset mask reset).
+    pub obs: Vec<f32>,
+    /// `[N]` the step's rewards.
+    pub rewards: Vec<f32>,
+    /// `[N]` envs whose episode reached `max_steps` at this step.
+    pub truncated: Vec<bool>,
+    /// The episodes that ended at this step, in env order.
+    pub episodes: Vec<EpisodeEnd>,
+}
+
+struct Buffers {
+    envp: BufferId,
+    agents: BufferId,
+    state: BufferId,
+    /// The states after a step, stepped once more to observe them.
+    state_obs: BufferId,
+    maps: BufferId,
+    ep_stats: BufferId,
+    actions: BufferId,
+    obs: BufferId,
+    transitions: BufferId,
+    range: BufferId,
+    bank: BufferId,
+}
+
+impl Buffers {
+    fn all(&self) -> [BufferId; 11] {
+        [
+            self.envp,
+            self.agents,
+            self.state,
+            self.state_obs,
+            self.maps,
+            self.ep_stats,
+            self.actions,
+            self.obs,
+            self.transitions,
+            self.range,
+            self.bank,
+        ]
+    }
+}
+
+/// `num_envs` envs of one config on one engine. `E` is `dyn Engine` or,
+/// for a caller that moves the env across threads, `dyn Engine + Send`.
+pub struct VecEnv<E: Engine + ?Sized = dyn Engine> {
+    engine: Box<E>,
+    dims: ShaderDims,
+    /// The kernels' uniform: the config's, with no step limit.
+    envp: EnvParams,
+    agent: AgentParams,
+    max_steps: u32,
+    n: usize,
+    b: Buffers,
+    /// The host's copy of every env; maps change only at resets, which the host runs.
+    states: Vec<EnvState>,
+    maps: Vec<u32>,
+    bank: Vec<u32>,
+    started: bool,
+}
+
+impl<E: Engine + ?Sized> VecEnv<E> {
+    /// `num_envs` envs of `cfg`'s env section (its population and training
+    /// settings do not apply) on `engine`, made for one agent's kernels.
+    /// They start at the first [`VecEnv::reset`].
+    pub fn new(cfg: &Config, num_envs: u32, mut engine: Box<E>) -> anyhow::Result<Self> {
+        if num_envs == 0 {
+            bail!("num_envs must be at least 1");
+        }
+        let mut dims = cfg.shader_dims();
+        dims.agents = 1;
+        let bank = crate::mapfile::load(cfg)?;
+        let mut envp = cfg.env_params(num_envs, num_envs);
+        envp.rollout_len = 1;
+        envp.max_steps = u32::MAX;
+        envp.file_maps = bank.len() as u32 / dims.map_words();
+        let n = num_envs as u64;
+        let od = dims.obs_dim() as u64;
+        let mw = 2 * dims.map_words() as u64;
+        let sizes = [
+            ("observation", n * od * 4),
+            ("map", n * mw * 4),
+            ("env state", n * std::mem::size_of::<EnvState>() as u64),
+        ];
+        for (what, bytes) in sizes {
+            if bytes > engine.max_storage_bytes() {
+                bail!(
+                    "{} cannot bind the {bytes}-byte {what} buffer of {num_envs} envs",
+                    engine.describe()
+                );
+            }
+        }
+        let e = &mut *engine;
+        let storage =
+            |e: &mut E, label: &str, bytes: u64| e.create_buffer(label, bytes, BufferKind::Storage);
+        let uniform = |e: &mut E, label: &str, bytes: usize| {
+            e.create_buffer(label, bytes as u64, BufferKind::Uniform)
+        };
+        let state_bytes = n * std::mem::size_of::<EnvState>() as u64;
+        let b = Buffers {
+            envp: uniform(e, "envp", std::mem::size_of::<EnvParams>())?,
+            agents: uniform(e, "agents", std::mem::size_of::<AgentParams>())?,
+            state: storage(e, "env_state", state_bytes)?,
+            state_obs: storage(e, "env_state_obs", state_bytes)?,
+            maps: storage(e, "maps", n * mw * 4)?,
+            ep_stats: storage(
+                e,
+                "ep_stats",
+                n * std::mem::size_of::<EpisodeStats>() as u64,
+            )?,
+            actions: storage(e, "actions", n * 4)?,
+            obs: storage(e, "obs", n * od * 4)?,
+            transitions: storage(
+                e,
+                "transitions",
+                n * std::mem::size_of::<Transition>() as u64,
+            )?,
+            range: uniform(e, "range", std::mem::size_of::<StepRange>())?,
+            bank: storage(
+                e,
+                "map_bank",
+                crate::kernels::bank_words(&bank).len() as u64 * 4,
+            )?,
+        };
+        let mut rec = Recording::default();
+        rec.upload(b.envp, &[envp]);
+        rec.upload(
+            b.range,
+            &[StepRange {
+                t_begin: 0,
+                t_end: 1,
+                greedy: 0,
+                _pad1: 0,
+            }],
+        );
+        rec.upload(b.bank, crate::kernels::bank_words(&bank));
+        engine.run(&rec).context("setting up the envs")?;
+        Ok(VecEnv {
+            engine,
+            dims,
+            envp,
+            agent: cfg.agent_params(),
+            max_steps: cfg.env.max_steps,
+            n: num_envs as usize,
+            b,
+            states: Vec::new(),
+            maps: Vec::new(),
+            bank,
+            started: false,
+        })
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.dims.obs_dim() as usize
+    }
+
+    pub fn n_actions(&self) -> u32 {
+        self.dims.n_actions
+    }
+
+    pub fn max_steps(&self) -> u32 {
+        self.max_steps
+    }
+
+    /// The engine's one-line description.
+    pub fn describe(&self) -> String {
+        self.engine.describe()
+    }
+
+    /// The host's copy of the env states (current after every call).
+    pub fn states(&self) -> &[EnvState] {
+        &self.states
+    }
+
+    /// The host's copy of the maps, `[N][2][map_words]` (free, then reachable cells).
+    pub fn maps(&self) -> &[u32] {
+        &self.maps
+    }
+
+    /// The sizes the kernels are built for.
+    pub fn dims(&self) -> &ShaderDims {
+        &self.dims
+    }
+
+    /// Starts every env's first episode from `seed` (as
+    /// [`crate::kernels::env_reset`] does, but at step 0 and counted) and
+    /// returns the first observations.
+    pub fn reset(&mut self, seed: u32) -> anyhow::Result<Vec<f32>> {
+        self.agent.seed = seed;
+        let mut rec = Recording::default();
+        rec.upload(self.b.agents, &[self.agent]);
+        rec.dispatch(
+            Kernel::EnvReset,
+            self.workgroups(),
+            &[
+                self.b.envp,
+                self.b.state,
+                self.b.maps,
+                self.b.bank,
+                self.b.agents,
+            ],
+        );
+        rec.download(self.b.state);
+        rec.download(self.b.maps);
+        let out = self.engine.run(&rec).context("resetting the envs")?;
+        let mut states: Vec<EnvState> = cast(&out[0], self.n);
+        // Whole episodes from step 0, each one counted: the kernel's random
+        // start offset spreads a training run's episode ends, which a
+        // Gymnasium env must not do.
+        for s in &mut states {
+            s.step = 0;
+            s.counted = 1;
+        }
+        self.states = states;
+        self.maps = cast(&out[1], self.n * self.map_len());
+        self.started = true;
+        self.observe(true, false)
+    }
+
+    /// Starts the next episode of every env where `mask` is set, as the
+    /// kernel's auto-reset would, and returns every env's observation.
+    pub fn reset_envs(&mut self, mask: &[bool]) -> anyhow::Result<Vec<f32>> {
+        self.check_started()?;
+        self.check_mask(mask)?;
+        let any = self.reset_host(mask);
+        self.observe(any, any)
+    }
+
+    /// One step of every env with `actions` (`[N]`, each below
+    /// [`VecEnv::n_actions`]); then the envs where `reset` is set start
+    /// their next episode (their action is thrown away, their observation
+    /// is their new episode's first).
+    pub fn step(&mut self, actions: &[u32], reset: Option<&[bool]>) -> anyhow::Result<StepOut> {
+        self.check_started()?;
+        if actions.len() != self.n {
+            bail!("{} actions for {} envs", actions.len(), self.n);
+        }
+        if let Some((i, a)) = actions
+            .iter()
+            .enumerate()
+            .find(|(_, &a)| a >= self.dims.n_actions)
+        {
+            bail!(
+                "action {a} of env {i} is out of range: the env has {} actions (0..={})",
+                self.dims.n_actions,
+                self.dims.n_actions - 1
+            );
+        }
+        if let Some(m) = reset {
+            self.check_mask(m)?;
+        }
+        let mut rec = Recording::default();
+        rec.upload(self.b.actions, actions);
+        self.dispatch_step(&mut rec, self.b.state);
+        rec.download(self.b.state);
+        rec.download(self.b.transitions);
+        let out = self.engine.run(&rec).context("stepping the envs")?;
+        self.states = cast(&out[0], self.n);
+        let trans: Vec<Transition> = cast(&out[1], self.n);
+        let rewards = trans.iter().map(|t| t.reward).collect();
+        let mut truncated = Vec::with_capacity(self.n);
+        let mut episodes = Vec::new();
+        for (env, s) in self.states.iter().enumerate() {
+            let done = s.step >= self.max_steps;
+            truncated.push(done);
+            if done {
+                episodes.push(EpisodeEnd {
+                    env,
+                    ret: s.ret,
+                    length: s.step,
+                    targets: s.targets,
+                    collisions: s.collisions,
+                });
+            }
+        }
+        let any = reset.is_some_and(|m| self.reset_host(m));
+        let obs = self.observe(any, any)?;
+        Ok(StepOut {
+            obs,
+            rewards,
+            truncated,
+            episodes,
+        })
+    }
+
+    fn map_len(&self) -> usize {
+        2 * self.dims.map_words() as usize
+    }
+
+    fn workgroups(&self) -> u32 {
+        (self.n as u32).div_ceil(ENV_THREADS)
+    }
+
+    fn check_started(&self) -> anyhow::Result<()> {
+        if !self.started {
+            bail!("the envs have not been reset yet: call reset first");
+        }
+        Ok(())
+    }
+
+    fn check_mask(&self, mask: &[bool]) -> anyhow::Result<()> {
+        if mask.len() != self.n {
+            bail!("a reset mask of {} entries for {} envs", mask.len(), self.n);
+        }
+        Ok(())
+    }
+
+    /// The kernel's auto-reset (`env_finish_episode`) of the masked envs, by
+    /// its CPU twin on the host's copy; whether any env was reset.
+    fn reset_host(&mut self, mask: &[bool]) -> bool {
+        let mw = self.map_len();
+        let agents = [self.agent];
+        let mut any = false;
+        for (i, s) in self.states.iter_mut().enumerate() {
+            if !mask[i] {
+                continue;
+            }
+            any = true;
+            let mut e = Env {
+                p: &self.envp,
+                agents: &agents,
+                d: &self.dims,
+                env: i as u32,
+                map: &mut self.maps[i * mw..(i + 1) * mw],
+                bank: &self.bank,
+            };
+            e.env_reset(s, s.episode + 1);
+            s.counted = 1;
+        }
+        any
+    }
+
+    fn dispatch_step(&self, rec: &mut Recording, state: BufferId) {
+        rec.dispatch(
+            Kernel::EnvStep,
+            self.workgroups(),
+            &[
+                self.b.envp,
+                state,
+                self.b.maps,
+                self.b.ep_stats,
+                self.b.actions,
+                self.b.obs,
+                self.b.transitions,
+                self.b.range,
+                self.b.bank,
+                self.b.agents,
+            ],
+        );
+    }
+
+    /// Every env's observation of its host-side state, after writing the
+    /// host's states (`states`) and maps (`maps`) back to the engine.
+    fn observe(&mut self, states: bool, maps: bool) -> anyhow::Result<Vec<f32>> {
+        let mut rec = Recording::default();
+        if states {
+            rec.upload(self.b.state, &self.states);
+        }
+        if maps {
+            rec.upload(self.b.maps, &self.maps);
+        }
+        rec.upload(self.b.state_obs, &self.states);
+        // Its step lands in the scratch states; with no step limit it never
+        // resets an env, so the maps are only read.
+        self.dispatch_step(&mut rec, self.b.state_obs);
+        rec.download(self.b.obs);
+        let out = self.engine.run(&rec).context("observing the envs")?;
+        Ok(cast(&out[0], self.n * self.obs_dim()))
+    }
+
+    /// Gives the engine back with the envs' buffers released.
+    pub fn into_engine(mut self) -> Box<E> {
+        for id in self.b.all() {
+            self.engine.release(id);
+        }
+        self.engine
+    }
+}
+
+fn cast<T: bytemuck::Pod>(bytes: &[u8], n: usize) -> Vec<T> {
+    bytemuck::pod_collect_to_vec(&bytes[..n * std::mem::size_of::<T>()])
+}

@@ -1,0 +1,178 @@
+//! `vec_env::VecEnv` against `kernels::env_step`: the same seed and actions
+//! give the same observations, rewards and episode ends, across resets, on
+//! the CPU backend and on the test adapter.
+
+mod common;
+
+use common::{config_with, cpu, gpu, TestRng};
+use gridnav::config::Config;
+use gridnav::kernels;
+use gridnav::recording::Engine;
+use gridnav::vec_env::VecEnv;
+
+const N: usize = 70;
+const T: usize = 45;
+const MAX_STEPS: u32 = 20;
+
+fn cfg(extra: &[&str]) -> Config {
+    let max = format!("env.max_steps={MAX_STEPS}");
+    config_with(
+        &[
+            "env.width=8",
+            "env.height=8",
+            "env.rays=4",
+            "env.density=0.2",
+            &max,
+        ],
+        extra,
+    )
+}
+
+/// `kernels::env_step` over T + 1 steps from the envs `env_reset` starts,
+/// moved to step 0 of a counted episode as the vector env starts them.
+fn kernel_path(
+    cfg: &Config,
+    max_steps: u32,
+    seed: u32,
+    actions: &[u32],
+    engine: &mut dyn Engine,
+) -> kernels::Rollout {
+    let d = cfg.shader_dims();
+    let mut p = cfg.env_params(N as u32, N as u32);
+    p.max_steps = max_steps;
+    p.rollout_len = T as u32 + 1;
+    let agent = gridnav::layout::AgentParams {
+        seed,
+        ..cfg.agent_params()
+    };
+    let mut envs = kernels::env_reset(engine, &d, &p, &[agent], &[]).unwrap();
+    for s in &mut envs.states {
+        s.step = 0;
+        s.counted = 1;
+    }
+    kernels::env_step(engine, &d, &p, &[agent], &envs, actions).unwrap()
+}
+
+fn parity(cfg: &Config, make: &dyn Fn() -> Box<dyn Engine>) {
+    let d = cfg.shader_dims();
+    let od = d.obs_dim() as usize;
+    let mut rng = TestRng::new(5);
+    // One step more in the kernel path, for the observation after step T.
+    let actions: Vec<u32> = (0..(T + 1) * N).map(|_| rng.below(d.n_actions)).collect();
+    let seed = 1234;
+    let want = kernel_path(cfg, MAX_STEPS, seed, &actions, &mut *make());
+    // With no step limit the kernel never resets: its observation after a
+    // truncating step is the episode's final one.
+    let unlimited = kernel_path(cfg, u32::MAX, seed, &actions, &mut *make());
+    let obs_at = |r: &kernels::Rollout, t: usize| r.obs[t * N * od..(t + 1) * N * od].to_vec();
+
+    for next_step in [false, true] {
+        let mut v = VecEnv::new(cfg, N as u32, make()).unwrap();
+        assert_eq!(
+            v.reset(seed).unwrap(),
+            obs_at(&want, 0),
+            "first observation"
+        );
+        let mut ends = vec![Vec::new(); N];
+        let mut pending: Option<Vec<bool>> = None;
+        for t in 0..T {
+            if next_step {
+                if let Some(mask) = pending.take() {
+                    // Gymnasium's next-step autoreset: a step whose actions
+                    // are thrown away and whose observation is the reset's.
+                    let out = v.step(&vec![0; N], Some(&mask)).unwrap();
+                    assert_eq!(out.obs, obs_at(&want, t), "reset step before {t}");
+                }
+            }
+            let out = v.step(&actions[t * N..(t + 1) * N], None).unwrap();
+            let rewards: Vec<f32> = want.transitions[t * N..(t + 1) * N]
+                .iter()
+                .map(|tr| tr.reward)
+                .collect();
+            assert_eq!(out.rewards, rewards, "rewards at step {t}");
+            let done = (t as u32 + 1) % MAX_STEPS == 0;
+            assert_eq!(out.truncated, vec![done; N], "truncation at step {t}");
+            for e in &out.episodes {
+                ends[e.env].push(*e);
+            }
+            if done {
+                assert_eq!(out.episodes.len(), N, "every env ended at step {t}");
+                if t == MAX_STEPS as usize - 1 {
+                    assert_eq!(out.obs, obs_at(&unlimited, t + 1), "final observation");
+                }
+                if next_step {
+                    pending = Some(out.truncated.clone());
+                } else {
+                    let first = v.reset_envs(&out.truncated).unwrap();
+                    assert_eq!(first, obs_at(&want, t + 1), "reset after step {t}");
+                }
+            } else {
+                assert_eq!(out.obs, obs_at(&want, t + 1), "observation after step {t}");
+            }
+        }
+        for (i, e) in ends.iter().enumerate() {
+            let stats = want.ep_stats[i];
+            assert_eq!(e.len() as u32, stats.episodes, "env {i} episodes");
+            assert_eq!(
+                e.iter().map(|e| e.ret).sum::<f32>(),
+                stats.ret,
+                "env {i} return"
+            );
+            assert_eq!(e.iter().map(|e| e.targets).sum::<u32>(), stats.targets);
+            assert_eq!(
+                e.iter().map(|e| e.collisions).sum::<u32>(),
+                stats.collisions
+            );
+            assert!(e.iter().all(|e| e.length == MAX_STEPS));
+        }
+        assert!(
+            ends.iter()
+                .flatten()
+                .any(|e| e.targets > 0 || e.collisions > 0),
+            "the episodes did something"
+        );
+    }
+}
+
+#[test]
+fn vec_env_matches_env_step_on_the_cpu_backend() {
+    for extra in [
+        &[][..],
+        &["env.dynamics=\"turtlebot\"", "env.map=\"rooms\""],
+    ] {
+        let c = cfg(extra);
+        let d = c.shader_dims();
+        parity(&c, &|| cpu(d));
+    }
+}
+
+#[test]
+fn vec_env_matches_env_step_on_the_adapter() {
+    let c = cfg(&["env.map=\"maze\""]);
+    let d = c.shader_dims();
+    parity(&c, &|| gpu(d));
+}
+
+#[test]
+fn bad_input_is_refused_and_leaves_the_env_usable() {
+    let c = cfg(&[]);
+    let d = c.shader_dims();
+    let mut v = VecEnv::new(&c, 3, cpu(d)).unwrap();
+    let err = v.step(&[0, 0, 0], None).unwrap_err().to_string();
+    assert!(err.contains("reset first"), "{err}");
+    let first = v.reset(7).unwrap();
+    let err = v.step(&[0, 4, 0], None).unwrap_err().to_string();
+    assert!(err.contains("action 4 of env 1 is out of range"), "{err}");
+    let err = v.step(&[0, 0], None).unwrap_err().to_string();
+    assert!(err.contains("2 actions for 3 envs"), "{err}");
+    let err = v.reset_envs(&[true]).unwrap_err().to_string();
+    assert!(err.contains("reset mask of 1 entries for 3 envs"), "{err}");
+    // Nothing moved: the refused calls changed no env.
+    let mut fresh = VecEnv::new(&c, 3, cpu(d)).unwrap();
+    assert_eq!(fresh.reset(7).unwrap(), first);
+    assert_eq!(
+        v.step(&[1, 2, 3], None).unwrap(),
+        fresh.step(&[1, 2, 3], None).unwrap()
+    );
+    assert!(VecEnv::new(&c, 0, cpu(d)).is_err());
+}
