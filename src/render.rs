@@ -95,6 +95,18 @@ pub fn render_png(path: &Path, traces: &[EpisodeTrace], cell_px: u32) -> Result<
 
 /// Animated GIF, one frame every `stride` steps (the final step always gets
 /// a frame), looping forever. Returns (width, height, frames).
+/// The picture [`render_png`] writes, as `(width, height, rgb)` with rows
+/// top first and three bytes a pixel (for frames handed to Python).
+pub fn render_rgb(traces: &[EpisodeTrace], cell_px: u32) -> Result<(u32, u32, Vec<u8>)> {
+    let scene = Scene::new(traces, cell_px)?;
+    let mut canvas = scene.background()?;
+    for (i, t) in traces.iter().enumerate() {
+        scene.draw_trail(&mut canvas, i, t, 0, t.path.len() - 1);
+        scene.draw_markers(&mut canvas, i, t, t.path.len() - 1);
+    }
+    Ok((canvas.w, canvas.h, canvas.to_rgb(&palette())))
+}
+
 pub fn render_gif(
     path: &Path,
     traces: &[EpisodeTrace],

@@ -1,0 +1,27 @@
+"""gridnav's grid-navigation envs stepped by its engine (any GPU through
+wgpu, or the CPU backend), as Gymnasium and Stable-Baselines3 vector envs.
+
+- :class:`GridNavVectorEnv`: a ``gymnasium.vector.VectorEnv`` of N envs.
+- :class:`GridNavEnv`: one env, a ``gymnasium.Env``.
+- ``gridnav.sb3.GridNavVecEnv``: a Stable-Baselines3 ``VecEnv``.
+
+``gym.make_vec("gridnav/GridNav-v0", num_envs=4096)`` and
+``gym.make("gridnav/GridNav-v0")`` work once ``gridnav`` is imported.
+"""
+
+import gymnasium as gym
+
+from gridnav._core import __version__
+from gridnav.env import GridNavEnv
+from gridnav.vector import GridNavVectorEnv
+
+__all__ = ["GridNavEnv", "GridNavVectorEnv", "__version__"]
+
+ENV_ID = "gridnav/GridNav-v0"
+
+if ENV_ID not in gym.registry:
+    gym.register(
+        ENV_ID,
+        entry_point="gridnav.env:GridNavEnv",
+        vector_entry_point="gridnav.vector:GridNavVectorEnv",
+    )

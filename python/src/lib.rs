@@ -1,0 +1,330 @@
+//! `gridnav._core`: the engine side of the Python package. The Python code
+//! in `python/gridnav/` (Gymnasium and SB3 semantics, argument checks) sits
+//! on these classes; every engine call releases the GIL, and results come
+//! back as numpy arrays that own the Rust vectors (no copy).
+
+use gridnav::config::Config;
+use gridnav::cpu_engine::CpuEngine;
+use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
+use gridnav::gpu::GpuEngine;
+use gridnav::recording::Engine;
+use gridnav::shaders::ShaderDims;
+use gridnav::vec_env::VecEnv;
+use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
+use std::sync::Mutex;
+
+type SendEngine = dyn Engine + Send;
+
+fn value_error(e: anyhow::Error) -> PyErr {
+    PyValueError::new_err(format!("{e:#}"))
+}
+
+/// A Python value as a TOML value for `section.key=value`.
+fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<String> {
+    if v.is_instance_of::<PyBool>() {
+        return Ok(v.extract::<bool>()?.to_string());
+    }
+    if v.is_instance_of::<PyInt>() {
+        return Ok(v.extract::<i64>()?.to_string());
+    }
+    if v.is_instance_of::<PyFloat>() {
+        let f = v.extract::<f64>()?;
+        return Ok(toml::Value::Float(f).to_string());
+    }
+    if v.is_instance_of::<PyString>() {
+        return Ok(toml::Value::String(v.extract::<String>()?).to_string());
+    }
+    if let Ok(list) = v.extract::<Vec<i64>>() {
+        return Ok(toml::Value::Array(list.into_iter().map(toml::Value::Integer).collect()).to_string());
+    }
+    Err(pyo3::exceptions::PyTypeError::new_err(format!(
+        "config key '{key}': a {} is not a config value (use a bool, int, float, str or list of ints)",
+        v.get_type().name()?
+    )))
+}
+
+/// The config a constructor names: the default, then `preset`, then the
+/// TOML file `config`, then each section dict (`{"env": {...}}`), then `set`.
+fn resolve_config(
+    preset: Option<&str>,
+    config: Option<&str>,
+    sections: Option<&Bound<'_, PyDict>>,
+    set: Option<&Bound<'_, PyDict>>,
+) -> PyResult<Config> {
+    let text = match config {
+        Some(path) => Some(std::fs::read_to_string(path).map_err(|e| {
+            PyValueError::new_err(format!("cannot read the config file {path}: {e}"))
+        })?),
+        None => None,
+    };
+    let mut sets = Vec::new();
+    if let Some(sections) = sections {
+        for (section, keys) in sections.iter() {
+            let section: String = section.extract()?;
+            let keys = keys.cast::<PyDict>().map_err(|_| {
+                pyo3::exceptions::PyTypeError::new_err(format!(
+                    "config section '{section}' must be a dict of keys"
+                ))
+            })?;
+            for (k, v) in keys.iter() {
+                let key = format!("{section}.{}", k.extract::<String>()?);
+                sets.push(format!("{key}={}", toml_value(&key, &v)?));
+            }
+        }
+    }
+    if let Some(set) = set {
+        for (k, v) in set.iter() {
+            let key: String = k.extract()?;
+            sets.push(format!("{key}={}", toml_value(&key, &v)?));
+        }
+    }
+    Config::resolve(preset, text.as_deref(), &sets).map_err(value_error)
+}
+
+/// The engine `backend` and `adapter` ask for, as the CLI's `--backend` and
+/// `--adapter` choose it (a software rasterizer only when asked for by name
+/// or backend), and its one-line description.
+fn open_engine(
+    backend: &str,
+    adapter_name: Option<String>,
+    dims: ShaderDims,
+) -> anyhow::Result<Box<SendEngine>> {
+    let choice = match backend.to_ascii_lowercase().as_str() {
+        "auto" => BackendChoice::Auto,
+        "vulkan" => BackendChoice::Vulkan,
+        "metal" => BackendChoice::Metal,
+        "dx12" => BackendChoice::Dx12,
+        "gl" => BackendChoice::Gl,
+        "cpu" => BackendChoice::Cpu,
+        other => anyhow::bail!(
+            "unknown backend '{other}': use one of auto, vulkan, metal, dx12, gl, cpu"
+        ),
+    };
+    let req = AdapterRequest {
+        backend: choice,
+        name: adapter_name,
+    };
+    let found = adapter::select(&req)?;
+    let software = found.as_ref().is_some_and(|a| {
+        choice == BackendChoice::Auto
+            && req.name.is_none()
+            && a.get_info().device_type == wgpu::DeviceType::Cpu
+    });
+    match found {
+        Some(a) if !software => {
+            let info = a.get_info();
+            let (device, queue) = adapter::open_device(&a)?;
+            let label = format!("{} ({:?})", info.name, info.backend);
+            Ok(Box::new(GpuEngine::new(device, queue, dims, label)))
+        }
+        _ => Ok(Box::new(CpuEngine::new(dims))),
+    }
+}
+
+/// `num_envs` envs on an engine (see `gridnav::vec_env::VecEnv`).
+#[pyclass(module = "gridnav._core", name = "VecEnv")]
+struct PyVecEnv {
+    inner: Mutex<Option<VecEnv<SendEngine>>>,
+    config_toml: String,
+    num_envs: usize,
+    obs_dim: usize,
+    n_actions: u32,
+    max_steps: u32,
+    describe: String,
+}
+
+impl PyVecEnv {
+    fn with<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&mut VecEnv<SendEngine>) -> anyhow::Result<T> + Send,
+    ) -> PyResult<T> {
+        py.detach(|| {
+            let mut guard = self.inner.lock().map_err(|_| {
+                PyValueError::new_err("the env is unusable: an earlier call panicked")
+            })?;
+            let env = guard
+                .as_mut()
+                .ok_or_else(|| PyValueError::new_err("the env is closed"))?;
+            f(env).map_err(value_error)
+        })
+    }
+
+    fn obs_array<'py>(&self, py: Python<'py>, obs: Vec<f32>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(obs
+            .into_pyarray(py)
+            .reshape([self.num_envs, self.obs_dim])?
+            .into_any())
+    }
+}
+
+#[pymethods]
+impl PyVecEnv {
+    #[new]
+    #[pyo3(signature = (num_envs, preset=None, config=None, sections=None, set=None, backend="auto", adapter=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        num_envs: u32,
+        preset: Option<&str>,
+        config: Option<&str>,
+        sections: Option<&Bound<'_, PyDict>>,
+        set: Option<&Bound<'_, PyDict>>,
+        backend: &str,
+        adapter: Option<String>,
+    ) -> PyResult<Self> {
+        let cfg = resolve_config(preset, config, sections, set)?;
+        let backend = backend.to_string();
+        let env = py
+            .detach(move || {
+                let mut dims = cfg.shader_dims();
+                dims.agents = 1;
+                let engine = open_engine(&backend, adapter, dims)?;
+                VecEnv::new(&cfg, num_envs, engine).map(|e| (e, cfg))
+            })
+            .map_err(value_error)?;
+        let (env, cfg) = env;
+        Ok(PyVecEnv {
+            config_toml: cfg.to_toml(),
+            num_envs: env.num_envs(),
+            obs_dim: env.obs_dim(),
+            n_actions: env.n_actions(),
+            max_steps: env.max_steps(),
+            describe: env.describe(),
+            inner: Mutex::new(Some(env)),
+        })
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    #[getter]
+    fn n_actions(&self) -> u32 {
+        self.n_actions
+    }
+    #[getter]
+    fn max_steps(&self) -> u32 {
+        self.max_steps
+    }
+    /// The engine, in one line ("CPU backend (2 threads)", an adapter's name).
+    #[getter]
+    fn engine(&self) -> &str {
+        &self.describe
+    }
+    /// The whole resolved config, as TOML.
+    #[getter]
+    fn config_toml(&self) -> &str {
+        &self.config_toml
+    }
+
+    /// Starts every env's first episode from `seed`; the observations `[N, obs_dim]`.
+    fn reset<'py>(&self, py: Python<'py>, seed: u32) -> PyResult<Bound<'py, PyAny>> {
+        let obs = self.with(py, |e| e.reset(seed))?;
+        self.obs_array(py, obs)
+    }
+
+    /// Starts the next episode of the envs where `mask` (bool `[N]`) is set.
+    fn reset_envs<'py>(
+        &self,
+        py: Python<'py>,
+        mask: PyReadonlyArray1<'py, bool>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let mask = mask.as_slice()?;
+        let obs = self.with(py, |e| e.reset_envs(mask))?;
+        self.obs_array(py, obs)
+    }
+
+    /// One step with `actions` (uint32 `[N]`); then the envs in `reset_mask`
+    /// start their next episode. Returns (obs, rewards, truncated, ended)
+    /// where `ended` is (env, return, length, targets, collisions) arrays of
+    /// the episodes that ended at this step.
+    #[pyo3(signature = (actions, reset_mask=None))]
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        actions: PyReadonlyArray1<'py, u32>,
+        reset_mask: Option<PyReadonlyArray1<'py, bool>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let actions = actions.as_slice()?;
+        let mask = match &reset_mask {
+            Some(m) => Some(m.as_slice()?),
+            None => None,
+        };
+        let out = self.with(py, |e| e.step(actions, mask))?;
+        let eps = &out.episodes;
+        let ended = (
+            eps.iter().map(|e| e.env as i64).collect::<Vec<_>>().into_pyarray(py),
+            eps.iter().map(|e| e.ret).collect::<Vec<_>>().into_pyarray(py),
+            eps.iter().map(|e| e.length as i64).collect::<Vec<_>>().into_pyarray(py),
+            eps.iter().map(|e| e.targets as i64).collect::<Vec<_>>().into_pyarray(py),
+            eps.iter().map(|e| e.collisions as i64).collect::<Vec<_>>().into_pyarray(py),
+        );
+        let obs = self.obs_array(py, out.obs)?;
+        let result = (
+            obs,
+            out.rewards.into_pyarray(py),
+            PyArray1::from_vec(py, out.truncated),
+            ended,
+        );
+        Ok(result.into_pyobject(py)?.into_any())
+    }
+
+    /// Each env in `envs` drawn by gridnav's renderer: a list of uint8
+    /// `[H, W, 3]` frames (map, start, target and robot).
+    fn render<'py>(&self, py: Python<'py>, envs: Vec<usize>, cell_px: u32) -> PyResult<Vec<Bound<'py, PyAny>>> {
+        let frames = self.with(py, |e| {
+            let d = *e.dims();
+            let (w, h, rw) = (d.map_w, d.map_h, d.row_words() as usize);
+            let mw = 2 * d.map_words() as usize;
+            let mut frames = Vec::new();
+            for &i in &envs {
+                let (Some(s), Some(map)) = (e.states().get(i), e.maps().get(i * mw..(i + 1) * mw))
+                else {
+                    anyhow::bail!("env {i} of {} envs, or the envs have not been reset", e.num_envs());
+                };
+                let free = (0..h)
+                    .flat_map(|y| (0..w).map(move |x| (x, y)))
+                    .map(|(x, y)| (map[y as usize * rw + (x as usize >> 5)] >> (x & 31)) & 1 == 1)
+                    .collect();
+                let trace = gridnav::render::EpisodeTrace {
+                    width: w,
+                    height: h,
+                    free,
+                    path: vec![(s.x, s.y)],
+                    targets: vec![(s.tx, s.ty)],
+                    caption: format!("env {i}: step {}, return {:.1}, {} targets", s.step, s.ret, s.targets),
+                };
+                frames.push(gridnav::render::render_rgb(&[trace], cell_px)?);
+            }
+            Ok(frames)
+        })?;
+        frames
+            .into_iter()
+            .map(|(w, h, rgb)| Ok(rgb.into_pyarray(py).reshape([h as usize, w as usize, 3])?.into_any()))
+            .collect()
+    }
+
+    /// Frees the engine and its buffers; later calls raise ValueError.
+    fn close(&self, py: Python<'_>) {
+        py.detach(|| {
+            if let Ok(mut g) = self.inner.lock() {
+                g.take();
+            }
+        })
+    }
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyVecEnv>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
