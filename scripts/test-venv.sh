@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
-# Makes (or reuses) the tests' Python venv and prints its python's path.
-# The venv lives outside the clone, keyed by a hash of
-# scripts/requirements-tensorboard.txt, so a changed pin gets a new venv and
-# clones share one: ${XDG_CACHE_HOME:-$HOME/.cache}/gridnav/venv-<hash>.
+# Makes (or reuses) a tests' Python venv and prints its python's path: the
+# one of requirements file $1, by default scripts/requirements-tensorboard.txt
+# (scripts/requirements-python.txt is the Python package's). A venv lives
+# outside the clone, keyed by a hash of its file, so a changed pin gets a new
+# venv and clones share one: ${XDG_CACHE_HOME:-$HOME/.cache}/gridnav/venv-<hash>.
 # pip's output goes to stderr; stdout is only the path.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-req=scripts/requirements-tensorboard.txt
+req=${1:-scripts/requirements-tensorboard.txt}
 hash=$(sha256sum "$req" | cut -c1-16)
 venv="${XDG_CACHE_HOME:-$HOME/.cache}/gridnav/venv-$hash"
 py="$venv/bin/python"

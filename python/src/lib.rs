@@ -322,9 +322,62 @@ impl PyVecEnv {
     }
 }
 
+/// The Rust path the vector env is held to: `kernels::env_reset` (moved to
+/// step 0 of a counted episode) then `kernels::env_step` over `actions`
+/// (uint32 `[T * N]`, step-major) on the CPU backend, for the config named
+/// as `VecEnv`'s. Returns (obs `[T, N, obs_dim]`, rewards `[T, N]`).
+#[pyfunction]
+#[pyo3(signature = (num_envs, seed, actions, preset=None, sections=None))]
+fn kernel_env_step<'py>(
+    py: Python<'py>,
+    num_envs: u32,
+    seed: u32,
+    actions: PyReadonlyArray1<'py, u32>,
+    preset: Option<&str>,
+    sections: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let cfg = resolve_config(preset, None, sections, None)?;
+    let actions = actions.as_slice()?;
+    let n = num_envs as usize;
+    if n == 0 || actions.len() % n != 0 {
+        return Err(PyValueError::new_err(format!(
+            "{} actions are not whole steps of {n} envs",
+            actions.len()
+        )));
+    }
+    let t = actions.len() / n;
+    let (obs, rewards, od) = py
+        .detach(|| {
+            let mut d = cfg.shader_dims();
+            d.agents = 1;
+            let mut engine = CpuEngine::new(d);
+            let mut p = cfg.env_params(num_envs, num_envs);
+            p.rollout_len = t as u32;
+            let agent = gridnav::layout::AgentParams {
+                seed,
+                ..cfg.agent_params()
+            };
+            let bank = gridnav::mapfile::load(&cfg)?;
+            p.file_maps = bank.len() as u32 / d.map_words();
+            let mut envs = gridnav::kernels::env_reset(&mut engine, &d, &p, &[agent], &bank)?;
+            for s in &mut envs.states {
+                s.step = 0;
+                s.counted = 1;
+            }
+            let out = gridnav::kernels::env_step(&mut engine, &d, &p, &[agent], &envs, actions)?;
+            let rewards: Vec<f32> = out.transitions.iter().map(|tr| tr.reward).collect();
+            anyhow::Ok((out.obs, rewards, d.obs_dim() as usize))
+        })
+        .map_err(value_error)?;
+    let obs = obs.into_pyarray(py).reshape([t, n, od])?;
+    let rewards = rewards.into_pyarray(py).reshape([t, n])?;
+    Ok((obs, rewards).into_pyobject(py)?.into_any())
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyVecEnv>()?;
+    m.add_function(wrap_pyfunction!(kernel_env_step, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
