@@ -4,6 +4,7 @@ the engine's envs, their spaces, and checking actions and seeds."""
 from __future__ import annotations
 
 import secrets
+import sys
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,11 @@ def open_envs(
     if set is not None and not isinstance(set, dict):
         raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
     sections = {"env": env} if env else None
+    if backend != "cpu" and "torch" in sys.modules:
+        # torch's Linux wheels load triton (on their first optimizer), whose
+        # own LLVM crashes the process when it loads after Mesa's (lavapipe):
+        # loaded first, the two live side by side.
+        import torch._dynamo  # noqa: F401
     return _core.VecEnv(
         int(num_envs),
         preset=preset,
