@@ -4,6 +4,8 @@ wgpu, or the CPU backend), as Gymnasium and Stable-Baselines3 vector envs.
 - :class:`GridNavVectorEnv`: a ``gymnasium.vector.VectorEnv`` of N envs.
 - :class:`GridNavEnv`: one env, a ``gymnasium.Env``.
 - ``gridnav.sb3.GridNavVecEnv``: a Stable-Baselines3 ``VecEnv``.
+- :class:`Run`, :func:`load_checkpoint`, :class:`Policy`: training runs and
+  trained agents; ``gridnav.torch.actor_critic`` builds PyTorch's networks.
 
 ``gym.make_vec("gridnav/GridNav-v0", num_envs=4096)`` and
 ``gym.make("gridnav/GridNav-v0")`` work once ``gridnav`` is imported.
@@ -13,9 +15,10 @@ import gymnasium as gym
 
 from gridnav._core import __version__
 from gridnav.env import GridNavEnv
+from gridnav.run import Policy, Run, load_checkpoint
 from gridnav.vector import GridNavVectorEnv
 
-__all__ = ["GridNavEnv", "GridNavVectorEnv", "__version__"]
+__all__ = ["GridNavEnv", "GridNavVectorEnv", "Policy", "Run", "load_checkpoint", "__version__"]
 
 ENV_ID = "gridnav/GridNav-v0"
 

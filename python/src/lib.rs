@@ -16,9 +16,11 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
 use std::sync::Mutex;
 
+mod run;
+
 type SendEngine = dyn Engine + Send;
 
-fn value_error(e: anyhow::Error) -> PyErr {
+pub(crate) fn value_error(e: anyhow::Error) -> PyErr {
     PyValueError::new_err(format!("{e:#}"))
 }
 
@@ -38,7 +40,9 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<String> {
         return Ok(toml::Value::String(v.extract::<String>()?).to_string());
     }
     if let Ok(list) = v.extract::<Vec<i64>>() {
-        return Ok(toml::Value::Array(list.into_iter().map(toml::Value::Integer).collect()).to_string());
+        return Ok(
+            toml::Value::Array(list.into_iter().map(toml::Value::Integer).collect()).to_string(),
+        );
     }
     Err(pyo3::exceptions::PyTypeError::new_err(format!(
         "config key '{key}': a {} is not a config value (use a bool, int, float, str or list of ints)",
@@ -48,7 +52,7 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<String> {
 
 /// The config a constructor names: the default, then `preset`, then the
 /// TOML file `config`, then each section dict (`{"env": {...}}`), then `set`.
-fn resolve_config(
+pub(crate) fn resolve_config(
     preset: Option<&str>,
     config: Option<&str>,
     sections: Option<&Bound<'_, PyDict>>,
@@ -92,17 +96,7 @@ fn open_engine(
     adapter_name: Option<String>,
     dims: ShaderDims,
 ) -> anyhow::Result<Box<SendEngine>> {
-    let choice = match backend.to_ascii_lowercase().as_str() {
-        "auto" => BackendChoice::Auto,
-        "vulkan" => BackendChoice::Vulkan,
-        "metal" => BackendChoice::Metal,
-        "dx12" => BackendChoice::Dx12,
-        "gl" => BackendChoice::Gl,
-        "cpu" => BackendChoice::Cpu,
-        other => anyhow::bail!(
-            "unknown backend '{other}': use one of auto, vulkan, metal, dx12, gl, cpu"
-        ),
-    };
+    let choice = run::backend_choice(backend)?;
     let req = AdapterRequest {
         backend: choice,
         name: adapter_name,
@@ -261,11 +255,26 @@ impl PyVecEnv {
         let out = self.with(py, |e| e.step(actions, mask))?;
         let eps = &out.episodes;
         let ended = (
-            eps.iter().map(|e| e.env as i64).collect::<Vec<_>>().into_pyarray(py),
-            eps.iter().map(|e| e.ret).collect::<Vec<_>>().into_pyarray(py),
-            eps.iter().map(|e| e.length as i64).collect::<Vec<_>>().into_pyarray(py),
-            eps.iter().map(|e| e.targets as i64).collect::<Vec<_>>().into_pyarray(py),
-            eps.iter().map(|e| e.collisions as i64).collect::<Vec<_>>().into_pyarray(py),
+            eps.iter()
+                .map(|e| e.env as i64)
+                .collect::<Vec<_>>()
+                .into_pyarray(py),
+            eps.iter()
+                .map(|e| e.ret)
+                .collect::<Vec<_>>()
+                .into_pyarray(py),
+            eps.iter()
+                .map(|e| e.length as i64)
+                .collect::<Vec<_>>()
+                .into_pyarray(py),
+            eps.iter()
+                .map(|e| e.targets as i64)
+                .collect::<Vec<_>>()
+                .into_pyarray(py),
+            eps.iter()
+                .map(|e| e.collisions as i64)
+                .collect::<Vec<_>>()
+                .into_pyarray(py),
         );
         let obs = self.obs_array(py, out.obs)?;
         let result = (
@@ -279,7 +288,12 @@ impl PyVecEnv {
 
     /// Each env in `envs` drawn by gridnav's renderer: a list of uint8
     /// `[H, W, 3]` frames (map, start, target and robot).
-    fn render<'py>(&self, py: Python<'py>, envs: Vec<usize>, cell_px: u32) -> PyResult<Vec<Bound<'py, PyAny>>> {
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        envs: Vec<usize>,
+        cell_px: u32,
+    ) -> PyResult<Vec<Bound<'py, PyAny>>> {
         let frames = self.with(py, |e| {
             let d = *e.dims();
             let (w, h, rw) = (d.map_w, d.map_h, d.row_words() as usize);
@@ -288,7 +302,10 @@ impl PyVecEnv {
             for &i in &envs {
                 let (Some(s), Some(map)) = (e.states().get(i), e.maps().get(i * mw..(i + 1) * mw))
                 else {
-                    anyhow::bail!("env {i} of {} envs, or the envs have not been reset", e.num_envs());
+                    anyhow::bail!(
+                        "env {i} of {} envs, or the envs have not been reset",
+                        e.num_envs()
+                    );
                 };
                 let free = (0..h)
                     .flat_map(|y| (0..w).map(move |x| (x, y)))
@@ -300,7 +317,10 @@ impl PyVecEnv {
                     free,
                     path: vec![(s.x, s.y)],
                     targets: vec![(s.tx, s.ty)],
-                    caption: format!("env {i}: step {}, return {:.1}, {} targets", s.step, s.ret, s.targets),
+                    caption: format!(
+                        "env {i}: step {}, return {:.1}, {} targets",
+                        s.step, s.ret, s.targets
+                    ),
                 };
                 frames.push(gridnav::render::render_rgb(&[trace], cell_px)?);
             }
@@ -308,7 +328,12 @@ impl PyVecEnv {
         })?;
         frames
             .into_iter()
-            .map(|(w, h, rgb)| Ok(rgb.into_pyarray(py).reshape([h as usize, w as usize, 3])?.into_any()))
+            .map(|(w, h, rgb)| {
+                Ok(rgb
+                    .into_pyarray(py)
+                    .reshape([h as usize, w as usize, 3])?
+                    .into_any())
+            })
             .collect()
     }
 
@@ -378,6 +403,9 @@ fn kernel_env_step<'py>(
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyVecEnv>()?;
     m.add_function(wrap_pyfunction!(kernel_env_step, m)?)?;
+    m.add_class::<run::PyRun>()?;
+    m.add_class::<run::PyPolicy>()?;
+    m.add_function(wrap_pyfunction!(run::load_checkpoint, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,140 @@
+"""Training runs and trained agents from Python, over the library's run
+(`gridnav::run::Run`, what `gridnav train` runs)."""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any, Iterator
+
+import numpy as np
+
+from gridnav import _core
+
+
+class Run:
+    """A training run writing its run directory, as ``gridnav train`` does.
+
+    Iterating it runs one update per item and yields that update's metrics
+    (a dict of the fixed names: ``update``, ``env_steps``, ``sps``,
+    ``episodes``, ``mean_return``, ...); after the last update the run is
+    finished and ``summary()`` holds ``summary.json``'s content.
+
+    Args:
+        preset: a built-in preset, as ``--preset``.
+        config: a TOML config file, as ``--config``.
+        set: ``{"section.key": value}`` overrides, as ``--set``.
+        out: the run directory (default ``runs/<name>-<timestamp>``).
+        backend, adapter: as the CLI's ``--backend`` and ``--adapter``.
+    """
+
+    def __init__(
+        self,
+        preset: str | None = None,
+        config: str | os.PathLike | None = None,
+        set: dict[str, Any] | None = None,
+        out: str | os.PathLike | None = None,
+        backend: str = "auto",
+        adapter: str | None = None,
+        *,
+        _core_run: Any = None,
+    ):
+        if _core_run is not None:
+            self._run = _core_run
+            return
+        if set is not None and not isinstance(set, dict):
+            raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
+        self._run = _core.Run(
+            preset=preset,
+            config=None if config is None else os.fspath(config),
+            set=set,
+            out=None if out is None else os.fspath(out),
+            backend=backend,
+            adapter=adapter,
+        )
+
+    @classmethod
+    def resume(
+        cls,
+        path: str | os.PathLike,
+        out: str | os.PathLike | None = None,
+        updates: int | None = None,
+        backend: str = "auto",
+        adapter: str | None = None,
+    ) -> "Run":
+        """Goes on from a run directory or checkpoint file, as ``gridnav train --resume``."""
+        core = _core.Run.resume(
+            os.fspath(path), None if out is None else os.fspath(out), updates, backend, adapter
+        )
+        return cls(_core_run=core)
+
+    @property
+    def dir(self) -> str:
+        return str(self._run.dir)
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The resolved config."""
+        return json.loads(self._run.config_json)
+
+    @property
+    def start_line(self) -> str:
+        return self._run.start_line
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        return self
+
+    def __next__(self) -> dict[str, Any]:
+        return json.loads(self._run.step_json())
+
+    def checkpoint(self) -> str | None:
+        """The newest checkpoint file (written on the config's cadence and at the end)."""
+        return self._run.checkpoint()
+
+    def finish(self) -> dict[str, Any]:
+        """Ends the run now (``interrupted`` unless every update ran) and returns its summary."""
+        return json.loads(self._run.finish())
+
+    def summary(self) -> dict[str, Any]:
+        """``summary.json`` of a run that ended (ValueError while it goes on)."""
+        return json.loads(self._run.summary_json())
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """A checkpoint file, or a run directory's newest checkpoint, as
+    ``{"tensors": {name: float32 array}, "config": dict, "update": int, ...}``;
+    tensors are named and shaped as PyTorch's ``nn.Sequential``
+    (``actor.0.weight`` ``[out, in]``, ...)."""
+    tensors, config, meta = _core.load_checkpoint(os.fspath(path))
+    return {"tensors": tensors, "config": json.loads(config), **meta}
+
+
+class Policy:
+    """A trained actor: ``Policy.load(path).act(obs, greedy=False)``."""
+
+    def __init__(self, core: Any):
+        self._core = core
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, seed: int = 0) -> "Policy":
+        """The actor of a checkpoint file or a run directory's newest; ``seed`` seeds sampling."""
+        return cls(_core.Policy(os.fspath(path), seed))
+
+    @property
+    def obs_dim(self) -> int:
+        return self._core.obs_dim
+
+    @property
+    def n_actions(self) -> int:
+        return self._core.n_actions
+
+    def act(self, obs: Any, greedy: bool = False) -> np.ndarray:
+        """Actions (int64 ``[B]``) for observations ``[B, obs_dim]`` (or one ``[obs_dim]``)."""
+        x = np.asarray(obs, dtype=np.float32)
+        one = x.ndim == 1
+        if one:
+            x = x[None]
+        if x.ndim != 2:
+            raise ValueError(f"observations must be [B, {self.obs_dim}] or [{self.obs_dim}], got shape {x.shape}")
+        a = self._core.act(np.ascontiguousarray(x), bool(greedy)).astype(np.int64)
+        return a[0] if one else a
