@@ -399,10 +399,66 @@ fn kernel_env_step<'py>(
     Ok((obs, rewards).into_pyobject(py)?.into_any())
 }
 
+/// The raw engine's env-only rate, as `gridnav bench` measures it: T steps
+/// of N envs with random actions by `kernels::env_step`, timed by the
+/// engine's profile of the `env_step` kernel (no transfers). Returns
+/// (kernel steps per second, wall-clock steps per second of the whole call,
+/// the engine's description), medians of `reps` after one warm-up.
+#[pyfunction]
+#[pyo3(signature = (num_envs, steps, reps, preset=None, sections=None, backend="auto", adapter=None))]
+#[allow(clippy::too_many_arguments)]
+fn raw_env_rate(
+    py: Python<'_>,
+    num_envs: u32,
+    steps: u32,
+    reps: u32,
+    preset: Option<&str>,
+    sections: Option<&Bound<'_, PyDict>>,
+    backend: &str,
+    adapter: Option<String>,
+) -> PyResult<(f64, f64, String)> {
+    let cfg = resolve_config(preset, None, sections, None)?;
+    let backend = backend.to_string();
+    py.detach(move || {
+        let mut d = cfg.shader_dims();
+        d.agents = 1;
+        let mut engine = open_engine(&backend, adapter, d)?;
+        let mut p = cfg.env_params(num_envs, num_envs);
+        p.rollout_len = steps;
+        let bank = gridnav::mapfile::load(&cfg)?;
+        p.file_maps = bank.len() as u32 / d.map_words();
+        let agents = [cfg.agent_params()];
+        let mut rng = gridnav::model::HostRng::new(7, 0xBE7C);
+        let work = num_envs as usize * steps as usize;
+        let actions: Vec<u32> = (0..work).map(|_| rng.below(d.n_actions)).collect();
+        let envs = gridnav::kernels::env_reset(&mut *engine, &d, &p, &agents, &bank)?;
+        let (mut kernel, mut wall) = (Vec::new(), Vec::new());
+        for rep in 0..=reps.max(1) {
+            engine.set_profiling(true);
+            let start = std::time::Instant::now();
+            gridnav::kernels::env_step(&mut *engine, &d, &p, &agents, &envs, &actions)?;
+            let secs = start.elapsed().as_secs_f64();
+            let prof = engine.take_profile();
+            engine.set_profiling(false);
+            if rep > 0 {
+                kernel.push(work as f64 / prof.seconds(gridnav::shaders::Kernel::EnvStep));
+                wall.push(work as f64 / secs);
+            }
+        }
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(|a, b| a.total_cmp(b));
+            v[v.len() / 2]
+        };
+        anyhow::Ok((median(kernel), median(wall), engine.describe()))
+    })
+    .map_err(value_error)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyVecEnv>()?;
     m.add_function(wrap_pyfunction!(kernel_env_step, m)?)?;
+    m.add_function(wrap_pyfunction!(raw_env_rate, m)?)?;
     m.add_class::<run::PyRun>()?;
     m.add_class::<run::PyPolicy>()?;
     m.add_function(wrap_pyfunction!(run::load_checkpoint, m)?)?;

@@ -187,3 +187,11 @@ def test_arrays_are_fresh_and_the_engine_call_releases_the_gil():
     ticks = np.array(ticks)
     busy = sum(bool(((ticks > t0) & (ticks < t1)).any()) for t0, t1 in spans)
     assert busy >= len(spans) // 2, f"only {busy} of {len(spans)} steps let another thread run"
+
+
+def test_bench_runs():
+    from gridnav import bench
+
+    out = bench.main(["--num-envs", "64", "--steps", "3", "--minigrid-steps", "1", "--async-envs", "2", "--json"])
+    for key in ("raw_env_kernel_sps", "gridnav_vector_env_sps", "minigrid_sync_sps", "minigrid_async_sps"):
+        assert out[key] > 0, key

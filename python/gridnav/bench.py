@@ -1,0 +1,100 @@
+"""``python -m gridnav.bench``: the speed of ``GridNavVectorEnv.step`` at N
+envs against the raw engine's env-only rate (the ``env_step`` kernel as
+``gridnav bench`` times it) and against Gymnasium's SyncVectorEnv and
+AsyncVectorEnv over MiniGrid's ``MiniGrid-Empty-16x16-v0``.
+
+Env steps per second, all envs together; random actions, seeded. A
+benchmark, not a test: the numbers depend on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+import gridnav
+from gridnav import _core
+
+
+def vector_rate(env, steps: int, seed: int = 0) -> float:
+    rng = np.random.default_rng(seed)
+    n = env.num_envs
+    actions = rng.integers(0, env.single_action_space.n, size=(steps + 2, n))
+    env.reset(seed=seed)
+    for a in actions[:2]:  # warm-up
+        env.step(a)
+    start = time.perf_counter()
+    for a in actions[2:]:
+        env.step(a)
+    return steps * n / (time.perf_counter() - start)
+
+
+def minigrid_envs(n: int, asynchronous: bool):
+    import gymnasium as gym
+    import minigrid  # noqa: F401  (registers the MiniGrid envs)
+    from minigrid.wrappers import ImgObsWrapper
+
+    def make():
+        return ImgObsWrapper(gym.make("MiniGrid-Empty-16x16-v0"))
+
+    cls = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
+    return cls([make for _ in range(n)])
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(prog="python -m gridnav.bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--steps", type=int, default=100, help="steps timed per measurement")
+    p.add_argument("--preset", default="default", help="gridnav's env (the default: 16x16 random map, 8 rays)")
+    p.add_argument("--backend", default="cpu", help="gridnav's backend: cpu, vulkan, auto, ...")
+    p.add_argument("--adapter", default=None)
+    p.add_argument("--minigrid-steps", type=int, default=5, help="steps timed for the MiniGrid baselines")
+    p.add_argument("--async-envs", type=int, default=None,
+                   help="AsyncVectorEnv's env count (one process each; default --num-envs)")
+    p.add_argument("--no-minigrid", action="store_true", help="skip the MiniGrid baselines")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
+    a = p.parse_args(argv)
+    n = a.num_envs
+    out: dict = {"num_envs": n, "preset": a.preset, "backend": a.backend}
+
+    kernel, wall, engine = _core.raw_env_rate(n, 128, 5, preset=a.preset, backend=a.backend, adapter=a.adapter)
+    out["engine"] = engine
+    out["raw_env_kernel_sps"] = kernel
+    out["raw_env_call_sps"] = wall
+    env = gridnav.GridNavVectorEnv(n, preset=a.preset, backend=a.backend, adapter=a.adapter)
+    out["gridnav_vector_env_sps"] = vector_rate(env, a.steps)
+    env.close()
+    out["overhead_vs_raw_kernel"] = kernel / out["gridnav_vector_env_sps"] - 1
+    if not a.no_minigrid:
+        sync = minigrid_envs(n, asynchronous=False)
+        out["minigrid_sync_sps"] = vector_rate(sync, a.minigrid_steps)
+        sync.close()
+        na = a.async_envs or n
+        asy = minigrid_envs(na, asynchronous=True)
+        out["minigrid_async_envs"] = na
+        out["minigrid_async_sps"] = vector_rate(asy, a.minigrid_steps)
+        asy.close()
+        out["speedup_vs_sync"] = out["gridnav_vector_env_sps"] / out["minigrid_sync_sps"]
+        out["speedup_vs_async"] = out["gridnav_vector_env_sps"] / out["minigrid_async_sps"]
+    if a.json:
+        print(json.dumps(out))
+    else:
+        print(f"gridnav {gridnav.__version__}, {n} envs, preset {a.preset}, on {engine}")
+        print(f"  raw engine, env_step kernel:       {kernel:14,.0f} env steps/s")
+        print(f"  raw engine, whole env_step call:   {wall:14,.0f} env steps/s (with transfers)")
+        print(f"  GridNavVectorEnv.step:             {out['gridnav_vector_env_sps']:14,.0f} env steps/s"
+              f" ({out['overhead_vs_raw_kernel']:+.0%} time per step over the kernel)")
+        if not a.no_minigrid:
+            print(f"  MiniGrid-Empty-16x16, SyncVectorEnv ({n}):  {out['minigrid_sync_sps']:10,.0f} env steps/s"
+                  f" (gridnav {out['speedup_vs_sync']:,.0f}x)")
+            print(f"  MiniGrid-Empty-16x16, AsyncVectorEnv ({out['minigrid_async_envs']}): {out['minigrid_async_sps']:10,.0f} env steps/s"
+                  f" (gridnav {out['speedup_vs_async']:,.0f}x)")
+    return out
+
+
+if __name__ == "__main__":
+    main()
