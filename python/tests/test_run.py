@@ -104,6 +104,12 @@ def test_bad_checkpoints_and_configs(tmp_path):
         gridnav.load_checkpoint(foreign)
     with pytest.raises(ValueError, match="not a readable safetensors file"):
         gridnav.Policy.load(foreign)
+    # A safetensors file of someone else's.
+    header = json.dumps({"x": {"dtype": "F32", "shape": [1], "data_offsets": [0, 4]}}).encode()
+    other = tmp_path / "other.safetensors"
+    other.write_bytes(len(header).to_bytes(8, "little") + header + b"\0\0\0\0")
+    with pytest.raises(ValueError, match="not a gridnav checkpoint"):
+        gridnav.load_checkpoint(other)
     with pytest.raises(ValueError, match="has no checkpoints"):
         gridnav.load_checkpoint(tmp_path)
     with pytest.raises(ValueError, match="did you mean 'train.lr'"):
