@@ -90,7 +90,8 @@ pub(crate) fn resolve_config(
 
 /// The engine `backend` and `adapter` ask for, as the CLI's `--backend` and
 /// `--adapter` choose it (a software rasterizer only when asked for by name
-/// or backend), and its one-line description.
+/// or backend). `backend::open` chooses the same way but gives an engine
+/// that is not `Send`, which a Python object holding it must be.
 fn open_engine(
     backend: &str,
     adapter_name: Option<String>,
