@@ -20,8 +20,8 @@ def example(name):
 
 @pytest.mark.parametrize("backend", ["cpu", "vulkan"])
 def test_cleanrl_ppo_learns(backend):
-    """Mean return from about 9 (the first quarter of the episodes) to
-    about 58 (the last) in 32k steps; seeded, the same bits on both backends."""
+    """Mean return from about 8 (the first quarter of the episodes) to
+    about 60 (the last) in 32k steps; seeded, the same bits on both backends."""
     ppo = example("cleanrl_ppo")
     episodes = ppo.train(ppo.Args(backend=backend, total_timesteps=32_768))
     r = np.array([ret for _, ret in episodes])
