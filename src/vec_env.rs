@@ -265,6 +265,36 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         self.observe(true, false)
     }
 
+    /// Starts every env's first episode from a seed of its own, as
+    /// Gymnasium's vector envs take a list of seeds: env i's stream is
+    /// (`seeds[0]`, i) from an episode number set by how far `seeds[i]` is
+    /// from `seeds[0] + i`, so `[s, s + 1, ...]` is [`VecEnv::reset`]`(s)`
+    /// and other seeds start far apart in the env's episodes.
+    pub fn reset_seeds(&mut self, seeds: &[u32]) -> anyhow::Result<Vec<f32>> {
+        if seeds.len() != self.n {
+            bail!("{} seeds for {} envs", seeds.len(), self.n);
+        }
+        let first = self.reset(seeds[0])?;
+        let offset = |i: usize| {
+            seeds[i]
+                .wrapping_sub(seeds[0])
+                .wrapping_sub(i as u32)
+                .wrapping_mul(0x9E37_79B9)
+        };
+        let moved: Vec<bool> = (0..self.n).map(|i| offset(i) != 0).collect();
+        if !moved.iter().any(|&m| m) {
+            return Ok(first);
+        }
+        // The kernel's reset of episode e + 1 from a state of episode e.
+        for (i, s) in self.states.iter_mut().enumerate() {
+            if moved[i] {
+                s.episode = offset(i).wrapping_sub(1);
+            }
+        }
+        self.reset_host(&moved);
+        self.observe(true, true)
+    }
+
     /// Starts the next episode of every env where `mask` is set, as the
     /// kernel's auto-reset would, and returns every env's observation.
     pub fn reset_envs(&mut self, mask: &[bool]) -> anyhow::Result<Vec<f32>> {
@@ -372,7 +402,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
                 map: &mut self.maps[i * mw..(i + 1) * mw],
                 bank: &self.bank,
             };
-            e.env_reset(s, s.episode + 1);
+            e.env_reset(s, s.episode.wrapping_add(1));
             s.counted = 1;
         }
         any

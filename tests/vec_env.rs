@@ -176,3 +176,52 @@ fn bad_input_is_refused_and_leaves_the_env_usable() {
     );
     assert!(VecEnv::new(&c, 0, cpu(d)).is_err());
 }
+
+#[test]
+fn a_seed_per_env_starts_each_env_on_its_own() {
+    let c = cfg(&[]);
+    let d = c.shader_dims();
+    let od = d.obs_dim() as usize;
+    let mut v = VecEnv::new(&c, 4, cpu(d)).unwrap();
+    let one = v.reset(40).unwrap();
+    assert_eq!(
+        v.reset_seeds(&[40, 41, 42, 43]).unwrap(),
+        one,
+        "Gymnasium's list for 40"
+    );
+    let mut steps = |v: &mut VecEnv, first: Vec<f32>| {
+        let mut all = first;
+        for t in 0..30u32 {
+            all.extend(v.step(&[t % 4, (t + 1) % 4, 2, 3], None).unwrap().obs);
+        }
+        all
+    };
+    let a0 = v.reset_seeds(&[40, 41, 7, 43]).unwrap();
+    let a = steps(&mut v, a0);
+    let b0 = v.reset_seeds(&[40, 41, 7, 43]).unwrap();
+    assert_eq!(
+        steps(&mut v, b0),
+        a,
+        "the same seeds, the same trajectories"
+    );
+    let c0 = v.reset(40).unwrap();
+    let base = steps(&mut v, c0);
+    let env = |all: &[f32], i: usize| -> Vec<f32> {
+        all.chunks(4 * od)
+            .flat_map(|row| row[i * od..(i + 1) * od].to_vec())
+            .collect()
+    };
+    for i in [0, 1, 3] {
+        assert_eq!(
+            env(&a, i),
+            env(&base, i),
+            "env {i} keeps its seed's trajectory"
+        );
+    }
+    assert_ne!(
+        env(&a, 2),
+        env(&base, 2),
+        "env 2 runs from a seed of its own"
+    );
+    assert!(v.reset_seeds(&[1, 2]).is_err());
+}

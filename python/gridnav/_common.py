@@ -89,10 +89,10 @@ def check_seed(seed: Any) -> int:
     return int(seed)
 
 
-def vector_seed(seed: Any, num_envs: int) -> int | None:
-    """Gymnasium's vector seeding, `seed` (env i gets seed + i) or a list of
-    one seed per env, as the one seed gridnav's envs are drawn from: env i's
-    stream is (seed, i), so the list must be seed, seed + 1, ..."""
+def vector_seed(seed: Any, num_envs: int) -> int | list[int] | None:
+    """Gymnasium's vector seeding: an int `s` (env i gets `s + i`, which is
+    gridnav's stream (s, i)) or a list of one seed per env (None entries
+    drawn at random). Returns None, the int, or the list of ints."""
     if seed is None:
         return None
     if isinstance(seed, (list, tuple, np.ndarray)):
@@ -103,13 +103,10 @@ def vector_seed(seed: Any, num_envs: int) -> int | None:
             )
         if all(s is None for s in seeds):
             return None
-        first = check_seed(seeds[0])
-        if any(s is None or check_seed(s) != first + i for i, s in enumerate(seeds)):
-            raise ValueError(
-                "gridnav draws env i from one seed s as Gymnasium's seed + i: a seed list must be "
-                f"[s, s + 1, ..., s + {num_envs - 1}] (or pass the int s)"
-            )
-        return first
+        seeds = [random_seed() if s is None else check_seed(s) for s in seeds]
+        if all(s == seeds[0] + i for i, s in enumerate(seeds)):
+            return seeds[0]
+        return seeds
     return check_seed(seed)
 
 

@@ -87,8 +87,9 @@ class GridNavVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Starts new episodes: all envs, or those of ``options["reset_mask"]``.
 
-        ``seed`` (an int, or Gymnasium's list ``[s, s + 1, ...]``) restarts
-        every env's random stream; with none, the first reset uses the
+        ``seed`` (an int ``s``, env i's stream (s, i) as Gymnasium's
+        ``s + i``, or a list of one seed per env) restarts every env's random
+        stream; with none, the first reset uses the
         constructor's seed (or a random one) and later ones go on to each
         env's next episode.
         """
@@ -108,6 +109,8 @@ class GridNavVectorEnv(VectorEnv):
             return obs, {}
         if base is None and self._started:
             obs = self._core.reset_envs(np.ones(self.num_envs, dtype=np.bool_))
+        elif isinstance(base, list):
+            obs = self._core.reset_seeds(np.array(base, dtype=np.uint32))
         else:
             if base is None:
                 base = self._seed if self._seed is not None else _common.random_seed()

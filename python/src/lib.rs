@@ -226,6 +226,18 @@ impl PyVecEnv {
         self.obs_array(py, obs)
     }
 
+    /// Starts every env from a seed of its own (uint32 `[N]`, see
+    /// `VecEnv::reset_seeds`); the observations.
+    fn reset_seeds<'py>(
+        &self,
+        py: Python<'py>,
+        seeds: PyReadonlyArray1<'py, u32>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let seeds = seeds.as_slice()?;
+        let obs = self.with(py, |e| e.reset_seeds(seeds))?;
+        self.obs_array(py, obs)
+    }
+
     /// Starts the next episode of the envs where `mask` (bool `[N]`) is set.
     fn reset_envs<'py>(
         &self,

@@ -80,8 +80,17 @@ def test_seed_rules():
     assert not np.array_equal(e.reset()[0], first)
     with pytest.raises(ValueError, match="length must match num_envs=3"):
         e.reset(seed=[1, 2])
-    with pytest.raises(ValueError, match=r"\[s, s \+ 1, \.\.\., s \+ 2\]"):
-        e.reset(seed=[1, 1, 1])
+    # A seed per env: the same list, the same trajectories; env i's
+    # trajectory is its seed's (the others keep theirs).
+    a, _ = e.reset(seed=[5, 6, 99])
+    np.testing.assert_array_equal(a, e.reset(seed=[5, 6, 99])[0])
+    np.testing.assert_array_equal(e.reset(seed=[5, 6, 7])[0], e.reset(seed=5)[0])
+    actions = np.random.default_rng(1).integers(0, 4, size=(40, 3))
+    o1, _ = rollout(e, actions, seed=[5, 6, 99])
+    o2, _ = rollout(e, actions, seed=5)
+    np.testing.assert_array_equal(o1[:, :2], o2[:, :2])
+    assert not np.array_equal(o1[:, 2], o2[:, 2])
+    e.reset(seed=[None, None, 3])
     with pytest.raises(ValueError, match="seed must be in"):
         e.reset(seed=-1)
     with pytest.raises(TypeError, match="seed must be an int"):
