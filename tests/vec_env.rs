@@ -189,7 +189,7 @@ fn a_seed_per_env_starts_each_env_on_its_own() {
         one,
         "Gymnasium's list for 40"
     );
-    let mut steps = |v: &mut VecEnv, first: Vec<f32>| {
+    let steps = |v: &mut VecEnv, first: Vec<f32>| {
         let mut all = first;
         for t in 0..30u32 {
             all.extend(v.step(&[t % 4, (t + 1) % 4, 2, 3], None).unwrap().obs);
