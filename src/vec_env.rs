@@ -13,15 +13,16 @@
 //! [`crate::kernels::env_step`] with the same seed, episode after episode.
 //!
 //! `env_step` writes the observation *before* each step it takes, so the
-//! observation after a step comes from a second dispatch on a scratch copy
-//! of the states (whose own step is thrown away).
+//! observation after a step comes from a second dispatch, in the same
+//! recording, on a copy of the states (whose own step is thrown away).
 
+use crate::bindings::{EnvResetBindings, EnvStepBindings};
 use crate::config::Config;
 use crate::consts::ENV_THREADS;
 use crate::cpu::env::Env;
 use crate::layout::*;
 use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::{Kernel, ShaderDims};
+use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
 
 /// One episode that ended at a step.
@@ -63,12 +64,14 @@ struct Buffers {
     actions: BufferId,
     obs: BufferId,
     transitions: BufferId,
+    /// What the observing dispatch's own step writes, thrown away.
+    transitions_obs: BufferId,
     range: BufferId,
     bank: BufferId,
 }
 
 impl Buffers {
-    fn all(&self) -> [BufferId; 11] {
+    fn all(&self) -> [BufferId; 12] {
         [
             self.envp,
             self.agents,
@@ -79,6 +82,7 @@ impl Buffers {
             self.actions,
             self.obs,
             self.transitions,
+            self.transitions_obs,
             self.range,
             self.bank,
         ]
@@ -157,6 +161,11 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             transitions: storage(
                 e,
                 "transitions",
+                n * std::mem::size_of::<Transition>() as u64,
+            )?,
+            transitions_obs: storage(
+                e,
+                "transitions_obs",
                 n * std::mem::size_of::<Transition>() as u64,
             )?,
             range: uniform(e, "range", std::mem::size_of::<StepRange>())?,
@@ -238,20 +247,19 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         let mut rec = Recording::default();
         rec.upload(self.b.agents, &[self.agent]);
         rec.dispatch(
-            Kernel::EnvReset,
+            &self.dims,
             self.workgroups(),
-            &[
-                self.b.envp,
-                self.b.state,
-                self.b.maps,
-                self.b.bank,
-                self.b.agents,
-            ],
+            EnvResetBindings {
+                envp: self.b.envp,
+                env_state: self.b.state,
+                maps: self.b.maps,
+                map_bank: self.b.bank,
+                agents: self.b.agents,
+            },
         );
-        rec.download(self.b.state);
-        rec.download(self.b.maps);
-        let out = self.engine.run(&rec).context("resetting the envs")?;
-        let mut states: Vec<EnvState> = cast(&out[0], self.n);
+        let (state, maps) = (rec.download(self.b.state), rec.download(self.b.maps));
+        let mut out = self.engine.run(&rec).context("resetting the envs")?;
+        let mut states: Vec<EnvState> = out.take(state, self.n)?;
         // Whole episodes from step 0, each one counted: the kernel's random
         // start offset spreads a training run's episode ends, which a
         // Gymnasium env must not do.
@@ -260,7 +268,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             s.counted = 1;
         }
         self.states = states;
-        self.maps = cast(&out[1], self.n * self.map_len());
+        self.maps = out.take(maps, self.n * self.map_len())?;
         self.started = true;
         self.observe(true, false)
     }
@@ -329,12 +337,22 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         }
         let mut rec = Recording::default();
         rec.upload(self.b.actions, actions);
-        self.dispatch_step(&mut rec, self.b.state);
-        rec.download(self.b.state);
-        rec.download(self.b.transitions);
-        let out = self.engine.run(&rec).context("stepping the envs")?;
-        self.states = cast(&out[0], self.n);
-        let trans: Vec<Transition> = cast(&out[1], self.n);
+        self.dispatch_step(&mut rec, self.b.state, self.b.transitions);
+        let state = rec.download(self.b.state);
+        let trans = rec.download(self.b.transitions);
+        // With no env to reset, the observation is in the same recording;
+        // else it waits for the host's resets.
+        let obs = match reset.filter(|m| m.iter().any(|&r| r)) {
+            Some(mask) => Err(mask),
+            None => {
+                rec.copy(self.b.state, self.b.state_obs);
+                self.dispatch_step(&mut rec, self.b.state_obs, self.b.transitions_obs);
+                Ok(rec.download(self.b.obs))
+            }
+        };
+        let mut out = self.engine.run(&rec).context("stepping the envs")?;
+        self.states = out.take(state, self.n)?;
+        let trans: Vec<Transition> = out.take(trans, self.n)?;
         let rewards = trans.iter().map(|t| t.reward).collect();
         let mut truncated = Vec::with_capacity(self.n);
         let mut episodes = Vec::new();
@@ -351,8 +369,13 @@ impl<E: Engine + ?Sized> VecEnv<E> {
                 });
             }
         }
-        let any = reset.is_some_and(|m| self.reset_host(m));
-        let obs = self.observe(any, any)?;
+        let obs = match obs {
+            Ok(id) => out.take(id, self.n * self.obs_dim())?,
+            Err(mask) => {
+                self.reset_host(mask);
+                self.observe(true, true)?
+            }
+        };
         Ok(StepOut {
             obs,
             rewards,
@@ -408,22 +431,22 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         any
     }
 
-    fn dispatch_step(&self, rec: &mut Recording, state: BufferId) {
+    fn dispatch_step(&self, rec: &mut Recording, state: BufferId, transitions: BufferId) {
         rec.dispatch(
-            Kernel::EnvStep,
+            &self.dims,
             self.workgroups(),
-            &[
-                self.b.envp,
-                state,
-                self.b.maps,
-                self.b.ep_stats,
-                self.b.actions,
-                self.b.obs,
-                self.b.transitions,
-                self.b.range,
-                self.b.bank,
-                self.b.agents,
-            ],
+            EnvStepBindings {
+                envp: self.b.envp,
+                env_state: state,
+                maps: self.b.maps,
+                ep_stats: self.b.ep_stats,
+                actions: self.b.actions,
+                obs_buf: self.b.obs,
+                transitions,
+                range: self.b.range,
+                map_bank: self.b.bank,
+                agents: self.b.agents,
+            },
         );
     }
 
@@ -440,10 +463,10 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         rec.upload(self.b.state_obs, &self.states);
         // Its step lands in the scratch states; with no step limit it never
         // resets an env, so the maps are only read.
-        self.dispatch_step(&mut rec, self.b.state_obs);
-        rec.download(self.b.obs);
-        let out = self.engine.run(&rec).context("observing the envs")?;
-        Ok(cast(&out[0], self.n * self.obs_dim()))
+        self.dispatch_step(&mut rec, self.b.state_obs, self.b.transitions_obs);
+        let obs = rec.download(self.b.obs);
+        let mut out = self.engine.run(&rec).context("observing the envs")?;
+        out.take(obs, self.n * self.obs_dim())
     }
 
     /// Gives the engine back with the envs' buffers released.
@@ -453,8 +476,4 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         }
         self.engine
     }
-}
-
-fn cast<T: bytemuck::Pod>(bytes: &[u8], n: usize) -> Vec<T> {
-    bytemuck::pod_collect_to_vec(&bytes[..n * std::mem::size_of::<T>()])
 }

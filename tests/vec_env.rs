@@ -141,23 +141,20 @@ fn vec_env_matches_env_step_on_the_cpu_backend() {
         &["env.dynamics=\"turtlebot\"", "env.map=\"rooms\""],
     ] {
         let c = cfg(extra);
-        let d = c.shader_dims();
-        parity(&c, &|| cpu(d));
+        parity(&c, &cpu);
     }
 }
 
 #[test]
 fn vec_env_matches_env_step_on_the_adapter() {
     let c = cfg(&["env.map=\"maze\""]);
-    let d = c.shader_dims();
-    parity(&c, &|| gpu(d));
+    parity(&c, &gpu);
 }
 
 #[test]
 fn bad_input_is_refused_and_leaves_the_env_usable() {
     let c = cfg(&[]);
-    let d = c.shader_dims();
-    let mut v = VecEnv::new(&c, 3, cpu(d)).unwrap();
+    let mut v = VecEnv::new(&c, 3, cpu()).unwrap();
     let err = v.step(&[0, 0, 0], None).unwrap_err().to_string();
     assert!(err.contains("reset first"), "{err}");
     let first = v.reset(7).unwrap();
@@ -168,13 +165,13 @@ fn bad_input_is_refused_and_leaves_the_env_usable() {
     let err = v.reset_envs(&[true]).unwrap_err().to_string();
     assert!(err.contains("reset mask of 1 entries for 3 envs"), "{err}");
     // Nothing moved: the refused calls changed no env.
-    let mut fresh = VecEnv::new(&c, 3, cpu(d)).unwrap();
+    let mut fresh = VecEnv::new(&c, 3, cpu()).unwrap();
     assert_eq!(fresh.reset(7).unwrap(), first);
     assert_eq!(
         v.step(&[1, 2, 3], None).unwrap(),
         fresh.step(&[1, 2, 3], None).unwrap()
     );
-    assert!(VecEnv::new(&c, 0, cpu(d)).is_err());
+    assert!(VecEnv::new(&c, 0, cpu()).is_err());
 }
 
 #[test]
@@ -182,7 +179,7 @@ fn a_seed_per_env_starts_each_env_on_its_own() {
     let c = cfg(&[]);
     let d = c.shader_dims();
     let od = d.obs_dim() as usize;
-    let mut v = VecEnv::new(&c, 4, cpu(d)).unwrap();
+    let mut v = VecEnv::new(&c, 4, cpu()).unwrap();
     let one = v.reset(40).unwrap();
     assert_eq!(
         v.reset_seeds(&[40, 41, 42, 43]).unwrap(),

@@ -8,7 +8,6 @@ use gridnav::cpu_engine::CpuEngine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
 use gridnav::recording::Engine;
-use gridnav::shaders::ShaderDims;
 use gridnav::vec_env::VecEnv;
 use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1};
 use pyo3::exceptions::PyValueError;
@@ -92,11 +91,7 @@ pub(crate) fn resolve_config(
 /// `--adapter` choose it (a software rasterizer only when asked for by name
 /// or backend). `backend::open` chooses the same way but gives an engine
 /// that is not `Send`, which a Python object holding it must be.
-fn open_engine(
-    backend: &str,
-    adapter_name: Option<String>,
-    dims: ShaderDims,
-) -> anyhow::Result<Box<SendEngine>> {
+fn open_engine(backend: &str, adapter_name: Option<String>) -> anyhow::Result<Box<SendEngine>> {
     let choice = run::backend_choice(backend)?;
     let req = AdapterRequest {
         backend: choice,
@@ -113,9 +108,9 @@ fn open_engine(
             let info = a.get_info();
             let (device, queue) = adapter::open_device(&a)?;
             let label = format!("{} ({:?})", info.name, info.backend);
-            Ok(Box::new(GpuEngine::new(device, queue, dims, label)))
+            Ok(Box::new(GpuEngine::new(device, queue, label)))
         }
-        _ => Ok(Box::new(CpuEngine::new(dims))),
+        _ => Ok(Box::new(CpuEngine::new())),
     }
 }
 
@@ -175,9 +170,7 @@ impl PyVecEnv {
         let backend = backend.to_string();
         let env = py
             .detach(move || {
-                let mut dims = cfg.shader_dims();
-                dims.agents = 1;
-                let engine = open_engine(&backend, adapter, dims)?;
+                let engine = open_engine(&backend, adapter)?;
                 VecEnv::new(&cfg, num_envs, engine).map(|e| (e, cfg))
             })
             .map_err(value_error)?;
@@ -388,7 +381,7 @@ fn kernel_env_step<'py>(
         .detach(|| {
             let mut d = cfg.shader_dims();
             d.agents = 1;
-            let mut engine = CpuEngine::new(d);
+            let mut engine = CpuEngine::new();
             let mut p = cfg.env_params(num_envs, num_envs);
             p.rollout_len = t as u32;
             let agent = gridnav::layout::AgentParams {
@@ -435,7 +428,7 @@ fn raw_env_rate(
     py.detach(move || {
         let mut d = cfg.shader_dims();
         d.agents = 1;
-        let mut engine = open_engine(&backend, adapter, d)?;
+        let mut engine = open_engine(&backend, adapter)?;
         let mut p = cfg.env_params(num_envs, num_envs);
         p.rollout_len = steps;
         let bank = gridnav::mapfile::load(&cfg)?;

@@ -47,7 +47,7 @@ fn start(plan: Plan, backend: &str, adapter: Option<String>) -> anyhow::Result<R
         backend: backend_choice(backend)?,
         name: adapter,
     };
-    let opened = backend::open(&req, plan.config().shader_dims())?;
+    let opened = backend::open(&req)?;
     Ok(Run::start(plan, opened)?)
 }
 
