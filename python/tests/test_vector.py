@@ -32,6 +32,7 @@ def test_spaces_follow_gymnasiums_batch_helpers():
     t = gridnav.GridNavVectorEnv(3, preset="smoke", env={"dynamics": "turtlebot"}, backend="cpu")
     assert t.single_action_space == gym.spaces.Discrete(2)
     obs, _ = t.reset(seed=0)
+    t.action_space.seed(0)
     for _ in range(20):
         obs, *_ = t.step(t.action_space.sample())
         assert t.observation_space.contains(obs)
@@ -101,6 +102,7 @@ def test_under_gymnasiums_wrappers():
     e = gridnav.GridNavVectorEnv(16, preset="smoke", env=SMALL, backend="cpu")
     w = NormalizeObservation(RecordEpisodeStatistics(e))
     w.reset(seed=0)
+    w.action_space.seed(0)
     ends = 0
     for _ in range(3 * SMALL["max_steps"]):
         obs, r, term, trunc, info = w.step(w.action_space.sample())
@@ -108,11 +110,13 @@ def test_under_gymnasiums_wrappers():
         if "episode" in info:
             ends += info["_episode"].sum()
             np.testing.assert_array_equal(info["episode"]["l"][info["_episode"]], SMALL["max_steps"])
-            # RecordEpisodeStatistics and gridnav's own stats agree.
+            # RecordEpisodeStatistics (float64 sums) and gridnav's own stats
+            # (float32 sums, as the kernels keep them) agree.
             np.testing.assert_allclose(
                 info["episode"]["r"][info["_episode"]],
                 info["episode_stats"]["return"][info["_episode_stats"]],
                 rtol=1e-5,
+                atol=1e-5,
             )
     assert ends == 16 * 2
     sps = benchmark_vector_step(gridnav.GridNavVectorEnv(64, preset="smoke", backend="cpu"), target_duration=0.2)
