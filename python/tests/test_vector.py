@@ -170,9 +170,9 @@ def test_render_and_close(backend):
 
 
 def test_arrays_are_fresh_and_the_engine_call_releases_the_gil():
-    e = gridnav.GridNavVectorEnv(4096, preset="smoke", backend="cpu")
+    e = gridnav.GridNavVectorEnv(16384, preset="smoke", backend="cpu")
     obs0, _ = e.reset(seed=0)
-    obs1, *_ = e.step(np.zeros(4096, dtype=np.int64))
+    obs1, *_ = e.step(np.zeros(16384, dtype=np.int64))
     assert obs1 is not obs0 and not np.shares_memory(obs0, obs1)
     assert obs1.flags.writeable
     # Another Python thread runs while the engine steps: most step calls
@@ -188,7 +188,7 @@ def test_arrays_are_fresh_and_the_engine_call_releases_the_gil():
             ticks.append(time.perf_counter())
 
     th = threading.Thread(target=count)
-    a = np.zeros(4096, dtype=np.int64)
+    a = np.zeros(16384, dtype=np.int64)
     spans = []
     th.start()
     for _ in range(30):
