@@ -2,58 +2,11 @@
 //! several network and map sizes; every host struct matches naga's layout of
 //! its WGSL twin.
 
+mod common;
+
 use gridnav::layout::*;
 use gridnav::shaders::{Binding, Kernel, ShaderDims};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
-
-fn dims_cases() -> Vec<ShaderDims> {
-    vec![
-        ShaderDims {
-            rays: 8,
-            h1: 8,
-            h2: 8,
-            n_actions: 4,
-            map_w: 16,
-            map_h: 16,
-            maze: false,
-            turtlebot: false,
-            agents: 1,
-        },
-        ShaderDims {
-            rays: 0,
-            h1: 1,
-            h2: 3,
-            n_actions: 4,
-            map_w: 4,
-            map_h: 7,
-            maze: false,
-            turtlebot: false,
-            agents: 1,
-        },
-        ShaderDims {
-            rays: 16,
-            h1: 64,
-            h2: 64,
-            n_actions: 4,
-            map_w: 64,
-            map_h: 64,
-            maze: true,
-            turtlebot: false,
-            agents: 3,
-        },
-        ShaderDims {
-            rays: 5,
-            h1: 33,
-            h2: 17,
-            n_actions: 4,
-            map_w: 33,
-            map_h: 5,
-            maze: false,
-            turtlebot: false,
-            agents: 7,
-        },
-    ]
-}
 
 fn parse(kernel: Kernel, d: &ShaderDims) -> naga::Module {
     let src = kernel.source(d);
@@ -68,7 +21,7 @@ fn parse(kernel: Kernel, d: &ShaderDims) -> naga::Module {
 
 #[test]
 fn every_kernel_validates() {
-    for d in dims_cases() {
+    for d in common::dims::odd_sizes() {
         for kernel in Kernel::ALL {
             let module = parse(kernel, &d);
             let info = Validator::new(ValidationFlags::all(), Capabilities::default())
@@ -130,7 +83,7 @@ fn every_kernel_validates() {
 
 #[test]
 fn grad_workgroup_memory_fits_the_webgpu_minimum() {
-    for d in dims_cases() {
+    for d in common::dims::odd_sizes() {
         let module = parse(Kernel::Grad, &d);
         let mut layouter = naga::proc::Layouter::default();
         layouter.update(module.to_ctx()).unwrap();
@@ -180,7 +133,7 @@ macro_rules! check_struct {
 
 #[test]
 fn host_structs_match_naga_layout() {
-    let d = dims_cases()[0];
+    let d = common::dims::odd_sizes()[0];
     let module = parse(Kernel::Rollout, &d);
     check_struct!(
         &module,

@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 pub mod bin;
+pub mod dims;
 
 use gridnav::cpu_engine::CpuEngine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
