@@ -246,7 +246,15 @@ impl GpuEngine {
                 layout: Some(&pipeline_layout),
                 module: &module,
                 entry_point: Some("main"),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    // Every kernel writes each element of its workgroup arrays
+                    // before the barrier that precedes any read, so the zeroing
+                    // is never observed. Where the backend must polyfill it (GL),
+                    // it is a store per element ahead of the kernel, and it made
+                    // llvmpipe's GL driver spend over a minute compiling grad.
+                    zero_initialize_workgroup_memory: false,
+                    ..Default::default()
+                },
                 cache: None,
             })
     }
