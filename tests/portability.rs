@@ -342,6 +342,20 @@ fn kernels_stay_within_webgpu_default_limits() {
             );
         }
     }
+    // grad's blocks fill the workgroup memory exactly when a sample takes
+    // 256 bytes (rays 6, hidden 5-6): the most any size can use.
+    let full = ShaderDims {
+        rays: 6,
+        h1: 5,
+        h2: 6,
+        ..common::dims::odd_sizes()[0]
+    };
+    let (module, _) = parse(Kernel::Grad, &full).unwrap();
+    let grad_wg: u32 = global_sizes(&module, naga::AddressSpace::WorkGroup)
+        .iter()
+        .sum();
+    assert_eq!(grad_wg, gridnav::shaders::GRAD_WORKGROUP_BYTES);
+    assert_eq!(grad_wg, webgpu.max_compute_workgroup_storage_size);
     // Parameters move to storage past this size, so no network's can exceed it.
     assert!(
         u64::from(gridnav::shaders::PARAMS_UNIFORM_BYTES) <= webgpu.max_uniform_buffer_binding_size
@@ -518,4 +532,60 @@ fn runs_past_the_default_storage_binding_are_refused_with_what_fits() {
         err.contains("the largest train.num_envs that fits"),
         "{err}"
     );
+}
+
+/// The fixture of scripts/test-validation.sh's self-check, run by it under
+/// the Khronos validation layer (ignored otherwise): a SPIR-V module whose
+/// ID bound is too small, handed to the driver through wgpu's passthrough,
+/// so that the layer must print a validation error. The script fails unless
+/// its error search finds that message, proving that the layer is loaded,
+/// that it read the settings file and that the search matches its messages.
+#[test]
+#[ignore = "run by scripts/test-validation.sh under the validation layer"]
+fn invalid_spirv_is_reported_by_the_validation_layer() {
+    let layers = std::env::var("VK_INSTANCE_LAYERS").unwrap_or_default();
+    assert!(
+        layers.contains("VK_LAYER_KHRONOS_validation")
+            && std::env::var_os("VK_LAYER_SETTINGS_PATH").is_some(),
+        "run under scripts/test-validation.sh (VK_INSTANCE_LAYERS, VK_LAYER_SETTINGS_PATH)"
+    );
+    let req = gridnav::gpu::adapter::AdapterRequest {
+        backend: gridnav::gpu::adapter::BackendChoice::Vulkan,
+        name: None,
+    };
+    let adapter = gridnav::gpu::adapter::select(&req)
+        .unwrap()
+        .expect("a Vulkan adapter");
+    assert!(
+        adapter
+            .features()
+            .contains(wgpu::Features::PASSTHROUGH_SHADERS),
+        "{} takes no passthrough shaders",
+        adapter.get_info().name
+    );
+    let desc = wgpu::DeviceDescriptor {
+        required_features: wgpu::Features::PASSTHROUGH_SHADERS,
+        ..Default::default()
+    };
+    let (device, _queue) = pollster::block_on(adapter.request_device(&desc)).unwrap();
+    let (module, info) = parse(Kernel::GaeLoop, &common::dims::odd_sizes()[0]).unwrap();
+    let mut words = spv::write_vec(&module, &info, &spv::Options::default(), None).unwrap();
+    // Word 3 of the header bounds every ID in the module; 2 is far too few.
+    assert!(words[3] > 2);
+    words[3] = 2;
+    let passthrough = wgpu::ShaderModuleDescriptorPassthrough {
+        entry_points: vec![wgpu::PassthroughShaderEntryPoint {
+            name: "main".into(),
+            workgroup_size: (Kernel::GaeLoop.workgroup_size(), 1, 1),
+        }]
+        .into(),
+        spirv: Some(words.into()),
+        ..Default::default()
+    };
+    // SAFETY: the module is only created, never built into a pipeline, so the
+    // driver stores the words and does not compile them.
+    let _module = unsafe { device.create_shader_module_passthrough(passthrough) };
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .expect("device idle");
 }
