@@ -7,7 +7,9 @@
 mod common;
 
 use gridnav::cpu_engine::CpuEngine;
-use gridnav::recording::{split_workgroups, BufferId, BufferKind, Engine, Profile, Recording};
+use gridnav::recording::{
+    split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording,
+};
 use gridnav::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
 use naga::back::{glsl, hlsl, msl, spv};
 use naga::proc::{BoundsCheckPolicies, BoundsCheckPolicy};
@@ -399,16 +401,17 @@ fn workgroup_counts_split_within_the_per_dimension_limit() {
 /// checking every dispatch of what it runs against WebGPU's default limits.
 struct WebGpuDefaults {
     inner: CpuEngine,
-    buffers: HashMap<BufferId, (u64, BufferKind)>,
+    /// Each buffer's size, as created.
+    buffers: HashMap<BufferId, u64>,
     limits: wgpu::Limits,
     /// Dispatches checked so far, shared with the test.
     dispatches: Rc<Cell<usize>>,
 }
 
 impl WebGpuDefaults {
-    fn new(dims: ShaderDims) -> Self {
+    fn new() -> Self {
         WebGpuDefaults {
-            inner: CpuEngine::new(dims),
+            inner: CpuEngine::new(),
             buffers: HashMap::new(),
             limits: wgpu::Limits::default(),
             dispatches: Rc::default(),
@@ -424,18 +427,19 @@ impl Engine for WebGpuDefaults {
         kind: BufferKind,
     ) -> anyhow::Result<BufferId> {
         let id = self.inner.create_buffer(label, bytes, kind)?;
-        self.buffers.insert(id, (bytes, kind));
+        self.buffers.insert(id, bytes);
         Ok(id)
     }
     fn release(&mut self, buffer: BufferId) {
         self.buffers.remove(&buffer);
         self.inner.release(buffer)
     }
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Vec<Vec<u8>>> {
+    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
         let l = &self.limits;
         for step in &rec.steps {
             let gridnav::recording::Step::Dispatch {
                 kernel,
+                dims,
                 workgroups,
                 bindings,
             } = step
@@ -450,11 +454,22 @@ impl Engine for WebGpuDefaults {
                 "{}: {workgroups} workgroups",
                 kernel.name()
             );
-            for (i, id) in bindings.iter().enumerate() {
-                let (bytes, kind) = self.buffers[id];
-                let max = match kind {
-                    BufferKind::Uniform => l.max_uniform_buffer_binding_size,
-                    BufferKind::Storage => l.max_storage_buffer_binding_size,
+            let (storage, uniform) = buffers_per_stage(*kernel, dims);
+            assert!(
+                storage <= l.max_storage_buffers_per_shader_stage
+                    && uniform <= l.max_uniform_buffers_per_shader_stage,
+                "{}: {storage} storage and {uniform} uniform buffers",
+                kernel.name()
+            );
+            for (i, (id, binding)) in bindings.iter().zip(kernel.bindings()).enumerate() {
+                let bytes = self.buffers[id];
+                // As the engine binds it: the parameters are a uniform while they fit one.
+                let max = match binding {
+                    Binding::Uniform => l.max_uniform_buffer_binding_size,
+                    Binding::Params if dims.params_in_uniform() => {
+                        l.max_uniform_buffer_binding_size
+                    }
+                    _ => l.max_storage_buffer_binding_size,
                 };
                 assert!(
                     bytes <= max && bytes <= l.max_buffer_size,
@@ -508,7 +523,7 @@ fn preset_updates_stay_within_webgpu_default_limits() {
     for (name, mut cfg) in cfgs {
         // One update is enough: every update records the same dispatches.
         cfg.train.updates = 1;
-        let engine = WebGpuDefaults::new(cfg.shader_dims());
+        let engine = WebGpuDefaults::new();
         let dispatches = engine.dispatches.clone();
         gridnav::trainer::check_fits(&cfg, &engine).unwrap_or_else(|e| panic!("{name}: {e}"));
         let mut trainer = gridnav::trainer::Trainer::new(cfg, Box::new(engine))
@@ -524,7 +539,7 @@ fn preset_updates_stay_within_webgpu_default_limits() {
 #[test]
 fn runs_past_the_default_storage_binding_are_refused_with_what_fits() {
     let cfg = common::config_with(&["train.num_envs=65536"], &[]);
-    let engine = WebGpuDefaults::new(cfg.shader_dims());
+    let engine = WebGpuDefaults::new();
     let err = gridnav::trainer::check_fits(&cfg, &engine)
         .expect_err("65,536 envs x 128 steps of 12 observations exceed 128 MiB")
         .to_string();

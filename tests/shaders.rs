@@ -302,7 +302,7 @@ fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
 
 #[test]
 fn the_prelude_carries_the_rust_values() {
-    for d in dims_cases() {
+    for d in common::dims::odd_sizes() {
         assert_eq!(prelude_consts(&d), expected_prelude(&d), "{d:?}");
         let prelude = d.prelude();
         for kernel in Kernel::ALL {
@@ -339,7 +339,7 @@ fn redefinitions(file: &str, src: &str, prelude: &[(String, u64)]) -> Vec<String
 
 #[test]
 fn the_redefinition_check_finds_a_copy() {
-    let prelude = prelude_consts(&dims_cases()[0]);
+    let prelude = prelude_consts(&common::dims::odd_sizes()[0]);
     let src = "// const LOSS_PPO: u32 = 1u; is only a comment\nconst LOSS_PPO: u32 = 1u;\nfn f() {\n    const N_STATS = 5u;\n}\nconst OWN: u32 = 2u;\n";
     assert_eq!(
         redefinitions("x.wgsl", src, &prelude),
@@ -349,7 +349,7 @@ fn the_redefinition_check_finds_a_copy() {
 
 #[test]
 fn no_shader_defines_a_constant_the_prelude_emits() {
-    let prelude = prelude_consts(&dims_cases()[0]);
+    let prelude = prelude_consts(&common::dims::odd_sizes()[0]);
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     let mut dirs = vec![root.clone()];
     let (mut files, mut found) = (0, Vec::new());
