@@ -51,6 +51,27 @@ fn start(plan: Plan, backend: &str, adapter: Option<String>) -> anyhow::Result<R
     Ok(Run::start(plan, opened)?)
 }
 
+impl PyRun {
+    /// Starts `plan` on the engine `backend` and `adapter` name, with the GIL released.
+    fn started(
+        py: Python<'_>,
+        plan: Plan,
+        backend: &str,
+        adapter: Option<String>,
+    ) -> PyResult<Self> {
+        let backend = backend.to_string();
+        let run = py
+            .detach(|| SameThread(start(plan, &backend, adapter)))
+            .0
+            .map_err(value_error)?;
+        Ok(PyRun {
+            dir: run.dir().to_path_buf(),
+            run: Some(run),
+            summary: None,
+        })
+    }
+}
+
 #[pymethods]
 impl PyRun {
     /// A new run: the default config, then `preset`, the TOML file `config`,
@@ -76,16 +97,7 @@ impl PyRun {
             (None, None) => "default".into(),
         };
         let plan = Plan::new(cfg, &name, out).map_err(|e| value_error(e.into()))?;
-        let backend = backend.to_string();
-        let run = py
-            .detach(|| SameThread(start(plan, &backend, adapter)))
-            .0
-            .map_err(value_error)?;
-        Ok(PyRun {
-            dir: run.dir().to_path_buf(),
-            run: Some(run),
-            summary: None,
-        })
+        PyRun::started(py, plan, backend, adapter)
     }
 
     /// Goes on from a run directory (its newest checkpoint) or a checkpoint
@@ -101,16 +113,7 @@ impl PyRun {
         adapter: Option<String>,
     ) -> PyResult<Self> {
         let plan = Plan::resume(&path, out, updates).map_err(|e| value_error(e.into()))?;
-        let backend = backend.to_string();
-        let run = py
-            .detach(|| SameThread(start(plan, &backend, adapter)))
-            .0
-            .map_err(value_error)?;
-        Ok(PyRun {
-            dir: run.dir().to_path_buf(),
-            run: Some(run),
-            summary: None,
-        })
+        PyRun::started(py, plan, backend, adapter)
     }
 
     /// The run directory.
