@@ -15,7 +15,7 @@
 @group(0) @binding(3) var<storage, read_write> ep_stats: array<EpisodeStats>;
 // [T][N] actions to take.
 @group(0) @binding(4) var<storage, read> actions: array<u32>;
-// [T][N][OBS_DIM] observation before each step, written.
+// [T][N][OBS_DIM] observation before each step (after it with range.obs_after), written.
 @group(0) @binding(5) var<storage, read_write> obs_buf: array<f32>;
 // [T][N] action, reward and flags, written (log-prob and values are 0).
 @group(0) @binding(6) var<storage, read_write> transitions: array<Transition>;
@@ -25,6 +25,14 @@
 @group(0) @binding(8) var<storage, read> map_bank: array<u32>;
 // [K] each agent's own seed, reward coefficients and learning settings.
 @group(0) @binding(9) var<uniform> agents: array<AgentParams, N_AGENTS>;
+
+fn write_obs(s: EnvState, env: u32, i: u32) {
+    var obs: array<f32, OBS_DIM>;
+    observe(s, env, &obs);
+    for (var k = 0u; k < OBS_DIM; k++) {
+        obs_buf[i * OBS_DIM + k] = obs[k];
+    }
+}
 
 @compute @workgroup_size(ENV_THREADS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -39,10 +47,8 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     }
     for (var t = range.t_begin; t < range.t_end; t++) {
         let i = t * envp.n_envs + env;
-        var obs: array<f32, OBS_DIM>;
-        observe(s, env, &obs);
-        for (var k = 0u; k < OBS_DIM; k++) {
-            obs_buf[i * OBS_DIM + k] = obs[k];
+        if range.obs_after == 0u {
+            write_obs(s, env, i);
         }
         let action = actions[i];
         let r = env_step(&s, env, action);
@@ -50,6 +56,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         if r.truncated {
             flags = FLAG_TRUNCATED;
             env_finish_episode(&s, env, &stats);
+        }
+        // After the auto-reset: the first observation of the next episode.
+        if range.obs_after == 1u {
+            write_obs(s, env, i);
         }
         stats.steps += 1u;
         transitions[i] = Transition(action, 0.0, 0.0, r.reward, flags, 0.0);

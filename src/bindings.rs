@@ -175,6 +175,24 @@ kernel_bindings! {
     }
 }
 
+kernel_bindings! {
+    /// `act.wgsl`: batched inference, the actor's actions for given observations.
+    ActBindings {
+        /// `actp`: uniform `ActParams`.
+        actp,
+        /// `params`: `[agent_params]` f32, one agent's actor then critic (uniform or storage).
+        params,
+        /// `obs_in`: `[B][obs_dim]` f32 observations.
+        obs_in,
+        /// `uniforms`: `[B]` f32 in [0, 1), where the sampled actions are drawn.
+        uniforms,
+        /// `actions`: `[B]` u32 actions, written.
+        actions,
+        /// `logps`: `[B]` f32 their log-probabilities, written.
+        logps,
+    }
+}
+
 /// A kernel and the buffers it binds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum KernelCall {
@@ -187,6 +205,7 @@ pub enum KernelCall {
     Grad(GradBindings),
     GradReduce(GradReduceBindings),
     EvPartials(EvPartialsBindings),
+    Act(ActBindings),
 }
 
 impl KernelCall {
@@ -201,6 +220,7 @@ impl KernelCall {
             KernelCall::Grad(_) => Kernel::Grad,
             KernelCall::GradReduce(_) => Kernel::GradReduce,
             KernelCall::EvPartials(_) => Kernel::EvPartials,
+            KernelCall::Act(_) => Kernel::Act,
         }
     }
 
@@ -215,6 +235,7 @@ impl KernelCall {
             KernelCall::Grad(b) => b.ids(),
             KernelCall::GradReduce(b) => b.ids(),
             KernelCall::EvPartials(b) => b.ids(),
+            KernelCall::Act(b) => b.ids(),
         }
     }
 }
@@ -230,6 +251,7 @@ pub fn names(kernel: Kernel) -> &'static [&'static str] {
         Kernel::Grad => GradBindings::NAMES,
         Kernel::GradReduce => GradReduceBindings::NAMES,
         Kernel::EvPartials => EvPartialsBindings::NAMES,
+        Kernel::Act => ActBindings::NAMES,
     }
 }
 
@@ -250,5 +272,6 @@ into_call!(
     AdvStatsBindings => AdvStats,
     GradBindings => Grad,
     GradReduceBindings => GradReduce,
-    EvPartialsBindings => EvPartials
+    EvPartialsBindings => EvPartials,
+    ActBindings => Act
 );

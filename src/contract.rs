@@ -294,6 +294,13 @@ pub fn check_dispatch(
                     r.t_end
                 );
             }
+            if r.obs_after > u32::from(kernel == Kernel::EnvStep) {
+                bail!(
+                    "{}: obs_after is {}; only env_step takes 1 (after each step)",
+                    kernel.name(),
+                    r.obs_after
+                );
+            }
             let rows = u(r.t_end) * n;
             c.need(stats, n * size_of::<EpisodeStats>() as u128, || {
                 format!("{n} episode statistics")
@@ -426,6 +433,25 @@ pub fn check_dispatch(
                 format!("{k} agents x {nb} blocks x {} floats", d.grad_row())
             })?;
             c.agents(8, d)?;
+        }
+        Kernel::Act => {
+            let p: ActParams = c.uniform(0)?;
+            let (b, od) = (u(p.n_obs), u(d.obs_dim()));
+            if d.agents != 1 {
+                bail!("act: kernels built for {} agents; it serves one", d.agents);
+            }
+            c.covers(
+                workgroups,
+                b.div_ceil(ENV_THREADS as u128),
+                "one invocation per observation",
+            )?;
+            c.params(1, d)?;
+            c.need(2, b * od * 4, || {
+                format!("{b} observations x {od} features")
+            })?;
+            for (i, what) in [(3, "uniforms"), (4, "actions"), (5, "log-probabilities")] {
+                c.need(i, b * 4, || format!("{b} {what}"))?;
+            }
         }
         Kernel::GradReduce => {
             let p: GradParams = c.uniform(0)?;

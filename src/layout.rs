@@ -98,6 +98,21 @@ pub struct StepRange {
     pub t_end: u32,
     /// 1: take the most likely action instead of sampling (evaluation).
     pub greedy: u32,
+    /// `env_step` only. 0: each step's observation slot holds the
+    /// observation *before* the step (what a rollout stores); 1: the one
+    /// *after* it (what a vector env returns), saving an observing pass.
+    pub obs_after: u32,
+}
+
+/// WGSL twin: `ActParams`: one batch of `act.wgsl` (batched inference).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct ActParams {
+    /// Observations in the batch.
+    pub n_obs: u32,
+    /// 1: the most likely action instead of one drawn at the batch's uniforms.
+    pub greedy: u32,
+    pub _pad0: u32,
     pub _pad1: u32,
 }
 

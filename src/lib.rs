@@ -12,6 +12,7 @@
 //! - [`kernels`]: each kernel on its own from host slices, on either backend.
 //! - [`tensorboard`]: a run's TensorBoard event files, one scalar per metric per update.
 
+pub mod act;
 pub mod adam;
 pub mod atomic;
 pub mod backend;

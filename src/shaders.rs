@@ -21,6 +21,7 @@ pub enum Kernel {
     Grad,
     GradReduce,
     EvPartials,
+    Act,
 }
 
 /// How a kernel binds one buffer.
@@ -35,7 +36,7 @@ pub enum Binding {
 }
 
 impl Kernel {
-    pub const ALL: [Kernel; 9] = [
+    pub const ALL: [Kernel; 10] = [
         Kernel::EnvReset,
         Kernel::EnvStep,
         Kernel::Rollout,
@@ -45,6 +46,7 @@ impl Kernel {
         Kernel::Grad,
         Kernel::GradReduce,
         Kernel::EvPartials,
+        Kernel::Act,
     ];
 
     pub fn name(self) -> &'static str {
@@ -58,6 +60,7 @@ impl Kernel {
             Kernel::Grad => "grad",
             Kernel::GradReduce => "grad_reduce",
             Kernel::EvPartials => "ev_partials",
+            Kernel::Act => "act",
         }
     }
 
@@ -72,6 +75,7 @@ impl Kernel {
             Kernel::Grad => include_str!("../shaders/grad.wgsl"),
             Kernel::GradReduce => include_str!("../shaders/grad_reduce.wgsl"),
             Kernel::EvPartials => include_str!("../shaders/ev_partials.wgsl"),
+            Kernel::Act => include_str!("../shaders/act.wgsl"),
         }
     }
 
@@ -95,13 +99,18 @@ impl Kernel {
                 Uniform,
             ],
             Kernel::GradReduce => &[Uniform, ReadOnly, ReadWrite],
+            Kernel::Act => &[Uniform, Params, ReadOnly, ReadOnly, ReadWrite, ReadWrite],
         }
     }
 
     /// Invocations per workgroup: the constant the kernel's `@workgroup_size` names.
     pub fn workgroup_size(self) -> u32 {
         match self {
-            Kernel::EnvReset | Kernel::EnvStep | Kernel::Rollout | Kernel::GaeLoop => ENV_THREADS,
+            Kernel::EnvReset
+            | Kernel::EnvStep
+            | Kernel::Rollout
+            | Kernel::GaeLoop
+            | Kernel::Act => ENV_THREADS,
             Kernel::GaeScan => SCAN_THREADS as u32,
             Kernel::AdvStats => ADV_STATS_THREADS as u32,
             Kernel::Grad => GRAD_THREADS,
@@ -290,7 +299,7 @@ pub fn step_ranges(t: u32, chunk: u32) -> Vec<crate::layout::StepRange> {
             t_begin: c * chunk,
             t_end: ((c + 1) * chunk).min(t),
             greedy: 0,
-            _pad1: 0,
+            obs_after: 0,
         })
         .collect()
 }

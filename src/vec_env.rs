@@ -1,8 +1,9 @@
 //! A persistent vector of envs on an engine, stepped one step at a time with
 //! the caller's actions: what a Gymnasium or SB3 vector env (`python/`) sits
 //! on. Its buffers are made once; every step uploads the actions, runs the
-//! `env_step` kernel over all envs and reads back rewards, states and the
-//! observation after the step.
+//! `env_step` kernel over all envs (with `obs_after`, so it writes the
+//! observation after the step) and reads back rewards and observations in
+//! one recording.
 //!
 //! Episode ends are the caller's: the kernel runs with no step limit, so an
 //! env at `max_steps` is reported truncated with its final observation
@@ -12,9 +13,12 @@
 //! copy of the envs, so the trajectories are those of
 //! [`crate::kernels::env_step`] with the same seed, episode after episode.
 //!
-//! `env_step` writes the observation *before* each step it takes, so the
-//! observation after a step comes from a second dispatch, in the same
-//! recording, on a copy of the states (whose own step is thrown away).
+//! The env states stay on the engine: the host counts each env's steps
+//! itself, and reads the states back only at a step that ends an episode
+//! (for its statistics) or resets one, or when asked for them. The
+//! observation of a state the host set (a reset) comes from a dispatch with
+//! the observation *before* the step, on a copy of the states whose own
+//! step is thrown away.
 
 use crate::bindings::{EnvResetBindings, EnvStepBindings};
 use crate::config::Config;
@@ -66,12 +70,15 @@ struct Buffers {
     transitions: BufferId,
     /// What the observing dispatch's own step writes, thrown away.
     transitions_obs: BufferId,
-    range: BufferId,
+    /// One step, observed after it (what `step` runs).
+    range_after: BufferId,
+    /// One step, observed before it (what `observe` runs).
+    range_before: BufferId,
     bank: BufferId,
 }
 
 impl Buffers {
-    fn all(&self) -> [BufferId; 12] {
+    fn all(&self) -> [BufferId; 13] {
         [
             self.envp,
             self.agents,
@@ -83,7 +90,8 @@ impl Buffers {
             self.obs,
             self.transitions,
             self.transitions_obs,
-            self.range,
+            self.range_after,
+            self.range_before,
             self.bank,
         ]
     }
@@ -100,8 +108,14 @@ pub struct VecEnv<E: Engine + ?Sized = dyn Engine> {
     max_steps: u32,
     n: usize,
     b: Buffers,
-    /// The host's copy of every env; maps change only at resets, which the host runs.
+    /// The host's copy of every env, the engine's current one when `synced`;
+    /// maps change only at resets, which the host runs.
     states: Vec<EnvState>,
+    synced: bool,
+    /// Each env's step in its episode, counted by the host (a step adds one
+    /// to every env's, a reset sets it) so that it knows before a step
+    /// whether the step ends an episode and needs the states back.
+    steps: Vec<u32>,
     maps: Vec<u32>,
     bank: Vec<u32>,
     started: bool,
@@ -168,7 +182,8 @@ impl<E: Engine + ?Sized> VecEnv<E> {
                 "transitions_obs",
                 n * std::mem::size_of::<Transition>() as u64,
             )?,
-            range: uniform(e, "range", std::mem::size_of::<StepRange>())?,
+            range_after: uniform(e, "range_after", std::mem::size_of::<StepRange>())?,
+            range_before: uniform(e, "range_before", std::mem::size_of::<StepRange>())?,
             bank: storage(
                 e,
                 "map_bank",
@@ -177,15 +192,15 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         };
         let mut rec = Recording::default();
         rec.upload(b.envp, &[envp]);
-        rec.upload(
-            b.range,
-            &[StepRange {
+        for (range, obs_after) in [(b.range_after, 1), (b.range_before, 0)] {
+            let one = StepRange {
                 t_begin: 0,
                 t_end: 1,
                 greedy: 0,
-                _pad1: 0,
-            }],
-        );
+                obs_after,
+            };
+            rec.upload(range, &[one]);
+        }
         rec.upload(b.bank, crate::kernels::bank_words(&bank));
         engine.run(&rec).context("setting up the envs")?;
         Ok(VecEnv {
@@ -197,6 +212,8 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             n: num_envs as usize,
             b,
             states: Vec::new(),
+            synced: false,
+            steps: Vec::new(),
             maps: Vec::new(),
             bank,
             started: false,
@@ -224,9 +241,10 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         self.engine.describe()
     }
 
-    /// The host's copy of the env states (current after every call).
-    pub fn states(&self) -> &[EnvState] {
-        &self.states
+    /// The env states, read back from the engine if a step left them there.
+    pub fn states(&mut self) -> anyhow::Result<&[EnvState]> {
+        self.sync()?;
+        Ok(&self.states)
     }
 
     /// The host's copy of the maps, `[N][2][map_words]` (free, then reachable cells).
@@ -267,7 +285,9 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             s.step = 0;
             s.counted = 1;
         }
+        self.steps = vec![0; self.n];
         self.states = states;
+        self.synced = true;
         self.maps = out.take(maps, self.n * self.map_len())?;
         self.started = true;
         self.observe(true, false)
@@ -308,6 +328,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     pub fn reset_envs(&mut self, mask: &[bool]) -> anyhow::Result<Vec<f32>> {
         self.check_started()?;
         self.check_mask(mask)?;
+        self.sync()?;
         let any = self.reset_host(mask);
         self.observe(any, any)
     }
@@ -335,31 +356,40 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         if let Some(m) = reset {
             self.check_mask(m)?;
         }
+        let resetting = reset.filter(|m| m.iter().any(|&r| r));
+        // The states come back when the host needs them: for the statistics
+        // of the episodes this step ends, and to run its resets.
+        let ends = self
+            .steps
+            .iter()
+            .any(|&s| s.saturating_add(1) >= self.max_steps);
         let mut rec = Recording::default();
         rec.upload(self.b.actions, actions);
-        self.dispatch_step(&mut rec, self.b.state, self.b.transitions);
-        let state = rec.download(self.b.state);
+        self.dispatch_step(
+            &mut rec,
+            self.b.state,
+            self.b.transitions,
+            self.b.range_after,
+        );
         let trans = rec.download(self.b.transitions);
-        // With no env to reset, the observation is in the same recording;
-        // else it waits for the host's resets.
-        let obs = match reset.filter(|m| m.iter().any(|&r| r)) {
-            Some(mask) => Err(mask),
-            None => {
-                rec.copy(self.b.state, self.b.state_obs);
-                self.dispatch_step(&mut rec, self.b.state_obs, self.b.transitions_obs);
-                Ok(rec.download(self.b.obs))
-            }
-        };
+        // With an env to reset, the observation waits for the host's resets.
+        let obs = resetting.is_none().then(|| rec.download(self.b.obs));
+        let state = (ends || resetting.is_some()).then(|| rec.download(self.b.state));
         let mut out = self.engine.run(&rec).context("stepping the envs")?;
-        self.states = out.take(state, self.n)?;
         let trans: Vec<Transition> = out.take(trans, self.n)?;
         let rewards = trans.iter().map(|t| t.reward).collect();
+        match state {
+            Some(id) => self.states = out.take(id, self.n)?,
+            None => self.synced = false,
+        }
         let mut truncated = Vec::with_capacity(self.n);
         let mut episodes = Vec::new();
-        for (env, s) in self.states.iter().enumerate() {
-            let done = s.step >= self.max_steps;
+        for (env, step) in self.steps.iter_mut().enumerate() {
+            *step += 1;
+            let done = *step >= self.max_steps;
             truncated.push(done);
             if done {
+                let s = &self.states[env];
                 episodes.push(EpisodeEnd {
                     env,
                     ret: s.ret,
@@ -369,12 +399,13 @@ impl<E: Engine + ?Sized> VecEnv<E> {
                 });
             }
         }
-        let obs = match obs {
-            Ok(id) => out.take(id, self.n * self.obs_dim())?,
-            Err(mask) => {
+        let obs = match (obs, resetting) {
+            (Some(id), _) => out.take(id, self.n * self.obs_dim())?,
+            (None, Some(mask)) => {
                 self.reset_host(mask);
                 self.observe(true, true)?
             }
+            (None, None) => unreachable!("a step without resets downloads its observation"),
         };
         Ok(StepOut {
             obs,
@@ -390,6 +421,19 @@ impl<E: Engine + ?Sized> VecEnv<E> {
 
     fn workgroups(&self) -> u32 {
         (self.n as u32).div_ceil(ENV_THREADS)
+    }
+
+    /// Reads the states back if a step left them on the engine.
+    fn sync(&mut self) -> anyhow::Result<()> {
+        if self.synced {
+            return Ok(());
+        }
+        let mut rec = Recording::default();
+        let state = rec.download(self.b.state);
+        let mut out = self.engine.run(&rec).context("reading the env states")?;
+        self.states = out.take(state, self.n)?;
+        self.synced = true;
+        Ok(())
     }
 
     fn check_started(&self) -> anyhow::Result<()> {
@@ -409,29 +453,41 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     /// The kernel's auto-reset (`env_finish_episode`) of the masked envs, by
     /// its CPU twin on the host's copy; whether any env was reset.
     fn reset_host(&mut self, mask: &[bool]) -> bool {
+        use rayon::prelude::*;
         let mw = self.map_len();
         let agents = [self.agent];
-        let mut any = false;
-        for (i, s) in self.states.iter_mut().enumerate() {
-            if !mask[i] {
-                continue;
-            }
-            any = true;
-            let mut e = Env {
-                p: &self.envp,
-                agents: &agents,
-                d: &self.dims,
-                env: i as u32,
-                map: &mut self.maps[i * mw..(i + 1) * mw],
-                bank: &self.bank,
-            };
-            e.env_reset(s, s.episode.wrapping_add(1));
-            s.counted = 1;
-        }
-        any
+        let (p, d, bank) = (&self.envp, &self.dims, &self.bank);
+        // Each env's reset is its own (its stream, its map): across threads,
+        // as the kernel's are.
+        self.states
+            .par_iter_mut()
+            .zip(self.maps.par_chunks_mut(mw))
+            .zip(self.steps.par_iter_mut())
+            .enumerate()
+            .filter(|(i, _)| mask[*i])
+            .for_each(|(i, ((s, map), step))| {
+                let mut e = Env {
+                    p,
+                    agents: &agents,
+                    d,
+                    env: i as u32,
+                    map,
+                    bank,
+                };
+                e.env_reset(s, s.episode.wrapping_add(1));
+                s.counted = 1;
+                *step = s.step;
+            });
+        mask.iter().any(|&m| m)
     }
 
-    fn dispatch_step(&self, rec: &mut Recording, state: BufferId, transitions: BufferId) {
+    fn dispatch_step(
+        &self,
+        rec: &mut Recording,
+        state: BufferId,
+        transitions: BufferId,
+        range: BufferId,
+    ) {
         rec.dispatch(
             &self.dims,
             self.workgroups(),
@@ -443,7 +499,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
                 actions: self.b.actions,
                 obs_buf: self.b.obs,
                 transitions,
-                range: self.b.range,
+                range,
                 map_bank: self.b.bank,
                 agents: self.b.agents,
             },
@@ -463,7 +519,12 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         rec.upload(self.b.state_obs, &self.states);
         // Its step lands in the scratch states; with no step limit it never
         // resets an env, so the maps are only read.
-        self.dispatch_step(&mut rec, self.b.state_obs, self.b.transitions_obs);
+        self.dispatch_step(
+            &mut rec,
+            self.b.state_obs,
+            self.b.transitions_obs,
+            self.b.range_before,
+        );
         let obs = rec.download(self.b.obs);
         let mut out = self.engine.run(&rec).context("observing the envs")?;
         out.take(obs, self.n * self.obs_dim())

@@ -449,7 +449,7 @@ fn rollout_bufs(e: &mut dyn Engine, s: &Setup, n: u32, t: u32) -> (RolloutBufs, 
             t_begin: 0,
             t_end: t,
             greedy: 0,
-            _pad1: 0,
+            obs_after: 0,
         }],
     );
     rec.upload(ids[10], &s.agents);
@@ -533,7 +533,7 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
                 t_begin: 0,
                 t_end: 9,
                 greedy: 0,
-                _pad1: 0,
+                obs_after: 0,
             }],
         );
         rec.steps.push(dispatch(Kernel::Rollout, &d, 2, &ids));

@@ -172,7 +172,8 @@ fn host_structs_match_naga_layout() {
         EpisodeStats,
         [episodes, targets, collisions, ret, steps, _pad0, _pad1, _pad2]
     );
-    check_struct!(&module, StepRange, [t_begin, t_end, greedy, _pad1]);
+    check_struct!(&module, StepRange, [t_begin, t_end, greedy, obs_after]);
+    check_struct!(&module, ActParams, [n_obs, greedy, _pad0, _pad1]);
     check_struct!(
         &module,
         Transition,

@@ -15,7 +15,8 @@ import gymnasium as gym
 
 from gridnav._core import __version__
 from gridnav.env import GridNavEnv
-from gridnav.run import Policy, Run, load_checkpoint
+from gridnav.policy import Policy
+from gridnav.run import Run, load_checkpoint
 from gridnav.vector import GridNavVectorEnv
 
 __all__ = ["GridNavEnv", "GridNavVectorEnv", "Policy", "Run", "load_checkpoint", "__version__"]

@@ -35,11 +35,7 @@ def open_envs(
     if set is not None and not isinstance(set, dict):
         raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
     sections = {"env": env} if env else None
-    if backend != "cpu" and "torch" in sys.modules:
-        # torch's Linux wheels load triton (on their first optimizer), whose
-        # own LLVM crashes the process when it loads after Mesa's (lavapipe):
-        # loaded first, the two live side by side.
-        import torch._dynamo  # noqa: F401
+    before_wgpu(backend)
     return _core.VecEnv(
         int(num_envs),
         preset=preset,
@@ -49,6 +45,15 @@ def open_envs(
         backend=backend,
         adapter=adapter,
     )
+
+
+def before_wgpu(backend: str) -> None:
+    """What must load before an engine that may be a wgpu adapter's."""
+    if backend != "cpu" and "torch" in sys.modules:
+        # torch's Linux wheels load triton (on their first optimizer), whose
+        # own LLVM crashes the process when it loads after Mesa's (lavapipe):
+        # loaded first, the two live side by side.
+        import torch._dynamo  # noqa: F401
 
 
 def single_spaces(core: _core.VecEnv) -> tuple[spaces.Box, spaces.Discrete]:
@@ -73,7 +78,8 @@ def check_actions(actions: Any, num_envs: int, n_actions: int) -> np.ndarray:
         raise TypeError(f"actions must be integers, got an array of dtype {a.dtype}")
     if a.shape != (num_envs,):
         raise ValueError(f"actions must have shape ({num_envs},), got {a.shape}")
-    if a.size and (a.min() < 0 or a.max() >= n_actions):
+    # One reduction for unsigned actions, the common case (a sampled MultiDiscrete is int64).
+    if a.size and ((a.dtype.kind == "i" and a.min() < 0) or a.max() >= n_actions):
         bad = int(np.flatnonzero((a < 0) | (a >= n_actions))[0])
         raise ValueError(
             f"action {a[bad]} of env {bad} is out of range: the env has {n_actions} actions (0..{n_actions - 1})"

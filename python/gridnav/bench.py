@@ -1,9 +1,12 @@
 """``python -m gridnav.bench``: the speed of ``GridNavVectorEnv.step`` at N
 envs against the raw engine's env-only rate (the ``env_step`` kernel as
-``gridnav bench`` times it) and against Gymnasium's SyncVectorEnv and
-AsyncVectorEnv over MiniGrid's ``MiniGrid-Empty-16x16-v0``.
+``gridnav bench`` times it, 128 steps a dispatch, and the same kernel one step
+a dispatch, as the vector env runs it) and against Gymnasium's SyncVectorEnv
+and AsyncVectorEnv over MiniGrid's ``MiniGrid-Empty-16x16-v0``.
 
-Env steps per second, all envs together; random actions, seeded. A
+Env steps per second, all envs together; random actions, seeded. The
+gridnav figures are medians of --rounds rounds, each measuring all three in
+turn, so that a machine shared with other work loads them alike. A
 benchmark, not a test: the numbers depend on the machine.
 """
 
@@ -48,7 +51,9 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(prog="python -m gridnav.bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, default=4096)
-    p.add_argument("--steps", type=int, default=100, help="steps timed per measurement")
+    p.add_argument("--steps", type=int, default=1000,
+                   help="steps timed per measurement (the default, max_steps, includes one reset of every env)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds of the gridnav measurements (medians)")
     p.add_argument("--preset", default="default", help="gridnav's env (the default: 16x16 random map, 8 rays)")
     p.add_argument("--backend", default="cpu", help="gridnav's backend: cpu, vulkan, auto, ...")
     p.add_argument("--adapter", default=None)
@@ -61,14 +66,24 @@ def main(argv: list[str] | None = None) -> dict:
     n = a.num_envs
     out: dict = {"num_envs": n, "preset": a.preset, "backend": a.backend}
 
-    kernel, wall, engine = _core.raw_env_rate(n, 128, 5, preset=a.preset, backend=a.backend, adapter=a.adapter)
+    env = gridnav.GridNavVectorEnv(n, preset=a.preset, backend=a.backend, adapter=a.adapter)
+    rounds: dict[str, list[float]] = {"kernel": [], "wall": [], "kernel_1": [], "vector": []}
+    for r in range(max(a.rounds, 1)):
+        kernel, wall, engine = _core.raw_env_rate(n, 128, 3, preset=a.preset, backend=a.backend, adapter=a.adapter)
+        kernel_1, _, _ = _core.raw_env_rate(n, 1, 31, preset=a.preset, backend=a.backend, adapter=a.adapter)
+        rounds["kernel"].append(kernel)
+        rounds["wall"].append(wall)
+        rounds["kernel_1"].append(kernel_1)
+        rounds["vector"].append(vector_rate(env, a.steps, seed=r))
+    env.close()
+    kernel, wall, kernel_1, vec = (float(np.median(rounds[k])) for k in ("kernel", "wall", "kernel_1", "vector"))
     out["engine"] = engine
     out["raw_env_kernel_sps"] = kernel
     out["raw_env_call_sps"] = wall
-    env = gridnav.GridNavVectorEnv(n, preset=a.preset, backend=a.backend, adapter=a.adapter)
-    out["gridnav_vector_env_sps"] = vector_rate(env, a.steps)
-    env.close()
-    out["overhead_vs_raw_kernel"] = kernel / out["gridnav_vector_env_sps"] - 1
+    out["raw_env_kernel_1step_sps"] = kernel_1
+    out["gridnav_vector_env_sps"] = vec
+    out["overhead_vs_raw_kernel"] = kernel / vec - 1
+    out["overhead_vs_1step_kernel"] = kernel_1 / vec - 1
     if not a.no_minigrid:
         sync = minigrid_envs(n, asynchronous=False)
         out["minigrid_sync_sps"] = vector_rate(sync, a.minigrid_steps)
@@ -86,8 +101,10 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"gridnav {gridnav.__version__}, {n} envs, preset {a.preset}, on {engine}")
         print(f"  raw engine, env_step kernel:       {kernel:14,.0f} env steps/s")
         print(f"  raw engine, whole env_step call:   {wall:14,.0f} env steps/s (with transfers)")
-        print(f"  GridNavVectorEnv.step:             {out['gridnav_vector_env_sps']:14,.0f} env steps/s"
-              f" ({out['overhead_vs_raw_kernel']:+.0%} time per step over the kernel)")
+        print(f"  raw engine, kernel, 1 step/call:   {kernel_1:14,.0f} env steps/s")
+        print(f"  GridNavVectorEnv.step:             {vec:14,.0f} env steps/s"
+              f" ({out['overhead_vs_raw_kernel']:+.0%} time per step over the kernel,"
+              f" {out['overhead_vs_1step_kernel']:+.0%} over 1 step/call)")
         if not a.no_minigrid:
             print(f"  MiniGrid-Empty-16x16, SyncVectorEnv ({n}):  {out['minigrid_sync_sps']:10,.0f} env steps/s"
                   f" (gridnav {out['speedup_vs_sync']:,.0f}x)")

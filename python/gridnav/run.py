@@ -1,4 +1,4 @@
-"""Training runs and trained agents from Python, over the library's run
+"""Training runs and their checkpoints from Python, over the library's run
 (`gridnav::run::Run`, what `gridnav train` runs)."""
 
 from __future__ import annotations
@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import os
 from typing import Any, Iterator
-
-import numpy as np
 
 from gridnav import _core
 
@@ -107,34 +105,3 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     (``actor.0.weight`` ``[out, in]``, ...)."""
     tensors, config, meta = _core.load_checkpoint(os.fspath(path))
     return {"tensors": tensors, "config": json.loads(config), **meta}
-
-
-class Policy:
-    """A trained actor: ``Policy.load(path).act(obs, greedy=False)``."""
-
-    def __init__(self, core: Any):
-        self._core = core
-
-    @classmethod
-    def load(cls, path: str | os.PathLike, seed: int = 0) -> "Policy":
-        """The actor of a checkpoint file or a run directory's newest; ``seed`` seeds sampling."""
-        return cls(_core.Policy(os.fspath(path), seed))
-
-    @property
-    def obs_dim(self) -> int:
-        return self._core.obs_dim
-
-    @property
-    def n_actions(self) -> int:
-        return self._core.n_actions
-
-    def act(self, obs: Any, greedy: bool = False) -> np.ndarray:
-        """Actions (int64 ``[B]``) for observations ``[B, obs_dim]`` (or one ``[obs_dim]``)."""
-        x = np.asarray(obs, dtype=np.float32)
-        one = x.ndim == 1
-        if one:
-            x = x[None]
-        if x.ndim != 2:
-            raise ValueError(f"observations must be [B, {self.obs_dim}] or [{self.obs_dim}], got shape {x.shape}")
-        a = self._core.act(np.ascontiguousarray(x), bool(greedy)).astype(np.int64)
-        return a[0] if one else a

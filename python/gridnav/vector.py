@@ -128,11 +128,11 @@ class GridNavVectorEnv(VectorEnv):
         mode = self.autoreset_mode
         info: dict[str, Any] = {}
         if mode == AutoresetMode.NEXT_STEP:
-            resetting = self._ended.copy()
-            obs, rewards, truncated, ended = self._core.step(
-                a, resetting if resetting.any() else None
-            )
-            if resetting.any():
+            # `_ended` is replaced below, never written in place during a step.
+            resetting = self._ended
+            any_reset = bool(resetting.any())
+            obs, rewards, truncated, ended = self._core.step(a, resetting if any_reset else None)
+            if any_reset:
                 # These envs started a new episode instead of stepping.
                 rewards[resetting] = 0.0
                 truncated[resetting] = False

@@ -15,9 +15,10 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
 use std::sync::Mutex;
 
+mod policy;
 mod run;
 
-type SendEngine = dyn Engine + Send;
+pub(crate) type SendEngine = dyn Engine + Send;
 
 pub(crate) fn value_error(e: anyhow::Error) -> PyErr {
     PyValueError::new_err(format!("{e:#}"))
@@ -91,7 +92,10 @@ pub(crate) fn resolve_config(
 /// `--adapter` choose it (a software rasterizer only when asked for by name
 /// or backend). `backend::open` chooses the same way but gives an engine
 /// that is not `Send`, which a Python object holding it must be.
-fn open_engine(backend: &str, adapter_name: Option<String>) -> anyhow::Result<Box<SendEngine>> {
+pub(crate) fn open_engine(
+    backend: &str,
+    adapter_name: Option<String>,
+) -> anyhow::Result<Box<SendEngine>> {
     let choice = run::backend_choice(backend)?;
     let req = AdapterRequest {
         backend: choice,
@@ -306,8 +310,8 @@ impl PyVecEnv {
             let mw = 2 * d.map_words() as usize;
             let mut frames = Vec::new();
             for &i in &envs {
-                let (Some(s), Some(map)) = (e.states().get(i), e.maps().get(i * mw..(i + 1) * mw))
-                else {
+                let s = e.states()?.get(i).copied();
+                let (Some(s), Some(map)) = (s, e.maps().get(i * mw..(i + 1) * mw)) else {
                     anyhow::bail!(
                         "env {i} of {} envs, or the envs have not been reset",
                         e.num_envs()
@@ -466,7 +470,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kernel_env_step, m)?)?;
     m.add_function(wrap_pyfunction!(raw_env_rate, m)?)?;
     m.add_class::<run::PyRun>()?;
-    m.add_class::<run::PyPolicy>()?;
+    m.add_class::<policy::PyPolicy>()?;
     m.add_function(wrap_pyfunction!(run::load_checkpoint, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -1,13 +1,11 @@
-//! `gridnav._core.Run`, `load_checkpoint` and `Policy`: the library's run
-//! and trained agents for Python.
+//! `gridnav._core.Run` and `load_checkpoint`: the library's run and its
+//! checkpoints for Python (`Policy` is in `policy.rs`).
 
 use crate::{resolve_config, value_error};
 use gridnav::backend;
 use gridnav::gpu::adapter::{AdapterRequest, BackendChoice};
-use gridnav::model::HostRng;
 use gridnav::run::{Plan, Run, Trained};
-use gridnav::shaders::ShaderDims;
-use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::exceptions::{PyStopIteration, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -214,86 +212,4 @@ pub fn load_checkpoint<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'p
     meta.set_item("engine", &ck.engine)?;
     let config = serde_json::to_string(&ck.config).map_err(|e| value_error(e.into()))?;
     Ok((tensors, config, meta).into_pyobject(py)?.into_any())
-}
-
-/// A trained actor from a checkpoint, acting on batches of observations.
-#[pyclass(module = "gridnav._core", name = "Policy")]
-pub struct PyPolicy {
-    dims: ShaderDims,
-    params: Vec<f32>,
-    rng: std::sync::Mutex<HostRng>,
-    path: String,
-}
-
-#[pymethods]
-impl PyPolicy {
-    #[new]
-    #[pyo3(signature = (path, seed=0))]
-    fn new(path: PathBuf, seed: u64) -> PyResult<Self> {
-        let t = Trained::load(&path, None, &[]).map_err(value_error)?;
-        let mut dims = t.checkpoint.config.shader_dims();
-        dims.agents = 1;
-        Ok(PyPolicy {
-            dims,
-            params: t.checkpoint.params.clone(),
-            rng: std::sync::Mutex::new(HostRng::new(seed, 0x5eed)),
-            path: t.path.display().to_string(),
-        })
-    }
-
-    #[getter]
-    fn obs_dim(&self) -> u32 {
-        self.dims.obs_dim()
-    }
-    #[getter]
-    fn n_actions(&self) -> u32 {
-        self.dims.n_actions
-    }
-    #[getter]
-    fn path(&self) -> &str {
-        &self.path
-    }
-
-    /// Actions (uint32 `[B]`) for observations (float32 `[B, obs_dim]`): the
-    /// most likely under `greedy`, else sampled. The forward pass is the
-    /// kernels' own (their CPU twins, `gridnav::cpu::mlp`).
-    fn act<'py>(
-        &self,
-        py: Python<'py>,
-        obs: PyReadonlyArray2<'py, f32>,
-        greedy: bool,
-    ) -> PyResult<Bound<'py, PyAny>> {
-        let od = self.dims.obs_dim() as usize;
-        let shape = obs.shape();
-        if shape[1] != od {
-            return Err(PyValueError::new_err(format!(
-                "observations of {} features for a policy of {od}",
-                shape[1]
-            )));
-        }
-        let obs = obs.as_array().to_owned();
-        let obs = obs.as_slice().expect("an owned array is contiguous");
-        let d = self.dims;
-        let params = &self.params;
-        let rng = &self.rng;
-        let actions = py.detach(|| {
-            let mut rng = rng.lock().unwrap_or_else(|p| p.into_inner());
-            let na = d.n_actions as usize;
-            obs.chunks(od)
-                .map(|x| {
-                    let (mut h1, mut h2) = ([0.0f32; 64], [0.0f32; 64]);
-                    let mut logits = [0.0f32; 4];
-                    gridnav::cpu::mlp::trunk_forward(&d, params, 0, x, &mut h1, &mut h2);
-                    gridnav::cpu::mlp::actor_head(&d, params, 0, &h2, &mut logits[..na]);
-                    gridnav::cpu::mlp::log_softmax(&mut logits[..na]);
-                    if greedy {
-                        gridnav::cpu::mlp::greedy_action(&logits[..na])
-                    } else {
-                        gridnav::cpu::mlp::sample_action(&logits[..na], rng.unit() as f32)
-                    }
-                })
-                .collect::<Vec<u32>>()
-        });
-        Ok(actions.into_pyarray(py).into_any())
-    }
 }

@@ -90,6 +90,18 @@ struct StepRange {
     t_end: u32,
     // 1: take the most likely action instead of sampling (evaluation).
     greedy: u32,
+    // env_step only. 0: each step's observation slot holds the observation
+    // before the step (what a rollout stores); 1: the one after it (what a
+    // vector env returns), saving an observing pass.
+    obs_after: u32,
+}
+
+// Host twin: layout::ActParams. One batch of act.wgsl (batched inference).
+struct ActParams {
+    n_obs: u32,
+    // 1: the most likely action instead of one drawn at the batch's uniforms.
+    greedy: u32,
+    _pad0: u32,
     _pad1: u32,
 }
 

@@ -37,12 +37,17 @@ pub fn main(
     } else {
         *ep_stats
     };
-    let mut obs = [0.0f32; 20];
-    for t in range.t_begin as usize..range.t_end as usize {
-        let i = t * p.n_envs as usize + env as usize;
-        e.observe(&s, &mut obs);
+    let write_obs = |e: &Env, s: &EnvState, i: usize| {
+        let mut obs = [0.0f32; 20];
+        e.observe(s, &mut obs);
         for k in 0..od {
             obs_buf.set(i * od + k, obs[k]);
+        }
+    };
+    for t in range.t_begin as usize..range.t_end as usize {
+        let i = t * p.n_envs as usize + env as usize;
+        if range.obs_after == 0 {
+            write_obs(&e, &s, i);
         }
         let action = actions[i];
         let r = e.env_step(&mut s, action);
@@ -50,6 +55,10 @@ pub fn main(
         if r.truncated {
             flags = FLAG_TRUNCATED;
             e.env_finish_episode(&mut s, &mut stats);
+        }
+        // After the auto-reset: the first observation of the next episode.
+        if range.obs_after == 1 {
+            write_obs(&e, &s, i);
         }
         stats.steps += 1;
         transitions.set(

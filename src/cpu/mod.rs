@@ -5,6 +5,7 @@
 // The twins index arrays in the WGSL's loop order on purpose.
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
+pub mod act;
 pub mod adv_stats;
 pub mod env;
 pub mod env_reset;
@@ -90,6 +91,7 @@ pub(crate) fn run_checked(kernel: Kernel, dims: &ShaderDims, bindings: &mut [&mu
         Kernel::Grad => grad::run(dims, bindings),
         Kernel::GradReduce => grad_reduce::run(dims, bindings),
         Kernel::EvPartials => ev_partials::run(dims, bindings),
+        Kernel::Act => act::run(dims, bindings),
     }
 }
 
