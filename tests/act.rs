@@ -150,3 +150,45 @@ fn bad_batches_and_networks_are_refused() {
     let e = act_on_host(&d, &params, &[0.0; 5], &[0.5], true).unwrap_err();
     assert!(format!("{e:#}").contains("not whole observations"), "{e:#}");
 }
+
+#[test]
+fn engines_refuse_act_dispatches_outside_their_buffers() {
+    use gridnav::bindings::ActBindings;
+    use gridnav::layout::ActParams;
+    use gridnav::recording::{BufferKind, Engine, Recording};
+    let (d, params) = setup(&["env.rays=8"]);
+    for (make, name) in [(cpu as fn() -> Box<dyn Engine>, "CPU"), (gpu, "adapter")] {
+        let mut e = make();
+        let od = d.obs_dim() as u64;
+        let mut buf = |label: &str, bytes: u64, kind| e.create_buffer(label, bytes, kind).unwrap();
+        let b = ActBindings {
+            actp: buf("actp", 16, BufferKind::Uniform),
+            params: buf("params", params.len() as u64 * 4, BufferKind::Storage),
+            obs_in: buf("obs_in", 70 * od * 4, BufferKind::Storage),
+            uniforms: buf("uniforms", 70 * 4, BufferKind::Storage),
+            actions: buf("actions", 70 * 4, BufferKind::Storage),
+            logps: buf("logps", 69 * 4, BufferKind::Storage),
+        };
+        let run = |e: &mut Box<dyn Engine>, n_obs: u32, workgroups: u32| {
+            let mut rec = Recording::default();
+            rec.upload(
+                b.actp,
+                &[ActParams {
+                    n_obs,
+                    ..Default::default()
+                }],
+            );
+            rec.upload(b.params, &params);
+            rec.dispatch(&d, workgroups, b);
+            e.run(&rec).map(|_| ()).map_err(|e| format!("{e:#}"))
+        };
+        run(&mut e, 68, 2).unwrap();
+        let err = run(&mut e, 70, 2).unwrap_err();
+        assert!(
+            err.contains("logps") && err.contains("70 log-probabilities"),
+            "{name}: {err}"
+        );
+        let err = run(&mut e, 68, 1).unwrap_err();
+        assert!(err.contains("do not cover"), "{name}: {err}");
+    }
+}

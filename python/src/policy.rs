@@ -6,7 +6,7 @@ use crate::{open_engine, value_error, SendEngine};
 use gridnav::act::{act_on_host, Actor};
 use gridnav::model::HostRng;
 use gridnav::run::Trained;
-use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::path::PathBuf;
