@@ -9,6 +9,7 @@ use gridnav::checkpoint::Checkpoint;
 use gridnav::config::Config;
 use gridnav::gpu::adapter::{AdapterRequest, BackendChoice};
 use gridnav::run::{Plan, Run, RunError, RunSummary, Status};
+use gridnav::run_dir::RunDir;
 use std::path::Path;
 use std::sync::atomic::Ordering;
 
@@ -167,4 +168,205 @@ fn summaries_of_another_schema_are_refused() {
     std::fs::write(&path, v.to_string()).unwrap();
     let e = RunSummary::read(&path).unwrap_err().to_string();
     assert!(e.contains("schema 99"), "{e}");
+}
+
+/// Runs `plan` to its end; its metrics without the wall-clock `sps`.
+fn run_to_end(plan: Plan) -> (Vec<gridnav::metrics::Metrics>, Run) {
+    let mut run = Run::start(plan, cpu()).unwrap();
+    let mut rows = Vec::new();
+    while !run.is_finished() {
+        let mut m = run.step().unwrap().metrics;
+        m.sps = 0.0;
+        rows.push(m);
+    }
+    (rows, run)
+}
+
+fn last_params(dir: &Path) -> Vec<f32> {
+    let (_, path) = RunDir {
+        path: dir.to_path_buf(),
+    }
+    .checkpoints()
+    .pop()
+    .unwrap();
+    Checkpoint::load(&path).unwrap().params
+}
+
+#[test]
+fn a_forced_checkpoint_between_cadence_updates_resumes_bit_for_bit() {
+    let (whole_dir, cut_dir, more_dir) = (
+        tmp("run-lib-now-whole"),
+        tmp("run-lib-now-cut"),
+        tmp("run-lib-now-more"),
+    );
+    // checkpoint_every = 2 over 7 updates: update 3 has no checkpoint of its own.
+    let cfg = Config::preset("smoke")
+        .unwrap()
+        .with_overrides(&["train.updates=7".into()])
+        .unwrap();
+    assert_eq!(cfg.run.checkpoint_every, 2);
+    let (whole, done) =
+        run_to_end(Plan::new(cfg.clone(), "smoke", Some(whole_dir.clone())).unwrap());
+    done.finish().unwrap();
+
+    let mut run = Run::start(
+        Plan::new(cfg, "smoke", Some(cut_dir.clone())).unwrap(),
+        cpu(),
+    )
+    .unwrap();
+    assert!(matches!(run.checkpoint_now(), Err(RunError::Input(_))));
+    for _ in 0..3 {
+        run.step().unwrap();
+    }
+    let path = run.checkpoint_now().unwrap();
+    assert!(
+        path.ends_with("checkpoints/update-000003.safetensors"),
+        "{path}"
+    );
+    // Asking again at the same update gives the same file, not a second write.
+    assert_eq!(run.checkpoint_now().unwrap(), path);
+    let forced = Checkpoint::load(Path::new(&path)).unwrap();
+    assert_eq!(forced.update, 3);
+    // keep_checkpoints = 3 prunes it by the end: keep a copy.
+    let kept = tmp("run-lib-now-kept.safetensors");
+    std::fs::copy(&path, &kept).unwrap();
+    // The forced checkpoint does not disturb the run that wrote it.
+    let mut rest = Vec::new();
+    while !run.is_finished() {
+        let mut m = run.step().unwrap().metrics;
+        m.sps = 0.0;
+        rest.push(m);
+    }
+    run.finish().unwrap();
+    assert_eq!(rest, whole[3..]);
+    assert_eq!(last_params(&cut_dir), last_params(&whole_dir));
+
+    // A resume from it, into a new directory, gives the uninterrupted bits.
+    let plan = Plan::resume(&kept, Some(more_dir.clone()), None).unwrap();
+    let (resumed, run) = run_to_end(plan);
+    assert_eq!(run.start_update(), 3);
+    run.finish().unwrap();
+    assert_eq!(resumed, whole[3..]);
+    assert_eq!(last_params(&more_dir), last_params(&whole_dir));
+}
+
+#[test]
+fn a_population_forces_every_agents_checkpoint() {
+    let (whole_dir, cut_dir, more_dir) = (
+        tmp("run-lib-now-pop-whole"),
+        tmp("run-lib-now-pop-cut"),
+        tmp("run-lib-now-pop-more"),
+    );
+    let cfg = Config::preset("smoke")
+        .unwrap()
+        .with_overrides(&[
+            "train.updates=5".into(),
+            "population.agents=3".into(),
+            "train.num_envs=33".into(),
+            "population.sweep=[\"train.lr=0.01,0.003,0.001\"]".into(),
+        ])
+        .unwrap();
+    let (whole, done) = run_to_end(Plan::new(cfg.clone(), "pop", Some(whole_dir.clone())).unwrap());
+    done.finish().unwrap();
+    let mut run = Run::start(Plan::new(cfg, "pop", Some(cut_dir.clone())).unwrap(), cpu()).unwrap();
+    run.step().unwrap();
+    let glob = run.checkpoint_now().unwrap();
+    assert!(
+        glob.ends_with("agents/agent-*/checkpoints/update-000001.safetensors"),
+        "{glob}"
+    );
+    for k in 0..3 {
+        let p = cut_dir.join(format!(
+            "agents/agent-{k:04}/checkpoints/update-000001.safetensors"
+        ));
+        assert_eq!(Checkpoint::load(&p).unwrap().update, 1, "{}", p.display());
+    }
+    drop(run);
+    // The population resumes from update 1, its newest common checkpoint.
+    let plan = Plan::resume(&cut_dir, Some(more_dir.clone()), None).unwrap();
+    let (resumed, run) = run_to_end(plan);
+    run.finish().unwrap();
+    assert_eq!(resumed, whole[1..]);
+    for k in 0..3 {
+        let agent = |d: &Path| d.join(format!("agents/agent-{k:04}"));
+        assert_eq!(
+            last_params(&agent(&more_dir)),
+            last_params(&agent(&whole_dir))
+        );
+    }
+}
+
+#[test]
+fn a_resume_changes_only_the_learning_settings() {
+    let (src, same_dir, changed_dir) = (
+        tmp("run-lib-change-src"),
+        tmp("run-lib-change-same"),
+        tmp("run-lib-change-new"),
+    );
+    let cfg = Config::preset("smoke").unwrap();
+    let mut run = Run::start(
+        Plan::new(cfg.clone(), "smoke", Some(src.clone())).unwrap(),
+        cpu(),
+    )
+    .unwrap();
+    for _ in 0..2 {
+        run.step().unwrap();
+    }
+    let ck = run.checkpoint_now().unwrap();
+    drop(run);
+    let ck = Path::new(&ck);
+
+    // Setting a key to the value it has changes nothing.
+    let plan = Plan::resume(ck, Some(same_dir.clone()), None)
+        .unwrap()
+        .with_changes(&[format!("train.lr={}", cfg.train.lr)])
+        .unwrap();
+    let (same, _) = run_to_end(plan);
+    let plan = Plan::resume(ck, Some(tmp("run-lib-change-plain")), None).unwrap();
+    let (plain, _) = run_to_end(plan);
+    assert_eq!(same, plain);
+
+    let sets = [
+        "train.lr=0.003".to_string(),
+        "train.ent_coef=0.05".into(),
+        "train.clip_coef=0.1".into(),
+    ];
+    let plan = Plan::resume(ck, Some(changed_dir.clone()), None)
+        .unwrap()
+        .with_changes(&sets)
+        .unwrap();
+    assert_eq!(plan.config().train.lr, 0.003);
+    let (changed, run) = run_to_end(plan);
+    let c = &run.config().train;
+    assert_eq!((c.lr, c.ent_coef, c.clip_coef), (0.003, 0.05, 0.1));
+    // Update 3 of 6 with linear annealing: lr (1 - 2/6).
+    assert_eq!(changed[0].update, 3);
+    assert!(
+        (changed[0].lr - 0.003 * (1.0 - 2.0 / 6.0)).abs() < 1e-12,
+        "{}",
+        changed[0].lr
+    );
+    assert_eq!(changed[0].env_steps, plain[0].env_steps);
+    assert_ne!(changed[0].actor_loss, plain[0].actor_loss);
+    run.finish().unwrap();
+    let saved =
+        Checkpoint::load(&changed_dir.join("checkpoints/update-000006.safetensors")).unwrap();
+    assert_eq!(saved.config.train.lr, 0.003);
+
+    let refused = |sets: &[&str], needle: &str| {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        match Plan::resume(ck, Some(tmp("run-lib-change-bad")), None)
+            .unwrap()
+            .with_changes(&sets)
+        {
+            Err(RunError::Input(e)) => assert!(format!("{e:#}").contains(needle), "{e:#}"),
+            Err(e) => panic!("{e} is not the caller's input"),
+            Ok(_) => panic!("{sets:?} was taken"),
+        }
+    };
+    refused(&["env.width=9"], "'env.width' cannot change on a resume");
+    refused(&["train.num_envs=32"], "only train.lr, train.ent_coef");
+    refused(&["train.lr=-1"], "train.lr");
+    let new_run = Plan::new(cfg, "smoke", None).unwrap().with_changes(&sets);
+    assert!(matches!(new_run, Err(RunError::Input(_))));
 }

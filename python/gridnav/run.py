@@ -24,6 +24,9 @@ class Run:
         set: ``{"section.key": value}`` overrides, as ``--set``.
         out: the run directory (default ``runs/<name>-<timestamp>``).
         backend, adapter: as the CLI's ``--backend`` and ``--adapter``.
+        adapter_index: the adapter at this index of :func:`adapters` (for
+            ``backend``), e.g. the GPU a cluster scheduler assigned; ``adapter``,
+            when given too, must match its name.
     """
 
     def __init__(
@@ -34,6 +37,7 @@ class Run:
         out: str | os.PathLike | None = None,
         backend: str = "auto",
         adapter: str | None = None,
+        adapter_index: int | None = None,
         *,
         _core_run: Any = None,
     ):
@@ -49,6 +53,7 @@ class Run:
             out=None if out is None else os.fspath(out),
             backend=backend,
             adapter=adapter,
+            adapter_index=adapter_index,
         )
 
     @classmethod
@@ -59,12 +64,31 @@ class Run:
         updates: int | None = None,
         backend: str = "auto",
         adapter: str | None = None,
+        set: dict[str, Any] | None = None,
+        adapter_index: int | None = None,
     ) -> "Run":
-        """Goes on from a run directory or checkpoint file, as ``gridnav train --resume``."""
+        """Goes on from a run directory or checkpoint file, as ``gridnav train --resume``.
+
+        ``set`` gives new values to keys of :attr:`RESUME_CHANGEABLE` (learning
+        settings the checkpoint's state does not depend on: ``train.lr``,
+        ``train.ent_coef``, ``train.clip_coef``, ...); any other key is a
+        ValueError, since the checkpoint's config is the run's.
+        """
+        if set is not None and not isinstance(set, dict):
+            raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
         core = _core.Run.resume(
-            os.fspath(path), None if out is None else os.fspath(out), updates, backend, adapter
+            os.fspath(path),
+            None if out is None else os.fspath(out),
+            updates,
+            backend,
+            adapter,
+            set,
+            adapter_index,
         )
         return cls(_core_run=core)
+
+    #: The keys ``Run.resume(set=...)`` may change.
+    RESUME_CHANGEABLE: tuple[str, ...] = tuple(_core.Run.RESUME_CHANGEABLE)
 
     @property
     def dir(self) -> str:
@@ -85,9 +109,17 @@ class Run:
     def __next__(self) -> dict[str, Any]:
         return json.loads(self._run.step_json())
 
-    def checkpoint(self) -> str | None:
-        """The newest checkpoint file (written on the config's cadence and at the end)."""
+    def checkpoint(self) -> str:
+        """Writes a checkpoint of the run now and returns its file (a
+        population: a glob over its agents' files, one per agent). It holds
+        the same as the ones written on ``run.checkpoint_every``: a resume
+        from it goes on bit for bit. ValueError before the first update."""
         return self._run.checkpoint()
+
+    def last_checkpoint(self) -> str | None:
+        """The newest checkpoint written (on the cadence, by :meth:`checkpoint`
+        or at the end), without writing one; None before the first."""
+        return self._run.last_checkpoint()
 
     def finish(self) -> dict[str, Any]:
         """Ends the run now (``interrupted`` unless every update ran) and returns its summary."""
@@ -96,6 +128,31 @@ class Run:
     def summary(self) -> dict[str, Any]:
         """``summary.json`` of a run that ended (ValueError while it goes on)."""
         return json.loads(self._run.summary_json())
+
+
+def adapters(backend: str = "auto") -> list[dict[str, Any]]:
+    """The adapters ``adapter_index`` numbers for ``backend``, in that order:
+    ``[{"index", "name", "backend", "device_type", "pci_bus_id"}]``.
+
+    Hardware adapters come first, ordered by PCI bus id where the driver
+    reports one (the order of ``nvidia-smi`` and NVML, and CUDA's under
+    ``CUDA_DEVICE_ORDER=PCI_BUS_ID``), else in the driver's order; software
+    rasterizers (lavapipe) come after them. ``auto`` numbers the adapters of
+    the best adapter's backend, so one GPU is not counted once per API."""
+    return _core.Run.adapters(backend)
+
+
+def resolve_config(
+    preset: str | None = None,
+    config: str | os.PathLike | None = None,
+    set: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The config ``Run(preset, config, set)`` would run, resolved and
+    checked (ValueError naming a bad key or value), without starting anything."""
+    if set is not None and not isinstance(set, dict):
+        raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
+    text = _core.Run.resolve_config_json(preset, None if config is None else os.fspath(config), set)
+    return json.loads(text)
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:

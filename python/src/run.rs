@@ -3,7 +3,8 @@
 
 use crate::{resolve_config, value_error};
 use gridnav::backend;
-use gridnav::gpu::adapter::{AdapterRequest, BackendChoice};
+use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
+use gridnav::gpu::GpuEngine;
 use gridnav::run::{Plan, Run, Trained};
 use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::exceptions::{PyStopIteration, PyValueError};
@@ -40,26 +41,98 @@ pub struct PyRun {
     dir: PathBuf,
 }
 
-fn start(plan: Plan, backend: &str, adapter: Option<String>) -> anyhow::Result<Run> {
-    let req = AdapterRequest {
-        backend: backend_choice(backend)?,
-        name: adapter,
+/// Where a run goes: the engine `backend` and `adapter` name ask for, as
+/// the CLI's flags choose it, or the adapter at `index` of [`numbered`].
+struct Place {
+    backend: String,
+    adapter: Option<String>,
+    index: Option<usize>,
+}
+
+fn start(plan: Plan, place: &Place) -> anyhow::Result<Run> {
+    let choice = backend_choice(&place.backend)?;
+    let opened = match place.index {
+        Some(i) => open_numbered(choice, i, place.adapter.as_deref())?,
+        None => backend::open(&AdapterRequest {
+            backend: choice,
+            name: place.adapter.clone(),
+        })?,
     };
-    let opened = backend::open(&req)?;
     Ok(Run::start(plan, opened)?)
+}
+
+/// A backend's adapters numbered as a cluster numbers its GPUs: hardware
+/// adapters first, in PCI bus order where wgpu reports the bus (NVML's and
+/// nvidia-smi's order, and CUDA's under `CUDA_DEVICE_ORDER=PCI_BUS_ID`),
+/// else in the driver's order; software rasterizers after them. `auto` is
+/// the backend of the best adapter, so one GPU is not counted once per API.
+fn numbered(choice: BackendChoice) -> anyhow::Result<Vec<wgpu::Adapter>> {
+    let all = adapter::enumerate(&adapter::instance(), wgpu::Backends::all());
+    let backend = match choice {
+        BackendChoice::Cpu => anyhow::bail!("the CPU backend has no adapters to number"),
+        BackendChoice::Auto => match all.first() {
+            Some(a) => a.get_info().backend,
+            None => return Ok(Vec::new()),
+        },
+        BackendChoice::Vulkan => wgpu::Backend::Vulkan,
+        BackendChoice::Metal => wgpu::Backend::Metal,
+        BackendChoice::Dx12 => wgpu::Backend::Dx12,
+        BackendChoice::Gl => wgpu::Backend::Gl,
+    };
+    let mut list: Vec<wgpu::Adapter> = all
+        .into_iter()
+        .filter(|a| a.get_info().backend == backend)
+        .collect();
+    list.sort_by_key(|a| {
+        let i = a.get_info();
+        let software = i.device_type == wgpu::DeviceType::Cpu;
+        (software, i.device_pci_bus_id.is_empty(), i.device_pci_bus_id)
+    });
+    Ok(list)
+}
+
+/// The engine of adapter `index` of [`numbered`]; `name`, when given, must match it.
+fn open_numbered(
+    choice: BackendChoice,
+    index: usize,
+    name: Option<&str>,
+) -> anyhow::Result<backend::Opened> {
+    let list = numbered(choice)?;
+    let Some(a) = list.get(index) else {
+        let seen: Vec<String> = list.iter().map(|a| a.get_info().name).collect();
+        anyhow::bail!(
+            "adapter index {index} is out of range: backend {} has {} adapters ({})",
+            format!("{choice:?}").to_lowercase(),
+            list.len(),
+            if seen.is_empty() {
+                "none".into()
+            } else {
+                seen.join(", ")
+            }
+        );
+    };
+    let info = a.get_info();
+    if let Some(name) = name.filter(|n| !info.name.to_lowercase().contains(&n.to_lowercase())) {
+        anyhow::bail!(
+            "adapter {index} is {}, which does not match '{name}'",
+            info.name
+        );
+    }
+    let (device, queue) = adapter::open_device(a)?;
+    let label = format!("{} ({:?})", info.name, info.backend);
+    Ok(backend::Opened {
+        engine: Box::new(GpuEngine::new(device, queue, label)),
+        fallback_note: None,
+        adapter: info.name.clone(),
+        backend: format!("{:?}", info.backend),
+    })
 }
 
 impl PyRun {
     /// Starts `plan` on the engine `backend` and `adapter` name, with the GIL released.
-    fn started(
-        py: Python<'_>,
-        plan: Plan,
-        backend: &str,
-        adapter: Option<String>,
-    ) -> PyResult<Self> {
-        let backend = backend.to_string();
+    fn started(py: Python<'_>, plan: Plan, place: Place) -> PyResult<Self> {
         let run = py
-            .detach(|| SameThread(start(plan, &backend, adapter)))
+            .detach(|| SameThread(start(plan, &place)))
             .0
             .map_err(value_error)?;
         Ok(PyRun {
@@ -75,7 +148,8 @@ impl PyRun {
     /// A new run: the default config, then `preset`, the TOML file `config`,
     /// then `set` (`{"section.key": value}`), into the directory `out`.
     #[new]
-    #[pyo3(signature = (preset=None, config=None, set=None, out=None, backend="auto", adapter=None))]
+    #[pyo3(signature = (preset=None, config=None, set=None, out=None, backend="auto", adapter=None, adapter_index=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         preset: Option<&str>,
@@ -84,6 +158,7 @@ impl PyRun {
         out: Option<PathBuf>,
         backend: &str,
         adapter: Option<String>,
+        adapter_index: Option<usize>,
     ) -> PyResult<Self> {
         let cfg = resolve_config(preset, config, None, set)?;
         // Named as `gridnav train` names it: the config file's stem, else the preset.
@@ -95,13 +170,20 @@ impl PyRun {
             (None, None) => "default".into(),
         };
         let plan = Plan::new(cfg, &name, out).map_err(|e| value_error(e.into()))?;
-        PyRun::started(py, plan, backend, adapter)
+        let place = Place {
+            backend: backend.into(),
+            adapter,
+            index: adapter_index,
+        };
+        PyRun::started(py, plan, place)
     }
 
     /// Goes on from a run directory (its newest checkpoint) or a checkpoint
-    /// file, as `gridnav train --resume`; `updates` sets a new total.
+    /// file, as `gridnav train --resume`; `updates` sets a new total, `set`
+    /// new values of the keys in `RESUME_CHANGEABLE`.
     #[staticmethod]
-    #[pyo3(signature = (path, out=None, updates=None, backend="auto", adapter=None))]
+    #[pyo3(signature = (path, out=None, updates=None, backend="auto", adapter=None, set=None, adapter_index=None))]
+    #[allow(clippy::too_many_arguments)]
     fn resume(
         py: Python<'_>,
         path: PathBuf,
@@ -109,9 +191,69 @@ impl PyRun {
         updates: Option<u32>,
         backend: &str,
         adapter: Option<String>,
+        set: Option<&Bound<'_, PyDict>>,
+        adapter_index: Option<usize>,
     ) -> PyResult<Self> {
-        let plan = Plan::resume(&path, out, updates).map_err(|e| value_error(e.into()))?;
-        PyRun::started(py, plan, backend, adapter)
+        let mut plan = Plan::resume(&path, out, updates).map_err(|e| value_error(e.into()))?;
+        if let Some(set) = set {
+            let mut sets = Vec::new();
+            for (k, v) in set.iter() {
+                let key: String = k.extract()?;
+                sets.push(format!("{key}={}", crate::toml_value(&key, &v)?));
+            }
+            plan = plan.with_changes(&sets).map_err(|e| value_error(e.into()))?;
+        }
+        let place = Place {
+            backend: backend.into(),
+            adapter,
+            index: adapter_index,
+        };
+        PyRun::started(py, plan, place)
+    }
+
+    /// The adapters `adapter_index` numbers for `backend`, in that order:
+    /// `[{"index", "name", "backend", "device_type", "pci_bus_id"}]`.
+    #[staticmethod]
+    #[pyo3(signature = (backend="auto"))]
+    fn adapters<'py>(py: Python<'py>, backend: &str) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        let choice = backend_choice(backend).map_err(value_error)?;
+        let list = py
+            .detach(|| SameThread(numbered(choice)))
+            .0
+            .map_err(value_error)?;
+        list.iter()
+            .enumerate()
+            .map(|(i, a)| {
+                let info = a.get_info();
+                let d = PyDict::new(py);
+                d.set_item("index", i)?;
+                d.set_item("name", &info.name)?;
+                d.set_item("backend", format!("{:?}", info.backend).to_lowercase())?;
+                d.set_item("device_type", format!("{:?}", info.device_type))?;
+                d.set_item("pci_bus_id", &info.device_pci_bus_id)?;
+                Ok(d)
+            })
+            .collect()
+    }
+
+    /// The config `preset`, the TOML file `config` and `set` resolve to, as
+    /// JSON (what `Run(preset, config, set)` would run), without starting anything.
+    #[staticmethod]
+    #[pyo3(signature = (preset=None, config=None, set=None))]
+    fn resolve_config_json(
+        preset: Option<&str>,
+        config: Option<&str>,
+        set: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<String> {
+        let cfg = resolve_config(preset, config, None, set)?;
+        serde_json::to_string(&cfg).map_err(|e| value_error(e.into()))
+    }
+
+    /// The keys `resume(set=...)` may change (`gridnav::run::RESUME_CHANGEABLE`).
+    #[classattr]
+    #[allow(non_snake_case)]
+    fn RESUME_CHANGEABLE() -> Vec<&'static str> {
+        gridnav::run::RESUME_CHANGEABLE.to_vec()
     }
 
     /// The run directory.
@@ -150,8 +292,21 @@ impl PyRun {
         serde_json::to_string(&report.metrics).map_err(|e| value_error(e.into()))
     }
 
+    /// Writes a checkpoint of the run now (`Run::checkpoint_now`) and
+    /// returns its path (a population: a glob over its agents' files).
+    fn checkpoint(&mut self, py: Python<'_>) -> PyResult<String> {
+        self.running()?;
+        let run = SameThread(self.run.as_mut().expect("running"));
+        py.detach(|| {
+            let run = run;
+            SameThread(run.0.checkpoint_now())
+        })
+        .0
+        .map_err(|e| value_error(e.into()))
+    }
+
     /// The newest checkpoint's path, None before the first.
-    fn checkpoint(&self) -> PyResult<Option<String>> {
+    fn last_checkpoint(&self) -> PyResult<Option<String>> {
         Ok(self.running()?.checkpoint_name())
     }
 

@@ -57,10 +57,13 @@ def test_run_is_bit_identical_to_gridnav_train(tmp_path, backend):
 
 def test_checkpoint_resume_and_summary(tmp_path):
     run = gridnav.Run(preset="smoke", set=SET, out=tmp_path / "a", backend="cpu")
-    assert run.checkpoint() is None
+    assert run.last_checkpoint() is None
+    with pytest.raises(ValueError, match="no update has run yet"):
+        run.checkpoint()
     next(run)
     next(run)
-    assert run.checkpoint().endswith("update-000002.safetensors")
+    assert run.last_checkpoint().endswith("update-000002.safetensors")
+    assert run.checkpoint() == run.last_checkpoint()
     with pytest.raises(ValueError, match="still going"):
         run.summary()
     assert run.finish()["status"] == "interrupted"

@@ -119,11 +119,65 @@ impl Plan {
         })
     }
 
+    /// A resume that goes on with new values of the keys in
+    /// [`RESUME_CHANGEABLE`] (`section.key=value`, as `--set`), e.g. a
+    /// Population Based Training trial that loads another trial's checkpoint
+    /// and keeps its own learning rate. Every other key stays the
+    /// checkpoint's; a key a population sweeps is refused (each agent has its own).
+    pub fn with_changes(mut self, sets: &[String]) -> Result<Plan, RunError> {
+        let Some(r) = self.resume.as_mut() else {
+            return Err(RunError::Input(anyhow::anyhow!(
+                "only a resume takes changes to its checkpoint's config: a new run takes them in its config"
+            )));
+        };
+        let swept: Vec<String> = input(self.cfg.sweeps())?
+            .into_iter()
+            .map(|s| s.key)
+            .collect();
+        for set in sets {
+            let key = set.split_once('=').map_or(set.as_str(), |(k, _)| k).trim();
+            if !RESUME_CHANGEABLE.contains(&key) {
+                return Err(RunError::Input(anyhow::anyhow!(
+                    "'{key}' cannot change on a resume (the checkpoint's state depends on it): only {} can",
+                    RESUME_CHANGEABLE.join(", ")
+                )));
+            }
+            if swept.iter().any(|k| k == key) {
+                return Err(RunError::Input(anyhow::anyhow!(
+                    "'{key}' is swept over the population's agents: it cannot change for all of them on a resume"
+                )));
+            }
+        }
+        self.cfg = input(self.cfg.with_overrides(sets))?;
+        r.cfg = self.cfg.clone();
+        // Each agent's checkpoint holds its own config, which the trainer
+        // checks against the run's: they change together.
+        for (ck, _) in &mut r.cks {
+            ck.config = input(ck.config.with_overrides(sets))?;
+        }
+        Ok(self)
+    }
+
     /// The run's config.
     pub fn config(&self) -> &Config {
         &self.cfg
     }
 }
+
+/// The config keys a resume may change ([`Plan::with_changes`]): learning
+/// settings that only the loss and Adam's step read, so the checkpoint's
+/// parameters, Adam moments and env states stay valid under new values, and
+/// how the run is recorded.
+pub const RESUME_CHANGEABLE: [&str; 8] = [
+    "train.lr",
+    "train.ent_coef",
+    "train.clip_coef",
+    "train.vf_coef",
+    "train.max_grad_norm",
+    "run.checkpoint_every",
+    "run.keep_checkpoints",
+    "run.tensorboard",
+];
 
 /// What every summary of the run shares.
 #[derive(Clone, Debug)]
@@ -410,8 +464,44 @@ impl Run {
         })
     }
 
+    /// Writes a checkpoint of the run as it is now, between updates: the
+    /// same files as the cadence writes (a population: every agent's), pruned
+    /// the same way, and returns [`Run::checkpoint_name`]. A resume from it
+    /// goes on bit for bit as this run does. When this update has one
+    /// already, that one is returned; before the first update there is
+    /// nothing to save.
+    pub fn checkpoint_now(&mut self) -> Result<String, RunError> {
+        let done = self.updates_done();
+        if self.last_ck.as_ref().map(|c| c.0) != Some(done) {
+            if done == 0 {
+                return Err(RunError::Input(anyhow::anyhow!(
+                    "no update has run yet: there is nothing to checkpoint"
+                )));
+            }
+            // The curve is redrawn on the cadence and at the end; a caller
+            // that checkpoints every update need not pay for it each time.
+            failed(self.save_checkpoints())?;
+        }
+        Ok(self
+            .checkpoint_name()
+            .expect("a checkpoint was just written"))
+    }
+
     /// Writes every agent's checkpoint of this update, then prunes, then redraws the curve.
     fn checkpoint(&mut self, warnings: &mut Vec<String>) -> anyhow::Result<()> {
+        self.save_checkpoints()?;
+        let curve = match &self.pop {
+            Some(p) => p.write_curve(&self.trainer),
+            None => write_curve(&self.dir, self.config()),
+        };
+        if let Err(e) = curve {
+            warnings.push(format!("warning: {e:#}"));
+        }
+        Ok(())
+    }
+
+    /// Writes every agent's checkpoint of this update, then prunes.
+    fn save_checkpoints(&mut self) -> anyhow::Result<()> {
         use anyhow::Context;
         let done = self.trainer.updates_done();
         let cks = self.trainer.agent_checkpoints()?;
@@ -427,13 +517,6 @@ impl Run {
             own(k).prune_checkpoints(self.config().run.keep_checkpoints);
         }
         self.last_ck = Some((done, path));
-        let curve = match &self.pop {
-            Some(p) => p.write_curve(&self.trainer),
-            None => write_curve(&self.dir, self.config()),
-        };
-        if let Err(e) = curve {
-            warnings.push(format!("warning: {e:#}"));
-        }
         Ok(())
     }
 

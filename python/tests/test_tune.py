@@ -1,0 +1,200 @@
+"""gridnav.tune under Ray Tune on a local Ray of 2 CPUs, on loopback only:
+trials side by side, a trial killed and restarted from its checkpoint, and
+Population Based Training exploiting and exploring."""
+
+import os
+
+# Without it Ray binds to the machine's main address even when told
+# 127.0.0.1; it must be set before Ray is imported.
+os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import ray
+from ray import tune
+from ray.tune.schedulers import PopulationBasedTraining
+
+import gridnav
+import gridnav.tune
+
+# The fixed metric names (docs/DESIGN), every one in every report.
+NAMES = [
+    "update", "env_steps", "sps", "episodes", "mean_return", "targets_per_episode",
+    "collisions_per_episode", "actor_loss", "critic_loss", "entropy", "approx_kl",
+    "clip_frac", "explained_variance", "grad_norm", "lr",
+]
+# Milliseconds an update: 6x6 map, 12 envs x 16 steps, episodes of 8 steps
+# (each update ends some, so mean_return is a number from update 1 on).
+TINY = {
+    "preset": "smoke",
+    "env.width": 6,
+    "env.height": 6,
+    "env.max_steps": 8,
+    "train.num_envs": 12,
+    "train.rollout_len": 16,
+    "train.epochs": 1,
+    "train.minibatches": 2,
+    "train.updates": 4,
+}
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+             log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def fit(path, name, space, resources=None, **tune_config):
+    failure = tune_config.pop("failure", None)
+    trainable = tune.with_resources(gridnav.tune.trainable, resources or gridnav.tune.trial_resources())
+    tuner = tune.Tuner(
+        trainable,
+        param_space=space,
+        tune_config=tune.TuneConfig(**tune_config),
+        run_config=tune.RunConfig(
+            name=name,
+            storage_path=str(path),
+            verbose=0,
+            failure_config=tune.FailureConfig(max_failures=failure or 0),
+            # The trials' run directories land in their Result.path.
+            sync_config=tune.SyncConfig(sync_artifacts=True),
+        ),
+    )
+    results = tuner.fit()
+    assert results.errors == [], results.errors
+    return results
+
+
+def gridnav_metrics(m):
+    """The reported metrics that do not depend on the clock."""
+    return {k: m[k] for k in NAMES if k != "sps"}
+
+
+def same(a, b):
+    """Equal, with NaN equal to NaN (a name whose value is None is NaN)."""
+    return a.keys() == b.keys() and all(
+        (x != x and y != y) or x == y for x, y in ((a[k], b[k]) for k in a)
+    )
+
+
+def final_checkpoint(result):
+    """The tensors of a result's final checkpoint, by agent (one agent: ``[0]``)."""
+    with result.checkpoint.as_directory() as d:
+        d = Path(d)
+        files = sorted(d.glob("checkpoints/*.safetensors")) or sorted(d.glob("agents/*/checkpoints/*.safetensors"))
+        return [gridnav.load_checkpoint(f) for f in files]
+
+
+def test_four_trials_two_at_a_time_report_every_update(local_ray, tmp_path):
+    space = {
+        **TINY,
+        "train.lr": tune.grid_search([0.01, 0.003]),
+        "population.agents": tune.grid_search([1, 3]),
+    }
+    results = fit(tmp_path, "four", space, max_concurrent_trials=2)
+    assert len(results) == 4
+    seen = set()
+    for r in results:
+        agents, lr = r.config["population.agents"], r.config["train.lr"]
+        seen.add((agents, lr))
+        history = r.metrics_dataframe
+        assert list(history["update"]) == [1, 2, 3, 4]
+        assert list(history["training_iteration"]) == [1, 2, 3, 4]
+        assert set(NAMES) <= set(history.columns)
+        assert r.metrics["restores"] == 0 and r.metrics["exploits"] == 0
+        cks = final_checkpoint(r)
+        assert len(cks) == agents and all(c["update"] == 4 for c in cks)
+        assert cks[0]["config"]["train"]["lr"] == lr
+    assert seen == {(1, 0.01), (1, 0.003), (3, 0.01), (3, 0.003)}
+
+    # A trial runs what gridnav.Run runs outside Ray, bit for bit.
+    r = next(r for r in results if r.config["population.agents"] == 1 and r.config["train.lr"] == 0.01)
+    options, sets = gridnav.tune.split_config(r.config)
+    sets["run.tensorboard"] = False
+    direct = list(gridnav.Run(preset="smoke", set=sets, out=tmp_path / "direct", backend="cpu"))
+    reported = r.metrics_dataframe.to_dict("records")
+    assert len(direct) == len(reported) == 4
+    for d, t in zip(direct, reported):
+        d = {k: (float("nan") if v is None else v) for k, v in d.items()}
+        assert same(gridnav_metrics(d), gridnav_metrics(t))
+    ours = gridnav.load_checkpoint(tmp_path / "direct")
+    theirs = final_checkpoint(r)[0]
+    for k, v in ours["tensors"].items():
+        np.testing.assert_array_equal(v, theirs["tensors"][k])
+
+
+def test_a_killed_trial_restarts_from_its_checkpoint_bit_for_bit(local_ray, tmp_path):
+    marker = tmp_path / "killed"
+    space = {
+        **TINY,
+        "train.updates": 6,
+        "fault_kill_at_update": tune.grid_search([None, 4]),
+        "fault_marker": str(marker),
+    }
+    results = fit(tmp_path, "kill", space, failure=2)
+    assert marker.is_file(), "the trial was never killed"
+    by_kill = {r.config["fault_kill_at_update"]: r for r in results}
+    whole, killed = by_kill[None], by_kill[4]
+    assert whole.metrics["restores"] == 0
+    # It died after update 4 and before reporting it: Tune restarted it from update 3's checkpoint.
+    assert killed.metrics["restores"] == 1 and killed.metrics["exploits"] == 0
+    rows = killed.metrics_dataframe.to_dict("records")
+    assert [r["update"] for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert [r["restores"] for r in rows] == [0, 0, 0, 1, 1, 1]
+    assert len({r["pid"] for r in rows}) == 2
+    for a, b in zip(whole.metrics_dataframe.to_dict("records"), rows):
+        assert same(gridnav_metrics(a), gridnav_metrics(b)), (a, b)
+    a, b = final_checkpoint(whole)[0], final_checkpoint(killed)[0]
+    assert a["update"] == b["update"] == 6
+    for k, v in a["tensors"].items():
+        np.testing.assert_array_equal(v, b["tensors"][k])
+    restored = list(Path(killed.path).glob("gridnav/run-*/restored-from.json"))
+    assert len(restored) == 1
+    assert json.loads(restored[0].read_text())["update"] == 3
+
+
+def test_pbt_exploits_and_explores(local_ray, tmp_path):
+    pbt = PopulationBasedTraining(
+        time_attr="training_iteration",
+        perturbation_interval=2,
+        hyperparam_mutations=gridnav.tune.pbt_mutations(),
+        synch=True,
+    )
+    lrs = [0.03, 0.01, 0.003, 0.0003]
+    space = {**TINY, "train.updates": 6, "train.lr": tune.grid_search(lrs), "train.ent_coef": 0.01, "train.clip_coef": 0.2}
+    results = fit(
+        tmp_path, "pbt", space, resources={"cpu": 0.5}, scheduler=pbt, metric="mean_return", mode="max"
+    )
+    assert len(results) == 4
+    exploited = [r for r in results if r.metrics["exploits"] >= 1]
+    assert exploited, "no trial exploited another"
+    log = (tmp_path / "pbt" / "pbt_global.txt").read_text().splitlines()
+    assert len(log) >= len(exploited)
+    reports = {r.path: r.metrics_dataframe.to_dict("records") for r in results}
+    ids = {Path(r.path).name: r for r in results}
+    for r in exploited:
+        # Its runs after an exploit go on from another trial's checkpoint...
+        for f in sorted(Path(r.path).glob("gridnav/run-*/restored-from.json")):
+            came = json.loads(f.read_text())
+            donor = next(t for name, t in ids.items() if came["trial_id"] in name)
+            assert donor.path != r.path
+            carried = [json.loads(line) for line in (f.parent / "metrics.jsonl").read_text().splitlines()]
+            # ... whose metrics it carries: the checkpoint's update as that
+            # trial reported it (its earlier rows may be its own donor's).
+            row = next(c for c in carried if c["update"] == came["update"])
+            reported = next(d for d in reports[donor.path] if d["update"] == came["update"])
+            row = {k: (float("nan") if v is None else v) for k, v in row.items()}
+            assert same(gridnav_metrics(row), gridnav_metrics(reported))
+        # ... with this trial's own explored values, not the donor's.
+        ck = final_checkpoint(r)[0]["config"]["train"]
+        assert ck["lr"] == r.config["train.lr"]
+        assert ck["ent_coef"] == float(np.float32(r.config["train.ent_coef"]))
+        assert ck["clip_coef"] == float(np.float32(r.config["train.clip_coef"]))
+    assert any(r.config["train.lr"] not in lrs for r in exploited)
+    for r in results:
+        assert list(r.metrics_dataframe["update"])[-1] == 6
