@@ -21,8 +21,11 @@ docs/distributed.md shows what it printed.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import random
 import tempfile
+from pathlib import Path
 
 # Loopback only for a local Ray (see docs/distributed.md); before Ray is imported.
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
@@ -31,6 +34,7 @@ import ray
 from ray import tune
 from ray.tune.schedulers import PopulationBasedTraining
 
+import gridnav.run
 import gridnav.tune
 
 
@@ -39,6 +43,7 @@ def space(args, lrs):
         "preset": "smoke",
         "train.num_envs": args.num_envs,
         "train.rollout_len": args.rollout_len,
+        "env.max_steps": args.max_steps,
         "train.updates": args.updates,
         "train.seed": args.seed,
         "train.lr": tune.grid_search(lrs),
@@ -62,22 +67,38 @@ def fit(args, name, storage, scheduler=None):
         raise RuntimeError(f"{name}: {results.errors}")
     rows = []
     for r in results:
-        history = r.metrics_dataframe
+        # A trial's final checkpoint holds its lineage: the metrics of every
+        # update that led to its parameters (through the trials it exploited),
+        # the config they ended with, and its exploits.
+        with r.checkpoint.as_directory() as d:
+            d = Path(d)
+            history = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+            meta = json.loads((d / gridnav.tune.META).read_text())
+            train = gridnav.run.resolve_config(config=d / "config.toml")["train"]
+        returns = [h["mean_return"] for h in history[-args.last :] if h["mean_return"] is not None]
         rows.append(
             {
-                "final": float(history["mean_return"].tail(args.last).mean()),
-                "env_steps": int(history["env_steps"].iloc[-1]),
-                "exploits": int(r.metrics["exploits"]),
-                "lr": r.config["train.lr"],
-                "ent_coef": r.config["train.ent_coef"],
-                "clip_coef": r.config["train.clip_coef"],
+                "final": sum(returns) / len(returns) if returns else float("nan"),
+                "env_steps": history[-1]["env_steps"],
+                "updates": history[-1]["update"],
+                "exploits": meta["exploits"],
+                "lr": train["lr"],
+                "ent_coef": train["ent_coef"],
+                "clip_coef": train["clip_coef"],
             }
         )
     return sorted(rows, key=lambda row: -row["final"])
 
 
-def show(name, rows):
-    print(f"{name}: {len(rows)} trials, {sum(r['env_steps'] for r in rows):,} env steps")
+def show(name, rows, args):
+    per_trial = args.updates * args.num_envs * args.rollout_len
+    # Each trial runs every update once, its own or, after an exploit, on
+    # from another's checkpoint: its final state is always that many steps in.
+    assert all(r["env_steps"] == per_trial for r in rows), rows
+    print(
+        f"{name}: {len(rows)} trials x {args.updates} updates x {args.num_envs} envs x "
+        f"{args.rollout_len} steps = {len(rows) * per_trial:,} env steps"
+    )
     for r in rows:
         hp = f"lr {r['lr']:.3g}, ent_coef {r['ent_coef']:.3g}, clip_coef {r['clip_coef']:.3g}"
         print(f"  final mean return {r['final']:7.2f}  ({hp}; exploits {r['exploits']})")
@@ -92,6 +113,7 @@ def main(argv=None):
     p.add_argument("--interval", type=int, default=5, help="updates between PBT's looks at the trials")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--rollout-len", type=int, default=32)
+    p.add_argument("--max-steps", type=int, default=64, help="steps per episode")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--last", type=int, default=5, help="updates the final mean return averages")
     p.add_argument("--cpus", type=int, default=2, help="CPUs of the local Ray")
@@ -104,8 +126,7 @@ def main(argv=None):
     try:
         with tempfile.TemporaryDirectory(prefix="gridnav-pbt-") as storage:
             grid = fit(args, "grid", storage)
-            import random
-
+            # PBT draws its perturbations from Python's random module.
             random.seed(args.pbt_seed)
             pbt = PopulationBasedTraining(
                 time_attr="training_iteration",
@@ -117,8 +138,8 @@ def main(argv=None):
     finally:
         if started:
             ray.shutdown()
-    show("grid", grid)
-    show("pbt", population)
+    show("grid", grid, args)
+    show("pbt", population, args)
     return {"grid": grid, "pbt": population}
 
 

@@ -271,9 +271,17 @@ def trainable(config: dict[str, Any]) -> None:
             saved = json.loads((d / META).read_text()) if (d / META).exists() else {}
             meta["restores"] = saved.get("restores", 0) + 1
             meta["exploits"] = saved.get("exploits", 0) + (saved.get("trial_id") != trial_id)
+            if saved.get("update", 0) >= want["train"]["updates"]:
+                # PBT exploited at the last update: the trial has nothing left to run.
+                return
             run = _resume(d, out, want, where)
             # Which trial's state this run goes on from, beside its metrics.
-            record = {"trial_id": saved.get("trial_id"), "update": saved.get("update"), "into": trial_id}
+            record = {
+                "trial_id": saved.get("trial_id"),
+                "update": saved.get("update"),
+                "checkpoint": ck.path,
+                "into": trial_id,
+            }
             (out / "restored-from.json").write_text(json.dumps(record) + "\n")
 
     kill_at, marker = options["fault_kill_at_update"], options["fault_marker"]

@@ -86,7 +86,11 @@ fn numbered(choice: BackendChoice) -> anyhow::Result<Vec<wgpu::Adapter>> {
     list.sort_by_key(|a| {
         let i = a.get_info();
         let software = i.device_type == wgpu::DeviceType::Cpu;
-        (software, i.device_pci_bus_id.is_empty(), i.device_pci_bus_id)
+        (
+            software,
+            i.device_pci_bus_id.is_empty(),
+            i.device_pci_bus_id,
+        )
     });
     Ok(list)
 }
@@ -201,7 +205,9 @@ impl PyRun {
                 let key: String = k.extract()?;
                 sets.push(format!("{key}={}", crate::toml_value(&key, &v)?));
             }
-            plan = plan.with_changes(&sets).map_err(|e| value_error(e.into()))?;
+            plan = plan
+                .with_changes(&sets)
+                .map_err(|e| value_error(e.into()))?;
         }
         let place = Place {
             backend: backend.into(),

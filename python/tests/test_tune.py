@@ -18,6 +18,7 @@ from ray import tune
 from ray.tune.schedulers import PopulationBasedTraining
 
 import gridnav
+import gridnav.run
 import gridnav.tune
 
 # The fixed metric names (docs/DESIGN), every one in every report.
@@ -166,35 +167,59 @@ def test_pbt_exploits_and_explores(local_ray, tmp_path):
         synch=True,
     )
     lrs = [0.03, 0.01, 0.003, 0.0003]
-    space = {**TINY, "train.updates": 6, "train.lr": tune.grid_search(lrs), "train.ent_coef": 0.01, "train.clip_coef": 0.2}
+    # 5 updates: PBT looks at 2 and 4; the trials then finish.
+    space = {**TINY, "train.updates": 5, "train.lr": tune.grid_search(lrs), "train.ent_coef": 0.01, "train.clip_coef": 0.2}
     results = fit(
         tmp_path, "pbt", space, resources={"cpu": 0.5}, scheduler=pbt, metric="mean_return", mode="max"
     )
     assert len(results) == 4
-    exploited = [r for r in results if r.metrics["exploits"] >= 1]
-    assert exploited, "no trial exploited another"
-    log = (tmp_path / "pbt" / "pbt_global.txt").read_text().splitlines()
-    assert len(log) >= len(exploited)
-    reports = {r.path: r.metrics_dataframe.to_dict("records") for r in results}
-    ids = {Path(r.path).name: r for r in results}
-    for r in exploited:
-        # Its runs after an exploit go on from another trial's checkpoint...
+    assert any(r.metrics["exploits"] >= 1 for r in results), "no trial exploited another"
+    # Every start from another trial's checkpoint, as its run directory records it.
+    exploits = []
+    for r in results:
         for f in sorted(Path(r.path).glob("gridnav/run-*/restored-from.json")):
             came = json.loads(f.read_text())
-            donor = next(t for name, t in ids.items() if came["trial_id"] in name)
-            assert donor.path != r.path
-            carried = [json.loads(line) for line in (f.parent / "metrics.jsonl").read_text().splitlines()]
-            # ... whose metrics it carries: the checkpoint's update as that
-            # trial reported it (its earlier rows may be its own donor's).
-            row = next(c for c in carried if c["update"] == came["update"])
-            reported = next(d for d in reports[donor.path] if d["update"] == came["update"])
-            row = {k: (float("nan") if v is None else v) for k, v in row.items()}
-            assert same(gridnav_metrics(row), gridnav_metrics(reported))
-        # ... with this trial's own explored values, not the donor's.
-        ck = final_checkpoint(r)[0]["config"]["train"]
-        assert ck["lr"] == r.config["train.lr"]
-        assert ck["ent_coef"] == float(np.float32(r.config["train.ent_coef"]))
-        assert ck["clip_coef"] == float(np.float32(r.config["train.clip_coef"]))
-    assert any(r.config["train.lr"] not in lrs for r in exploited)
-    for r in results:
-        assert list(r.metrics_dataframe["update"])[-1] == 6
+            assert came["into"] in Path(r.path).name
+            if came["trial_id"] != came["into"]:
+                exploits.append((f.parent, came))
+    assert exploits
+    log = (tmp_path / "pbt" / "pbt_global.txt").read_text().splitlines()
+    assert len(log) >= len(exploits)
+    changeable = ("train.lr", "train.ent_coef", "train.clip_coef")
+    for n, (run_dir, came) in enumerate(exploits):
+        donor = Path(came["checkpoint"])
+        assert came["trial_id"] in str(donor) and came["into"] not in str(donor)
+        ours = gridnav.run.resolve_config(config=run_dir / "config.toml")
+        theirs = gridnav.run.resolve_config(config=donor / "config.toml")
+        # Explored: this trial's perturbed values, not the donor's.
+        assert ours["train"]["lr"] != theirs["train"]["lr"]
+        values = {k: ours["train"][k.split(".")[1]] for k in changeable}
+        # Exploited: the updates this run made are those of the donor's
+        # checkpoint resumed with these values, outside Ray.
+        rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+        rows = [row for row in rows if row["update"] > came["update"]]
+        assert rows and rows[0]["update"] == came["update"] + 1
+        ref = gridnav.Run.resume(donor, out=tmp_path / f"ref-{n}", set=values, backend="cpu")
+        for row in rows:
+            want = next(ref)
+            assert same(gridnav_metrics(want), gridnav_metrics(row)), (want, row)
+        ref.finish()
+    assert all(r.metrics["update"] == 5 for r in results)
+
+
+def test_pbt_vs_grid_example_runs(local_ray):
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "python" / "pbt_vs_grid.py"
+    spec = importlib.util.spec_from_file_location("pbt_vs_grid", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    # Two trials a side; PBT looks at updates 2 and 4, the worse trial exploiting the better.
+    args = ["--lrs", "0.1", "0.0003", "--updates", "5", "--interval", "2", "--num-envs", "12",
+            "--rollout-len", "16", "--max-steps", "8", "--last", "2"]
+    out = example.main(args)
+    steps = {side: sum(r["env_steps"] for r in rows) for side, rows in out.items()}
+    # The same budget on both sides: 2 trials x 5 updates x 12 envs x 16 steps.
+    assert steps == {"grid": 2 * 5 * 12 * 16, "pbt": 2 * 5 * 12 * 16}
+    assert all(r["exploits"] == 0 for r in out["grid"])
+    assert any(r["exploits"] >= 1 for r in out["pbt"])
