@@ -20,8 +20,10 @@ Keys with a dot are gridnav config keys, the names of the TOML file and of
 a section may also be a nested dict (``{"train": {"lr": ...}}``). Ray's search
 spaces (``tune.grid_search``, ``tune.loguniform``, ...) work on any of them.
 Keys without a dot are the trainable's own (:data:`OPTIONS`): ``preset``,
-``config_file``, ``backend``, ``adapter``, ``adapter_index``,
-``checkpoint_every``. Any other key is a ValueError naming it.
+``config_file`` (an absolute path: a trial runs in its own working
+directory), ``backend``, ``adapter``, ``adapter_index``, ``checkpoint_every``
+and two keys of fault injection for tests. Any other key is a ValueError
+naming it.
 
 One trial is one agent, or one population of ``population.agents`` agents
 (with ``population.sweep``), trained in the same dispatches; the reported

@@ -91,6 +91,35 @@ def final_checkpoint(result):
         return [gridnav.load_checkpoint(f) for f in files]
 
 
+def test_trial_configs_and_restores_are_checked(tmp_path):
+    with pytest.raises(ValueError, match="unknown trial config key 'lr'"):
+        gridnav.tune.split_config({"lr": 0.1})
+    options, sets = gridnav.tune.split_config(
+        {"train": {"lr": np.float64(0.1)}, "env.width": np.int64(9), "preset": "smoke"}
+    )
+    assert options["preset"] == "smoke" and sets == {"train.lr": 0.1, "env.width": 9}
+    assert type(sets["env.width"]) is int
+    # No GPU from Ray (none here): the CPU backend.
+    assert gridnav.tune.place(options) == {"backend": "cpu", "adapter": None, "adapter_index": None}
+    assert gridnav.tune.place({**options, "adapter_index": 0})["backend"] == "auto"
+
+    run = gridnav.Run(preset="smoke", out=tmp_path / "a", backend="cpu")
+    next(run)
+    ck = tmp_path / "ck"
+    ck.mkdir()
+    gridnav.tune.save_checkpoint(run, ck, {"trial_id": "t"})
+    assert (ck / "checkpoints" / "update-000001.safetensors").is_file()
+    assert json.loads((ck / gridnav.tune.META).read_text()) == {"trial_id": "t"}
+    where = {"backend": "cpu"}
+    want = gridnav.run.resolve_config(preset="smoke", set={"env.width": 9, "train.lr": 0.002})
+    with pytest.raises(ValueError, match=r"keys a resume keeps: env.width = 9 \(checkpoint: 8\)"):
+        gridnav.tune._resume(ck, tmp_path / "b", want, where)
+    want = gridnav.run.resolve_config(preset="smoke", set={"train.lr": 0.002, "train.updates": 9})
+    more = gridnav.tune._resume(ck, tmp_path / "c", want, where)
+    assert more.config["train"]["lr"] == 0.002 and more.config["train"]["updates"] == 9
+    assert [m["update"] for m in more][0] == 2
+
+
 def test_four_trials_two_at_a_time_report_every_update(local_ray, tmp_path):
     space = {
         **TINY,
