@@ -243,6 +243,16 @@ fn a_forced_checkpoint_between_cadence_updates_resumes_bit_for_bit() {
 
     // A resume from it, into a new directory, gives the uninterrupted bits.
     let plan = Plan::resume(&kept, Some(more_dir.clone()), None).unwrap();
+    let mut run = Run::start(plan, cpu()).unwrap();
+    // Forced before any update of its own, it lands in its own directory.
+    let own = run.checkpoint_now().unwrap();
+    assert_eq!(
+        Path::new(&own),
+        more_dir.join("checkpoints/update-000003.safetensors")
+    );
+    assert!(Checkpoint::load(Path::new(&own)).unwrap() == forced);
+    drop(run);
+    let plan = Plan::resume(&more_dir, None, None).unwrap();
     let (resumed, run) = run_to_end(plan);
     assert_eq!(run.start_update(), 3);
     run.finish().unwrap();

@@ -467,12 +467,17 @@ impl Run {
     /// Writes a checkpoint of the run as it is now, between updates: the
     /// same files as the cadence writes (a population: every agent's), pruned
     /// the same way, and returns [`Run::checkpoint_name`]. A resume from it
-    /// goes on bit for bit as this run does. When this update has one
-    /// already, that one is returned; before the first update there is
-    /// nothing to save.
+    /// goes on bit for bit as this run does. When this update has one in
+    /// this run's directory already, that one is returned; before the first
+    /// update there is nothing to save.
     pub fn checkpoint_now(&mut self) -> Result<String, RunError> {
         let done = self.updates_done();
-        if self.last_ck.as_ref().map(|c| c.0) != Some(done) {
+        // A run resumed into a new directory names its source's file until it writes its own.
+        let have = self
+            .last_ck
+            .as_ref()
+            .is_some_and(|(u, p)| *u == done && p.starts_with(&self.dir.path));
+        if !have {
             if done == 0 {
                 return Err(RunError::Input(anyhow::anyhow!(
                     "no update has run yet: there is nothing to checkpoint"
