@@ -7,7 +7,7 @@ import json
 import os
 from typing import Any, Iterator
 
-from gridnav import _core
+from gridnav import _common, _core
 
 
 class Run:
@@ -46,6 +46,7 @@ class Run:
             return
         if set is not None and not isinstance(set, dict):
             raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
+        _common.before_wgpu(backend)
         self._run = _core.Run(
             preset=preset,
             config=None if config is None else os.fspath(config),
@@ -76,6 +77,7 @@ class Run:
         """
         if set is not None and not isinstance(set, dict):
             raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
+        _common.before_wgpu(backend)
         core = _core.Run.resume(
             os.fspath(path),
             None if out is None else os.fspath(out),
