@@ -1,23 +1,59 @@
 //! The CPU backend: buffers are plain word vectors and dispatches call the
-//! kernels' CPU twins (multi-threaded over envs, blocks or entries).
+//! kernels' CPU twins (multi-threaded over envs, blocks or entries), but for
+//! `rollout`, `env_step` and `grad`, which run on the lane engine
+//! ([`crate::cpu::lanes`]): the same bits, W envs at a time.
 
 use crate::contract::Ledger;
+use crate::cpu::lanes::width::Width;
 use crate::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step};
 use anyhow::Context;
 
 /// Serves kernels of any size: each dispatch names its own `ShaderDims`.
-#[derive(Default)]
 pub struct CpuEngine {
+    /// The lane engine's width; None runs every kernel on its scalar twin.
+    lanes: Option<Width>,
     /// Indexed like `buffers`: what the contract checks see of each.
     ledger: Ledger,
     buffers: Vec<Option<Vec<u32>>>,
     /// Dispatch wall times, while profiling.
     profile: Option<Profile>,
+    /// A pool of its own (the bench's thread scaling); None: rayon's global pool.
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+}
+
+impl Default for CpuEngine {
+    fn default() -> Self {
+        Self::with_lanes(Some(Width::detected()))
+    }
 }
 
 impl CpuEngine {
+    /// The lane engine at the widest width this CPU runs.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Lanes at `lanes` (one of [`Width::available`]), or None: every kernel
+    /// on its scalar twin (the reference the lane tests compare against).
+    pub fn with_lanes(lanes: Option<Width>) -> Self {
+        CpuEngine {
+            lanes,
+            ledger: Ledger::default(),
+            buffers: Vec::new(),
+            profile: None,
+            pool: None,
+        }
+    }
+
+    /// The lane engine on a pool of `threads` threads of its own.
+    pub fn with_threads(threads: usize) -> anyhow::Result<Self> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?;
+        Ok(CpuEngine {
+            pool: Some(std::sync::Arc::new(pool)),
+            ..Self::default()
+        })
     }
 
     fn buffer_mut(&mut self, id: BufferId) -> anyhow::Result<&mut Vec<u32>> {
@@ -102,10 +138,18 @@ impl Engine for CpuEngine {
                             }
                         }
                     }
-                    let mut views: Vec<&mut [u32]> =
+                    let views: Vec<&mut [u32]> =
                         taken.iter_mut().map(|(_, b)| b.as_mut_slice()).collect();
                     let start = std::time::Instant::now();
-                    crate::cpu::run_checked(*kernel, dims, &mut views);
+                    let lanes = self.lanes;
+                    let go = move || {
+                        let mut views = views;
+                        crate::cpu::run_engine(*kernel, dims, &mut views, lanes)
+                    };
+                    match &self.pool {
+                        Some(pool) => pool.install(go),
+                        None => go(),
+                    }
                     if let Some(p) = &mut self.profile {
                         p.add(*kernel, start.elapsed().as_secs_f64());
                     }
@@ -123,7 +167,11 @@ impl Engine for CpuEngine {
     }
 
     fn describe(&self) -> String {
-        format!("CPU backend ({} threads)", rayon::current_num_threads())
+        let threads = match &self.pool {
+            Some(p) => p.current_num_threads(),
+            None => rayon::current_num_threads(),
+        };
+        format!("CPU backend ({threads} threads)")
     }
 
     fn max_storage_bytes(&self) -> u64 {

@@ -546,6 +546,7 @@ fn cell_bit(w: u32, x: u32) -> u32 {
 
 /// WGSL: `direction`. cos and sin of heading `h` (1/3600 turns) in 16.16
 /// fixed point by 16 CORDIC rotations in integers.
+#[inline(always)]
 pub fn direction(h: u32) -> (i32, i32) {
     const ATANS: [i32; 16] = [
         131072, 77376, 40884, 20753, 10417, 5213, 2607, 1304, 652, 326, 163, 81, 41, 20, 10, 5,
@@ -583,13 +584,15 @@ pub fn direction(h: u32) -> (i32, i32) {
 }
 
 /// WGSL: `distance2_fx`.
-fn distance2_fx(px: i32, py: i32, tx: i32, ty: i32) -> i32 {
+#[inline(always)]
+pub(crate) fn distance2_fx(px: i32, py: i32, tx: i32, ty: i32) -> i32 {
     let dx = (px - (tx * 65536 + 32768)) >> 8;
     let dy = (py - (ty * 65536 + 32768)) >> 8;
     dx * dx + dy * dy
 }
 
-fn distance(x: i32, y: i32, tx: i32, ty: i32) -> f32 {
+#[inline(always)]
+pub(crate) fn distance(x: i32, y: i32, tx: i32, ty: i32) -> f32 {
     let (dx, dy) = (x - tx, y - ty);
     ((dx * dx + dy * dy) as f32).sqrt()
 }

@@ -2,6 +2,7 @@
 //! forward and backward per sample into "workgroup memory", then every
 //! parameter's sum over the block in a fixed order.
 
+use super::math::exp;
 use super::mlp::{actor_head, critic_head, log_softmax, trunk_forward, NetLayout};
 use crate::consts::{
     GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
@@ -12,22 +13,22 @@ use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
 /// Offsets of one sample's activations and output gradients (ACT_* and DEL_* in the WGSL).
-struct BlockLayout {
-    act_a1: usize,
-    act_a2: usize,
-    act_c1: usize,
-    act_c2: usize,
-    act_stride: usize,
-    del_d2: usize,
-    del_dz: usize,
-    del_e1: usize,
-    del_e2: usize,
-    del_dv: usize,
-    del_stride: usize,
+pub(crate) struct BlockLayout {
+    pub act_a1: usize,
+    pub act_a2: usize,
+    pub act_c1: usize,
+    pub act_c2: usize,
+    pub act_stride: usize,
+    pub del_d2: usize,
+    pub del_dz: usize,
+    pub del_e1: usize,
+    pub del_e2: usize,
+    pub del_dv: usize,
+    pub del_stride: usize,
 }
 
 impl BlockLayout {
-    fn new(d: &ShaderDims) -> Self {
+    pub fn new(d: &ShaderDims) -> Self {
         let (obs, h1, h2, na) = (
             d.obs_dim() as usize,
             d.h1 as usize,
@@ -70,10 +71,21 @@ pub struct GradInputs<'a> {
     pub adv_norm: &'a [[f32; 2]],
 }
 
-struct Block {
-    acts: Vec<f32>,
-    dels: Vec<f32>,
-    stats: Vec<f32>,
+/// One block's per-sample activations, output gradients and loss terms.
+pub(crate) struct Block {
+    pub acts: Vec<f32>,
+    pub dels: Vec<f32>,
+    pub stats: Vec<f32>,
+}
+
+/// A block's samples, gathered from their places in the batch.
+pub(crate) struct Gathered {
+    pub count: usize,
+    pub agent: usize,
+    pub trs: [Transition; GRAD_THREADS as usize],
+    pub ars: [[f32; 2]; GRAD_THREADS as usize],
+    /// `[sample][obs_dim]`.
+    pub xs: [f32; GRAD_THREADS as usize * 20],
 }
 
 fn sample_backward(
@@ -104,7 +116,7 @@ fn sample_backward(
     log_softmax(&mut logp[..na]);
     let mut entropy = 0.0f32;
     for &lp in &logp[..na] {
-        entropy -= lp.exp() * lp;
+        entropy -= exp(lp) * lp;
     }
     let mut adv = ar[0];
     if p.norm_adv == 1 {
@@ -115,7 +127,7 @@ fn sample_backward(
     // one, as the WGSL does, instead of past the array.
     let logp_a = logp[(tr.action as usize).min(na - 1)];
     let log_ratio = logp_a - tr.logp;
-    let ratio = log_ratio.exp();
+    let ratio = exp(log_ratio);
     let (g_logp, actor_loss) = if p.loss == LOSS_A2C {
         (-adv * p.inv_mb, -logp_a * adv)
     } else {
@@ -142,7 +154,7 @@ fn sample_backward(
     let dl = &mut blk.dels[j * l.del_stride..(j + 1) * l.del_stride];
     let ent_scale = hp.ent_coef * p.inv_mb;
     for k in 0..na {
-        let pk = logp[k].exp();
+        let pk = exp(logp[k]);
         let onehot = if k as u32 == tr.action { 1.0 } else { 0.0 };
         dl[l.del_dz + k] = g_logp * (onehot - pk) + ent_scale * pk * (logp[k] + entropy);
     }
@@ -238,6 +250,26 @@ fn layer_grad(
 
 /// One workgroup, of agent `block / n_blocks`: writes its partial row `[GRAD_ROW]`.
 pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize, row: &mut [f32]) {
+    workgroup_with(d, p, inp, block, row, |l, blk, g| {
+        let od = d.obs_dim() as usize;
+        for j in 0..g.count {
+            let x = &g.xs[j * od..(j + 1) * od];
+            sample_backward(d, l, p, inp, blk, (j, g.agent), (g.trs[j], g.ars[j], x));
+        }
+    })
+}
+
+/// [`workgroup`] with `backward` filling the block's samples in (the twin
+/// one sample at a time, the lane engine W at a time); the sums over the
+/// block that follow are the same for both.
+pub(crate) fn workgroup_with(
+    d: &ShaderDims,
+    p: &GradParams,
+    inp: &GradInputs,
+    block: usize,
+    row: &mut [f32],
+    backward: impl FnOnce(&BlockLayout, &mut Block, &Gathered),
+) {
     let l = BlockLayout::new(d);
     let nb = d.grad_block() as usize;
     let mut blk = Block {
@@ -254,19 +286,20 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
     let first = agent * p.batch as usize + p.mb_start as usize + local * nb;
     // A block holds at most GRAD_THREADS samples of at most 4 + 16 features.
-    let mut trs = [Transition::default(); GRAD_THREADS as usize];
-    let mut ars = [[0.0f32; 2]; GRAD_THREADS as usize];
-    let mut xs = [0.0f32; GRAD_THREADS as usize * 20];
+    let mut g = Gathered {
+        count,
+        agent,
+        trs: [Transition::default(); GRAD_THREADS as usize],
+        ars: [[0.0f32; 2]; GRAD_THREADS as usize],
+        xs: [0.0f32; GRAD_THREADS as usize * 20],
+    };
     for (j, &sample) in inp.perm[first..first + count].iter().enumerate() {
         let sample = sample as usize;
-        trs[j] = inp.transitions[sample];
-        ars[j] = inp.adv_ret[sample];
-        xs[j * od..(j + 1) * od].copy_from_slice(&inp.obs[sample * od..(sample + 1) * od]);
+        g.trs[j] = inp.transitions[sample];
+        g.ars[j] = inp.adv_ret[sample];
+        g.xs[j * od..(j + 1) * od].copy_from_slice(&inp.obs[sample * od..(sample + 1) * od]);
     }
-    for j in 0..count {
-        let x = &xs[j * od..(j + 1) * od];
-        sample_backward(d, &l, p, inp, &mut blk, (j, agent), (trs[j], ars[j], x));
-    }
+    backward(&l, &mut blk, &g);
     let net = NetLayout::new(d);
     let (od, n1, n2, na) = (
         d.obs_dim() as usize,
@@ -312,6 +345,15 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
 /// The kernel over buffers in the order of [`crate::bindings::GradBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
+    run_with(d, b, workgroup)
+}
+
+/// [`run`] with `wg` as the workgroup.
+pub(crate) fn run_with(
+    d: &ShaderDims,
+    b: &mut [&mut [u32]],
+    wg: impl Fn(&ShaderDims, &GradParams, &GradInputs, usize, &mut [f32]) + Sync,
+) {
     let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials, agents] = b else {
         unreachable!("grad takes 9 bindings, as super::dispatch checked")
     };
@@ -330,5 +372,5 @@ pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     partials[..(p.agents * p.n_blocks) as usize * row]
         .par_chunks_mut(row)
         .enumerate()
-        .for_each(|(block, out)| workgroup(d, &p, &inp, block, out));
+        .for_each(|(block, out)| wg(d, &p, &inp, block, out));
 }

@@ -1,6 +1,7 @@
 //! Twin of `shaders/shared/mlp.wgsl`: actor and critic forward passes over a
 //! flat parameter slice laid out as in `shaders/shared/layout.wgsl`.
 
+use super::math::{exp, ln};
 use crate::shaders::ShaderDims;
 
 /// Offsets inside one network (shared/layout.wgsl L_*).
@@ -100,9 +101,9 @@ pub fn log_softmax(z: &mut [f32]) {
     }
     let mut sum = 0.0f32;
     for &v in z.iter() {
-        sum += (v - m).exp();
+        sum += exp(v - m);
     }
-    let log_sum = m + sum.ln();
+    let log_sum = m + ln(sum);
     for v in z.iter_mut() {
         *v -= log_sum;
     }
@@ -126,7 +127,7 @@ pub fn sample_action(logp: &[f32], u: f32) -> u32 {
     let mut found = false;
     let mut j = 0;
     while j < logp.len() - 1 && !found {
-        cdf += logp[j].exp();
+        cdf += exp(logp[j]);
         found = u < cdf;
         if found {
             action = j as u32;

@@ -16,6 +16,8 @@ pub mod gae_loop;
 pub mod gae_scan;
 pub mod grad;
 pub mod grad_reduce;
+pub mod lanes;
+pub mod math;
 pub mod mlp;
 pub mod rng;
 pub mod rollout;
@@ -53,6 +55,18 @@ impl<'a, T: Copy> Shared<'a, T> {
         // SAFETY: in bounds; disjoint per invocation (see the type's doc).
         unsafe { self.ptr.add(i).write(v) }
     }
+
+    /// Writes `vals` at `start..start + vals.len()`, one bounds check for all.
+    pub fn write(&self, start: usize, vals: &[T]) {
+        assert!(
+            start <= self.len && vals.len() <= self.len - start,
+            "range {start}..{} out of bounds ({})",
+            start + vals.len(),
+            self.len
+        );
+        // SAFETY: in bounds; disjoint per invocation (see the type's doc).
+        unsafe { std::ptr::copy_nonoverlapping(vals.as_ptr(), self.ptr.add(start), vals.len()) }
+    }
 }
 
 /// Runs `kernel`, built for `dims`, over `workgroups` workgroups with
@@ -77,6 +91,22 @@ pub fn dispatch(
     check_dispatch(kernel, dims, workgroups, &bound)?;
     run_checked(kernel, dims, bindings);
     Ok(())
+}
+
+/// [`run_checked`], with `rollout`, `env_step` and `grad` on the lane engine at
+/// `width` (None: on their scalar twins).
+pub(crate) fn run_engine(
+    kernel: Kernel,
+    dims: &ShaderDims,
+    bindings: &mut [&mut [u32]],
+    width: Option<lanes::width::Width>,
+) {
+    match (kernel, width) {
+        (Kernel::Rollout, Some(w)) => lanes::run_rollout(w, dims, bindings),
+        (Kernel::EnvStep, Some(w)) => lanes::run_env_step(w, dims, bindings),
+        (Kernel::Grad, Some(w)) => lanes::grad::run_grad(w, dims, bindings),
+        _ => run_checked(kernel, dims, bindings),
+    }
 }
 
 /// [`dispatch`] for bindings already checked (the CPU engine checks whole recordings).

@@ -1,0 +1,256 @@
+//! The lane engine against the scalar twins: `rollout` and `env_step` give
+//! the same bits at every lane width this CPU runs, over every dynamics x
+//! generator pair, odd env counts that are no multiple of any width, agents
+//! whose blocks of envs cut lane chunks short, and step ranges split in two.
+
+mod common;
+use common::*;
+use gridnav::config::Config;
+use gridnav::cpu::lanes::width::Width;
+use gridnav::cpu_engine::CpuEngine;
+use gridnav::evaluate::{run_episodes, EvalOptions};
+use gridnav::kernels::{self, Envs, Rollout};
+use gridnav::layout::{AgentParams, EnvParams};
+use gridnav::model::init_params;
+use gridnav::recording::Engine;
+use gridnav::shaders::ShaderDims;
+
+struct Case {
+    cfg: Config,
+    d: ShaderDims,
+    p: EnvParams,
+    agents: Vec<AgentParams>,
+    bank: Vec<u32>,
+}
+
+/// `k` agents of `epa` envs each, with their own seeds and rewards.
+fn case(sets: &[&str], k: u32, epa: u32) -> Case {
+    let maps = format!("{}/tests/data/two-maps.txt", env!("CARGO_MANIFEST_DIR"));
+    let mut all: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    if sets.iter().any(|s| s.contains("\"file\"")) {
+        all.push(format!("env.map_file=\"{maps}\""));
+        all.push("env.width=8".into());
+        all.push("env.height=8".into());
+    }
+    let cfg = Config::default().with_overrides(&all).unwrap();
+    let mut d = cfg.shader_dims();
+    d.agents = k;
+    let bank = gridnav::mapfile::load(&cfg).unwrap();
+    let mut p = cfg.env_params(k * epa, epa);
+    p.file_maps = bank.len() as u32 / d.map_words();
+    let agents = (0..k)
+        .map(|a| AgentParams {
+            seed: cfg.train.seed + 17 * a,
+            goal: cfg.env.goal + a as f32,
+            ..cfg.agent_params()
+        })
+        .collect();
+    Case {
+        cfg,
+        d,
+        p,
+        agents,
+        bank,
+    }
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// Every output of a rollout, floats as bits.
+fn assert_same(what: &str, a: &Rollout, b: &Rollout) {
+    assert_eq!(a.envs.states, b.envs.states, "{what}: env states");
+    assert_eq!(a.envs.maps, b.envs.maps, "{what}: maps");
+    assert_eq!(a.ep_stats, b.ep_stats, "{what}: episode stats");
+    assert_eq!(bits(&a.obs), bits(&b.obs), "{what}: observations");
+    let t = |r: &Rollout| {
+        r.transitions
+            .iter()
+            .map(|t| {
+                (
+                    t.action,
+                    t.logp.to_bits(),
+                    t.value.to_bits(),
+                    t.reward.to_bits(),
+                    t.flags,
+                    t.boot_value.to_bits(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(t(a), t(b), "{what}: transitions");
+    assert_eq!(
+        bits(&a.last_value),
+        bits(&b.last_value),
+        "{what}: last values"
+    );
+}
+
+fn engines() -> Vec<(String, Box<dyn Engine>)> {
+    Width::available()
+        .into_iter()
+        .map(|w| {
+            (
+                w.name().to_string(),
+                Box::new(CpuEngine::with_lanes(Some(w))) as Box<dyn Engine>,
+            )
+        })
+        .collect()
+}
+
+/// Both kernels on the twins and at every width, from the same envs.
+fn check(what: &str, c: &Case) {
+    let mut twins = CpuEngine::with_lanes(None);
+    let envs: Envs = kernels::env_reset(&mut twins, &c.d, &c.p, &c.agents, &c.bank).unwrap();
+    let params: Vec<f32> = (0..c.agents.len() as u32)
+        .flat_map(|a| init_params(&c.d, c.cfg.agent.init, 3 + a))
+        .collect();
+    let (n, t) = (c.p.n_envs as usize, c.p.rollout_len as usize);
+    let mut rng = TestRng::new(11);
+    let actions: Vec<u32> = (0..n * t).map(|_| rng.below(c.d.n_actions)).collect();
+    let rt = kernels::rollout(&mut twins, &c.d, &c.p, &c.agents, &params, &envs).unwrap();
+    let et = kernels::env_step(&mut twins, &c.d, &c.p, &c.agents, &envs, &actions).unwrap();
+    // The test means something only if the rare events happen.
+    let flags = rt.transitions.iter().filter(|t| t.flags != 0).count();
+    assert!(flags > 0, "{what}: no episode ended in the rollout");
+    let reached = rt.transitions.iter().filter(|t| t.reward > 5.0).count();
+    assert!(reached > 0, "{what}: no target was reached");
+    for (name, mut e) in engines() {
+        let rl = kernels::rollout(&mut *e, &c.d, &c.p, &c.agents, &params, &envs).unwrap();
+        assert_same(&format!("{what}, rollout, {name}"), &rl, &rt);
+        let el = kernels::env_step(&mut *e, &c.d, &c.p, &c.agents, &envs, &actions).unwrap();
+        assert_same(&format!("{what}, env_step, {name}"), &el, &et);
+    }
+}
+
+const GENERATORS: [&str; 5] = ["open", "random", "rooms", "maze", "file"];
+
+#[test]
+fn lanes_equal_the_twins_for_every_dynamics_and_generator() {
+    for dynamics in ["grid", "turtlebot"] {
+        for map in GENERATORS {
+            let sets = [
+                format!("env.dynamics=\"{dynamics}\""),
+                format!("env.map=\"{map}\""),
+                "env.rays=5".into(),
+                "env.width=9".into(),
+                "env.height=8".into(),
+                "env.max_steps=23".into(),
+                "env.goal_radius=1.5".into(),
+                "train.rollout_len=53".into(),
+            ];
+            let sets: Vec<&str> = sets.iter().map(|s| s.as_str()).collect();
+            check(&format!("{dynamics} x {map}"), &case(&sets, 1, 37));
+        }
+    }
+}
+
+#[test]
+fn lanes_equal_the_twins_across_agents_sizes_and_greedy_heads() {
+    // Three agents of 19 envs: chunks cut at agent boundaries, 57 envs in all.
+    let c = case(
+        &["env.rays=16", "env.max_steps=31", "train.rollout_len=40"],
+        3,
+        19,
+    );
+    check("3 agents x 19 envs", &c);
+    // Wide maps (two words per row), wide odd hidden layers, no rays.
+    let c = case(
+        &[
+            "env.width=41",
+            "env.height=7",
+            "env.rays=0",
+            "env.max_steps=17",
+            "agent.hidden=[64, 33]",
+            "train.rollout_len=35",
+        ],
+        1,
+        101,
+    );
+    check("41x7 map, hidden [64, 33]", &c);
+    // Fewer envs than one chunk.
+    let c = case(
+        &[
+            "env.dynamics=\"turtlebot\"",
+            "env.width=5",
+            "env.height=4",
+            "env.rays=3",
+            "env.max_steps=9",
+            "env.goal_radius=2.0",
+            "train.rollout_len=30",
+        ],
+        1,
+        3,
+    );
+    check("3 envs", &c);
+}
+
+#[test]
+fn greedy_and_sampled_evaluations_equal_the_twins() {
+    let cfg = Config::default()
+        .with_overrides(&["env.rays=8".into(), "env.max_steps=41".into()])
+        .unwrap();
+    let params = init_params(&cfg.shader_dims(), cfg.agent.init, 9);
+    for greedy in [true, false] {
+        let opts = EvalOptions {
+            episodes: 45,
+            greedy,
+            seed: 5,
+            traced: 3,
+            bank: None,
+        };
+        let mut twins = CpuEngine::with_lanes(None);
+        let want = run_episodes(&cfg, &params, &mut twins, &opts, |_, _| {}).unwrap();
+        for (name, mut e) in engines() {
+            let got = run_episodes(&cfg, &params, &mut *e, &opts, |_, _| {}).unwrap();
+            assert_eq!(got, want, "greedy {greedy}, {name}");
+        }
+    }
+}
+
+/// Whole updates (rollout, GAE, the gradient with samples in lanes, Adam):
+/// the same parameters and metrics, bit for bit, on the twins, at every
+/// width, and on one thread or two.
+#[test]
+fn training_updates_equal_the_twins() {
+    for sets in [
+        &["train.algo=\"ppo\"", "env.rays=8", "env.max_steps=37"][..],
+        &["train.algo=\"a2c\"", "env.rays=3", "agent.hidden=[13, 6]"][..],
+        &[
+            "train.algo=\"ppo\"",
+            "env.dynamics=\"turtlebot\"",
+            "env.rays=5",
+            "train.clip_vloss=true",
+        ][..],
+    ] {
+        let mut all: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        all.extend(
+            [
+                "train.num_envs=43",
+                "train.rollout_len=48",
+                "train.minibatches=3",
+                "train.updates=3",
+            ]
+            .map(String::from),
+        );
+        let cfg = Config::default().with_overrides(&all).unwrap();
+        let train = |e: Box<dyn Engine>| {
+            let mut t = gridnav::trainer::Trainer::new(cfg.clone(), e).unwrap();
+            let metrics: Vec<String> = (0..3)
+                .map(|_| {
+                    let mut m = t.update().unwrap();
+                    m.sps = 0.0;
+                    format!("{m:?}")
+                })
+                .collect();
+            (bits(t.params()), metrics)
+        };
+        let want = train(Box::new(CpuEngine::with_lanes(None)));
+        for (name, e) in engines() {
+            assert_eq!(train(e), want, "{sets:?}, {name}");
+        }
+        let one = CpuEngine::with_threads(1).unwrap();
+        assert_eq!(train(Box::new(one)), want, "{sets:?}, one thread");
+    }
+}
