@@ -137,7 +137,11 @@ mod tests {
         // Into the subnormals, as libm goes.
         let s = exp(-100.0);
         assert!(s > 0.0 && s < f32::MIN_POSITIVE);
-        assert!(((s as f64) / (-100.0f64).exp() - 1.0).abs() < 1e-3);
+        let tiny = f32::from_bits(1) as f64;
+        assert!(
+            ((s as f64) - (-100.0f64).exp()).abs() <= tiny,
+            "exp(-100) = {s:e}"
+        );
     }
 
     #[test]

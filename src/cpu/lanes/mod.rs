@@ -18,6 +18,7 @@
 
 pub(crate) mod grad;
 mod mlp;
+pub mod permute;
 pub mod width;
 
 use mlp::Trunk;
