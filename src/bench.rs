@@ -91,6 +91,55 @@ pub struct Point {
     pub ppo_split: Option<UpdateSplit>,
     /// Engine memory of a training run per env, bytes.
     pub bytes_per_env: Option<f64>,
+    /// The CPU backend on one thread: env_step and rollout (env steps/s), so
+    /// the scaling to all threads is the ratio to the figures above.
+    pub one_thread: Option<OneThread>,
+}
+
+/// Kernel rates of the CPU backend on a pool of one thread.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct OneThread {
+    pub env_steps_per_s: Option<Spread>,
+    pub rollout_steps_per_s: Option<Spread>,
+}
+
+/// env_step and rollout rates of the CPU backend on one thread at N = `n`.
+pub fn measure_one_thread(o: &BenchOptions, n: u32) -> anyhow::Result<OneThread> {
+    let mut engine = crate::cpu_engine::CpuEngine::with_threads(1)?;
+    let (env, rollout) = kernel_rates(&mut engine, o, n)?;
+    Ok(OneThread {
+        env_steps_per_s: env,
+        rollout_steps_per_s: rollout,
+    })
+}
+
+/// env_step and rollout kernel rates at N = `n`.
+fn kernel_rates(
+    engine: &mut dyn Engine,
+    o: &BenchOptions,
+    n: u32,
+) -> anyhow::Result<(Option<Spread>, Option<Spread>)> {
+    let cfg = o.cfg.with_overrides(&[format!("train.num_envs={n}")])?;
+    let d = cfg.shader_dims();
+    let work = n as f64 * cfg.train.rollout_len as f64;
+    let mut rng = HostRng::new(7, 0xBE7C);
+    let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
+    let params = init_params(&d, cfg.agent.init, 1);
+    let bank = crate::mapfile::load(&cfg)?;
+    let mut p = cfg.env_params(n, n);
+    p.file_maps = bank.len() as u32 / d.map_words();
+    let agents = [cfg.agent_params()];
+    let envs = kernels::env_reset(engine, &d, &p, &agents, &bank)?;
+    let env_runs = repeat(engine, o, |e| {
+        kernels::env_step(e, &d, &p, &agents, &envs, &actions).map(|_| ())
+    })?;
+    let rollout_runs = repeat(engine, o, |e| {
+        kernels::rollout(e, &d, &p, &agents, &params, &envs).map(|_| ())
+    })?;
+    Ok((
+        kernel_rate(&env_runs, &[Kernel::EnvStep], work),
+        kernel_rate(&rollout_runs, &[Kernel::Rollout], work),
+    ))
 }
 
 /// Runs `f` warm-up + reps times; returns the measured (profile, wall seconds).
@@ -179,6 +228,7 @@ pub fn measure(
         a2c_sps: None,
         ppo_split: None,
         bytes_per_env: None,
+        one_thread: None,
     };
     if n > o.max_train_envs || crate::trainer::check_fits(&cfg, &*engine).is_err() {
         return Ok((point, engine));

@@ -168,8 +168,11 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         let mut points: Vec<Point> = Vec::new();
         for &n in &counts {
             pb.set_message(format!("{} N = {n}", t.adapter));
-            let (p, back) = run(measure(engine, &opts, n))?;
+            let (mut p, back) = run(measure(engine, &opts, n))?;
             engine = back;
+            if t.backend == "cpu" {
+                p.one_thread = Some(run(gridnav::bench::measure_one_thread(&opts, n))?);
+            }
             pb.inc(1);
             if !out.json && !out.quiet {
                 pb.suspend(|| println!("{}", row(&t.adapter, &p)));
