@@ -14,7 +14,7 @@ use crate::consts::{
 };
 use crate::layout::*;
 use crate::metrics::Metrics;
-use crate::model::init_params;
+use crate::model::{init_params, HostRng};
 use crate::recording::{BufferId, BufferKind, DownloadId, Downloads, Engine, Recording};
 use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
@@ -740,11 +740,10 @@ impl Trainer {
             // draws it, placed at their indices in the shared [T][N] buffers.
             for (k, a) in self.agents.iter().enumerate() {
                 let order = permutation(self.sizes.batch, a.cfg.train.seed, update, epoch);
-                use rayon::prelude::*;
                 let out = &mut perm[k * order.len()..(k + 1) * order.len()];
-                out.par_iter_mut()
-                    .zip(order.par_iter())
-                    .for_each(|(o, &i)| *o = agent_sample(k as u32, i, n, e));
+                for (o, i) in out.iter_mut().zip(order) {
+                    *o = agent_sample(k as u32, i, n, e);
+                }
             }
             rec.upload(b.perm, &perm);
             if gradp.norm_adv == 1 {
@@ -999,13 +998,16 @@ pub fn check_fits(cfg: &Config, engine: &dyn Engine) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub use crate::cpu::lanes::permute::PermutationKey;
-
-/// The epoch's sample order, a counter-based permutation of `0..batch`
-/// keyed by (seed, update, epoch): sample `i` goes to
-/// [`PermutationKey::index`] of it. Every index is computed on its own, so
-/// the order is drawn on threads and in SIMD lanes (and could be computed
-/// inside a kernel), and it does not depend on how many of either.
+/// The epoch's sample order: a Fisher-Yates shuffle seeded by (seed, update, epoch).
 pub fn permutation(batch: u32, seed: u32, update: u32, epoch: u32) -> Vec<u32> {
-    PermutationKey::new(batch, seed, update, epoch).permutation()
+    let mut rng = HostRng::new(
+        seed as u64,
+        0x5EED_0000_0000 | ((update as u64) << 16) | epoch as u64,
+    );
+    let mut perm: Vec<u32> = (0..batch).collect();
+    for i in (1..batch as usize).rev() {
+        let j = rng.below(i as u32 + 1) as usize;
+        perm.swap(i, j);
+    }
+    perm
 }

@@ -18,7 +18,6 @@
 
 pub(crate) mod grad;
 mod mlp;
-pub mod permute;
 pub mod width;
 
 use mlp::Trunk;
