@@ -10,6 +10,9 @@
 //! The GPU kernels keep WGSL's `exp`/`log`; the GPU-vs-twin tests compare them
 //! within their tolerances (1e-5 and wider), far above these functions' error.
 
+// The constants are Cephes' as published; each rounds to the f32 it names.
+#![allow(clippy::excessive_precision)]
+
 /// Rounds to the nearest integer (ties to even) for |x| < 2^22, by the
 /// 1.5 * 2^23 trick: plain adds, which every vector unit has.
 #[inline(always)]
@@ -33,7 +36,7 @@ pub fn exp(x: f32) -> f32 {
     const C1: f32 = 0.693_359_375;
     const C2: f32 = -2.121_944_4e-4;
     // Outside this range the result is already inf or 0; clamping keeps n small.
-    let xc = x.max(-104.0).min(89.0);
+    let xc = x.clamp(-104.0, 89.0);
     let n = round_small(xc * LOG2E);
     let r = xc - n * C1 - n * C2;
     let z = r * r;

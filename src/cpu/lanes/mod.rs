@@ -542,7 +542,7 @@ fn chunk_main<const W: usize>(c: &Ctx, ch: Chunk) {
         states,
         maps,
         stats,
-        mut last,
+        last,
     } = ch;
     let agent = env0 / p.envs_per_agent;
     let a = &c.agents[agent as usize];
@@ -653,7 +653,7 @@ fn chunk_main<const W: usize>(c: &Ctx, ch: Chunk) {
         st.steps = st.steps.wrapping_add(steps);
     }
     if let (Some(last), Policy::Params(params), true) =
-        (last.as_deref_mut(), c.policy, range.t_end == p.rollout_len)
+        (last, c.policy, range.t_end == p.rollout_len)
     {
         observe(d, p, &lm, &s, &mut obs);
         trunk.forward(d, params, critic, &obs);
