@@ -1,6 +1,6 @@
 //! The lane engine: the CPU backend's `rollout` and `env_step`, W envs at a
 //! time in SIMD lanes ([`width`] picks W at run time), and `grad`, W samples
-//! at a time ([`grad`]).
+//! at a time (`lanes::grad`).
 //!
 //! A chunk of W envs of one agent is loaded from the shared buffer layout into
 //! lanes (structure of arrays) at the start of a step range and stored back at
