@@ -254,3 +254,99 @@ fn training_updates_equal_the_twins() {
         assert_eq!(train(Box::new(one)), want, "{sets:?}, one thread");
     }
 }
+
+/// `env_step` with `obs_after` (each slot the observation after its step,
+/// after the auto-reset), over step ranges split in three: observations,
+/// transitions, states, maps and stats equal the twins' at every width.
+#[test]
+fn obs_after_equals_the_twins() {
+    use gridnav::bindings::EnvStepBindings;
+    use gridnav::consts::ENV_THREADS;
+    use gridnav::kernels::bank_words;
+    use gridnav::recording::{BufferKind, Recording};
+    use gridnav::shaders::step_ranges;
+    for dynamics in ["grid", "turtlebot"] {
+        let dyn_set = format!("env.dynamics=\"{dynamics}\"");
+        let c = case(
+            &[
+                &dyn_set,
+                "env.map=\"rooms\"",
+                "env.rays=6",
+                "env.max_steps=13",
+                "train.rollout_len=31",
+            ],
+            1,
+            45,
+        );
+        let (n, t) = (c.p.n_envs as usize, c.p.rollout_len as usize);
+        let od = c.d.obs_dim() as usize;
+        let mut twins = CpuEngine::with_lanes(None);
+        let envs = kernels::env_reset(&mut twins, &c.d, &c.p, &c.agents, &c.bank).unwrap();
+        let mut rng = TestRng::new(23);
+        let actions: Vec<u32> = (0..n * t).map(|_| rng.below(c.d.n_actions)).collect();
+        let run = |e: &mut dyn Engine| {
+            let mut rec = Recording::default();
+            let mut buf = |bytes: usize, kind| e.create_buffer("b", bytes as u64, kind).unwrap();
+            let envp = buf(std::mem::size_of::<EnvParams>(), BufferKind::Uniform);
+            let agents = buf(std::mem::size_of::<AgentParams>(), BufferKind::Uniform);
+            let state = buf(
+                n * std::mem::size_of::<gridnav::layout::EnvState>(),
+                BufferKind::Storage,
+            );
+            let maps = buf(envs.maps.len() * 4, BufferKind::Storage);
+            let bank = buf(bank_words(&envs.bank).len() * 4, BufferKind::Storage);
+            let stats = buf(n * 32, BufferKind::Storage);
+            let acts = buf(actions.len() * 4, BufferKind::Storage);
+            let obs = buf(t * n * od * 4, BufferKind::Storage);
+            let trans = buf(t * n * 24, BufferKind::Storage);
+            let ranges: Vec<_> = step_ranges(t as u32, 11)
+                .into_iter()
+                .map(|mut r| {
+                    r.obs_after = 1;
+                    (buf(16, BufferKind::Uniform), r)
+                })
+                .collect();
+            rec.upload(envp, &[c.p]);
+            rec.upload(agents, &c.agents);
+            rec.upload(state, &envs.states);
+            rec.upload(maps, &envs.maps);
+            rec.upload(bank, bank_words(&envs.bank));
+            rec.upload(acts, &actions);
+            for (range, r) in ranges {
+                rec.upload(range, &[r]);
+                rec.dispatch(
+                    &c.d,
+                    (n as u32).div_ceil(ENV_THREADS),
+                    EnvStepBindings {
+                        envp,
+                        env_state: state,
+                        maps,
+                        ep_stats: stats,
+                        actions: acts,
+                        obs_buf: obs,
+                        transitions: trans,
+                        range,
+                        map_bank: bank,
+                        agents,
+                    },
+                );
+            }
+            let ids = [obs, trans, state, maps, stats].map(|b| rec.download(b));
+            let mut out = e.run(&rec).unwrap();
+            let obs: Vec<f32> = out.take(ids[0], t * n * od).unwrap();
+            let trans: Vec<gridnav::layout::Transition> = out.take(ids[1], t * n).unwrap();
+            let states: Vec<gridnav::layout::EnvState> = out.take(ids[2], n).unwrap();
+            let maps: Vec<u32> = out.take(ids[3], envs.maps.len()).unwrap();
+            let stats: Vec<gridnav::layout::EpisodeStats> = out.take(ids[4], n).unwrap();
+            (bits(&obs), trans, states, maps, stats)
+        };
+        let want = run(&mut twins);
+        assert!(
+            want.1.iter().any(|t| t.flags != 0),
+            "{dynamics}: no episode ended"
+        );
+        for (name, mut e) in engines() {
+            assert!(run(&mut *e) == want, "obs_after, {dynamics}, {name}");
+        }
+    }
+}

@@ -578,15 +578,23 @@ fn chunk_main<const W: usize>(c: &Ctx, ch: Chunk) {
     let mut logp = [[0.0f32; W]; 4];
     let mut row = [0.0f32; 16 * MAX_OBS];
     let mut trans = [Transition::default(); 16];
-    for t in range.t_begin as usize..range.t_end as usize {
-        let i0 = t * n + env0 as usize;
-        observe(d, p, &lm, &s, &mut obs);
+    // env_step's obs_after: each slot holds the observation after its step
+    // (after the auto-reset), instead of before it; the rollout ignores it.
+    let after = matches!(c.policy, Policy::Given(_)) && range.obs_after == 1;
+    let write_obs = |obs: &[[f32; W]; MAX_OBS], row: &mut [f32; 16 * MAX_OBS], i0: usize| {
         for l in 0..len {
             for k in 0..od {
                 row[l * od + k] = obs[k][l];
             }
         }
         c.obs.write(i0 * od, &row[..len * od]);
+    };
+    for t in range.t_begin as usize..range.t_end as usize {
+        let i0 = t * n + env0 as usize;
+        if !after {
+            observe(d, p, &lm, &s, &mut obs);
+            write_obs(&obs, &mut row, i0);
+        }
         let mut value = [0.0f32; W];
         let action = match c.policy {
             Policy::Params(params) => {
@@ -647,6 +655,10 @@ fn chunk_main<const W: usize>(c: &Ctx, ch: Chunk) {
             };
         }
         c.transitions.write(i0, &trans[..len]);
+        if after {
+            observe(d, p, &lm, &s, &mut obs);
+            write_obs(&obs, &mut row, i0);
+        }
     }
     let steps = range.t_end.saturating_sub(range.t_begin);
     for st in stats.iter_mut() {
