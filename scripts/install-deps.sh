@@ -3,7 +3,9 @@
 #   always        Mesa's lavapipe (a Vulkan software adapter), when no Vulkan
 #                 driver is present, so the GPU tests have an adapter;
 #   --gl          Mesa's GL through EGL (llvmpipe), for scripts/test-gl.sh;
-#   --validation  the Khronos Vulkan validation layer, for scripts/test-validation.sh.
+#   --validation  the Khronos Vulkan validation layer, for scripts/test-validation.sh;
+#   --mpi         OpenMPI and libclang, to build `--features mpi` (rsmpi runs
+#                 bindgen) and run tests/mpi.rs under mpirun.
 # When everything is there it fetches nothing, so every script may call it.
 set -euo pipefail
 packages=()
@@ -23,8 +25,14 @@ for want in "$@"; do
         packages+=(vulkan-validationlayers)
       fi
       ;;
+    --mpi)
+      if ! command -v mpicc >/dev/null 2>&1 || ! command -v mpirun >/dev/null 2>&1 \
+        || ! ls /usr/lib/llvm-*/lib/libclang.so >/dev/null 2>&1; then
+        packages+=(libopenmpi-dev openmpi-bin libclang-dev)
+      fi
+      ;;
     *)
-      echo "usage: scripts/install-deps.sh [--gl] [--validation]" >&2
+      echo "usage: scripts/install-deps.sh [--gl] [--validation] [--mpi]" >&2
       exit 2
       ;;
   esac

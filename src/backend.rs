@@ -18,7 +18,13 @@ pub struct Opened {
 
 /// The engine `req` asks for; it runs kernels of any network or map size.
 pub fn open(req: &AdapterRequest) -> anyhow::Result<Opened> {
-    let adapter = adapter::select(req)?;
+    open_at(req, adapter::Pick::Best)
+}
+
+/// [`open`] on the adapter `pick` names among those of the best kind (one
+/// GPU per MPI rank).
+pub fn open_at(req: &AdapterRequest, pick: adapter::Pick) -> anyhow::Result<Opened> {
+    let adapter = adapter::select_at(req, pick)?;
     // Left to choose, prefer the CPU twins to a software rasterizer: on
     // lavapipe whole training runs several times slower than on the twins.
     let software = adapter

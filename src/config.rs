@@ -223,6 +223,19 @@ pub struct TrainConfig {
     pub adam_beta2: f64,
     /// Adam epsilon.
     pub adam_eps: f64,
+    /// Fixed shards the envs split into (one agent, data-parallel): each
+    /// computes its own gradient partials, summed in shard order; `mpirun -n R`
+    /// with R dividing it gives the bits of one process. 1: no sharding.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub shards: u32,
+}
+
+fn one() -> u32 {
+    1
+}
+
+fn is_one(v: &u32) -> bool {
+    *v == 1
 }
 
 /// Sizes derived once from a valid config.
@@ -442,6 +455,9 @@ impl Config {
                 pop.agents * (t.num_envs / pop.agents).max(1)
             );
         }
+        if t.shards != 1 {
+            self.check_shards()?;
+        }
         if pop.agents == 1 && pop.sweep.is_empty() {
             return self.sizes_checked().map(|_| ());
         }
@@ -492,6 +508,32 @@ impl Config {
         })
     }
 
+    /// `train.shards`: S shards of equal size, each giving every minibatch
+    /// the same number of samples.
+    fn check_shards(&self) -> anyhow::Result<()> {
+        let (t, s) = (&self.train, self.train.shards);
+        range("train.shards", s, 1, t.num_envs)?;
+        if self.population.agents != 1 || !self.population.sweep.is_empty() {
+            bail!("train.shards = {s} shards one agent's envs: it does not combine with a population (population.agents, population.sweep)");
+        }
+        if t.num_envs % s != 0 {
+            bail!(
+                "train.num_envs = {} does not split into train.shards = {s} equal shards: use a multiple of {s}, e.g. --set train.num_envs={}",
+                t.num_envs,
+                s * (t.num_envs / s).max(1)
+            );
+        }
+        let sizes = self.sizes_checked()?;
+        let per_shard = t.num_envs / s * t.rollout_len;
+        if per_shard % sizes.minibatches != 0 {
+            bail!(
+                "a shard's {per_shard} samples (num_envs / shards * rollout_len) do not split into {} minibatch slices: every minibatch takes the same number from each of the train.shards = {s} shards",
+                sizes.minibatches
+            );
+        }
+        Ok(())
+    }
+
     /// Batch and minibatch sizes of a validated config.
     pub fn sizes(&self) -> Sizes {
         self.sizes_checked().expect("validated config")
@@ -533,6 +575,7 @@ fn apply_sets(table: &mut toml::Table, sets: &[String]) -> anyhow::Result<()> {
 pub(crate) fn known_keys() -> Vec<(String, String)> {
     let mut cfg = Config::default();
     cfg.train.minibatch_size = Some(1);
+    cfg.train.shards = 2;
     cfg.env.map_file = "maps.txt".into();
     let table = toml::Table::try_from(&cfg).expect("a config always serialises");
     let mut keys = Vec::new();
@@ -678,7 +721,7 @@ impl Config {
             inv_hfx: (1.0 / (65536.0 * e.height as f64)) as f32,
             file_maps: 0,
             min_reach: e.min_reach_units(),
-            _pad1: 0,
+            env_offset: 0,
             _pad2: 0,
             _pad3: 0,
             ray_dir,

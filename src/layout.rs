@@ -26,7 +26,9 @@ pub struct EnvParams {
     pub file_maps: u32,
     /// `env.min_reachable` in 1/65536 ([`crate::config::EnvConfig::min_reach_units`]).
     pub min_reach: u32,
-    pub _pad1: u32,
+    /// Index of this engine's first env in the whole run (a shard's first
+    /// env): env random streams are keyed by the run-wide index.
+    pub env_offset: u32,
     pub _pad2: u32,
     pub _pad3: u32,
     pub ray_dir: [[i32; 4]; 16],

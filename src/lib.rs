@@ -24,6 +24,7 @@ pub mod consts;
 pub mod contract;
 pub mod cpu;
 pub mod cpu_engine;
+pub mod dist;
 pub mod evaluate;
 pub mod gpu;
 pub mod kernels;

@@ -12,12 +12,14 @@ use crate::consts::{
     ENV_THREADS, EV_GROUPS, LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL,
     STAT_CLIP_FRAC, STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
+use crate::dist::{shard_permutation, Local, Shards, Transport, SYNC_EVERY};
 use crate::layout::*;
 use crate::metrics::Metrics;
 use crate::model::{init_params, HostRng};
 use crate::recording::{BufferId, BufferKind, DownloadId, Downloads, Engine, Recording};
 use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
+use std::borrow::Cow;
 use std::time::Instant;
 
 /// The engine's buffers for one run; shapes in the comments (K agents, N
@@ -194,8 +196,15 @@ struct AgentState {
 pub struct Trainer {
     cfg: Config,
     dims: ShaderDims,
-    /// Per agent: every agent has the same sizes.
+    /// Per agent (a sharded run: per shard): every agent has the same sizes.
     sizes: Sizes,
+    /// Envs on this engine: all of them, or a sharded run's local shards'.
+    n_envs: u32,
+    /// The kernels' agent blocks (`dims.agents`): the K agents, or a sharded
+    /// run's local shards (one agent's envs, parameters repeated per block).
+    blocks: usize,
+    /// A sharded run's shards on this process and the exchange between them.
+    shards: Option<Shards>,
     engine: Box<dyn Engine>,
     b: Buffers,
     /// `[K][agent_params]`
@@ -234,8 +243,20 @@ impl Trainer {
         engine: Box<dyn Engine>,
         bank: Vec<u32>,
     ) -> anyhow::Result<Self> {
-        let mut trainer = Self::with_buffers(cfg, engine, bank)?;
-        let n = trainer.cfg.train.num_envs;
+        Self::with_map_bank_on(cfg, engine, bank, None)
+    }
+
+    /// [`Trainer::with_map_bank`] as one process of a sharded run
+    /// (`train.shards`): `transport` reaches the other processes (`None`:
+    /// this one holds every shard).
+    pub fn with_map_bank_on(
+        cfg: Config,
+        engine: Box<dyn Engine>,
+        bank: Vec<u32>,
+        transport: Option<Box<dyn Transport>>,
+    ) -> anyhow::Result<Self> {
+        let mut trainer = Self::with_buffers(cfg, engine, bank, transport)?;
+        let n = trainer.n_envs;
         let b = &trainer.b;
         let mut rec = Recording::default();
         rec.dispatch(&trainer.dims, n.div_ceil(ENV_THREADS), b.env_reset());
@@ -259,6 +280,17 @@ impl Trainer {
         cks: &[Checkpoint],
         engine: Box<dyn Engine>,
     ) -> anyhow::Result<Self> {
+        Self::from_checkpoints_on(cfg, cks, engine, None)
+    }
+
+    /// [`Trainer::from_checkpoints`] as one process of a sharded run: the
+    /// checkpoint holds every shard's envs, this process takes its own.
+    pub fn from_checkpoints_on(
+        cfg: Config,
+        cks: &[Checkpoint],
+        engine: Box<dyn Engine>,
+        transport: Option<Box<dyn Transport>>,
+    ) -> anyhow::Result<Self> {
         if cks.is_empty() || cks.len() != cfg.population.agents as usize {
             bail!(
                 "{} agent checkpoints for a population of {}",
@@ -267,7 +299,7 @@ impl Trainer {
             );
         }
         // The maps a file-map run trained on travel with its checkpoints.
-        let mut trainer = Self::with_buffers(cfg, engine, cks[0].bank.clone())?;
+        let mut trainer = Self::with_buffers(cfg, engine, cks[0].bank.clone(), transport)?;
         let p = trainer.dims.agent_params() as usize;
         let e = (trainer.cfg.train.num_envs / trainer.cfg.population.agents) as usize;
         let map_len = 2 * trainer.dims.map_words() as usize;
@@ -310,6 +342,11 @@ impl Trainer {
             maps.extend_from_slice(&ck.maps);
         }
         trainer.update = cks[0].update;
+        if let Some(s) = &trainer.shards {
+            let (first, n) = (s.first_env() as usize, s.local_envs() as usize);
+            states = states[first..first + n].to_vec();
+            maps = maps[first * map_len..(first + n) * map_len].to_vec();
+        }
         let b = &trainer.b;
         let mut rec = Recording::default();
         rec.upload(b.env_state, &states);
@@ -332,8 +369,13 @@ impl Trainer {
             .context("reading the env state back")?;
         let e = (self.cfg.train.num_envs / self.cfg.population.agents) as usize;
         let map_len = 2 * self.dims.map_words() as usize;
-        let states: Vec<EnvState> = out.take(state_id, self.cfg.train.num_envs as usize)?;
-        let maps: Vec<u32> = out.take(maps_id, states.len() * map_len)?;
+        let mut states: Vec<EnvState> = out.take(state_id, self.n_envs as usize)?;
+        let mut maps: Vec<u32> = out.take(maps_id, states.len() * map_len)?;
+        // Every shard's envs, in order: on every rank, since the gather is collective.
+        if let Some(s) = &mut self.shards {
+            states = s.gather(&states)?;
+            maps = s.gather(&maps)?;
+        }
         let p = self.dims.agent_params() as usize;
         let steps_per_update = (e * self.cfg.train.rollout_len as usize) as u64;
         Ok(self
@@ -370,11 +412,23 @@ impl Trainer {
         cfg: Config,
         mut engine: Box<dyn Engine>,
         bank: Vec<u32>,
+        transport: Option<Box<dyn Transport>>,
     ) -> anyhow::Result<Self> {
         cfg.validate()?;
         let agent_cfgs = cfg.agent_configs()?;
-        let k_agents = agent_cfgs.len() as u64;
-        let dims = cfg.shader_dims();
+        let ranks = transport.as_ref().map_or(1, |t| t.ranks());
+        let shards = match cfg.train.shards > 1 || ranks > 1 {
+            true => Some(Shards::new(
+                &cfg,
+                transport.unwrap_or_else(|| Box::new(Local)),
+            )?),
+            false => None,
+        };
+        let mut dims = cfg.shader_dims();
+        if let Some(s) = &shards {
+            dims.agents = s.local;
+        }
+        let k_agents = dims.agents as u64;
         crate::contract::check_dims(&dims)?;
         let mw = dims.map_words() as usize;
         if bank.len() % mw != 0 || (cfg.env.map == crate::config::MapKind::File) == bank.is_empty()
@@ -385,9 +439,15 @@ impl Trainer {
                 cfg.env.map
             );
         }
-        let sizes = agent_cfgs[0].sizes();
+        let mut sizes = agent_cfgs[0].sizes();
         let t = &cfg.train;
-        let (n, tl) = (t.num_envs as u64, t.rollout_len as u64);
+        if let Some(s) = &shards {
+            // Minibatch m takes the m-th slice of every shard's samples.
+            sizes.batch /= s.total;
+            sizes.minibatch /= s.total;
+        }
+        let n_envs = shards.as_ref().map_or(t.num_envs, Shards::local_envs);
+        let (n, tl) = (n_envs as u64, t.rollout_len as u64);
         let p = dims.agent_params() as u64;
         let row = p + N_STATS as u64;
         let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
@@ -407,7 +467,7 @@ impl Trainer {
             agents: uniform(
                 e,
                 "agents",
-                agent_cfgs.len() * std::mem::size_of::<AgentParams>(),
+                k_agents as usize * std::mem::size_of::<AgentParams>(),
             )?,
             params: storage(e, "params", k_agents * p * 4)?,
             env_state: storage(e, "env_state", n * std::mem::size_of::<EnvState>() as u64)?,
@@ -483,12 +543,23 @@ impl Trainer {
         };
         let mut rec = Recording::default();
         let mut envp = cfg.env_params(t.num_envs, envs_per_agent);
+        let mut gaep = cfg.gae_params();
+        let mut agent_params: Vec<AgentParams> =
+            agents.iter().map(|a| a.cfg.agent_params()).collect();
+        if let Some(s) = &shards {
+            // The env kernels see one agent's slice of envs at their run-wide
+            // indices; GAE, explained variance and the gradient see one block per shard.
+            envp = cfg.env_params(n_envs, n_envs);
+            envp.env_offset = s.first_env();
+            gaep.n_envs = n_envs;
+            gaep.envs_per_agent = s.envs;
+            agent_params = vec![agent_params[0]; s.local as usize];
+        }
         envp.file_maps = bank.len() as u32 / dims.map_words();
-        let agent_params: Vec<AgentParams> = agents.iter().map(|a| a.cfg.agent_params()).collect();
         rec.upload(b.envp, &[envp]);
         rec.upload(b.agents, &agent_params);
         rec.upload(b.bank, crate::kernels::bank_words(&bank));
-        rec.upload(b.gaep, &[cfg.gae_params()]);
+        rec.upload(b.gaep, &[gaep]);
         for (id, r) in b.ranges.iter().zip(&step_ranges) {
             rec.upload(*id, &[*r]);
         }
@@ -497,6 +568,9 @@ impl Trainer {
             cfg,
             dims,
             sizes,
+            n_envs,
+            blocks: k_agents as usize,
+            shards,
             engine,
             b,
             params,
@@ -560,6 +634,11 @@ impl Trainer {
         self.update
     }
 
+    /// A sharded run's shards on this process (rank, gradient exchange timings).
+    pub fn shards(&self) -> Option<&Shards> {
+        self.shards.as_ref()
+    }
+
     /// Where the last update's time went.
     pub fn last_timing(&self) -> UpdateTiming {
         self.last_timing
@@ -620,8 +699,14 @@ impl Trainer {
         let (rec, reads) = self.record_rollout_and_advantage();
         let mut rolled_out = false;
         let result = self
-            .learn(update, rec, &mut staged, &mut rolled_out)
-            .and_then(|learned| self.metrics(update, start, reads, learned, &mut staged));
+            .learn(update, rec, &reads, &mut staged, &mut rolled_out)
+            .and_then(|learned| self.metrics(update, start, reads, learned, &mut staged))
+            .and_then(|done| {
+                if let Some(s) = self.shards.as_mut().filter(|_| update % SYNC_EVERY == 0) {
+                    s.check_synced(update, &staged.params, &staged.states[0].adam)?;
+                }
+                Ok(done)
+            });
         match result {
             Ok(done) => {
                 self.update = update;
@@ -649,9 +734,9 @@ impl Trainer {
     /// explained variance's partial sums.
     fn record_rollout_and_advantage(&self) -> (Recording, RolloutReads) {
         let (b, dims) = (&self.b, &self.dims);
-        let n = self.cfg.train.num_envs;
+        let n = self.n_envs;
         let mut rec = Recording::default();
-        rec.upload(b.params, &self.params);
+        rec.upload(b.params, &self.kernel_params(&self.params));
         rec.copy(b.env_state, b.env_state_before);
         rec.copy(b.maps, b.maps_before);
         for r in &b.ranges {
@@ -663,10 +748,25 @@ impl Trainer {
         } else {
             rec.dispatch(dims, n.div_ceil(ENV_THREADS), KernelCall::GaeLoop(b.gae()));
         }
-        let groups = (self.agents.len() * EV_GROUPS) as u32;
+        let groups = (self.blocks * EV_GROUPS) as u32;
         rec.dispatch(dims, groups, b.ev_partials());
         let ev = rec.download(b.ev_out);
-        (rec, RolloutReads { ep_stats, ev })
+        // Shards normalise advantages over every shard's slice, on the host.
+        let adv = (self.shards.is_some() && self.norm_adv()).then(|| rec.download(b.adv_ret));
+        (rec, RolloutReads { ep_stats, ev, adv })
+    }
+
+    fn norm_adv(&self) -> bool {
+        self.cfg.train.norm_adv && self.cfg.train.algo == Algo::Ppo
+    }
+
+    /// `params` (`[K][agent_params]`) as the kernels read them: a sharded
+    /// run's one agent repeated for each of its shard blocks.
+    fn kernel_params<'a>(&self, params: &'a [f32]) -> Cow<'a, [f32]> {
+        match self.agents.len() == self.blocks {
+            true => Cow::Borrowed(params),
+            false => Cow::Owned(params.repeat(self.blocks)),
+        }
     }
 
     /// Puts the envs back as the last rollout found them.
@@ -685,14 +785,16 @@ impl Trainer {
         &mut self,
         update: u32,
         mut rec: Recording,
+        reads: &RolloutReads,
         staged: &mut Staged,
         rolled_out: &mut bool,
     ) -> anyhow::Result<Learned> {
         let t = &self.cfg.train;
         let (b, dims) = (&self.b, &self.dims);
-        let n = t.num_envs;
+        let n = self.n_envs;
         let k_agents = self.agents.len();
-        let e = n / k_agents as u32;
+        let blocks = self.blocks;
+        let e = n / blocks as u32;
         let lrs: Vec<f64> = self
             .agents
             .iter()
@@ -709,7 +811,7 @@ impl Trainer {
         let mb = self.sizes.minibatch;
         let n_blocks = mb.div_ceil(dims.grad_block());
         let mut gradp = GradParams {
-            agents: k_agents as u32,
+            agents: blocks as u32,
             mb_start: 0,
             mb_size: mb,
             mb_index: 0,
@@ -717,7 +819,8 @@ impl Trainer {
             loss: if ppo { LOSS_PPO } else { LOSS_A2C },
             norm_adv: (t.norm_adv && ppo) as u32,
             clip_vloss: (t.clip_vloss && ppo) as u32,
-            inv_mb: 1.0 / mb as f32,
+            // A shard's terms are divided by the run's minibatch, so the shards' rows add up to it.
+            inv_mb: 1.0 / (mb * self.shards.as_ref().map_or(1, |s| s.total)) as f32,
             batch: self.sizes.batch,
             minibatches: self.sizes.minibatches,
             _pad0: 0,
@@ -732,34 +835,68 @@ impl Trainer {
             engine_s: 0.0,
             lrs,
         };
-        let mut perm = vec![0u32; k_agents * self.sizes.batch as usize];
+        let mut perm = vec![0u32; blocks * self.sizes.batch as usize];
         // One agent's parameters before its Adam step (reused by every step).
         let mut before: Vec<f32> = Vec::with_capacity(p);
+        // A sharded run normalises advantages on the host: the rollout goes
+        // out first, alone, to bring them back.
+        let mut advantages = Vec::new();
+        if let Some(adv) = reads.adv {
+            let submitted = Instant::now();
+            let run = self.engine.run(&rec);
+            learned.engine_s += submitted.elapsed().as_secs_f64();
+            let mut out = run?;
+            *rolled_out = true;
+            rec = Recording::default();
+            let pairs: Vec<[f32; 2]> = out.take(adv, n as usize * t.rollout_len as usize)?;
+            advantages = pairs.iter().map(|p| p[0]).collect();
+            learned.first = Some(out);
+        }
         for epoch in 0..t.epochs {
             // Each agent's own shuffle of its own samples, as its single run
-            // draws it, placed at their indices in the shared [T][N] buffers.
-            for (k, a) in self.agents.iter().enumerate() {
-                let order = permutation(self.sizes.batch, a.cfg.train.seed, update, epoch);
+            // draws it, placed at their indices in the shared [T][N] buffers;
+            // a sharded run's shards each shuffle their own.
+            for k in 0..blocks {
+                let order = match &self.shards {
+                    Some(s) => shard_permutation(
+                        self.sizes.batch,
+                        t.seed,
+                        update,
+                        epoch,
+                        s.first + k as u32,
+                    ),
+                    None => permutation(
+                        self.sizes.batch,
+                        self.agents[k].cfg.train.seed,
+                        update,
+                        epoch,
+                    ),
+                };
                 let out = &mut perm[k * order.len()..(k + 1) * order.len()];
                 for (o, i) in out.iter_mut().zip(order) {
                     *o = agent_sample(k as u32, i, n, e);
                 }
             }
             rec.upload(b.perm, &perm);
-            if gradp.norm_adv == 1 {
+            if let (Some(s), true) = (&mut self.shards, gradp.norm_adv == 1) {
+                let norms = s.adv_norms(
+                    &advantages,
+                    &perm,
+                    self.sizes.batch as usize,
+                    mb as usize,
+                    self.sizes.minibatches as usize,
+                )?;
+                rec.upload(b.adv_norm, &norms.repeat(blocks));
+            } else if gradp.norm_adv == 1 {
                 rec.upload(b.gradp, &[gradp]);
-                rec.dispatch(
-                    dims,
-                    k_agents as u32 * self.sizes.minibatches,
-                    b.adv_stats(),
-                );
+                rec.dispatch(dims, blocks as u32 * self.sizes.minibatches, b.adv_stats());
             }
             for m in 0..self.sizes.minibatches {
                 gradp.mb_start = m * mb;
                 gradp.mb_index = m;
                 rec.upload(b.gradp, &[gradp]);
-                rec.dispatch(dims, k_agents as u32 * n_blocks, b.grad());
-                rec.dispatch(dims, (k_agents * row) as u32, b.grad_reduce());
+                rec.dispatch(dims, blocks as u32 * n_blocks, b.grad());
+                rec.dispatch(dims, (blocks * row) as u32, b.grad_reduce());
                 let grad_id = rec.download(b.grad);
                 let submitted = Instant::now();
                 let run = self.engine.run(&rec);
@@ -767,7 +904,10 @@ impl Trainer {
                 let mut out = run?;
                 *rolled_out = true;
                 rec = Recording::default();
-                let all: Vec<f32> = out.take(grad_id, k_agents * row)?;
+                let mut all: Vec<f32> = out.take(grad_id, blocks * row)?;
+                if let Some(s) = &mut self.shards {
+                    all = s.sum_rows(&all, row)?;
+                }
                 if learned.first.is_none() {
                     learned.first = Some(out);
                 }
@@ -815,7 +955,7 @@ impl Trainer {
                         staged.states[0].stopped.as_deref().unwrap_or_default()
                     );
                 }
-                rec.upload(b.params, &staged.params);
+                rec.upload(b.params, &self.kernel_params(&staged.params));
                 learned.steps += 1;
             }
         }
@@ -827,7 +967,7 @@ impl Trainer {
     /// METRICS: the episodes that ended and the explained variance, from the
     /// first submission's downloads, with the loss statistics `learned` summed.
     fn metrics(
-        &self,
+        &mut self,
         update: u32,
         start: Instant,
         reads: RolloutReads,
@@ -841,8 +981,14 @@ impl Trainer {
         let mut first = learned
             .first
             .context("an update has at least one minibatch")?;
-        let ep: Vec<EpisodeStats> = first.take(reads.ep_stats, n as usize)?;
-        let ev: Vec<[f32; 4]> = first.take(reads.ev, k_agents * EV_GROUPS)?;
+        let mut ep: Vec<EpisodeStats> = first.take(reads.ep_stats, self.n_envs as usize)?;
+        let mut ev: Vec<[f32; 4]> = first.take(reads.ev, self.blocks * EV_GROUPS)?;
+        // Every shard's, in shard order (so every rank computes the same metrics).
+        if let Some(s) = &mut self.shards {
+            ep = s.gather(&ep)?;
+            ev = s.gather(&ev)?;
+        }
+        let groups = ev.len() / k_agents;
         if let Some(short) = ep.iter().position(|s| s.steps != tl) {
             bail!(
                 "update {update}: env {short} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",
@@ -856,7 +1002,7 @@ impl Trainer {
             engine_s: learned.engine_s,
         };
         let agent_steps = e as u64 * tl as u64;
-        let batch = self.sizes.batch as f64;
+        let batch = (e as u64 * tl as u64) as f64;
         let steps = learned.steps as f64;
         let mut all_episodes = 0u32;
         let mut agent_metrics = Vec::with_capacity(k_agents);
@@ -878,7 +1024,7 @@ impl Trainer {
             }
             s.episodes += episodes;
             all_episodes += episodes as u32;
-            let rows = &ev[k * EV_GROUPS..(k + 1) * EV_GROUPS];
+            let rows = &ev[k * groups..(k + 1) * groups];
             let sum = |c: usize| rows.iter().map(|r| r[c] as f64).sum::<f64>();
             let var_y = sum(1) / batch - (sum(0) / batch).powi(2);
             let var_e = sum(3) / batch - (sum(2) / batch).powi(2);
@@ -933,6 +1079,8 @@ struct RolloutReads {
     ep_stats: DownloadId,
     /// `[K][EV_GROUPS]` explained-variance partial sums.
     ev: DownloadId,
+    /// A sharded run's `[T][N]` (advantage, return), for the host's normalisation.
+    adv: Option<DownloadId>,
 }
 
 /// What LEARN gathered over an update's minibatches.

@@ -156,7 +156,7 @@ fn host_structs_match_naga_layout() {
             inv_hfx,
             file_maps,
             min_reach,
-            _pad1,
+            env_offset,
             _pad2,
             _pad3,
             ray_dir

@@ -13,17 +13,18 @@ const MAZE_H: u32 = (MAP_H + 1u) / 2u;
 
 // Agent k's envs are a contiguous block, keyed by their index inside it and by
 // the agent's own seed, so agent k of a population draws exactly what a
-// single-agent run with that seed draws.
+// single-agent run with that seed draws. A sharded run's engine holds a slice
+// of one agent's envs: env_offset makes the key the run-wide env index.
 fn env_rand(env: u32, episode: u32, step: u32, draw: u32) -> u32 {
     let agent = env / envp.envs_per_agent;
-    let local = env - agent * envp.envs_per_agent;
+    let local = env - agent * envp.envs_per_agent + envp.env_offset;
     return rng_u32(agents[agent].seed, local, episode, step, draw);
 }
 
 // env_rand's key for (episode, step): map draws share one, hashed once per map.
 fn env_key(env: u32, episode: u32, step: u32) -> u32 {
     let agent = env / envp.envs_per_agent;
-    let local = env - agent * envp.envs_per_agent;
+    let local = env - agent * envp.envs_per_agent + envp.env_offset;
     return rng_key(agents[agent].seed, local, episode, step);
 }
 

@@ -24,7 +24,9 @@ struct EnvParams {
     file_maps: u32,
     // env.min_reachable in 1/65536: the smallest start region, as a fraction of the free cells.
     min_reach: u32,
-    _pad1: u32,
+    // Index of this engine's first env in the whole run (a shard of an MPI
+    // rank): env random streams are keyed by the run-wide index.
+    env_offset: u32,
     _pad2: u32,
     _pad3: u32,
     // (dx, dy, 0, 0): direction of each ray as 16.16 fixed point, scaled to a half-cell step.

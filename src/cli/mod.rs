@@ -3,6 +3,8 @@
 
 pub mod bench;
 pub mod eval;
+#[cfg(feature = "mpi")]
+pub mod ranks;
 pub mod train;
 
 use anyhow::Context;
@@ -21,6 +23,26 @@ pub struct DeviceArgs {
     /// Adapter whose name contains NAME, case-insensitive [also WGPU_ADAPTER_NAME]
     #[arg(long, value_name = "NAME", global = true)]
     pub adapter: Option<String>,
+    /// The I-th adapter of the best kind, e.g. one GPU per MPI rank [default: the best; under MPI: the rank's local rank; also GRIDNAV_ADAPTER_INDEX]
+    #[arg(long, value_name = "I", global = true)]
+    pub adapter_index: Option<usize>,
+}
+
+impl DeviceArgs {
+    /// `--adapter-index`, else `GRIDNAV_ADAPTER_INDEX`, else `fallback`.
+    pub fn pick(&self, fallback: adapter::Pick) -> anyhow::Result<adapter::Pick> {
+        if let Some(i) = self.adapter_index {
+            return Ok(adapter::Pick::Index(i));
+        }
+        match std::env::var("GRIDNAV_ADAPTER_INDEX") {
+            Ok(v) if !v.trim().is_empty() => {
+                v.trim().parse().map(adapter::Pick::Index).map_err(|_| {
+                    anyhow::anyhow!("GRIDNAV_ADAPTER_INDEX={v} is not an adapter index (0, 1, ...)")
+                })
+            }
+            _ => Ok(fallback),
+        }
+    }
 }
 
 #[derive(clap::Args, Clone, Default)]
@@ -146,11 +168,22 @@ impl Output {
 
 /// The engine on the requested adapter (for kernels of any size), saying so on stderr.
 pub fn open_device(device: &DeviceArgs, out: Output) -> Result<Opened, Failure> {
+    open_device_at(device, out, adapter::Pick::Best)
+}
+
+/// [`open_device`], with `fallback` the adapter choice when neither
+/// `--adapter-index` nor `GRIDNAV_ADAPTER_INDEX` is given.
+pub fn open_device_at(
+    device: &DeviceArgs,
+    out: Output,
+    fallback: adapter::Pick,
+) -> Result<Opened, Failure> {
     let req = input(AdapterRequest::from_flags_and_env(
         device.backend,
         device.adapter.clone(),
     ))?;
-    let opened = input(backend::open(&req))?;
+    let pick = input(device.pick(fallback))?;
+    let opened = input(backend::open_at(&req, pick))?;
     if let Some(note) = &opened.fallback_note {
         if !out.quiet {
             eprintln!("{note}");

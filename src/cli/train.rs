@@ -23,7 +23,7 @@ pub struct TrainArgs {
 }
 
 /// The run the flags ask for: a new one from the config flags, or a resume.
-fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
+pub fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
     if let Some(from) = &a.resume {
         let c = &a.cfg;
         if c.preset.is_some()
@@ -62,17 +62,29 @@ fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
 }
 
 pub fn train(a: TrainArgs) -> Result<(), Failure> {
+    #[cfg(feature = "mpi")]
+    if gridnav::dist::mpi::launched() {
+        return super::ranks::train(a);
+    }
     let out = a.output;
     let plan = plan(&a)?;
     let opened = open_device(&a.device, out)?;
-    let mut r = Run::start(plan, opened)?;
+    let r = Run::start(plan, opened)?;
+    drive(r, out, true)
+}
+
+/// Runs `r` to its end with the display `out` asks for; `ctrl_c` installs
+/// the Ctrl-C handler (an MPI job leaves SIGINT to mpirun).
+pub fn drive(mut r: Run, out: Output, ctrl_c: bool) -> Result<(), Failure> {
     if !out.quiet {
         for note in r.notes() {
             eprintln!("{note}");
         }
         eprintln!("{}", r.start_line());
     }
-    run(r.stop_on_ctrl_c().context("installing the Ctrl-C handler"))?;
+    if ctrl_c {
+        run(r.stop_on_ctrl_c().context("installing the Ctrl-C handler"))?;
+    }
     let (start, total) = (r.start_update(), r.total_updates());
     let pb = out.progress((total - start) as u64, "updates");
     let mut stdout = std::io::stdout().lock();
@@ -86,7 +98,11 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         }
     }
     let dir = r.dir().to_path_buf();
+    let exchange = r.trainer().shards().map(exchange_line);
     let summary = r.finish()?;
+    if let (Some(line), false) = (exchange, out.quiet || out.json) {
+        eprintln!("{line}");
+    }
     if summary.status == Status::Interrupted {
         pb.abandon();
         return Err(Failure::Interrupted(format!(
@@ -166,4 +182,22 @@ fn saved_lines(summary: &RunSummary, dir: &Path) {
             .to_string()
     });
     eprintln!("run saved in {}: {files}, {ck}", dir.display());
+}
+
+/// What a sharded run's gradient exchange cost (measured on this process).
+fn exchange_line(s: &gridnav::dist::Shards) -> String {
+    let e = s.exchange();
+    format!(
+        "{} shards over {} ({} here): gradient exchange {} us per minibatch (median of {}), {} bytes sent and {} gathered",
+        s.total,
+        match s.ranks() {
+            1 => "1 process".to_string(),
+            r => format!("{r} MPI ranks"),
+        },
+        s.local,
+        e.median_us().map_or("-".into(), |us| format!("{us:.1}")),
+        e.micros.len(),
+        e.bytes_sent,
+        e.bytes_gathered
+    )
 }

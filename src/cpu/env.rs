@@ -29,14 +29,14 @@ pub struct StepResult {
 impl Env<'_> {
     pub fn env_rand(&self, episode: u32, step: u32, draw: u32) -> u32 {
         let agent = self.env / self.p.envs_per_agent;
-        let local = self.env - agent * self.p.envs_per_agent;
+        let local = self.env - agent * self.p.envs_per_agent + self.p.env_offset;
         rng_u32(self.agents[agent as usize].seed, local, episode, step, draw)
     }
 
     /// WGSL: `env_key`.
     fn env_key(&self, episode: u32, step: u32) -> u32 {
         let agent = self.env / self.p.envs_per_agent;
-        let local = self.env - agent * self.p.envs_per_agent;
+        let local = self.env - agent * self.p.envs_per_agent + self.p.env_offset;
         rng_key(self.agents[agent as usize].seed, local, episode, step)
     }
 

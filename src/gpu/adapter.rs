@@ -122,6 +122,24 @@ pub fn describe(info: &wgpu::AdapterInfo) -> String {
 /// The adapter to run on, or `None` for the CPU backend (asked for, or no adapter at all).
 /// A named adapter or an explicit backend that does not exist is an error.
 pub fn select(req: &AdapterRequest) -> anyhow::Result<Option<wgpu::Adapter>> {
+    select_at(req, Pick::Best)
+}
+
+/// Which of several adapters of the same kind a process takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pick {
+    /// The best one.
+    Best,
+    /// The i-th of the adapters of the best one's kind (type and backend), in
+    /// wgpu's order; an index past them is an error (`--adapter-index`).
+    Index(usize),
+    /// An MPI rank's local rank on its node: the i-th of them, wrapping
+    /// round when there are more ranks than adapters.
+    LocalRank(usize),
+}
+
+/// [`select`], taking the adapter `pick` names among those of the best kind.
+pub fn select_at(req: &AdapterRequest, pick: Pick) -> anyhow::Result<Option<wgpu::Adapter>> {
     if req.backend == BackendChoice::Cpu {
         return Ok(None);
     }
@@ -137,8 +155,30 @@ pub fn select(req: &AdapterRequest) -> anyhow::Result<Option<wgpu::Adapter>> {
         }
         None => all.clone(),
     };
-    if let Some(a) = matching.into_iter().next() {
-        return Ok(Some(a));
+    if let Some(best) = matching.first().map(|a| a.get_info()) {
+        let kind: Vec<&wgpu::Adapter> = matching
+            .iter()
+            .filter(|a| {
+                let i = a.get_info();
+                (i.device_type, i.backend) == (best.device_type, best.backend)
+            })
+            .collect();
+        let i = match pick {
+            Pick::Best => 0,
+            Pick::LocalRank(r) => r % kind.len(),
+            Pick::Index(i) if i < kind.len() => i,
+            Pick::Index(i) => {
+                return Err(anyhow!(
+                    "--adapter-index {i}: there are {} adapters of the kind {} ({:?}, {:?}); use 0..={}",
+                    kind.len(),
+                    best.name,
+                    best.device_type,
+                    best.backend,
+                    kind.len() - 1
+                ))
+            }
+        };
+        return Ok(Some(kind[i].clone()));
     }
     let seen = if all.is_empty() {
         "none".to_string()

@@ -20,12 +20,14 @@
 //! ```
 
 mod curve;
+mod follower;
 mod population;
 mod resume;
 pub mod summary;
 mod trained;
 
 pub use curve::{curve_points, curve_title, write_curve};
+pub use follower::follow;
 pub use population::sweep_values;
 pub use summary::{RunSummary, Status, SCHEMA_VERSION};
 pub use trained::{held_out_maps, Trained, EVAL_SEED_OFFSET};
@@ -33,6 +35,7 @@ pub use trained::{held_out_maps, Trained, EVAL_SEED_OFFSET};
 use crate::backend::Opened;
 use crate::checkpoint::Checkpoint;
 use crate::config::{value_name, Config};
+use crate::dist::Transport;
 use crate::metrics::Metrics;
 use crate::run_dir::{MetricsLog, RunDir};
 use crate::tensorboard::TensorBoardLog;
@@ -162,6 +165,39 @@ impl Plan {
     pub fn config(&self) -> &Config {
         &self.cfg
     }
+
+    /// The trainer this plan starts (or resumes) on `engine`; `notes` gets a
+    /// line when the checkpoint was written on another engine.
+    fn trainer(
+        &self,
+        engine: Box<dyn crate::recording::Engine>,
+        transport: Option<Box<dyn Transport>>,
+        notes: &mut Vec<String>,
+    ) -> Result<Trainer, RunError> {
+        input(check_fits(&self.cfg, &*engine))?;
+        let cfg = self.cfg.clone();
+        match &self.resume {
+            Some(r) => {
+                let (ck, path) = &r.cks[0];
+                if ck.engine != engine.results_id() {
+                    notes.push(format!(
+                        "note: {} was written on {}, resuming on {}: the run goes on, but not bit for bit as it would have",
+                        path.display(),
+                        ck.engine,
+                        engine.describe()
+                    ));
+                }
+                let cks: Vec<Checkpoint> = r.cks.iter().map(|c| c.0.clone()).collect();
+                failed(Trainer::from_checkpoints_on(cfg, &cks, engine, transport))
+            }
+            None => failed(Trainer::with_map_bank_on(
+                cfg,
+                engine,
+                self.bank.clone(),
+                transport,
+            )),
+        }
+    }
 }
 
 /// The config keys a resume may change ([`Plan::with_changes`]): learning
@@ -256,32 +292,20 @@ impl Run {
     /// checkpoints), then makes or opens the run directory, so a run that
     /// cannot start leaves no directory behind.
     pub fn start(plan: Plan, device: Opened) -> Result<Run, RunError> {
+        Self::start_on(plan, device, None)
+    }
+
+    /// [`Run::start`] as rank 0 of a sharded run (`train.shards`) whose
+    /// other processes run [`follow`] over `transport`: this one alone writes
+    /// the run directory; its checkpoints hold every shard's envs.
+    pub fn start_on(
+        plan: Plan,
+        device: Opened,
+        transport: Option<Box<dyn Transport>>,
+    ) -> Result<Run, RunError> {
         let engine_name = device.engine.describe();
-        input(check_fits(&plan.cfg, &*device.engine))?;
         let mut notes = Vec::new();
-        let trainer = match &plan.resume {
-            Some(r) => {
-                let (ck, path) = &r.cks[0];
-                if ck.engine != device.engine.results_id() {
-                    notes.push(format!(
-                        "note: {} was written on {}, resuming on {engine_name}: the run goes on, but not bit for bit as it would have",
-                        path.display(),
-                        ck.engine
-                    ));
-                }
-                let cks: Vec<Checkpoint> = r.cks.iter().map(|c| c.0.clone()).collect();
-                failed(Trainer::from_checkpoints(
-                    plan.cfg.clone(),
-                    &cks,
-                    device.engine,
-                ))?
-            }
-            None => failed(Trainer::with_map_bank(
-                plan.cfg.clone(),
-                device.engine,
-                plan.bank,
-            ))?,
-        };
+        let trainer = plan.trainer(device.engine, transport, &mut notes)?;
         let dir = match &plan.resume {
             Some(r) => input(r.open_dir())?,
             None => input(RunDir::create(

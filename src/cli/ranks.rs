@@ -1,0 +1,55 @@
+//! `gridnav train` as one rank of an MPI job (feature `mpi`, started by
+//! mpirun/srun): rank 0 runs the [`Run`] and writes the run directory; the
+//! other ranks [`follow`] it, quietly. Each rank picks its adapter by its
+//! local rank unless told (`--adapter-index`, `GRIDNAV_ADAPTER_INDEX`).
+
+use super::train::{drive, plan, TrainArgs};
+use super::{open_device_at, Failure, Output};
+use gridnav::dist::mpi::Mpi;
+use gridnav::dist::Transport;
+use gridnav::gpu::adapter::Pick;
+use gridnav::run::{follow, Run};
+
+pub fn train(a: TrainArgs) -> Result<(), Failure> {
+    let mpi = Mpi::init().map_err(Failure::Run)?;
+    let (rank, ranks) = (mpi.rank(), mpi.ranks());
+    let result = rank_main(&a, &mpi, rank);
+    if let (Err(e), true) = (&result, ranks > 1) {
+        // Bad input is the same on every rank: rank 0 says it, once. Any
+        // other failure is this rank's own: it says so and ends the job, as
+        // the others would wait for it in the next exchange.
+        let (msg, code) = match e {
+            Failure::Input(e) => (format!("error: {e:#}"), 2),
+            Failure::Run(e) => (format!("error: MPI rank {rank} of {ranks}: {e:#}"), 1),
+            Failure::Interrupted(m) => (m.clone(), 130),
+        };
+        if rank == 0 || code != 2 {
+            eprintln!("{msg}");
+        } else {
+            // Let rank 0 print its line before mpirun tears the job down.
+            std::thread::sleep(std::time::Duration::from_secs(1));
+        }
+        // Without MPI_Finalize (which waits for every rank): mpirun ends
+        // the job when one rank exits non-zero.
+        std::process::exit(code);
+    }
+    drop(mpi);
+    result
+}
+
+fn rank_main(a: &TrainArgs, mpi: &Mpi, rank: usize) -> Result<(), Failure> {
+    let out = match rank {
+        0 => a.output,
+        _ => Output::new(true, false),
+    };
+    let plan = plan(a)?;
+    let opened = open_device_at(&a.device, out, Pick::LocalRank(mpi.local_rank()))?;
+    let transport: Box<dyn Transport> = Box::new(mpi.transport());
+    if rank == 0 {
+        let r = Run::start_on(plan, opened, Some(transport))?;
+        drive(r, out, false)
+    } else {
+        follow(plan, opened, transport)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,38 @@
+//! One agent trained on envs split into `train.shards` fixed shards, on one
+//! engine or over many processes (MPI ranks, behind the `mpi` feature).
+//!
+//! A run of S shards is defined by a single process that holds all of
+//! them: each shard computes its own partials of whatever crosses shards
+//! (gradient rows and loss statistics per minibatch, advantage-normalisation
+//! sums per epoch, explained-variance sums, episode statistics), and the
+//! partials are summed in shard order. R processes (R dividing S) each hold
+//! S / R consecutive shards, exchange their partials with an allgather
+//! ([`Transport`]), and run the same sums in the same order, so every rank
+//! gets the single process's bits. MPI's own reductions are not used: with
+//! OpenMPI at 4 or more ranks `MPI_Allreduce` does not add in rank order.
+//!
+//! How a minibatch is drawn with shards: shard s shuffles its own
+//! `num_envs / S * rollout_len` samples with a seed from (seed, update,
+//! epoch, s) ([`shard_permutation`]), and minibatch m of the run is the union
+//! of every shard's m-th slice, so `num_envs / S * rollout_len` must split
+//! into `train.minibatches` slices.
+
+mod shards;
+mod transport;
+
+#[cfg(feature = "mpi")]
+pub mod mpi;
+
+pub use shards::{shard_permutation, ExchangeStats, Shards, SYNC_EVERY};
+pub use transport::{Local, Transport};
+
+/// FNV-1a of `bytes`: a hash every rank computes the same way, whatever
+/// build of the standard library it has (used for config and parameter checks).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}

@@ -1,0 +1,229 @@
+//! This process's shards of a sharded run, and the sums across shards.
+
+use super::{fnv1a, Transport};
+use crate::adam::Adam;
+use crate::config::Config;
+use crate::model::HostRng;
+use anyhow::{bail, Context};
+use bytemuck::Pod;
+use std::time::Instant;
+
+/// Updates between parameter checks against rank 0 (as baselines'
+/// `check_synced`); the check is one 8-byte allgather, so it runs every update.
+pub const SYNC_EVERY: u32 = 1;
+
+/// Gradient exchanges timed (each minibatch's allgather and shard-order sum).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ExchangeStats {
+    /// Bytes this rank sends per minibatch (its shards' gradient rows).
+    pub bytes_sent: u64,
+    /// Bytes every rank receives per minibatch (all shards' rows).
+    pub bytes_gathered: u64,
+    /// Microseconds of each exchange, in order (the first 65,536).
+    pub micros: Vec<f64>,
+}
+
+impl ExchangeStats {
+    /// The median exchange in microseconds, when one happened.
+    pub fn median_us(&self) -> Option<f64> {
+        let mut v = self.micros.clone();
+        v.sort_by(f64::total_cmp);
+        (!v.is_empty()).then(|| v[v.len() / 2])
+    }
+}
+
+/// The shards one process holds: shards `first..first + local` of `total`,
+/// `envs` envs each, envs `first * envs..` of the run.
+pub struct Shards {
+    transport: Box<dyn Transport>,
+    pub total: u32,
+    pub local: u32,
+    pub first: u32,
+    pub envs: u32,
+    exchange: ExchangeStats,
+}
+
+impl Shards {
+    /// This rank's shards of `cfg`'s run; checks that the shards split over
+    /// the ranks and that every rank runs the same config.
+    pub fn new(cfg: &Config, mut transport: Box<dyn Transport>) -> anyhow::Result<Shards> {
+        let (s, r) = (cfg.train.shards, transport.ranks() as u32);
+        if s % r != 0 {
+            bail!(
+                "train.shards = {s} does not split over {r} MPI ranks: run a rank count that divides {s}, or set train.shards to a multiple of {r}"
+            );
+        }
+        let mine = fnv1a(cfg.to_toml().as_bytes());
+        let all: Vec<u64> = gather(&mut *transport, &[mine])?;
+        if let Some(k) = all.iter().position(|h| *h != all[0]) {
+            bail!(
+                "MPI rank {k}'s config differs from rank 0's (hash {:016x} vs {:016x}): start every rank with the same flags, config file and checkpoint",
+                all[k],
+                all[0]
+            );
+        }
+        let local = s / r;
+        Ok(Shards {
+            total: s,
+            local,
+            first: transport.rank() as u32 * local,
+            envs: cfg.train.num_envs / s,
+            transport,
+            exchange: ExchangeStats::default(),
+        })
+    }
+
+    pub fn rank(&self) -> usize {
+        self.transport.rank()
+    }
+
+    pub fn ranks(&self) -> usize {
+        self.transport.ranks()
+    }
+
+    pub fn describe(&self) -> String {
+        self.transport.describe()
+    }
+
+    /// Ends every rank of the job (see [`Transport::abort`]).
+    pub fn abort(&self, code: i32) {
+        self.transport.abort(code)
+    }
+
+    /// Envs on this rank.
+    pub fn local_envs(&self) -> u32 {
+        self.local * self.envs
+    }
+
+    /// This rank's first env in the run.
+    pub fn first_env(&self) -> u32 {
+        self.first * self.envs
+    }
+
+    /// Every rank's `local`, in rank order (so in shard order).
+    pub fn gather<T: Pod>(&mut self, local: &[T]) -> anyhow::Result<Vec<T>> {
+        gather(&mut *self.transport, local)
+    }
+
+    /// The run's gradient row of a minibatch: `local` holds this rank's
+    /// shards' rows (`[local][row]`); every shard's row is gathered and they
+    /// are added in shard order (in f64, rounded once).
+    pub fn sum_rows(&mut self, local: &[f32], row: usize) -> anyhow::Result<Vec<f32>> {
+        let start = Instant::now();
+        let all = self.gather(local)?;
+        let mut sum = vec![0f64; row];
+        for r in all.chunks_exact(row) {
+            for (s, v) in sum.iter_mut().zip(r) {
+                *s += *v as f64;
+            }
+        }
+        let out = sum.into_iter().map(|v| v as f32).collect();
+        let e = &mut self.exchange;
+        if e.micros.len() < 1 << 16 {
+            e.micros.push(start.elapsed().as_secs_f64() * 1e6);
+        }
+        e.bytes_sent = (local.len() * 4) as u64;
+        e.bytes_gathered = (all.len() * 4) as u64;
+        Ok(out)
+    }
+
+    /// Each minibatch's advantage (mean, 1 / (std + 1e-8)) over the union of
+    /// every shard's slice, std unbiased as `adv_stats` computes it.
+    /// `adv[i]` is sample i's advantage on this rank; `perm` is `[local][batch]`
+    /// this epoch's sample order of each local shard, minibatch m at
+    /// `[m * mb, (m + 1) * mb)`.
+    pub fn adv_norms(
+        &mut self,
+        adv: &[f32],
+        perm: &[u32],
+        batch: usize,
+        mb: usize,
+        minibatches: usize,
+    ) -> anyhow::Result<Vec<[f32; 2]>> {
+        let mut sums = Vec::with_capacity(self.local as usize * minibatches * 2);
+        for shard in perm.chunks_exact(batch) {
+            for m in 0..minibatches {
+                let (mut s, mut sq) = (0f64, 0f64);
+                for &i in &shard[m * mb..(m + 1) * mb] {
+                    let a = *adv
+                        .get(i as usize)
+                        .context("a sample index past the batch")?
+                        as f64;
+                    s += a;
+                    sq += a * a;
+                }
+                sums.extend([s, sq]);
+            }
+        }
+        let all = self.gather(&sums)?;
+        let n = (self.total as usize * mb) as f64;
+        Ok((0..minibatches)
+            .map(|m| {
+                let (mut s, mut sq) = (0f64, 0f64);
+                for shard in all.chunks_exact(minibatches * 2) {
+                    s += shard[2 * m];
+                    sq += shard[2 * m + 1];
+                }
+                let mean = s / n;
+                let var = ((sq - n * mean * mean) / (n.max(2.0) - 1.0)).max(0.0);
+                [mean as f32, (1.0 / (var.sqrt() + 1e-8)) as f32]
+            })
+            .collect())
+    }
+
+    /// Fails, naming the rank, when any rank's parameters or Adam state differ
+    /// from rank 0's: the sums are exact, so any difference is a bug or a
+    /// rank on other inputs.
+    pub fn check_synced(&mut self, update: u32, params: &[f32], adam: &Adam) -> anyhow::Result<()> {
+        let mut bytes: Vec<u8> = bytemuck::cast_slice(params).to_vec();
+        bytes.extend_from_slice(bytemuck::cast_slice(&adam.m));
+        bytes.extend_from_slice(bytemuck::cast_slice(&adam.v));
+        bytes.extend_from_slice(&adam.step.to_le_bytes());
+        let all: Vec<u64> = self.gather(&[fnv1a(&bytes)])?;
+        if let Some(k) = all.iter().position(|h| *h != all[0]) {
+            bail!(
+                "after update {update}, MPI rank {k}'s parameters differ from rank 0's (hash {:016x} vs {:016x}): the ranks are out of sync",
+                all[k],
+                all[0]
+            );
+        }
+        Ok(())
+    }
+
+    /// The gradient exchanges so far.
+    pub fn exchange(&self) -> &ExchangeStats {
+        &self.exchange
+    }
+}
+
+fn gather<T: Pod>(t: &mut dyn Transport, local: &[T]) -> anyhow::Result<Vec<T>> {
+    let bytes = t.allgather(bytemuck::cast_slice(local))?;
+    if bytes.len() != local.len() * std::mem::size_of::<T>() * t.ranks() {
+        bail!(
+            "an allgather of {} bytes from {} ranks returned {}",
+            std::mem::size_of_val(local),
+            t.ranks(),
+            bytes.len()
+        );
+    }
+    // The bytes may not be aligned for T.
+    Ok(bytes
+        .chunks_exact(std::mem::size_of::<T>())
+        .map(bytemuck::pod_read_unaligned)
+        .collect())
+}
+
+/// Shard `shard`'s sample order in an epoch: a Fisher-Yates shuffle of its
+/// `batch` samples seeded by (seed, update, epoch, shard).
+pub fn shard_permutation(batch: u32, seed: u32, update: u32, epoch: u32, shard: u32) -> Vec<u32> {
+    let mut rng = HostRng::new(
+        seed as u64 | ((shard as u64 + 1) << 32),
+        0x5AAD_0000_0000 | ((update as u64) << 16) | epoch as u64,
+    );
+    let mut perm: Vec<u32> = (0..batch).collect();
+    for i in (1..batch as usize).rev() {
+        let j = rng.below(i as u32 + 1) as usize;
+        perm.swap(i, j);
+    }
+    perm
+}
