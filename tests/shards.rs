@@ -204,6 +204,7 @@ fn shard_sums_are_the_whole_minibatch_gradient() {
         (ma.actor_loss, mb.actor_loss),
         (ma.critic_loss, mb.critic_loss),
         (ma.entropy, mb.entropy),
+        (ma.grad_norm, mb.grad_norm),
         (
             ma.explained_variance.unwrap(),
             mb.explained_variance.unwrap(),

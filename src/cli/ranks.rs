@@ -38,8 +38,12 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
 }
 
 fn rank_main(a: &TrainArgs, mpi: &Mpi, rank: usize) -> Result<(), Failure> {
+    // OpenMPI hands ranks a pty for stdout: no progress bar, plain lines.
     let out = match rank {
-        0 => a.output,
+        0 => Output {
+            bar: false,
+            ..a.output
+        },
         _ => Output::new(true, false),
     };
     let plan = plan(a)?;

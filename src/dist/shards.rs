@@ -47,27 +47,13 @@ impl Shards {
     /// This rank's shards of `cfg`'s run; checks that the shards split over
     /// the ranks and that every rank runs the same config.
     pub fn new(cfg: &Config, mut transport: Box<dyn Transport>) -> anyhow::Result<Shards> {
-        let (s, r) = (cfg.train.shards, transport.ranks() as u32);
-        if s % r != 0 {
-            bail!(
-                "train.shards = {s} does not split over {r} MPI ranks: run a rank count that divides {s}, or set train.shards to a multiple of {r}"
-            );
-        }
-        let mine = fnv1a(cfg.to_toml().as_bytes());
-        let all: Vec<u64> = gather(&mut *transport, &[mine])?;
-        if let Some(k) = all.iter().position(|h| *h != all[0]) {
-            bail!(
-                "MPI rank {k}'s config differs from rank 0's (hash {:016x} vs {:016x}): start every rank with the same flags, config file and checkpoint",
-                all[k],
-                all[0]
-            );
-        }
-        let local = s / r;
+        check_job(cfg, &mut *transport)?;
+        let local = cfg.train.shards / transport.ranks() as u32;
         Ok(Shards {
-            total: s,
+            total: cfg.train.shards,
             local,
             first: transport.rank() as u32 * local,
-            envs: cfg.train.num_envs / s,
+            envs: cfg.train.num_envs / cfg.train.shards,
             transport,
             exchange: ExchangeStats::default(),
         })
@@ -194,6 +180,27 @@ impl Shards {
     pub fn exchange(&self) -> &ExchangeStats {
         &self.exchange
     }
+}
+
+/// Fails when `cfg`'s shards do not split over the job's ranks, or when a
+/// rank runs another config than rank 0 (every rank gets the same answer).
+pub fn check_job(cfg: &Config, transport: &mut dyn Transport) -> anyhow::Result<()> {
+    let (s, r) = (cfg.train.shards, transport.ranks() as u32);
+    if s % r != 0 {
+        bail!(
+            "train.shards = {s} does not split over {r} MPI ranks: run a rank count that divides {s}, or set train.shards to a multiple of {r}"
+        );
+    }
+    let mine = fnv1a(cfg.to_toml().as_bytes());
+    let all: Vec<u64> = gather(transport, &[mine])?;
+    if let Some(k) = all.iter().position(|h| *h != all[0]) {
+        bail!(
+            "MPI rank {k}'s config differs from rank 0's (hash {:016x} vs {:016x}): start every rank with the same flags, config file and checkpoint",
+            all[k],
+            all[0]
+        );
+    }
+    Ok(())
 }
 
 fn gather<T: Pod>(t: &mut dyn Transport, local: &[T]) -> anyhow::Result<Vec<T>> {

@@ -171,10 +171,13 @@ impl Plan {
     fn trainer(
         &self,
         engine: Box<dyn crate::recording::Engine>,
-        transport: Option<Box<dyn Transport>>,
+        mut transport: Option<Box<dyn Transport>>,
         notes: &mut Vec<String>,
     ) -> Result<Trainer, RunError> {
         input(check_fits(&self.cfg, &*engine))?;
+        if let Some(t) = transport.as_mut() {
+            input(crate::dist::check_job(&self.cfg, &mut **t))?;
+        }
         let cfg = self.cfg.clone();
         match &self.resume {
             Some(r) => {
