@@ -981,21 +981,43 @@ impl Trainer {
         let mut first = learned
             .first
             .context("an update has at least one minibatch")?;
-        let mut ep: Vec<EpisodeStats> = first.take(reads.ep_stats, self.n_envs as usize)?;
+        let ep: Vec<EpisodeStats> = first.take(reads.ep_stats, self.n_envs as usize)?;
         let mut ev: Vec<[f32; 4]> = first.take(reads.ev, self.blocks * EV_GROUPS)?;
-        // Every shard's, in shard order (so every rank computes the same metrics).
-        if let Some(s) = &mut self.shards {
-            ep = s.gather(&ep)?;
-            ev = s.gather(&ev)?;
-        }
-        let groups = ev.len() / k_agents;
         if let Some(short) = ep.iter().position(|s| s.steps != tl) {
             bail!(
-                "update {update}: env {short} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",
+                "update {update}: env {} ran {} of {tl} rollout steps: {} stopped the kernel early (a driver loop limit?); lower env.width/env.height",
+                short as u32 + self.shards.as_ref().map_or(0, Shards::first_env),
                 ep[short].steps,
                 self.engine.describe()
             );
         }
+        // Per block (agent or shard): episodes, return, targets, collisions.
+        let mut ep_sums: Vec<[f64; 4]> = ep
+            .chunks_exact(ep.len() / self.blocks)
+            .map(|block| {
+                let mut s = [0f64; 4];
+                for st in block {
+                    s[0] += st.episodes as f64;
+                    s[1] += st.ret as f64;
+                    s[2] += st.targets as f64;
+                    s[3] += st.collisions as f64;
+                }
+                s
+            })
+            .collect();
+        // Every shard's sums, added in shard order (the same on every rank).
+        if let Some(s) = &mut self.shards {
+            let all = s.gather(&ep_sums)?;
+            let mut total = [0f64; 4];
+            for row in &all {
+                for (t, v) in total.iter_mut().zip(row) {
+                    *t += v;
+                }
+            }
+            ep_sums = vec![total];
+            ev = s.gather(&ev)?;
+        }
+        let groups = ev.len() / k_agents;
         let elapsed = start.elapsed().as_secs_f64();
         let timing = UpdateTiming {
             total_s: elapsed,
@@ -1007,13 +1029,10 @@ impl Trainer {
         let mut all_episodes = 0u32;
         let mut agent_metrics = Vec::with_capacity(k_agents);
         for (k, s) in staged.states.iter_mut().enumerate() {
-            let (mut episodes, mut ret, mut targets, mut collisions) = (0u64, 0.0f64, 0u64, 0u64);
-            for st in &ep[k * e as usize..(k + 1) * e as usize] {
-                episodes += st.episodes as u64;
-                ret += st.ret as f64;
-                targets += st.targets as u64;
-                collisions += st.collisions as u64;
-            }
+            // Counts are whole numbers, exact in f64.
+            let [episodes, ret, targets, collisions] = ep_sums[k];
+            let (episodes, targets, collisions) =
+                (episodes as u64, targets as u64, collisions as u64);
             if episodes > 0 {
                 let n_ep = episodes as f64;
                 s.last_episode_stats = [

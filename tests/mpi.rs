@@ -8,6 +8,7 @@
 
 mod common;
 use common::bin::{stderr_lines, tmp};
+use gridnav::checkpoint::Checkpoint;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -102,10 +103,11 @@ fn succeed(c: Command, secs: u64) -> Output {
     o
 }
 
-/// The run directory's final checkpoint (bytes) and metrics without `sps`.
-fn result(dir: &Path, update: u32) -> (Vec<u8>, Vec<String>) {
+/// The run directory's checkpoint of `update` and its metrics without `sps`.
+fn result(dir: &Path, update: u32) -> (Checkpoint, Vec<String>) {
     let ck = dir.join(format!("checkpoints/update-{update:06}.safetensors"));
-    let ck = std::fs::read(&ck).unwrap_or_else(|e| panic!("{}: {e}", ck.display()));
+    // Compared as loaded: the file's metadata order is a hash map's.
+    let ck = Checkpoint::load(&ck).unwrap_or_else(|e| panic!("{}: {e:#}", ck.display()));
     let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     let sps = csv
         .lines()
@@ -126,7 +128,7 @@ fn result(dir: &Path, update: u32) -> (Vec<u8>, Vec<String>) {
 }
 
 /// The single-process 4-shard run (no MPI).
-fn reference(backend: &str, updates: &str, out: &Path) -> (Vec<u8>, Vec<String>) {
+fn reference(backend: &str, updates: &str, out: &Path) -> (Checkpoint, Vec<String>) {
     let mut c = Command::new(GRIDNAV);
     c.args(train_args(backend, updates, out));
     succeed(c, 300);
@@ -230,7 +232,7 @@ fn a_killed_rank_then_resume_on_other_ranks_matches_an_uninterrupted_run() {
         "mpirun names the dead rank: {lines:?}"
     );
     let (ck, _) = result(&out, 3);
-    assert!(!ck.is_empty());
+    assert_eq!(ck.env_state.len(), 1028, "rank 0 saves every shard's envs");
     assert!(
         !out.join(format!("checkpoints/update-{:06}.safetensors", 30))
             .exists(),
