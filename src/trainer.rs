@@ -705,6 +705,14 @@ impl Trainer {
                 if let Some(s) = self.shards.as_mut().filter(|_| update % SYNC_EVERY == 0) {
                     s.check_synced(update, &staged.params, &staged.states[0].adam)?;
                 }
+                if let Some(s) = self
+                    .shards
+                    .as_mut()
+                    .filter(|_| update == self.cfg.train.updates)
+                {
+                    let row = self.dims.grad_row();
+                    s.probe(&vec![0f32; s.local as usize * row], row)?;
+                }
                 Ok(done)
             });
         match result {

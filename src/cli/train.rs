@@ -188,7 +188,7 @@ fn saved_lines(summary: &RunSummary, dir: &Path) {
 fn exchange_line(s: &gridnav::dist::Shards) -> String {
     let e = s.exchange();
     format!(
-        "{} shards over {} ({} here): gradient exchange {} us per minibatch (median of {}), {} bytes sent and {} gathered",
+        "{} shards over {} ({} here): gradient exchange {} us per minibatch (median of {}; {} us back to back), {} bytes sent and {} gathered",
         s.total,
         match s.ranks() {
             1 => "1 process".to_string(),
@@ -197,6 +197,7 @@ fn exchange_line(s: &gridnav::dist::Shards) -> String {
         s.local,
         e.median_us().map_or("-".into(), |us| format!("{us:.1}")),
         e.micros.len(),
+        e.probe_median_us().map_or("-".into(), |us| format!("{us:.1}")),
         e.bytes_sent,
         e.bytes_gathered
     )

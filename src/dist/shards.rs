@@ -19,17 +19,35 @@ pub struct ExchangeStats {
     pub bytes_sent: u64,
     /// Bytes every rank receives per minibatch (all shards' rows).
     pub bytes_gathered: u64,
-    /// Microseconds of each exchange, in order (the first 65,536).
+    /// Microseconds of each exchange in the run, in order (the first
+    /// 65,536): a rank that finishes its minibatch first also waits here for
+    /// the slowest.
     pub micros: Vec<f64>,
+    /// Microseconds of each of [`PROBES`] exchanges of the same rows run back
+    /// to back at the run's last update, when the ranks are in step: the
+    /// exchange itself, without the wait.
+    pub probe_micros: Vec<f64>,
 }
+
+/// Back-to-back exchanges timed at the run's last update.
+pub const PROBES: usize = 200;
 
 impl ExchangeStats {
     /// The median exchange in microseconds, when one happened.
     pub fn median_us(&self) -> Option<f64> {
-        let mut v = self.micros.clone();
-        v.sort_by(f64::total_cmp);
-        (!v.is_empty()).then(|| v[v.len() / 2])
+        median(&self.micros)
     }
+
+    /// The median back-to-back exchange in microseconds, once probed.
+    pub fn probe_median_us(&self) -> Option<f64> {
+        median(&self.probe_micros)
+    }
+}
+
+fn median(v: &[f64]) -> Option<f64> {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    (!v.is_empty()).then(|| v[v.len() / 2])
 }
 
 /// The shards one process holds: shards `first..first + local` of `total`,
@@ -111,6 +129,28 @@ impl Shards {
         e.bytes_sent = (local.len() * 4) as u64;
         e.bytes_gathered = (all.len() * 4) as u64;
         Ok(out)
+    }
+
+    /// Times [`PROBES`] exchanges of `rows` (this rank's gradient rows) back
+    /// to back; collective, so every rank calls it at the same update.
+    pub fn probe(&mut self, rows: &[f32], row: usize) -> anyhow::Result<()> {
+        // One exchange first, so that every rank starts in step.
+        self.gather(&[0u8])?;
+        let mut micros = Vec::with_capacity(PROBES);
+        for _ in 0..PROBES {
+            let start = Instant::now();
+            let all = self.gather(rows)?;
+            let mut sum = vec![0f64; row];
+            for r in all.chunks_exact(row) {
+                for (s, v) in sum.iter_mut().zip(r) {
+                    *s += *v as f64;
+                }
+            }
+            std::hint::black_box(&sum);
+            micros.push(start.elapsed().as_secs_f64() * 1e6);
+        }
+        self.exchange.probe_micros = micros;
+        Ok(())
     }
 
     /// Each minibatch's advantage (mean, 1 / (std + 1e-8)) over the union of
