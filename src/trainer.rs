@@ -12,7 +12,7 @@ use crate::consts::{
     ENV_THREADS, EV_GROUPS, LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL,
     STAT_CLIP_FRAC, STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
-use crate::dist::{shard_permutation, Local, Shards, Transport, SYNC_EVERY};
+use crate::dist::{shard_permutation, Local, Shards, Transport};
 use crate::layout::*;
 use crate::metrics::Metrics;
 use crate::model::{init_params, HostRng};
@@ -702,7 +702,7 @@ impl Trainer {
             .learn(update, rec, &reads, &mut staged, &mut rolled_out)
             .and_then(|learned| self.metrics(update, start, reads, learned, &mut staged))
             .and_then(|done| {
-                if let Some(s) = self.shards.as_mut().filter(|_| update % SYNC_EVERY == 0) {
+                if let Some(s) = &mut self.shards {
                     s.check_synced(update, &staged.params, &staged.states[0].adam)?;
                 }
                 if let Some(s) = self

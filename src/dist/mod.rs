@@ -23,7 +23,7 @@ mod transport;
 #[cfg(feature = "mpi")]
 pub mod mpi;
 
-pub use shards::{check_job, shard_permutation, ExchangeStats, Shards, SYNC_EVERY};
+pub use shards::{check_job, shard_permutation, ExchangeStats, Shards, PROBES};
 pub use transport::{Local, Transport};
 
 /// FNV-1a of `bytes`: a hash every rank computes the same way, whatever

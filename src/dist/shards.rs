@@ -8,10 +8,6 @@ use anyhow::{bail, Context};
 use bytemuck::Pod;
 use std::time::Instant;
 
-/// Updates between parameter checks against rank 0 (as baselines'
-/// `check_synced`); the check is one 8-byte allgather, so it runs every update.
-pub const SYNC_EVERY: u32 = 1;
-
 /// Gradient exchanges timed (each minibatch's allgather and shard-order sum).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ExchangeStats {
@@ -199,7 +195,8 @@ impl Shards {
 
     /// Fails, naming the rank, when any rank's parameters or Adam state differ
     /// from rank 0's: the sums are exact, so any difference is a bug or a
-    /// rank on other inputs.
+    /// rank on other inputs. Baselines' `check_synced` runs every few
+    /// updates; this is one 8-byte allgather, so the trainer runs it every update.
     pub fn check_synced(&mut self, update: u32, params: &[f32], adam: &Adam) -> anyhow::Result<()> {
         let mut bytes: Vec<u8> = bytemuck::cast_slice(params).to_vec();
         bytes.extend_from_slice(bytemuck::cast_slice(&adam.m));
@@ -245,7 +242,7 @@ pub fn check_job(cfg: &Config, transport: &mut dyn Transport) -> anyhow::Result<
 
 fn gather<T: Pod>(t: &mut dyn Transport, local: &[T]) -> anyhow::Result<Vec<T>> {
     let bytes = t.allgather(bytemuck::cast_slice(local))?;
-    if bytes.len() != local.len() * std::mem::size_of::<T>() * t.ranks() {
+    if bytes.len() != std::mem::size_of_val(local) * t.ranks() {
         bail!(
             "an allgather of {} bytes from {} ranks returned {}",
             std::mem::size_of_val(local),
