@@ -15,20 +15,22 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
     let (rank, ranks) = (mpi.rank(), mpi.ranks());
     let result = rank_main(&a, &mpi, rank);
     if let (Err(e), true) = (&result, ranks > 1) {
-        // Bad input is the same on every rank: rank 0 says it, once. Any
-        // other failure is this rank's own: it says so and ends the job, as
-        // the others would wait for it in the next exchange.
+        // Bad input is mostly the same on every rank: rank 0 says it, once,
+        // and its exit makes mpirun end the job. Another rank waits first,
+        // so it only speaks when the input was bad on it alone (an adapter
+        // index, a file it cannot read). Any other failure is this rank's
+        // own: it says so and ends the job, as the others would wait for it
+        // in the next exchange.
         let (msg, code) = match e {
-            Failure::Input(e) => (format!("error: {e:#}"), 2),
+            Failure::Input(e) if rank == 0 => (format!("error: {e:#}"), 2),
+            Failure::Input(e) => (format!("error: MPI rank {rank} of {ranks}: {e:#}"), 2),
             Failure::Run(e) => (format!("error: MPI rank {rank} of {ranks}: {e:#}"), 1),
             Failure::Interrupted(m) => (m.clone(), 130),
         };
-        if rank == 0 || code != 2 {
-            eprintln!("{msg}");
-        } else {
-            // Let rank 0 print its line before mpirun tears the job down.
-            std::thread::sleep(std::time::Duration::from_secs(1));
+        if rank != 0 && code == 2 {
+            std::thread::sleep(std::time::Duration::from_secs(3));
         }
+        eprintln!("{msg}");
         // Without MPI_Finalize (which waits for every rank): mpirun ends
         // the job when one rank exits non-zero.
         std::process::exit(code);
