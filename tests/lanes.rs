@@ -184,6 +184,21 @@ fn lanes_equal_the_twins_across_agents_sizes_and_greedy_heads() {
         3,
     );
     check("3 envs", &c);
+    // A shard of a sharded run (train.shards): its envs key their random
+    // streams by the run-wide index, env_offset + local index.
+    let mut c = case(
+        &[
+            "env.rays=4",
+            "env.max_steps=19",
+            "env.width=6",
+            "env.height=5",
+            "train.rollout_len=45",
+        ],
+        1,
+        21,
+    );
+    c.p.env_offset = 1000;
+    check("a shard at env 1000", &c);
 }
 
 #[test]

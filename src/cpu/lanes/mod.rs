@@ -546,8 +546,11 @@ fn chunk_main<const W: usize>(c: &Ctx, ch: Chunk) {
     } = ch;
     let agent = env0 / p.envs_per_agent;
     let a = &c.agents[agent as usize];
-    let local: [u32; W] =
-        std::array::from_fn(|l| env0 + l.min(len - 1) as u32 - agent * p.envs_per_agent);
+    // The run-wide env index keys the random streams, as `Env::env_rand` does
+    // (env_offset is a shard's first env).
+    let local: [u32; W] = std::array::from_fn(|l| {
+        env0 + l.min(len - 1) as u32 - agent * p.envs_per_agent + p.env_offset
+    });
     let seeds = (a.seed, local);
     let actor = (agent * d.agent_params()) as usize;
     let critic = actor + d.actor_params() as usize;
