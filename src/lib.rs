@@ -17,6 +17,7 @@ pub mod adam;
 pub mod atomic;
 pub mod backend;
 pub mod bench;
+pub mod bench_learning;
 pub mod bindings;
 pub mod checkpoint;
 pub mod config;

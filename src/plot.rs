@@ -323,6 +323,81 @@ fn draw_population(
     root.present().map_err(plot_err)
 }
 
+/// One configuration's curve over its seeds: at each x (env steps per
+/// agent), the lower quartile, median and upper quartile of the seeds' values.
+pub struct QuartileBand {
+    pub label: String,
+    /// (x, q1, median, q3), x ascending.
+    pub points: Vec<(f64, f64, f64, f64)>,
+}
+
+/// Writes one panel to `path`: for each configuration its median curve over
+/// an interquartile band, so configurations whose bands part are told apart
+/// from ones whose difference is inside the seeds' spread.
+pub fn quartile_bands_png(path: &Path, title: &str, bands: &[QuartileBand]) -> Result<()> {
+    ensure_font()?;
+    let mut rgb = vec![255u8; (WIDTH * HEIGHT * 3) as usize];
+    draw_quartile_bands(&mut rgb, title, bands)
+        .with_context(|| format!("drawing learning curves for {}", path.display()))?;
+    write_png_rgb(path, WIDTH, HEIGHT, &rgb)
+}
+
+fn draw_quartile_bands(rgb: &mut [u8], title: &str, bands: &[QuartileBand]) -> Result<()> {
+    let root = BitMapBackend::with_buffer(rgb, (WIDTH, HEIGHT)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let body = root
+        .titled(title, (FONT, 22).into_font().color(&BLACK))
+        .map_err(plot_err)?;
+    let finite = |b: &QuartileBand| -> Vec<(f64, f64, f64, f64)> {
+        b.points
+            .iter()
+            .copied()
+            .filter(|p| p.0.is_finite() && p.1.is_finite() && p.2.is_finite() && p.3.is_finite())
+            .collect()
+    };
+    let pts: Vec<Vec<(f64, f64, f64, f64)>> = bands.iter().map(finite).collect();
+    let x_range = x_axis_range(pts.iter().flatten().map(|p| p.0));
+    let y_range = y_axis_range(pts.iter().flatten().flat_map(|p| [p.1, p.3]));
+    let empty = pts.iter().all(Vec::is_empty);
+    let mut chart = axes(&body, &x_range, &y_range, "env steps per agent", empty)?;
+    for (i, (band, p)) in bands.iter().zip(&pts).enumerate() {
+        if p.is_empty() {
+            continue;
+        }
+        let colour = SERIES_COLOURS[i % SERIES_COLOURS.len()];
+        let outline: Vec<(f64, f64)> = p
+            .iter()
+            .map(|q| (q.0, q.3))
+            .chain(p.iter().rev().map(|q| (q.0, q.1)))
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                outline,
+                colour.mix(0.15).filled(),
+            )))
+            .map_err(plot_err)?;
+        let style = colour.stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(p.iter().map(|q| (q.0, q.2)), style))
+            .map_err(plot_err)?
+            .label(band.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+    }
+    if !empty {
+        // Learning curves rise to the right: the upper left stays clear.
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .margin(12)
+            .label_font((FONT, 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(170, 170, 170))
+            .draw()
+            .map_err(plot_err)?;
+    }
+    root.present().map_err(plot_err)
+}
+
 type Chart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 

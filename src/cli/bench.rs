@@ -42,6 +42,8 @@ pub struct BenchArgs {
     /// Envs of each agent in the population sweep (--agents)
     #[arg(long, default_value_t = 64)]
     pub envs_per_agent: u32,
+    #[command(flatten)]
+    pub learning: super::bench_learning::LearningArgs,
 }
 
 /// One engine to measure, opened once for every size of the sweep, and its names.
@@ -131,6 +133,15 @@ fn sweep_counts(
 }
 
 pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Failure> {
+    if a.learning.learning {
+        return super::bench_learning::bench_learning(
+            &a.learning,
+            &a.cfg,
+            a.rollout_len,
+            device,
+            out,
+        );
+    }
     let cfg = bench_config(a)?;
     let req = input(AdapterRequest::from_flags_and_env(
         device.backend,

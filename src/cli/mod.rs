@@ -2,6 +2,7 @@
 //! the output mode and the progress bar.
 
 pub mod bench;
+pub mod bench_learning;
 pub mod eval;
 #[cfg(feature = "mpi")]
 pub mod ranks;
