@@ -327,6 +327,12 @@ pub fn read_run(dir: &Path, name: &str) -> anyhow::Result<Vec<Configuration>> {
                 let mut label = name.to_string();
                 for (key, v) in &values {
                     let short = key.strip_prefix("train.").unwrap_or(key);
+                    // Swept f32 settings read back as f64: 0.03 would show as
+                    // 0.029999999329447746; f32's shortest form is the value given.
+                    let v = match v.as_f64() {
+                        Some(f) if !v.is_i64() && !v.is_u64() => (f as f32).to_string(),
+                        _ => v.to_string(),
+                    };
                     label += &format!(" {short}={v}");
                 }
                 groups.push((

@@ -13,14 +13,16 @@ use gridnav::trainer::Trainer;
 const BUDGET: u64 = 2_000_000;
 
 /// The least mean return the default config may reach at [`BUDGET`] on
-/// seed 1 (see the test).
-const THRESHOLD: f64 = 40.0;
+/// seed 1. docs/tuning.md measured the defaults at this point on seeds 1..8:
+/// 410 to 494 (475.6 on seed 1, median 467.6, quartiles 442 and 480); the
+/// defaults before the study reached 45 to 198 there, and each of the
+/// study's three changes alone a median of 195 to 358. 300 leaves room for
+/// another draw of the seed (a new minibatch shuffle, say: 110 below the
+/// worst of the eight) and fails for the old defaults on every seed.
+const THRESHOLD: f64 = 300.0;
 
 #[test]
 fn the_default_config_reaches_the_studied_return() {
-    // docs/tuning.md, stage 1, at 2 M env steps on seeds 1..8 (lr 1e-2,
-    // annealed): 169.5 on seed 1, 45.3 on the worst seed, median 144.2;
-    // with a 3x lower lr (3e-3) every seed stays under 39.
     let cfg = Config::default()
         .with_overrides(
             &[
