@@ -234,8 +234,14 @@ pub fn measure(
         return Ok((point, engine));
     }
 
-    // Whole updates, each loss on a fresh trainer.
-    let ppo = cfg.with_overrides(&["train.algo=\"ppo\"".into()])?;
+    // Whole updates, each loss on a fresh trainer. The ppo shape is pinned at
+    // 4 epochs x 4 minibatches, so the figure stays comparable when the
+    // training defaults change (docs/tuning.md moved them to 4 x 8).
+    let ppo = cfg.with_overrides(&[
+        "train.algo=\"ppo\"".into(),
+        "train.epochs=4".into(),
+        "train.minibatches=4".into(),
+    ])?;
     let mut trainer = Trainer::new(ppo.clone(), engine)?;
     let mut sps = Vec::new();
     let mut grad = Vec::new();
