@@ -88,6 +88,34 @@ pub(crate) struct Gathered {
     pub xs: [f32; GRAD_THREADS as usize * 20],
 }
 
+/// The policy term of one sample: d(loss)/d(logp of the action taken) and the
+/// sample's actor loss. a2c's `-logp * A`, or PPO's clipped surrogate, whose
+/// gradient is zero where the clipped side is the larger (the WGSL's
+/// `select` in `sample_backward`). The lane engine calls it per lane, so
+/// both compute the same bits.
+pub(crate) fn policy_terms(
+    p: &GradParams,
+    clip_coef: f32,
+    adv: f32,
+    ratio: f32,
+    logp_a: f32,
+) -> (f32, f32) {
+    if p.loss == LOSS_A2C {
+        (-adv * p.inv_mb, -logp_a * adv)
+    } else {
+        let pg1 = -adv * ratio;
+        let pg2 = -adv * ratio.clamp(1.0 - clip_coef, 1.0 + clip_coef);
+        (
+            if pg1 >= pg2 {
+                -adv * ratio * p.inv_mb
+            } else {
+                0.0
+            },
+            pg1.max(pg2),
+        )
+    }
+}
+
 fn sample_backward(
     d: &ShaderDims,
     l: &BlockLayout,
@@ -128,20 +156,7 @@ fn sample_backward(
     let logp_a = logp[(tr.action as usize).min(na - 1)];
     let log_ratio = logp_a - tr.logp;
     let ratio = exp(log_ratio);
-    let (g_logp, actor_loss) = if p.loss == LOSS_A2C {
-        (-adv * p.inv_mb, -logp_a * adv)
-    } else {
-        let pg1 = -adv * ratio;
-        let pg2 = -adv * ratio.clamp(1.0 - hp.clip_coef, 1.0 + hp.clip_coef);
-        (
-            if pg1 >= pg2 {
-                -adv * ratio * p.inv_mb
-            } else {
-                0.0
-            },
-            pg1.max(pg2),
-        )
-    };
+    let (g_logp, actor_loss) = policy_terms(p, hp.clip_coef, adv, ratio, logp_a);
     let st = &mut blk.stats[j * N_STATS..(j + 1) * N_STATS];
     st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
     st[STAT_ENTROPY] = entropy * p.inv_mb;

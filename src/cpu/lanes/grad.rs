@@ -123,20 +123,7 @@ fn backward<const W: usize>(
         let logp_a = logp[(action[lane] as usize).min(na - 1)][lane];
         let log_ratio = logp_a - old_logp[lane];
         let ratio = exp(log_ratio);
-        let (gl, actor_loss) = if p.loss == LOSS_A2C {
-            (-adv * p.inv_mb, -logp_a * adv)
-        } else {
-            let pg1 = -adv * ratio;
-            let pg2 = -adv * ratio.clamp(1.0 - hp.clip_coef, 1.0 + hp.clip_coef);
-            (
-                if pg1 >= pg2 {
-                    -adv * ratio * p.inv_mb
-                } else {
-                    0.0
-                },
-                pg1.max(pg2),
-            )
-        };
+        let (gl, actor_loss) = grad::policy_terms(p, hp.clip_coef, adv, ratio, logp_a);
         g_logp[lane] = gl;
         let st = &mut stats[lane];
         st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
