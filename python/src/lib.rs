@@ -50,6 +50,16 @@ fn toml_value(key: &str, v: &Bound<'_, PyAny>) -> PyResult<String> {
     )))
 }
 
+/// A `set={"section.key": value}` dict as `--set` overrides, in its order.
+pub(crate) fn set_overrides(set: &Bound<'_, PyDict>) -> PyResult<Vec<String>> {
+    set.iter()
+        .map(|(k, v)| {
+            let key: String = k.extract()?;
+            Ok(format!("{key}={}", toml_value(&key, &v)?))
+        })
+        .collect()
+}
+
 /// The config a constructor names: the default, then `preset`, then the
 /// TOML file `config`, then each section dict (`{"env": {...}}`), then `set`.
 pub(crate) fn resolve_config(
@@ -80,10 +90,7 @@ pub(crate) fn resolve_config(
         }
     }
     if let Some(set) = set {
-        for (k, v) in set.iter() {
-            let key: String = k.extract()?;
-            sets.push(format!("{key}={}", toml_value(&key, &v)?));
-        }
+        sets.extend(set_overrides(set)?);
     }
     Config::resolve(preset, text.as_deref(), &sets).map_err(value_error)
 }

@@ -200,13 +200,8 @@ impl PyRun {
     ) -> PyResult<Self> {
         let mut plan = Plan::resume(&path, out, updates).map_err(|e| value_error(e.into()))?;
         if let Some(set) = set {
-            let mut sets = Vec::new();
-            for (k, v) in set.iter() {
-                let key: String = k.extract()?;
-                sets.push(format!("{key}={}", crate::toml_value(&key, &v)?));
-            }
             plan = plan
-                .with_changes(&sets)
+                .with_changes(&crate::set_overrides(set)?)
                 .map_err(|e| value_error(e.into()))?;
         }
         let place = Place {
