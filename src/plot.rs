@@ -300,23 +300,11 @@ fn draw_population(
             if band.is_empty() {
                 continue;
             }
-            let outline: Vec<(f64, f64)> = band
+            let spread: Vec<(f64, f64, f64, f64)> = band
                 .iter()
-                .map(|b| (b.0, b.1 + b.2))
-                .chain(band.iter().rev().map(|b| (b.0, b.1 - b.2)))
+                .map(|b| (b.0, b.1 - b.2, b.1, b.1 + b.2))
                 .collect();
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    outline,
-                    colour.mix(0.15).filled(),
-                )))
-                .map_err(plot_err)?;
-            let style = colour.stroke_width(2);
-            chart
-                .draw_series(LineSeries::new(band.iter().map(|b| (b.0, b.1)), style))
-                .map_err(plot_err)?
-                .label(label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+            draw_band(&mut chart, &spread, colour, label)?;
         }
         draw_legend(&mut chart)?;
     }
@@ -365,23 +353,7 @@ fn draw_quartile_bands(rgb: &mut [u8], title: &str, bands: &[QuartileBand]) -> R
             continue;
         }
         let colour = SERIES_COLOURS[i % SERIES_COLOURS.len()];
-        let outline: Vec<(f64, f64)> = p
-            .iter()
-            .map(|q| (q.0, q.3))
-            .chain(p.iter().rev().map(|q| (q.0, q.1)))
-            .collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                outline,
-                colour.mix(0.15).filled(),
-            )))
-            .map_err(plot_err)?;
-        let style = colour.stroke_width(2);
-        chart
-            .draw_series(LineSeries::new(p.iter().map(|q| (q.0, q.2)), style))
-            .map_err(plot_err)?
-            .label(band.label.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+        draw_band(&mut chart, p, colour, band.label.as_str())?;
     }
     if !empty {
         // Learning curves rise to the right: the upper left stays clear.
@@ -402,6 +374,35 @@ type Chart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 /// A panel's axes and grid, "no data yet" on them when `empty`.
+/// A shaded band from `low` to `high` and its `centre` line with a legend
+/// entry, from points `(x, low, centre, high)`: the population's mean ± std
+/// and the learning benchmark's quartiles alike.
+fn draw_band<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    pts: &[(f64, f64, f64, f64)],
+    colour: RGBColor,
+    label: impl Into<String>,
+) -> Result<()> {
+    let outline: Vec<(f64, f64)> = pts
+        .iter()
+        .map(|q| (q.0, q.3))
+        .chain(pts.iter().rev().map(|q| (q.0, q.1)))
+        .collect();
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            outline,
+            colour.mix(0.15).filled(),
+        )))
+        .map_err(plot_err)?;
+    let style = colour.stroke_width(2);
+    chart
+        .draw_series(LineSeries::new(pts.iter().map(|q| (q.0, q.2)), style))
+        .map_err(plot_err)?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+    Ok(())
+}
+
 fn axes<'a, 'b>(
     area: &'a Area<'b>,
     x_range: &Range<f64>,
