@@ -2,7 +2,7 @@
 # The tuning study of docs/tuning.md: every run is one population of eight
 # seeds (train.seed = 1..8, swept, so every configuration sees the same eight
 # seeds) with 1024 envs per agent on the CPU backend. Usage:
-#   bash docs/tuning-study.sh stage1|stage2|generators OUT_DIR [GRIDNAV]
+#   bash docs/tuning-study.sh stage1|stage2|generators|width OUT_DIR [GRIDNAV]
 # then `gridnav bench --learning --from OUT_DIR/NAME ...` reports on the runs.
 set -euo pipefail
 stage=$1
@@ -67,6 +67,23 @@ generators)
         esac
         run "$g-default" "$u" 1 "${before[@]}" "${env[@]}"
         run "$g-final" "$u" 1 "${after[@]}" "${env[@]}"
+    done
+    ;;
+width)
+    # The new defaults with 8-8, 16-16 and 32-32 networks: on the default
+    # random map to 80 updates (10.5 M env steps per agent, the final
+    # budget), on turtlebot dynamics and the rooms and maze generators to 40
+    # (5.24 M). 8-8 and 32-32 first, 16-16 last.
+    for h in 8 32 16; do
+        hid=(--set "agent.hidden=[$h,$h]")
+        run "random-h$h-u80" 80 1 "${after[@]}" "${hid[@]}"
+        for g in turtlebot rooms maze; do
+            case $g in
+            turtlebot) env=(--set 'env.dynamics="turtlebot"') ;;
+            *) env=(--set "env.map=\"$g\"") ;;
+            esac
+            run "$g-h$h-u40" 40 1 "${after[@]}" "${hid[@]}" "${env[@]}"
+        done
     done
     ;;
 *)

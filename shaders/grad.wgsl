@@ -3,7 +3,7 @@
 // [k * n_blocks, (k + 1) * n_blocks). A workgroup takes GRAD_BLOCK samples: each sample's invocation
 // recomputes the activations from the stored observation and backpropagates
 // its loss into workgroup memory; then the workgroup sums every parameter's
-// gradient over its samples in a fixed order and writes one partial row.
+// gradient over its samples in a fixed order (lane_sum) and writes one partial row.
 // grad_reduce adds the rows. No float atomics, so results are bit-reproducible.
 // CPU twin: src/cpu/grad.rs.
 
@@ -176,23 +176,38 @@ fn sample_zero(j: u32) {
     }
 }
 
+// The summation order of every sum over a block's samples: sample s adds
+// into lane s % GRAD_LANES (lanes start at 0, samples in increasing order),
+// then lane k += lane k + stride for stride = GRAD_LANES / 2, ..., 1, and
+// lane 0 is the sum. The CPU backend's lane engine adds W samples at once in
+// exactly this order (src/cpu/lanes/grad.rs), so its bits are the twin's.
+fn lane_sum(partial: array<f32, GRAD_LANES>) -> f32 {
+    var lanes = partial;
+    for (var stride = GRAD_LANES / 2u; stride > 0u; stride /= 2u) {
+        for (var k = 0u; k < stride; k++) {
+            lanes[k] += lanes[k + stride];
+        }
+    }
+    return lanes[0];
+}
+
 // One layer's weight [n_out][n_in] then bias [n_out], summed over the block's samples.
 fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32) {
     for (var q = lid; q < n_out * (n_in + 1u); q += GRAD_THREADS) {
-        var acc = 0.0;
+        var lanes = array<f32, GRAD_LANES>();
         if q < n_out * n_in {
             let o = q / n_in;
             let i = q - o * n_in;
             for (var s = 0u; s < GRAD_BLOCK; s++) {
-                acc += dels[s * DEL_STRIDE + del + o] * acts[s * ACT_STRIDE + act + i];
+                lanes[s % GRAD_LANES] += dels[s * DEL_STRIDE + del + o] * acts[s * ACT_STRIDE + act + i];
             }
         } else {
             let o = q - n_out * n_in;
             for (var s = 0u; s < GRAD_BLOCK; s++) {
-                acc += dels[s * DEL_STRIDE + del + o];
+                lanes[s % GRAD_LANES] += dels[s * DEL_STRIDE + del + o];
             }
         }
-        partials[out + q] = acc;
+        partials[out + q] = lane_sum(lanes);
     }
 }
 
@@ -221,10 +236,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     layer_grad(j, row + ACTOR_P + L_W2, H2, H1, DEL_E2, ACT_C1);
     layer_grad(j, row + ACTOR_P + L_WH, 1u, H2, DEL_DV, ACT_C2);
     for (var k = j; k < N_STATS; k += GRAD_THREADS) {
-        var acc = 0.0;
+        var lanes = array<f32, GRAD_LANES>();
         for (var s = 0u; s < GRAD_BLOCK; s++) {
-            acc += stats[s * N_STATS + k];
+            lanes[s % GRAD_LANES] += stats[s * N_STATS + k];
         }
-        partials[row + AGENT_P + k] = acc;
+        partials[row + AGENT_P + k] = lane_sum(lanes);
     }
 }

@@ -365,3 +365,94 @@ fn obs_after_equals_the_twins() {
         }
     }
 }
+
+/// The gradient kernel and its reduce alone, on minibatches whose blocks end
+/// inside a chunk of lanes (sizes 1, 7, 13, 67, 129, 200) and on networks
+/// whose blocks are shorter than GRAD_LANES (32-32 takes 8 samples a block,
+/// 64-64 four): rows equal the twins' bit for bit at every width and on one
+/// thread, for one agent and for three.
+#[test]
+fn gradient_kernel_equals_the_twins_for_odd_blocks() {
+    use gridnav::consts::{LOSS_A2C, LOSS_PPO};
+    use gridnav::kernels::GradBatch;
+    use gridnav::layout::{GradParams, Transition};
+    for (h1, h2, k) in [(8u32, 8u32, 1u32), (13, 6, 3), (32, 32, 1), (64, 64, 2)] {
+        let cfg = Config::default();
+        let d = ShaderDims {
+            h1,
+            h2,
+            agents: k,
+            ..cfg.shader_dims()
+        };
+        let (od, batch) = (d.obs_dim() as usize, 211usize);
+        let mut rng = TestRng::new(5 + h1 as u64);
+        let params: Vec<f32> = (0..k * d.agent_params())
+            .map(|_| rng.range(-0.5, 0.5))
+            .collect();
+        let agents: Vec<AgentParams> = (0..k)
+            .map(|a| AgentParams {
+                ent_coef: 0.01 * (a + 1) as f32,
+                ..cfg.agent_params()
+            })
+            .collect();
+        let obs: Vec<f32> = (0..batch * od).map(|_| rng.range(0.0, 1.0)).collect();
+        let transitions: Vec<Transition> = (0..batch)
+            .map(|_| Transition {
+                action: rng.below(4),
+                logp: rng.range(-2.5, -0.5),
+                value: rng.range(-1.0, 1.0),
+                ..Transition::default()
+            })
+            .collect();
+        let adv_ret: Vec<[f32; 2]> = (0..batch)
+            .map(|_| [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)])
+            .collect();
+        let perm: Vec<u32> = (0..k as usize * batch)
+            .map(|_| rng.below(batch as u32))
+            .collect();
+        let b = GradBatch {
+            params: &params,
+            agents: &agents,
+            obs: &obs,
+            transitions: &transitions,
+            adv_ret: &adv_ret,
+            perm: &perm,
+        };
+        let norm: Vec<[f32; 2]> = (0..k).map(|_| [0.1, 1.3]).collect();
+        for (loss, mb_size) in [
+            (LOSS_PPO, 1u32),
+            (LOSS_A2C, 7),
+            (LOSS_PPO, 13),
+            (LOSS_PPO, 67),
+            (LOSS_A2C, 129),
+            (LOSS_PPO, 200),
+        ] {
+            let g = GradParams {
+                agents: k,
+                mb_start: 11,
+                mb_size,
+                mb_index: 0,
+                n_blocks: mb_size.div_ceil(d.grad_block()),
+                loss,
+                norm_adv: 1,
+                clip_vloss: (loss == LOSS_PPO) as u32,
+                inv_mb: 1.0 / mb_size as f32,
+                batch: batch as u32,
+                minibatches: 1,
+                _pad0: 0,
+            };
+            let what = format!("hidden {h1}-{h2}, {k} agents, mb {mb_size}");
+            let want = kernels::grad(&mut CpuEngine::with_lanes(None), &d, &g, &b, &norm).unwrap();
+            assert!(want.iter().any(|x| *x != 0.0), "{what}: a zero gradient");
+            let mut all = engines();
+            all.push((
+                "one thread".into(),
+                Box::new(CpuEngine::with_threads(1).unwrap()),
+            ));
+            for (name, mut e) in all {
+                let got = kernels::grad(&mut *e, &d, &g, &b, &norm).unwrap();
+                assert_eq!(bits(&got), bits(&want), "{what}, {name}");
+            }
+        }
+    }
+}

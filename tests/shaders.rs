@@ -288,6 +288,7 @@ fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
         ("HEADINGS", HEADINGS as u64),
         ("ENV_THREADS", ENV_THREADS as u64),
         ("GRAD_THREADS", GRAD_THREADS as u64),
+        ("GRAD_LANES", GRAD_LANES as u64),
         ("REDUCE_THREADS", REDUCE_THREADS as u64),
         ("SCAN_THREADS", SCAN_THREADS as u64),
         ("ADV_STATS_THREADS", ADV_STATS_THREADS as u64),

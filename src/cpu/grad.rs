@@ -1,11 +1,11 @@
 //! Twin of `shaders/grad.wgsl`: one workgroup's block of GRAD_BLOCK samples,
 //! forward and backward per sample into "workgroup memory", then every
-//! parameter's sum over the block in a fixed order.
+//! parameter's sum over the block in the kernel's fixed order ([`lane_sum`]).
 
 use super::math::exp;
 use super::mlp::{actor_head, critic_head, log_softmax, trunk_forward, NetLayout};
 use crate::consts::{
-    GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
+    GRAD_LANES, GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
     STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
 use crate::layout::*;
@@ -13,7 +13,7 @@ use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
 /// Offsets of one sample's activations and output gradients (ACT_* and DEL_* in the WGSL).
-pub(crate) struct BlockLayout {
+struct BlockLayout {
     pub act_a1: usize,
     pub act_a2: usize,
     pub act_c1: usize,
@@ -72,13 +72,14 @@ pub struct GradInputs<'a> {
 }
 
 /// One block's per-sample activations, output gradients and loss terms.
-pub(crate) struct Block {
+struct Block {
     pub acts: Vec<f32>,
     pub dels: Vec<f32>,
     pub stats: Vec<f32>,
 }
 
-/// A block's samples, gathered from their places in the batch.
+/// A block's samples, gathered from their places in the batch ([`gather`]):
+/// at most GRAD_THREADS samples of at most 4 + 16 features.
 pub(crate) struct Gathered {
     pub count: usize,
     pub agent: usize,
@@ -86,6 +87,18 @@ pub(crate) struct Gathered {
     pub ars: [[f32; 2]; GRAD_THREADS as usize],
     /// `[sample][obs_dim]`.
     pub xs: [f32; GRAD_THREADS as usize * 20],
+}
+
+impl Gathered {
+    pub fn new() -> Box<Self> {
+        Box::new(Gathered {
+            count: 0,
+            agent: 0,
+            trs: [Transition::default(); GRAD_THREADS as usize],
+            ars: [[0.0f32; 2]; GRAD_THREADS as usize],
+            xs: [0.0f32; GRAD_THREADS as usize * 20],
+        })
+    }
 }
 
 /// The policy term of one sample: d(loss)/d(logp of the action taken) and the
@@ -230,12 +243,22 @@ fn sample_backward(
     ac[l.act_c2..l.act_c2 + n2].copy_from_slice(&h2[..n2]);
 }
 
+/// The sum of a block's samples from their lanes' partial sums: lane k +=
+/// lane k + stride for stride = GRAD_LANES / 2, ..., 1 (`lane_sum` in the
+/// WGSL, where the summation order is described). Sample s of the block was
+/// added into lane s % GRAD_LANES, in increasing s.
+#[inline(always)]
+pub(crate) fn lane_sum(lanes: [f32; GRAD_LANES]) -> f32 {
+    // The loop of the WGSL, unrolled so the compiler vectorises its first
+    // levels: lane k += lane k + 8, then + 4, + 2, + 1.
+    const { assert!(GRAD_LANES == 16) };
+    let l8: [f32; 8] = std::array::from_fn(|k| lanes[k] + lanes[k + 8]);
+    let l4: [f32; 4] = std::array::from_fn(|k| l8[k] + l8[k + 4]);
+    let l2 = [l4[0] + l4[2], l4[1] + l4[3]];
+    l2[0] + l2[1]
+}
+
 /// One layer's weight [n_out][n_in] then bias [n_out], summed over the block.
-/// The WGSL gives each entry a thread that loops over the samples; here the
-/// samples are the outer loop and every entry accumulates at once, which keeps
-/// each entry's sum in the same order (bit-identical) but turns one long chain
-/// of dependent adds per entry into rows of independent ones the compiler
-/// vectorises.
 fn layer_grad(
     l: &BlockLayout,
     blk: &Block,
@@ -246,45 +269,52 @@ fn layer_grad(
     del: usize,
     act: usize,
 ) {
-    let (weights, biases) = out[..n_out * (n_in + 1)].split_at_mut(n_out * n_in);
-    weights.fill(0.0);
-    biases.fill(0.0);
-    for s in 0..nb {
-        let d = &blk.dels[s * l.del_stride + del..][..n_out];
-        let a = &blk.acts[s * l.act_stride + act..][..n_in];
-        for (row, &g) in weights.chunks_exact_mut(n_in).zip(d) {
-            for (w, &x) in row.iter_mut().zip(a) {
-                *w += g * x;
+    for (q, o_q) in out[..n_out * (n_in + 1)].iter_mut().enumerate() {
+        let mut lanes = [0.0f32; GRAD_LANES];
+        if q < n_out * n_in {
+            let (o, i) = (q / n_in, q % n_in);
+            for s in 0..nb {
+                lanes[s % GRAD_LANES] +=
+                    blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i];
+            }
+        } else {
+            let o = q - n_out * n_in;
+            for s in 0..nb {
+                lanes[s % GRAD_LANES] += blk.dels[s * l.del_stride + del + o];
             }
         }
-        for (b, &g) in biases.iter_mut().zip(d) {
-            *b += g;
-        }
+        *o_q = lane_sum(lanes);
+    }
+}
+
+/// The block's samples, gathered from their places in the batch. They sit
+/// at random places: a loop of independent loads the CPU overlaps, instead
+/// of one cache miss per sample stalling the backward pass.
+pub(crate) fn gather(
+    d: &ShaderDims,
+    p: &GradParams,
+    inp: &GradInputs,
+    block: usize,
+    g: &mut Gathered,
+) {
+    let nb = d.grad_block() as usize;
+    let od = d.obs_dim() as usize;
+    let agent = block / p.n_blocks as usize;
+    let local = block - agent * p.n_blocks as usize;
+    let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
+    let first = agent * p.batch as usize + p.mb_start as usize + local * nb;
+    g.count = count;
+    g.agent = agent;
+    for (j, &sample) in inp.perm[first..first + count].iter().enumerate() {
+        let sample = sample as usize;
+        g.trs[j] = inp.transitions[sample];
+        g.ars[j] = inp.adv_ret[sample];
+        g.xs[j * od..(j + 1) * od].copy_from_slice(&inp.obs[sample * od..(sample + 1) * od]);
     }
 }
 
 /// One workgroup, of agent `block / n_blocks`: writes its partial row `[GRAD_ROW]`.
 pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize, row: &mut [f32]) {
-    workgroup_with(d, p, inp, block, row, |l, blk, g| {
-        let od = d.obs_dim() as usize;
-        for j in 0..g.count {
-            let x = &g.xs[j * od..(j + 1) * od];
-            sample_backward(d, l, p, inp, blk, (j, g.agent), (g.trs[j], g.ars[j], x));
-        }
-    })
-}
-
-/// [`workgroup`] with `backward` filling the block's samples in (the twin
-/// one sample at a time, the lane engine W at a time); the sums over the
-/// block that follow are the same for both.
-pub(crate) fn workgroup_with(
-    d: &ShaderDims,
-    p: &GradParams,
-    inp: &GradInputs,
-    block: usize,
-    row: &mut [f32],
-    backward: impl FnOnce(&BlockLayout, &mut Block, &Gathered),
-) {
     let l = BlockLayout::new(d);
     let nb = d.grad_block() as usize;
     let mut blk = Block {
@@ -292,29 +322,8 @@ pub(crate) fn workgroup_with(
         dels: vec![0.0; nb * l.del_stride],
         stats: vec![0.0; nb * N_STATS],
     };
-    // The block's samples sit at random places in the batch: gather them
-    // first, in a loop of independent loads the CPU overlaps, instead of
-    // stalling on one cache miss per sample inside the backward pass.
-    let od = d.obs_dim() as usize;
-    let agent = block / p.n_blocks as usize;
-    let local = block - agent * p.n_blocks as usize;
-    let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
-    let first = agent * p.batch as usize + p.mb_start as usize + local * nb;
-    // A block holds at most GRAD_THREADS samples of at most 4 + 16 features.
-    let mut g = Gathered {
-        count,
-        agent,
-        trs: [Transition::default(); GRAD_THREADS as usize],
-        ars: [[0.0f32; 2]; GRAD_THREADS as usize],
-        xs: [0.0f32; GRAD_THREADS as usize * 20],
-    };
-    for (j, &sample) in inp.perm[first..first + count].iter().enumerate() {
-        let sample = sample as usize;
-        g.trs[j] = inp.transitions[sample];
-        g.ars[j] = inp.adv_ret[sample];
-        g.xs[j * od..(j + 1) * od].copy_from_slice(&inp.obs[sample * od..(sample + 1) * od]);
-    }
-    backward(&l, &mut blk, &g);
+    let mut g = Gathered::new();
+    gather(d, p, inp, block, &mut g);
     let net = NetLayout::new(d);
     let (od, n1, n2, na) = (
         d.obs_dim() as usize,
@@ -322,52 +331,57 @@ pub(crate) fn workgroup_with(
         d.h2 as usize,
         d.n_actions as usize,
     );
+    for j in 0..g.count {
+        let x = &g.xs[j * od..(j + 1) * od];
+        sample_backward(
+            d,
+            &l,
+            p,
+            inp,
+            &mut blk,
+            (j, g.agent),
+            (g.trs[j], g.ars[j], x),
+        );
+    }
     let ap = d.actor_params() as usize;
-    layer_grad(&l, &blk, nb, &mut row[net.w1..], n1, od, 0, 0);
-    layer_grad(&l, &blk, nb, &mut row[net.w2..], n2, n1, l.del_d2, l.act_a1);
-    layer_grad(&l, &blk, nb, &mut row[net.wh..], na, n2, l.del_dz, l.act_a2);
-    layer_grad(&l, &blk, nb, &mut row[ap + net.w1..], n1, od, l.del_e1, 0);
-    layer_grad(
-        &l,
-        &blk,
-        nb,
-        &mut row[ap + net.w2..],
-        n2,
-        n1,
-        l.del_e2,
-        l.act_c1,
-    );
-    layer_grad(
-        &l,
-        &blk,
-        nb,
-        &mut row[ap + net.wh..],
-        1,
-        n2,
-        l.del_dv,
-        l.act_c2,
-    );
+    let layers = [
+        (net.w1, n1, od, 0, 0),
+        (net.w2, n2, n1, l.del_d2, l.act_a1),
+        (net.wh, na, n2, l.del_dz, l.act_a2),
+        (ap + net.w1, n1, od, l.del_e1, 0),
+        (ap + net.w2, n2, n1, l.del_e2, l.act_c1),
+        (ap + net.wh, 1, n2, l.del_dv, l.act_c2),
+    ];
+    for (at, n_out, n_in, del, act) in layers {
+        layer_grad(&l, &blk, nb, &mut row[at..], n_out, n_in, del, act);
+    }
     let agent_p = d.agent_params() as usize;
     for k in 0..N_STATS {
-        let mut acc = 0.0f32;
+        let mut lanes = [0.0f32; GRAD_LANES];
         for s in 0..nb {
-            acc += blk.stats[s * N_STATS + k];
+            lanes[s % GRAD_LANES] += blk.stats[s * N_STATS + k];
         }
-        row[agent_p + k] = acc;
+        row[agent_p + k] = lane_sum(lanes);
     }
 }
 
 /// The kernel over buffers in the order of [`crate::bindings::GradBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
-    run_with(d, b, workgroup)
+    run_with(
+        d,
+        b,
+        || (),
+        |_, d, p, inp, block, row| workgroup(d, p, inp, block, row),
+    )
 }
 
-/// [`run`] with `wg` as the workgroup.
-pub(crate) fn run_with(
+/// [`run`] with `wg` as the workgroup, given scratch of its thread made by `init`.
+pub(crate) fn run_with<S>(
     d: &ShaderDims,
     b: &mut [&mut [u32]],
-    wg: impl Fn(&ShaderDims, &GradParams, &GradInputs, usize, &mut [f32]) + Sync,
+    init: impl Fn() -> S + Sync + Send,
+    wg: impl Fn(&mut S, &ShaderDims, &GradParams, &GradInputs, usize, &mut [f32]) + Sync + Send,
 ) {
     let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials, agents] = b else {
         unreachable!("grad takes 9 bindings, as super::dispatch checked")
@@ -387,5 +401,7 @@ pub(crate) fn run_with(
     partials[..(p.agents * p.n_blocks) as usize * row]
         .par_chunks_mut(row)
         .enumerate()
-        .for_each(|(block, out)| wg(d, &p, &inp, block, out));
+        .for_each_init(init, |scratch, (block, out)| {
+            wg(scratch, d, &p, &inp, block, out)
+        });
 }

@@ -14,11 +14,15 @@
 #![allow(clippy::excessive_precision)]
 
 /// Rounds to the nearest integer (ties to even) for |x| < 2^22, by the
-/// 1.5 * 2^23 trick: plain adds, which every vector unit has.
+/// 1.5 * 2^23 trick: plain adds, which every vector unit has. Returns the
+/// integer as a float and as an i32, the latter read off the bits of
+/// x + 1.5 * 2^23 (whose ulp is 1), because `as i32` saturates and so
+/// compiles to a scalar conversion per lane.
 #[inline(always)]
-fn round_small(x: f32) -> f32 {
+fn round_small(x: f32) -> (f32, i32) {
     const MAGIC: f32 = 12_582_912.0;
-    (x + MAGIC) - MAGIC
+    let t = x + MAGIC;
+    (t - MAGIC, t.to_bits() as i32 - MAGIC.to_bits() as i32)
 }
 
 /// 2^n for n in -127..=127 (a normal float, or 2^-127 as a subnormal's bits never arise here).
@@ -37,7 +41,7 @@ pub fn exp(x: f32) -> f32 {
     const C2: f32 = -2.121_944_4e-4;
     // Outside this range the result is already inf or 0; clamping keeps n small.
     let xc = x.clamp(-104.0, 89.0);
-    let n = round_small(xc * LOG2E);
+    let (n, ni) = round_small(xc * LOG2E);
     let r = xc - n * C1 - n * C2;
     let z = r * r;
     let p = (((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
@@ -50,7 +54,6 @@ pub fn exp(x: f32) -> f32 {
         + 1.0;
     // 2^n in two halves, each a normal float, so the product rounds once into
     // the subnormals (small x) or overflows to inf (large x) as libm's does.
-    let ni = n as i32;
     let half = ni >> 1;
     let y = p * pow2i(half) * pow2i(ni - half);
     if x.is_nan() {

@@ -93,7 +93,7 @@ pub fn dispatch(
     Ok(())
 }
 
-/// [`run_checked`], with `rollout`, `env_step` and `grad` on the lane engine at
+/// [`run_checked`], with `rollout`, `env_step`, `grad` and `grad_reduce` on the lane engine at
 /// `width` (None: on their scalar twins).
 pub(crate) fn run_engine(
     kernel: Kernel,
@@ -105,6 +105,7 @@ pub(crate) fn run_engine(
         (Kernel::Rollout, Some(w)) => lanes::run_rollout(w, dims, bindings),
         (Kernel::EnvStep, Some(w)) => lanes::run_env_step(w, dims, bindings),
         (Kernel::Grad, Some(w)) => lanes::grad::run_grad(w, dims, bindings),
+        (Kernel::GradReduce, Some(_)) => lanes::grad_reduce::run(dims, bindings),
         _ => run_checked(kernel, dims, bindings),
     }
 }

@@ -1,82 +1,293 @@
 //! The gradient kernel with W samples of a block in lanes: forward and
 //! backward of the actor and critic per lane, the twin's f32 operations in
-//! the twin's order (`super::super::grad::sample_backward`), into the same
-//! per-sample activations and output gradients.
+//! the twin's order (`super::super::grad::sample_backward`).
 //!
-//! The weight gradients are then summed by the twin's own code
-//! (`grad::workgroup_with`): for each parameter, over the block's samples
-//! 0, 1, ... in order, as `shaders/grad.wgsl` sums them in workgroup memory;
+//! The sums over the block's samples need no per-sample activations stored
+//! and summed later, as the twin and the WGSL do: the kernel's summation
+//! order (`lane_sum` in `shaders/grad.wgsl`) adds sample s into lane
+//! s % GRAD_LANES, so W consecutive samples add into W consecutive lanes of
+//! every parameter's partial sums at once, one vector multiply and add each,
+//! and the tree over the lanes follows at the end of the block
+//! ([`grad::lane_sum`]). With W = 8, chunk c of the block fills lanes
+//! 8 (c % 2) to 8 (c % 2) + 7; with W = 16 every chunk fills all sixteen.
 //! `grad_reduce` then adds the blocks' partial rows in block order. Every sum
 //! has one fixed order, whatever the lane width or the thread count, so the
 //! result is bit-reproducible and bit-identical to the twin's.
 
-use super::mlp::Trunk;
+use super::mlp::{Trunk, MAX_HIDDEN};
 use super::width::{self, LaneFn, Width};
 use crate::consts::{
-    LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC, STAT_CRITIC_LOSS,
-    STAT_ENTROPY,
+    GRAD_LANES, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
+    STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
-use crate::cpu::grad::{self, Block, BlockLayout, Gathered, GradInputs};
+use crate::cpu::grad::{self, Gathered, GradInputs};
 use crate::cpu::math::exp;
 use crate::cpu::mlp::NetLayout;
 use crate::layout::GradParams;
 use crate::shaders::ShaderDims;
 
+/// Where a chunk's lane vectors sit in the block's store: its inputs and
+/// activations (the actor's a1, a2 and the critic's c1, c2), output
+/// gradients (d1, d2, dz for the actor, e1, e2, dv for the critic) and loss
+/// statistics, W lanes each.
+struct Slots {
+    x: usize,
+    a1: usize,
+    a2: usize,
+    c1: usize,
+    c2: usize,
+    d1: usize,
+    d2: usize,
+    dz: usize,
+    e1: usize,
+    e2: usize,
+    dv: usize,
+    st: usize,
+    stride: usize,
+}
+
+impl Slots {
+    fn new(d: &ShaderDims) -> Self {
+        let (od, n1, n2, na) = (
+            d.obs_dim() as usize,
+            d.h1 as usize,
+            d.h2 as usize,
+            d.n_actions as usize,
+        );
+        let a1 = od;
+        let a2 = a1 + n1;
+        let c1 = a2 + n2;
+        let c2 = c1 + n1;
+        let d1 = c2 + n2;
+        let d2 = d1 + n1;
+        let dz = d2 + n2;
+        let e1 = dz + na;
+        let e2 = e1 + n1;
+        let dv = e2 + n2;
+        let st = dv + 1;
+        Slots {
+            x: 0,
+            a1,
+            a2,
+            c1,
+            c2,
+            d1,
+            d2,
+            dz,
+            e1,
+            e2,
+            dv,
+            st,
+            stride: st + N_STATS,
+        }
+    }
+}
+
+/// One thread's scratch: its block's samples, and the store of their lane
+/// vectors (a block's chunks one after another) on a 64-byte boundary, so a
+/// vector never straddles a cache line.
+struct Scratch {
+    g: Box<Gathered>,
+    buf: Vec<f32>,
+    offset: usize,
+    len: usize,
+}
+
+impl Scratch {
+    fn new(d: &ShaderDims) -> Self {
+        // Whole chunks of up to 16 lanes, even for blocks of fewer samples.
+        let len = (d.grad_block() as usize).next_multiple_of(GRAD_LANES) * Slots::new(d).stride;
+        let buf = vec![0.0f32; len + 16];
+        let offset = buf.as_ptr().align_offset(64).min(16);
+        Scratch {
+            g: Gathered::new(),
+            buf,
+            offset,
+            len,
+        }
+    }
+}
+
 /// The grad kernel over its bindings ([`crate::bindings::GradBindings`], checked) at `width`.
 pub(crate) fn run_grad(w: Width, d: &ShaderDims, b: &mut [&mut [u32]]) {
-    grad::run_with(d, b, |d, p, inp, block, row| {
-        grad::workgroup_with(d, p, inp, block, row, |l, blk, g| {
+    grad::run_with(
+        d,
+        b,
+        || Scratch::new(d),
+        |s, d, p, inp, block, row| {
+            grad::gather(d, p, inp, block, &mut s.g);
+            let store = &mut s.buf[s.offset..s.offset + s.len];
             width::run(
                 w,
-                Backward {
+                Block {
                     d,
                     p,
                     inp,
-                    l,
-                    blk,
-                    g,
+                    g: &s.g,
+                    store,
+                    row,
                 },
-            )
-        })
-    })
+            );
+        },
+    )
 }
 
-struct Backward<'a> {
+struct Block<'a> {
     d: &'a ShaderDims,
     p: &'a GradParams,
     inp: &'a GradInputs<'a>,
-    l: &'a BlockLayout,
-    blk: &'a mut Block,
     g: &'a Gathered,
+    store: &'a mut [f32],
+    row: &'a mut [f32],
 }
 
-impl LaneFn for Backward<'_> {
+impl LaneFn for Block<'_> {
     type Out = ();
     #[inline(always)]
     fn call<const W: usize>(self) {
-        let mut j0 = 0;
-        while j0 < self.g.count {
+        let (d, row) = (self.d, self.row);
+        let sl = Slots::new(d);
+        let store = self.store.as_chunks_mut::<W>().0;
+        // Made once a block, not once a chunk: zeroing them is not free.
+        let mut v = Values::<W>::new();
+        let mut chunks = 0;
+        while chunks * W < self.g.count {
+            let j0 = chunks * W;
             let n = W.min(self.g.count - j0);
-            backward::<W>(self.d, self.p, self.inp, self.l, self.blk, self.g, j0, n);
-            j0 += n;
+            let out = &mut store[chunks * sl.stride..(chunks + 1) * sl.stride];
+            backward::<W>(d, self.p, self.inp, self.g, &sl, out, &mut v, j0, n);
+            chunks += 1;
+        }
+        let store = &store[..chunks * sl.stride];
+        let net = NetLayout::new(d);
+        let (od, n1, n2, na) = (
+            d.obs_dim() as usize,
+            d.h1 as usize,
+            d.h2 as usize,
+            d.n_actions as usize,
+        );
+        let ap = d.actor_params() as usize;
+        let layers = [
+            (net.w1, n1, od, sl.d1, sl.x),
+            (net.w2, n2, n1, sl.d2, sl.a1),
+            (net.wh, na, n2, sl.dz, sl.a2),
+            (ap + net.w1, n1, od, sl.e1, sl.x),
+            (ap + net.w2, n2, n1, sl.e2, sl.c1),
+            (ap + net.wh, 1, n2, sl.dv, sl.c2),
+        ];
+        for (at, n_out, n_in, del, act) in layers {
+            let out = &mut row[at..at + n_out * (n_in + 1)];
+            for o in 0..n_out {
+                for i in 0..n_in {
+                    out[o * n_in + i] = sum_chunks(store, sl.stride, |c| {
+                        let (g, a) = (c[del + o], c[act + i]);
+                        std::array::from_fn(|l| g[l] * a[l])
+                    });
+                }
+                out[n_out * n_in + o] = sum_chunks(store, sl.stride, |c| c[del + o]);
+            }
+        }
+        let at = d.agent_params() as usize;
+        for k in 0..N_STATS {
+            row[at + k] = sum_chunks(store, sl.stride, |c| c[sl.st + k]);
+        }
+    }
+}
+
+/// The sum over the block's samples of `term` (a chunk's W lanes of it) in
+/// the kernel's order: chunk c adds into lanes W c % GRAD_LANES to
+/// W c % GRAD_LANES + W - 1, in increasing c, then [`grad::lane_sum`]. The
+/// partial sums stay in registers: one pass over the chunks per parameter.
+#[inline(always)]
+fn sum_chunks<const W: usize>(
+    store: &[[f32; W]],
+    stride: usize,
+    term: impl Fn(&[[f32; W]]) -> [f32; W],
+) -> f32 {
+    // 8 lanes fill the sixteen in two chunks, 16 in one.
+    const { assert!(W == GRAD_LANES || 2 * W == GRAD_LANES) };
+    let mut low = [0.0f32; W];
+    let mut high = [0.0f32; W];
+    let mut chunks = store.chunks_exact(stride);
+    while let Some(c) = chunks.next() {
+        let t = term(c);
+        for l in 0..W {
+            low[l] += t[l];
+        }
+        if W < GRAD_LANES {
+            let Some(c) = chunks.next() else { break };
+            let t = term(c);
+            for l in 0..W {
+                high[l] += t[l];
+            }
+        }
+    }
+    let mut lanes = [0.0f32; GRAD_LANES];
+    lanes[..W].copy_from_slice(&low);
+    if W < GRAD_LANES {
+        lanes[W..].copy_from_slice(&high);
+    }
+    grad::lane_sum(lanes)
+}
+
+/// A chunk's activations and output gradients, in lanes.
+struct Values<const W: usize> {
+    t: Trunk<W>,
+    x: [[f32; W]; 20],
+    d1: [[f32; W]; MAX_HIDDEN],
+    d2: [[f32; W]; MAX_HIDDEN],
+    e1: [[f32; W]; MAX_HIDDEN],
+    e2: [[f32; W]; MAX_HIDDEN],
+}
+
+impl<const W: usize> Values<W> {
+    #[inline(always)]
+    fn new() -> Self {
+        Values {
+            t: Trunk::new(),
+            x: [[0.0; W]; 20],
+            d1: [[0.0; W]; MAX_HIDDEN],
+            d2: [[0.0; W]; MAX_HIDDEN],
+            e1: [[0.0; W]; MAX_HIDDEN],
+            e2: [[0.0; W]; MAX_HIDDEN],
+        }
+    }
+}
+
+/// Zeroes lanes `n..W` (samples past the block's end, which repeat its
+/// last), so they add nothing: x + (+-0) is x for every partial sum.
+#[inline(always)]
+fn zero_past<const W: usize>(v: &mut [[f32; W]], n: usize) {
+    for x in v {
+        for l in n..W {
+            x[l] = 0.0;
         }
     }
 }
 
 /// Samples `j0..j0 + n` of the block (n <= W; lanes past n repeat sample
-/// `j0 + n - 1` and are not stored).
-#[allow(clippy::too_many_arguments)]
+/// `j0 + n - 1` and are zeroed where they would add), into the chunk's `out`.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn backward<const W: usize>(
     d: &ShaderDims,
     p: &GradParams,
     inp: &GradInputs,
-    l: &BlockLayout,
-    blk: &mut Block,
     g: &Gathered,
+    sl: &Slots,
+    out: &mut [[f32; W]],
+    v: &mut Values<W>,
     j0: usize,
     n: usize,
 ) {
+    let Values {
+        t,
+        x,
+        d1,
+        d2,
+        e1,
+        e2,
+    } = v;
     let agent = g.agent;
     let hp = &inp.agents[agent];
     let net = NetLayout::new(d);
@@ -90,7 +301,6 @@ fn backward<const W: usize>(
     let critic = actor + d.actor_params() as usize;
     let params = inp.params;
     let j = |lane: usize| j0 + lane.min(n - 1);
-    let mut x = [[0.0f32; W]; 20];
     for (k, xk) in x[..od].iter_mut().enumerate() {
         for lane in 0..W {
             xk[lane] = g.xs[j(lane) * od + k];
@@ -101,9 +311,8 @@ fn backward<const W: usize>(
     let old_value: [f32; W] = std::array::from_fn(|lane| g.trs[j(lane)].value);
     let ar: [[f32; 2]; W] = std::array::from_fn(|lane| g.ars[j(lane)]);
 
-    let mut t = Trunk::<W>::new();
     let mut logp = [[0.0f32; W]; 4];
-    t.forward(d, params, actor, &x);
+    t.forward(d, params, actor, &x[..]);
     t.actor_logp(d, params, actor, &mut logp);
     let mut entropy = [0.0f32; W];
     for lp in &logp[..na] {
@@ -120,7 +329,13 @@ fn backward<const W: usize>(
         if let Some(nrm) = nrm {
             adv = (adv - nrm[0]) * nrm[1];
         }
-        let logp_a = logp[(action[lane] as usize).min(na - 1)][lane];
+        // logp[min(action, na - 1)] as selects, which vectorise (an index per lane does not).
+        let mut logp_a = logp[na - 1][lane];
+        for (k, lp) in logp[..na - 1].iter().enumerate() {
+            if action[lane] == k as u32 {
+                logp_a = lp[lane];
+            }
+        }
         let log_ratio = logp_a - old_logp[lane];
         let ratio = exp(log_ratio);
         let (gl, actor_loss) = grad::policy_terms(p, hp.clip_coef, adv, ratio, logp_a);
@@ -145,7 +360,6 @@ fn backward<const W: usize>(
                 g_logp[lane] * (onehot - pk) + ent_scale * pk * (logp[k][lane] + entropy[lane]);
         }
     }
-    let mut d2 = [[0.0f32; W]; 64];
     for i in 0..n2 {
         let mut acc = [0.0f32; W];
         for (o, dzo) in dz[..na].iter().enumerate() {
@@ -158,7 +372,6 @@ fn backward<const W: usize>(
             d2[i][lane] = if t.h2[i][lane] > 0.0 { acc[lane] } else { 0.0 };
         }
     }
-    let mut d1 = [[0.0f32; W]; 64];
     for i in 0..n1 {
         let mut acc = [0.0f32; W];
         for (o, d2o) in d2[..n2].iter().enumerate() {
@@ -171,31 +384,17 @@ fn backward<const W: usize>(
             d1[i][lane] = if t.h1[i][lane] > 0.0 { acc[lane] } else { 0.0 };
         }
     }
-    for lane in 0..n {
-        let jj = j0 + lane;
-        let ac = &mut blk.acts[jj * l.act_stride..(jj + 1) * l.act_stride];
-        for k in 0..od {
-            ac[k] = x[k][lane];
-        }
-        for i in 0..n1 {
-            ac[l.act_a1 + i] = t.h1[i][lane];
-        }
-        for i in 0..n2 {
-            ac[l.act_a2 + i] = t.h2[i][lane];
-        }
-        let dl = &mut blk.dels[jj * l.del_stride..(jj + 1) * l.del_stride];
-        for k in 0..na {
-            dl[l.del_dz + k] = dz[k][lane];
-        }
-        for i in 0..n2 {
-            dl[l.del_d2 + i] = d2[i][lane];
-        }
-        for i in 0..n1 {
-            dl[i] = d1[i][lane];
-        }
-    }
+    zero_past(&mut dz[..na], n);
+    zero_past(&mut d2[..n2], n);
+    zero_past(&mut d1[..n1], n);
+    out[sl.x..sl.x + od].copy_from_slice(&x[..od]);
+    out[sl.a1..sl.a1 + n1].copy_from_slice(&t.h1[..n1]);
+    out[sl.a2..sl.a2 + n2].copy_from_slice(&t.h2[..n2]);
+    out[sl.d1..sl.d1 + n1].copy_from_slice(&d1[..n1]);
+    out[sl.d2..sl.d2 + n2].copy_from_slice(&d2[..n2]);
+    out[sl.dz..sl.dz + na].copy_from_slice(&dz[..na]);
 
-    t.forward(d, params, critic, &x);
+    t.forward(d, params, critic, &x[..]);
     let v = t.critic(d, params, critic);
     let mut dv = [0.0f32; W];
     for lane in 0..W {
@@ -219,7 +418,6 @@ fn backward<const W: usize>(
         dv[lane] = g;
         stats[lane][STAT_CRITIC_LOSS] = critic_loss * p.inv_mb;
     }
-    let mut e2 = [[0.0f32; W]; 64];
     for i in 0..n2 {
         let w = params[critic + net.wh + i];
         for lane in 0..W {
@@ -230,7 +428,6 @@ fn backward<const W: usize>(
             };
         }
     }
-    let mut e1 = [[0.0f32; W]; 64];
     for i in 0..n1 {
         let mut acc = [0.0f32; W];
         for (o, e2o) in e2[..n2].iter().enumerate() {
@@ -243,23 +440,16 @@ fn backward<const W: usize>(
             e1[i][lane] = if t.h1[i][lane] > 0.0 { acc[lane] } else { 0.0 };
         }
     }
-    for lane in 0..n {
-        let jj = j0 + lane;
-        blk.stats[jj * N_STATS..(jj + 1) * N_STATS].copy_from_slice(&stats[lane]);
-        let dl = &mut blk.dels[jj * l.del_stride..(jj + 1) * l.del_stride];
-        dl[l.del_dv] = dv[lane];
-        for i in 0..n2 {
-            dl[l.del_e2 + i] = e2[i][lane];
-        }
-        for i in 0..n1 {
-            dl[l.del_e1 + i] = e1[i][lane];
-        }
-        let ac = &mut blk.acts[jj * l.act_stride..(jj + 1) * l.act_stride];
-        for i in 0..n1 {
-            ac[l.act_c1 + i] = t.h1[i][lane];
-        }
-        for i in 0..n2 {
-            ac[l.act_c2 + i] = t.h2[i][lane];
-        }
+    let mut dv = [dv];
+    zero_past(&mut dv, n);
+    zero_past(&mut e2[..n2], n);
+    zero_past(&mut e1[..n1], n);
+    out[sl.c1..sl.c1 + n1].copy_from_slice(&t.h1[..n1]);
+    out[sl.c2..sl.c2 + n2].copy_from_slice(&t.h2[..n2]);
+    out[sl.e1..sl.e1 + n1].copy_from_slice(&e1[..n1]);
+    out[sl.e2..sl.e2 + n2].copy_from_slice(&e2[..n2]);
+    out[sl.dv] = dv[0];
+    for k in 0..N_STATS {
+        out[sl.st + k] = std::array::from_fn(|lane| if lane < n { stats[lane][k] } else { 0.0 });
     }
 }

@@ -7,7 +7,7 @@ use crate::cpu::mlp::NetLayout;
 use crate::shaders::ShaderDims;
 
 /// The largest hidden layer.
-const MAX_HIDDEN: usize = 64;
+pub(crate) const MAX_HIDDEN: usize = 64;
 
 /// `dense_relu` of the twin's MLP in lanes: each output is
 /// b + w0 x0 + w1 x1 + ... in that order, per lane.

@@ -17,6 +17,7 @@
 //! twin's own pure functions per lane.
 
 pub(crate) mod grad;
+pub(crate) mod grad_reduce;
 mod mlp;
 pub mod width;
 
