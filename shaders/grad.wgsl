@@ -181,14 +181,24 @@ fn sample_zero(j: u32) {
 // then lane k += lane k + stride for stride = GRAD_LANES / 2, ..., 1, and
 // lane 0 is the sum. The CPU backend's lane engine adds W samples at once in
 // exactly this order (src/cpu/lanes/grad.rs), so its bits are the twin's.
-fn lane_sum(partial: array<f32, GRAD_LANES>) -> f32 {
-    var lanes = partial;
-    for (var stride = GRAD_LANES / 2u; stride > 0u; stride /= 2u) {
-        for (var k = 0u; k < stride; k++) {
-            lanes[k] += lanes[k + stride];
-        }
-    }
-    return lanes[0];
+// Here each lane's sum is one scalar loop, and the tree reads the lanes at
+// constant indices: indexing a private array by a variable in the inner loop
+// would keep it in memory (llvmpipe ran grad 30 % slower that way).
+// GRAD_LANES is 16 (src/cpu/grad.rs asserts it).
+fn lane_sum(l: array<f32, GRAD_LANES>) -> f32 {
+    let a0 = l[0] + l[8];
+    let a1 = l[1] + l[9];
+    let a2 = l[2] + l[10];
+    let a3 = l[3] + l[11];
+    let a4 = l[4] + l[12];
+    let a5 = l[5] + l[13];
+    let a6 = l[6] + l[14];
+    let a7 = l[7] + l[15];
+    let b0 = a0 + a4;
+    let b1 = a1 + a5;
+    let b2 = a2 + a6;
+    let b3 = a3 + a7;
+    return (b0 + b2) + (b1 + b3);
 }
 
 // One layer's weight [n_out][n_in] then bias [n_out], summed over the block's samples.
@@ -198,13 +208,21 @@ fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32) {
         if q < n_out * n_in {
             let o = q / n_in;
             let i = q - o * n_in;
-            for (var s = 0u; s < GRAD_BLOCK; s++) {
-                lanes[s % GRAD_LANES] += dels[s * DEL_STRIDE + del + o] * acts[s * ACT_STRIDE + act + i];
+            for (var k = 0u; k < GRAD_LANES; k++) {
+                var acc = 0.0;
+                for (var s = k; s < GRAD_BLOCK; s += GRAD_LANES) {
+                    acc += dels[s * DEL_STRIDE + del + o] * acts[s * ACT_STRIDE + act + i];
+                }
+                lanes[k] = acc;
             }
         } else {
             let o = q - n_out * n_in;
-            for (var s = 0u; s < GRAD_BLOCK; s++) {
-                lanes[s % GRAD_LANES] += dels[s * DEL_STRIDE + del + o];
+            for (var k = 0u; k < GRAD_LANES; k++) {
+                var acc = 0.0;
+                for (var s = k; s < GRAD_BLOCK; s += GRAD_LANES) {
+                    acc += dels[s * DEL_STRIDE + del + o];
+                }
+                lanes[k] = acc;
             }
         }
         partials[out + q] = lane_sum(lanes);
@@ -237,8 +255,12 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     layer_grad(j, row + ACTOR_P + L_WH, 1u, H2, DEL_DV, ACT_C2);
     for (var k = j; k < N_STATS; k += GRAD_THREADS) {
         var lanes = array<f32, GRAD_LANES>();
-        for (var s = 0u; s < GRAD_BLOCK; s++) {
-            lanes[s % GRAD_LANES] += stats[s * N_STATS + k];
+        for (var l = 0u; l < GRAD_LANES; l++) {
+            var acc = 0.0;
+            for (var s = l; s < GRAD_BLOCK; s += GRAD_LANES) {
+                acc += stats[s * N_STATS + k];
+            }
+            lanes[l] = acc;
         }
         partials[row + AGENT_P + k] = lane_sum(lanes);
     }

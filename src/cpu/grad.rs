@@ -271,17 +271,17 @@ fn layer_grad(
 ) {
     for (q, o_q) in out[..n_out * (n_in + 1)].iter_mut().enumerate() {
         let mut lanes = [0.0f32; GRAD_LANES];
-        if q < n_out * n_in {
-            let (o, i) = (q / n_in, q % n_in);
-            for s in 0..nb {
-                lanes[s % GRAD_LANES] +=
-                    blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i];
+        for (k, lane) in lanes.iter_mut().enumerate() {
+            let mut acc = 0.0f32;
+            for s in (k..nb).step_by(GRAD_LANES) {
+                acc += if q < n_out * n_in {
+                    let (o, i) = (q / n_in, q % n_in);
+                    blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i]
+                } else {
+                    blk.dels[s * l.del_stride + del + q - n_out * n_in]
+                };
             }
-        } else {
-            let o = q - n_out * n_in;
-            for s in 0..nb {
-                lanes[s % GRAD_LANES] += blk.dels[s * l.del_stride + del + o];
-            }
+            *lane = acc;
         }
         *o_q = lane_sum(lanes);
     }
@@ -358,8 +358,12 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     let agent_p = d.agent_params() as usize;
     for k in 0..N_STATS {
         let mut lanes = [0.0f32; GRAD_LANES];
-        for s in 0..nb {
-            lanes[s % GRAD_LANES] += blk.stats[s * N_STATS + k];
+        for (l, lane) in lanes.iter_mut().enumerate() {
+            let mut acc = 0.0f32;
+            for s in (l..nb).step_by(GRAD_LANES) {
+                acc += blk.stats[s * N_STATS + k];
+            }
+            *lane = acc;
         }
         row[agent_p + k] = lane_sum(lanes);
     }

@@ -2,14 +2,15 @@
 //! backward of the actor and critic per lane, the twin's f32 operations in
 //! the twin's order (`super::super::grad::sample_backward`).
 //!
-//! The sums over the block's samples need no per-sample activations stored
-//! and summed later, as the twin and the WGSL do: the kernel's summation
-//! order (`lane_sum` in `shaders/grad.wgsl`) adds sample s into lane
-//! s % GRAD_LANES, so W consecutive samples add into W consecutive lanes of
-//! every parameter's partial sums at once, one vector multiply and add each,
-//! and the tree over the lanes follows at the end of the block
-//! ([`grad::lane_sum`]). With W = 8, chunk c of the block fills lanes
-//! 8 (c % 2) to 8 (c % 2) + 7; with W = 16 every chunk fills all sixteen.
+//! The sums over the block's samples follow the kernel's summation order
+//! (`lane_sum` in `shaders/grad.wgsl`): sample s adds into lane
+//! s % GRAD_LANES, then a tree over the lanes. So the lanes never need
+//! taking apart into samples, as a per-sample order would: the backward pass
+//! keeps each chunk's activations and output gradients as lane vectors, and
+//! each parameter's sum is one pass over the block's chunks, W lanes at a time
+//! in registers ([`sum_chunks`]), then [`grad::lane_sum`]. With W = 8, chunk c
+//! of the block fills lanes 8 (c % 2) to 8 (c % 2) + 7; with W = 16 every
+//! chunk fills all sixteen.
 //! `grad_reduce` then adds the blocks' partial rows in block order. Every sum
 //! has one fixed order, whatever the lane width or the thread count, so the
 //! result is bit-reproducible and bit-identical to the twin's.

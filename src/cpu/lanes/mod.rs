@@ -1,6 +1,7 @@
 //! The lane engine: the CPU backend's `rollout` and `env_step`, W envs at a
-//! time in SIMD lanes ([`width`] picks W at run time), and `grad`, W samples
-//! at a time (`lanes::grad`).
+//! time in SIMD lanes ([`width`] picks W at run time), `grad`, W samples
+//! at a time (`lanes::grad`), and `grad_reduce` read row by row
+//! (`lanes::grad_reduce`).
 //!
 //! A chunk of W envs of one agent is loaded from the shared buffer layout into
 //! lanes (structure of arrays) at the start of a step range and stored back at
