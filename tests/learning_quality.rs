@@ -13,13 +13,13 @@ use gridnav::trainer::Trainer;
 const BUDGET: u64 = 2_000_000;
 
 /// The least mean return the default config may reach at [`BUDGET`] on
-/// seed 1. docs/tuning.md measured the defaults at this point on seeds 1..8:
-/// 410 to 494 (475.6 on seed 1, median 467.6, quartiles 442 and 480); the
-/// defaults before the study reached 45 to 198 there, and each of the
-/// study's three changes alone a median of 195 to 358. 300 leaves room for
-/// another draw of the seed (a new minibatch shuffle, say: 110 below the
-/// worst of the eight) and fails for the old defaults on every seed.
-const THRESHOLD: f64 = 300.0;
+/// seed 1. docs/tuning.md measured the defaults (32-32 networks) at this
+/// point on seeds 1..8: 610 to 840 (638.7 on seed 1, median 663.9, quartiles
+/// 632 and 694); the same settings with 8-8 networks reached 410 to 494, and
+/// the defaults before the study 45 to 198. 500 leaves room for another draw
+/// of the seed (110 below the worst of the eight) and fails for 8-8 networks
+/// on every seed.
+const THRESHOLD: f64 = 500.0;
 
 #[test]
 fn the_default_config_reaches_the_studied_return() {
