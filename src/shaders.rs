@@ -308,6 +308,15 @@ impl ShaderDims {
     pub fn obs_dim(&self) -> u32 {
         4 + self.rays
     }
+    /// The network's sizes as indices: (obs_dim, h1, h2, n_actions).
+    pub fn net_sizes(&self) -> (usize, usize, usize, usize) {
+        (
+            self.obs_dim() as usize,
+            self.h1 as usize,
+            self.h2 as usize,
+            self.n_actions as usize,
+        )
+    }
     pub fn row_words(&self) -> u32 {
         self.map_w.div_ceil(32)
     }

@@ -13,7 +13,7 @@ use crate::shaders::ShaderDims;
 use rayon::prelude::*;
 
 /// Offsets of one sample's activations and output gradients (ACT_* and DEL_* in the WGSL).
-struct BlockLayout {
+pub(crate) struct BlockLayout {
     pub act_a1: usize,
     pub act_a2: usize,
     pub act_c1: usize,

@@ -21,7 +21,7 @@ use crate::consts::{
     GRAD_LANES, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
     STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
-use crate::cpu::grad::{self, Gathered, GradInputs};
+use crate::cpu::grad::{self, BlockLayout, Gathered, GradInputs};
 use crate::cpu::math::exp;
 use crate::cpu::mlp::NetLayout;
 use crate::layout::GradParams;
@@ -48,36 +48,24 @@ struct Slots {
 }
 
 impl Slots {
+    /// The twin's per-sample layout (activations, then output gradients,
+    /// then statistics), each float a vector of W lanes here.
     fn new(d: &ShaderDims) -> Self {
-        let (od, n1, n2, na) = (
-            d.obs_dim() as usize,
-            d.h1 as usize,
-            d.h2 as usize,
-            d.n_actions as usize,
-        );
-        let a1 = od;
-        let a2 = a1 + n1;
-        let c1 = a2 + n2;
-        let c2 = c1 + n1;
-        let d1 = c2 + n2;
-        let d2 = d1 + n1;
-        let dz = d2 + n2;
-        let e1 = dz + na;
-        let e2 = e1 + n1;
-        let dv = e2 + n2;
-        let st = dv + 1;
+        let l = BlockLayout::new(d);
+        let dels = l.act_stride;
+        let st = dels + l.del_stride;
         Slots {
             x: 0,
-            a1,
-            a2,
-            c1,
-            c2,
-            d1,
-            d2,
-            dz,
-            e1,
-            e2,
-            dv,
+            a1: l.act_a1,
+            a2: l.act_a2,
+            c1: l.act_c1,
+            c2: l.act_c2,
+            d1: dels,
+            d2: dels + l.del_d2,
+            dz: dels + l.del_dz,
+            e1: dels + l.del_e1,
+            e2: dels + l.del_e2,
+            dv: dels + l.del_dv,
             st,
             stride: st + N_STATS,
         }
@@ -161,12 +149,7 @@ impl LaneFn for Block<'_> {
         }
         let store = &store[..chunks * sl.stride];
         let net = NetLayout::new(d);
-        let (od, n1, n2, na) = (
-            d.obs_dim() as usize,
-            d.h1 as usize,
-            d.h2 as usize,
-            d.n_actions as usize,
-        );
+        let (od, n1, n2, na) = d.net_sizes();
         let ap = d.actor_params() as usize;
         let layers = [
             (net.w1, n1, od, sl.d1, sl.x),
@@ -292,12 +275,7 @@ fn backward<const W: usize>(
     let agent = g.agent;
     let hp = &inp.agents[agent];
     let net = NetLayout::new(d);
-    let (od, n1, n2, na) = (
-        d.obs_dim() as usize,
-        d.h1 as usize,
-        d.h2 as usize,
-        d.n_actions as usize,
-    );
+    let (od, n1, n2, na) = d.net_sizes();
     let actor = agent * d.agent_params() as usize;
     let critic = actor + d.actor_params() as usize;
     let params = inp.params;
