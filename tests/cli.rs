@@ -214,6 +214,10 @@ fn bench_json_has_every_figure_for_both_engines() {
         "env.width=8",
         "--set",
         "env.height=8",
+        // The sizes the memory figure below was measured at (the default's
+        // 32-32 networks need about 8.3 KB per env at T = 16).
+        "--set",
+        "agent.hidden=[8,8]",
     ]);
     let v = stdout_json(&o);
     assert_eq!(v["rollout_len"], 16);
