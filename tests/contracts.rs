@@ -517,7 +517,7 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
         let r = e.run(&with(dispatch(Kernel::Rollout, &wide, 2, &ids)));
         must_fail(r, name, "obs_buf");
         // ...and for a bigger network than the parameters hold.
-        let big = ShaderDims { h1: 16, ..d };
+        let big = ShaderDims { h1: d.h1 + 8, ..d };
         let r = e.run(&with(dispatch(Kernel::Rollout, &big, 2, &ids)));
         must_fail(r, name, "params");
         // Sizes no kernel can be built for.

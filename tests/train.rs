@@ -116,10 +116,11 @@ fn odd_sizes_train_on_both_backends() {
 }
 
 fn learns(on_gpu: bool, dynamics: &str) {
-    // The small config: N = 256, T = 64, 8x8 open map.
+    // The small config: N = 256, T = 64, 8x8 open map, 8-8 networks.
     let cfg = Config::default()
         .with_overrides(
             &[
+                "agent.hidden=[8, 8]",
                 "env.width=8",
                 "env.height=8",
                 "env.map=\"open\"",
@@ -198,6 +199,7 @@ fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
         for map in ["open", "random", "rooms", "maze", "file"] {
             let cfg = Config::default()
                 .with_overrides(&[
+                    "agent.hidden=[8, 8]".into(),
                     "env.width=8".into(),
                     "env.height=8".into(),
                     "env.max_steps=40".into(),

@@ -37,9 +37,18 @@ pub fn gpu_engine() -> GpuEngine {
     GpuEngine::new(device, queue, info.name)
 }
 
-/// The default config with `base` and then `extra` overrides (`section.key=value`).
+/// The default config with the paper's 8-8 networks, then `base` and then
+/// `extra` overrides (`section.key=value`). The tests' small configs keep
+/// 8-8: the default's 32-32 networks cost lavapipe about 10x per update and
+/// test nothing these tests are about (tests/learning_quality.rs trains the
+/// default itself, tests/portability.rs builds it for every backend).
 pub fn config_with(base: &[&str], extra: &[&str]) -> gridnav::config::Config {
-    let all: Vec<String> = base.iter().chain(extra).map(|s| s.to_string()).collect();
+    let all: Vec<String> = ["agent.hidden=[8, 8]"]
+        .iter()
+        .chain(base)
+        .chain(extra)
+        .map(|s| s.to_string())
+        .collect();
     gridnav::config::Config::default()
         .with_overrides(&all)
         .unwrap()
