@@ -136,7 +136,7 @@ impl LaneFn for Block<'_> {
     fn call<const W: usize>(self) {
         let (d, row) = (self.d, self.row);
         let sl = Slots::new(d);
-        let store = self.store.as_chunks_mut::<W>().0;
+        let store: &mut [[f32; W]] = bytemuck::cast_slice_mut(self.store);
         // Made once a block, not once a chunk: zeroing them is not free.
         let mut v = Values::<W>::new();
         let mut chunks = 0;
