@@ -15,8 +15,12 @@ use std::time::{Duration, Instant};
 
 const GRIDNAV: &str = env!("CARGO_BIN_EXE_gridnav");
 
-/// 12 envs in 4 shards of 3 (odd), 16 steps: 48 samples a shard, 4 slices of 12.
+/// 12 envs in 4 shards of 3 (odd), 16 steps: 48 samples a shard, 4 slices
+/// of 12; 8-8 networks, which each lavapipe rank compiles far faster than the
+/// default's 32-32.
 const CONFIG: &[&str] = &[
+    "--set",
+    "agent.hidden=[8, 8]",
     "--set",
     "env.width=7",
     "--set",
