@@ -270,21 +270,30 @@ fn layer_grad(
     act: usize,
 ) {
     for (q, o_q) in out[..n_out * (n_in + 1)].iter_mut().enumerate() {
-        let mut lanes = [0.0f32; GRAD_LANES];
-        for (k, lane) in lanes.iter_mut().enumerate() {
-            let mut acc = 0.0f32;
-            for s in (k..nb).step_by(GRAD_LANES) {
-                acc += if q < n_out * n_in {
-                    let (o, i) = (q / n_in, q % n_in);
-                    blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i]
-                } else {
-                    blk.dels[s * l.del_stride + del + q - n_out * n_in]
-                };
-            }
-            *lane = acc;
-        }
-        *o_q = lane_sum(lanes);
+        *o_q = if q < n_out * n_in {
+            let (o, i) = (q / n_in, q % n_in);
+            block_sum(nb, |s| {
+                blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i]
+            })
+        } else {
+            let o = q - n_out * n_in;
+            block_sum(nb, |s| blk.dels[s * l.del_stride + del + o])
+        };
     }
+}
+
+/// `term(s)` summed over a block's `nb` samples in the kernel's order: lane
+/// k adds samples k, k + GRAD_LANES, ... in turn, then [`lane_sum`].
+fn block_sum(nb: usize, term: impl Fn(usize) -> f32) -> f32 {
+    let mut lanes = [0.0f32; GRAD_LANES];
+    for (k, lane) in lanes.iter_mut().enumerate() {
+        let mut acc = 0.0f32;
+        for s in (k..nb).step_by(GRAD_LANES) {
+            acc += term(s);
+        }
+        *lane = acc;
+    }
+    lane_sum(lanes)
 }
 
 /// The block's samples, gathered from their places in the batch. They sit
@@ -357,15 +366,7 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     }
     let agent_p = d.agent_params() as usize;
     for k in 0..N_STATS {
-        let mut lanes = [0.0f32; GRAD_LANES];
-        for (l, lane) in lanes.iter_mut().enumerate() {
-            let mut acc = 0.0f32;
-            for s in (l..nb).step_by(GRAD_LANES) {
-                acc += blk.stats[s * N_STATS + k];
-            }
-            *lane = acc;
-        }
-        row[agent_p + k] = lane_sum(lanes);
+        row[agent_p + k] = block_sum(nb, |s| blk.stats[s * N_STATS + k]);
     }
 }
 
