@@ -129,7 +129,12 @@ def main(argv=None):
             # PBT draws its perturbations from Python's random module.
             random.seed(args.pbt_seed)
             pbt = PopulationBasedTraining(
-                time_attr="training_iteration",
+                # gridnav's update count, which a checkpoint carries, not Ray's
+                # training_iteration: after an exploit of a trial that was still
+                # running, Ray can pair the clone's checkpoint with an earlier
+                # result's iteration, and a trial then met its next perturbation
+                # on its last update and ended on an earlier checkpoint.
+                time_attr="update",
                 perturbation_interval=args.interval,
                 hyperparam_mutations=gridnav.tune.pbt_mutations(),
                 synch=True,

@@ -190,7 +190,8 @@ def test_a_killed_trial_restarts_from_its_checkpoint_bit_for_bit(local_ray, tmp_
 
 def test_pbt_exploits_and_explores(local_ray, tmp_path):
     pbt = PopulationBasedTraining(
-        time_attr="training_iteration",
+        # The lineage's update, as examples/python/pbt_vs_grid.py explains.
+        time_attr="update",
         perturbation_interval=2,
         hyperparam_mutations=gridnav.tune.pbt_mutations(),
         synch=True,
