@@ -1,6 +1,6 @@
 //! Twin of `shaders/grad.wgsl`: one workgroup's block of GRAD_BLOCK samples,
 //! forward and backward per sample into "workgroup memory", then every
-//! parameter's sum over the block in the kernel's fixed order ([`lane_sum`]).
+//! parameter's sum over the block in the kernel's fixed order (`lane_sum`).
 
 use super::math::exp;
 use super::mlp::{actor_head, critic_head, log_softmax, trunk_forward, NetLayout};
