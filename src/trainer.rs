@@ -19,7 +19,6 @@ use crate::model::{init_params, HostRng};
 use crate::recording::{BufferId, BufferKind, DownloadId, Downloads, Engine, Recording};
 use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
-use rayon::prelude::*;
 use std::borrow::Cow;
 use std::time::Instant;
 
@@ -844,31 +843,7 @@ impl Trainer {
             engine_s: 0.0,
             lrs,
         };
-        // Every epoch's sample order, drawn before the first: each (epoch,
-        // agent or shard) is its own Fisher-Yates shuffle, so they run on
-        // threads, with the bits of one after another. Each agent's own
-        // shuffle of its own samples, as its single run draws it, is placed
-        // at their indices in the shared [T][N] buffers; a sharded run's
-        // shards each shuffle their own.
-        let batch = self.sizes.batch as usize;
-        let first_shard = self.shards.as_ref().map(|s| s.first);
-        let seeds: Vec<u32> = self.agents.iter().map(|a| a.cfg.train.seed).collect();
-        let mut perms = vec![0u32; t.epochs as usize * blocks * batch];
-        perms
-            .par_chunks_mut(batch)
-            .enumerate()
-            .for_each(|(j, out)| {
-                let (epoch, k) = ((j / blocks) as u32, j % blocks);
-                let order = match first_shard {
-                    Some(first) => {
-                        shard_permutation(batch as u32, t.seed, update, epoch, first + k as u32)
-                    }
-                    None => permutation(batch as u32, seeds[k], update, epoch),
-                };
-                for (o, i) in out.iter_mut().zip(order) {
-                    *o = agent_sample(k as u32, i, n, e);
-                }
-            });
+        let mut perm = vec![0u32; blocks * self.sizes.batch as usize];
         // One agent's parameters before its Adam step (reused by every step).
         let mut before: Vec<f32> = Vec::with_capacity(p);
         // A sharded run normalises advantages on the host: the rollout goes
@@ -885,12 +860,36 @@ impl Trainer {
             advantages = pairs.iter().map(|p| p[0]).collect();
             learned.first = Some(out);
         }
-        for (epoch, perm) in (0..t.epochs).zip(perms.chunks_exact(blocks * batch)) {
-            rec.upload(b.perm, perm);
+        for epoch in 0..t.epochs {
+            // Each agent's own shuffle of its own samples, as its single run
+            // draws it, placed at their indices in the shared [T][N] buffers;
+            // a sharded run's shards each shuffle their own.
+            for k in 0..blocks {
+                let order = match &self.shards {
+                    Some(s) => shard_permutation(
+                        self.sizes.batch,
+                        t.seed,
+                        update,
+                        epoch,
+                        s.first + k as u32,
+                    ),
+                    None => permutation(
+                        self.sizes.batch,
+                        self.agents[k].cfg.train.seed,
+                        update,
+                        epoch,
+                    ),
+                };
+                let out = &mut perm[k * order.len()..(k + 1) * order.len()];
+                for (o, i) in out.iter_mut().zip(order) {
+                    *o = agent_sample(k as u32, i, n, e);
+                }
+            }
+            rec.upload(b.perm, &perm);
             if let (Some(s), true) = (&mut self.shards, gradp.norm_adv == 1) {
                 let norms = s.adv_norms(
                     &advantages,
-                    perm,
+                    &perm,
                     self.sizes.batch as usize,
                     mb as usize,
                     self.sizes.minibatches as usize,
