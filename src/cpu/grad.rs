@@ -3,7 +3,7 @@
 //! parameter's sum over the block in the kernel's fixed order (`lane_sum`).
 
 use super::math::exp;
-use super::mlp::{actor_head, critic_head, log_softmax, trunk_forward, NetLayout};
+use super::mlp::{actor_head, critic_head, grad_layers, log_softmax, trunk_forward, NetLayout};
 use crate::consts::{
     GRAD_LANES, GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
     STAT_CRITIC_LOSS, STAT_ENTROPY,
@@ -333,13 +333,7 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     };
     let mut g = Gathered::new();
     gather(d, p, inp, block, &mut g);
-    let net = NetLayout::new(d);
-    let (od, n1, n2, na) = (
-        d.obs_dim() as usize,
-        d.h1 as usize,
-        d.h2 as usize,
-        d.n_actions as usize,
-    );
+    let od = d.obs_dim() as usize;
     for j in 0..g.count {
         let x = &g.xs[j * od..(j + 1) * od];
         sample_backward(
@@ -352,17 +346,18 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
             (g.trs[j], g.ars[j], x),
         );
     }
-    let ap = d.actor_params() as usize;
-    let layers = [
-        (net.w1, n1, od, 0, 0),
-        (net.w2, n2, n1, l.del_d2, l.act_a1),
-        (net.wh, na, n2, l.del_dz, l.act_a2),
-        (ap + net.w1, n1, od, l.del_e1, 0),
-        (ap + net.w2, n2, n1, l.del_e2, l.act_c1),
-        (ap + net.wh, 1, n2, l.del_dv, l.act_c2),
+    // Each layer's output deltas and input activations in the block's
+    // memory (activation 0 is the observation).
+    let slots = [
+        (0, 0),
+        (l.del_d2, l.act_a1),
+        (l.del_dz, l.act_a2),
+        (l.del_e1, 0),
+        (l.del_e2, l.act_c1),
+        (l.del_dv, l.act_c2),
     ];
-    for (at, n_out, n_in, del, act) in layers {
-        layer_grad(&l, &blk, nb, &mut row[at..], n_out, n_in, del, act);
+    for (g, (del, act)) in grad_layers(d).into_iter().zip(slots) {
+        layer_grad(&l, &blk, nb, &mut row[g.at..], g.n_out, g.n_in, del, act);
     }
     let agent_p = d.agent_params() as usize;
     for k in 0..N_STATS {

@@ -26,6 +26,32 @@ impl NetLayout {
     }
 }
 
+/// One weight layer's place in an agent's gradient row: `n_out` x `n_in`
+/// weights from `at`, then its `n_out` biases.
+#[derive(Clone, Copy, Debug)]
+pub struct GradLayer {
+    pub at: usize,
+    pub n_out: usize,
+    pub n_in: usize,
+}
+
+/// The six layers in the order `grad.wgsl` writes their gradients: the
+/// actor's two trunk layers and head, then the critic's (one output).
+pub fn grad_layers(d: &ShaderDims) -> [GradLayer; 6] {
+    let net = NetLayout::new(d);
+    let (od, n1, n2, na) = d.net_sizes();
+    let ap = d.actor_params() as usize;
+    let layer = |at, n_out, n_in| GradLayer { at, n_out, n_in };
+    [
+        layer(net.w1, n1, od),
+        layer(net.w2, n2, n1),
+        layer(net.wh, na, n2),
+        layer(ap + net.w1, n1, od),
+        layer(ap + net.w2, n2, n1),
+        layer(ap + net.wh, 1, n2),
+    ]
+}
+
 /// WGSL: `trunk_forward`.
 pub fn trunk_forward(
     d: &ShaderDims,

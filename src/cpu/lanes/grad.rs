@@ -23,7 +23,7 @@ use crate::consts::{
 };
 use crate::cpu::grad::{self, BlockLayout, Gathered, GradInputs};
 use crate::cpu::math::exp;
-use crate::cpu::mlp::NetLayout;
+use crate::cpu::mlp::{grad_layers, NetLayout};
 use crate::layout::GradParams;
 use crate::shaders::ShaderDims;
 
@@ -148,19 +148,18 @@ impl LaneFn for Block<'_> {
             chunks += 1;
         }
         let store = &store[..chunks * sl.stride];
-        let net = NetLayout::new(d);
-        let (od, n1, n2, na) = d.net_sizes();
-        let ap = d.actor_params() as usize;
-        let layers = [
-            (net.w1, n1, od, sl.d1, sl.x),
-            (net.w2, n2, n1, sl.d2, sl.a1),
-            (net.wh, na, n2, sl.dz, sl.a2),
-            (ap + net.w1, n1, od, sl.e1, sl.x),
-            (ap + net.w2, n2, n1, sl.e2, sl.c1),
-            (ap + net.wh, 1, n2, sl.dv, sl.c2),
+        // Each layer's output deltas and input activations in a chunk's store.
+        let slots = [
+            (sl.d1, sl.x),
+            (sl.d2, sl.a1),
+            (sl.dz, sl.a2),
+            (sl.e1, sl.x),
+            (sl.e2, sl.c1),
+            (sl.dv, sl.c2),
         ];
-        for (at, n_out, n_in, del, act) in layers {
-            let out = &mut row[at..at + n_out * (n_in + 1)];
+        for (g, (del, act)) in grad_layers(d).into_iter().zip(slots) {
+            let (n_out, n_in) = (g.n_out, g.n_in);
+            let out = &mut row[g.at..g.at + n_out * (n_in + 1)];
             for o in 0..n_out {
                 for i in 0..n_in {
                     out[o * n_in + i] = sum_chunks(store, sl.stride, |c| {
