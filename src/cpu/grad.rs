@@ -347,7 +347,7 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
         );
     }
     // Each layer's output deltas and input activations in the block's
-    // memory (activation 0 is the observation).
+    // memory (the first layer's deltas and the observation both start at 0).
     let slots = [
         (0, 0),
         (l.del_d2, l.act_a1),
