@@ -27,12 +27,7 @@ impl Tensor {
 
 /// The agent's tensors in storage order: actor, then critic.
 pub fn tensors(d: &ShaderDims) -> Vec<Tensor> {
-    let (obs, h1, h2, na) = (
-        d.obs_dim() as usize,
-        d.h1 as usize,
-        d.h2 as usize,
-        d.n_actions as usize,
-    );
+    let (obs, h1, h2, na) = d.net_sizes();
     let mut out = Vec::new();
     let mut offset = 0;
     for (net, head) in [("actor", na), ("critic", 1)] {

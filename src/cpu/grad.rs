@@ -29,12 +29,7 @@ pub(crate) struct BlockLayout {
 
 impl BlockLayout {
     pub fn new(d: &ShaderDims) -> Self {
-        let (obs, h1, h2, na) = (
-            d.obs_dim() as usize,
-            d.h1 as usize,
-            d.h2 as usize,
-            d.n_actions as usize,
-        );
+        let (obs, h1, h2, na) = d.net_sizes();
         let act_a1 = obs;
         let act_a2 = act_a1 + h1;
         let act_c1 = act_a2 + h2;
@@ -140,12 +135,7 @@ fn sample_backward(
 ) {
     let hp = &inp.agents[agent];
     let net = NetLayout::new(d);
-    let (od, n1, n2, na) = (
-        d.obs_dim() as usize,
-        d.h1 as usize,
-        d.h2 as usize,
-        d.n_actions as usize,
-    );
+    let (od, n1, n2, na) = d.net_sizes();
     let actor = agent * d.agent_params() as usize;
     let critic = actor + d.actor_params() as usize;
     let params = inp.params;
