@@ -9,11 +9,7 @@ use gridnav::model::{init_params, tensors};
 
 /// The default config with 8-8 networks (cheap on lavapipe), then `sets`.
 fn cfg(sets: &[&str]) -> Config {
-    let sets: Vec<String> = std::iter::once("agent.hidden=[8, 8]")
-        .chain(sets.iter().copied())
-        .map(String::from)
-        .collect();
-    Config::default().with_overrides(&sets).unwrap()
+    common::config_with(sets, &[])
 }
 
 #[test]

@@ -116,23 +116,19 @@ fn odd_sizes_train_on_both_backends() {
 }
 
 fn learns(on_gpu: bool, dynamics: &str) {
-    // The small config: N = 256, T = 64, 8x8 open map, 8-8 networks.
-    let cfg = Config::default()
-        .with_overrides(
-            &[
-                "agent.hidden=[8, 8]",
-                "env.width=8",
-                "env.height=8",
-                "env.map=\"open\"",
-                "env.max_steps=200",
-                "train.num_envs=256",
-                "train.rollout_len=64",
-                "train.updates=40",
-                &format!("env.dynamics=\"{dynamics}\""),
-            ]
-            .map(String::from),
-        )
-        .unwrap();
+    // The small config: N = 256, T = 64, 8x8 open map (8-8 networks, config_with's).
+    let cfg = config_with(
+        &[
+            "env.width=8",
+            "env.height=8",
+            "env.map=\"open\"",
+            "env.max_steps=200",
+            "train.num_envs=256",
+            "train.rollout_len=64",
+            "train.updates=40",
+        ],
+        &[&format!("env.dynamics=\"{dynamics}\"")],
+    );
     let mut t = trainer(&cfg, on_gpu);
     let returns: Vec<f64> = (0..40)
         .filter_map(|_| t.update().unwrap().mean_return)
@@ -197,20 +193,21 @@ fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
     let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
     for dynamics in ["grid", "turtlebot"] {
         for map in ["open", "random", "rooms", "maze", "file"] {
-            let cfg = Config::default()
-                .with_overrides(&[
-                    "agent.hidden=[8, 8]".into(),
-                    "env.width=8".into(),
-                    "env.height=8".into(),
-                    "env.max_steps=40".into(),
-                    "train.num_envs=32".into(),
-                    "train.rollout_len=16".into(),
-                    "train.minibatches=2".into(),
-                    format!("env.dynamics=\"{dynamics}\""),
-                    format!("env.map=\"{map}\""),
-                    format!("env.map_file=\"{maps}\""),
-                ])
-                .unwrap();
+            let cfg = config_with(
+                &[
+                    "env.width=8",
+                    "env.height=8",
+                    "env.max_steps=40",
+                    "train.num_envs=32",
+                    "train.rollout_len=16",
+                    "train.minibatches=2",
+                ],
+                &[
+                    &format!("env.dynamics=\"{dynamics}\""),
+                    &format!("env.map=\"{map}\""),
+                    &format!("env.map_file=\"{maps}\""),
+                ],
+            );
             let mut outcomes = Vec::new();
             for on_gpu in [false, true] {
                 let mut t = trainer(&cfg, on_gpu);
