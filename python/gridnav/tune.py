@@ -36,6 +36,12 @@ Every update, ``tune.report`` gets the fixed metric names (``update``,
 is None, e.g. ``mean_return`` before any episode ended, is NaN, which PBT
 skips), plus ``restores`` (times this trial started from a checkpoint) and
 ``exploits`` (how many of those were another trial's, i.e. PBT's exploit).
+Give ``PopulationBasedTraining`` ``time_attr="update"``, not Ray's
+``training_iteration``: ``update`` is the lineage's own count, carried in the
+checkpoint, where after an exploit of a trial that was still running Ray can
+pair the donor's checkpoint with an earlier result's iteration, so that a
+trial meets a perturbation on its last update and ends on an earlier
+checkpoint (``examples/python/pbt_vs_grid.py``).
 Every ``checkpoint_every`` updates (default 1) and at the last one, the report
 carries a checkpoint: a directory laid out as a gridnav run directory
 (``config.toml``, ``checkpoints/update-N.safetensors`` or a population's
@@ -129,7 +135,8 @@ def trial_resources(cpu: float = 1, gpu: float | None = None) -> dict[str, float
 def pbt_mutations(lr: tuple[float, float] = (1e-4, 1e-1)) -> dict[str, Any]:
     """PBT's ``hyperparam_mutations`` over the learning settings a resume may
     change: the learning rate (log-uniform in ``lr`` on resampling), the
-    entropy coefficient and the clip range."""
+    entropy coefficient and the clip range. Use them with
+    ``time_attr="update"`` (see the module's docs)."""
     return {
         "train.lr": tune.loguniform(*lr),
         "train.ent_coef": tune.uniform(0.0, 0.05),
