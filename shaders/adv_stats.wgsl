@@ -3,17 +3,23 @@
 // agent and minibatch; sums in a fixed order. CPU twin: src/cpu/adv_stats.rs.
 
 // #import shared/types
+// #import shared/shuffle
 
 @group(0) @binding(0) var<uniform> gradp: GradParams;
-// [K][batch] sample indices of this epoch, agent k's minibatch m at
-// k * batch + [m * mb_size, (m + 1) * mb_size).
-@group(0) @binding(1) var<storage, read> perm: array<u32>;
+// [K] each agent's key of this epoch's sample order (shared/shuffle.wgsl):
+// minibatch m is its positions [m * mb_size, (m + 1) * mb_size).
+@group(0) @binding(1) var<storage, read> shuffle_keys: array<u32>;
 // [T][N] (advantage, return).
 @group(0) @binding(2) var<storage, read> adv_ret: array<vec2<f32>>;
 // [K][minibatches] (mean, 1 / (std + 1e-8)), written.
 @group(0) @binding(3) var<storage, read_write> adv_norm: array<vec2<f32>>;
 
 var<workgroup> sums: array<f32, ADV_STATS_THREADS>;
+
+// The [T][N] index of the sample at position i of the agent's order.
+fn minibatch_sample(order: Shuffle, agent: u32, i: u32) -> u32 {
+    return agent_sample(agent, shuffle_index(order, i), gradp.n_envs, gradp.envs_per_agent);
+}
 
 fn tree_sum(j: u32) -> f32 {
     for (var stride = ADV_STATS_THREADS / 2u; stride > 0u; stride /= 2u) {
@@ -38,16 +44,17 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         return;
     }
     let j = lid.x;
-    let start = agent * gradp.batch + m * gradp.mb_size;
+    let order = shuffle_new(shuffle_keys[agent], gradp.batch);
+    let start = m * gradp.mb_size;
     var acc = 0.0;
     for (var i = j; i < gradp.mb_size; i += ADV_STATS_THREADS) {
-        acc += adv_ret[perm[start + i]].x;
+        acc += adv_ret[minibatch_sample(order, agent, start + i)].x;
     }
     sums[j] = acc;
     let mean = tree_sum(j) * gradp.inv_mb;
     acc = 0.0;
     for (var i = j; i < gradp.mb_size; i += ADV_STATS_THREADS) {
-        let d = adv_ret[perm[start + i]].x - mean;
+        let d = adv_ret[minibatch_sample(order, agent, start + i)].x - mean;
         acc += d * d;
     }
     sums[j] = acc;

@@ -10,6 +10,7 @@
 // #import shared/types
 // #import shared/layout
 // #import shared/mlp
+// #import shared/shuffle
 
 // Per sample in workgroup memory: activations [x | a1 | a2 | c1 | c2] and
 // output gradients [d1 | d2 | dz | e1 | e2 | dv] (a = actor, c/e = critic).
@@ -36,8 +37,8 @@ const DEL_STRIDE: u32 = DEL_DV + 1u;
 @group(0) @binding(3) var<storage, read> transitions: array<Transition>;
 // [T][N] (advantage, return).
 @group(0) @binding(4) var<storage, read> adv_ret: array<vec2<f32>>;
-// [K][batch] sample indices of this epoch (indices into the [T][N] buffers).
-@group(0) @binding(5) var<storage, read> perm: array<u32>;
+// [K] each agent's key of this epoch's sample order (shared/shuffle.wgsl).
+@group(0) @binding(5) var<storage, read> shuffle_keys: array<u32>;
 // [K][minibatches] (mean, 1 / (std + 1e-8)) of the advantages.
 @group(0) @binding(6) var<storage, read> adv_norm: array<vec2<f32>>;
 // [K][n_blocks][GRAD_ROW] per-block sums, written.
@@ -237,7 +238,8 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     if j < GRAD_BLOCK {
         let q = (block - agent * gradp.n_blocks) * GRAD_BLOCK + j;
         if q < gradp.mb_size && agent < gradp.agents {
-            sample_backward(j, agent, perm[agent * gradp.batch + gradp.mb_start + q]);
+            let i = shuffle_index(shuffle_new(shuffle_keys[agent], gradp.batch), gradp.mb_start + q);
+            sample_backward(j, agent, agent_sample(agent, i, gradp.n_envs, gradp.envs_per_agent));
         } else {
             sample_zero(j);
         }

@@ -130,8 +130,8 @@ kernel_bindings! {
     AdvStatsBindings {
         /// `gradp`: uniform `GradParams`.
         gradp,
-        /// `perm`: `[K][batch]` u32 sample order of the epoch.
-        perm,
+        /// `shuffle_keys`: `[K]` u32 key of each agent's sample order this epoch.
+        shuffle_keys,
         /// `adv_ret`: `[T][N]` (advantage, return).
         adv_ret,
         /// `adv_norm`: `[K][minibatches]` (mean, 1 / (std + 1e-8)), written.
@@ -152,8 +152,8 @@ kernel_bindings! {
         transitions,
         /// `adv_ret`: `[T][N]` (advantage, return).
         adv_ret,
-        /// `perm`: `[K][batch]` u32 sample order of the epoch.
-        perm,
+        /// `shuffle_keys`: `[K]` u32 key of each agent's sample order this epoch.
+        shuffle_keys,
         /// `adv_norm`: `[K][minibatches]` (mean, 1 / (std + 1e-8)).
         adv_norm,
         /// `partials`: `[K][n_blocks][grad_row]` f32 per-block sums, written.

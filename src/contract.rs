@@ -2,8 +2,9 @@
 //! runs. The GPU kernels are built without bounds checks (src/gpu/mod.rs), and
 //! the CPU twins index with Rust's checks, which panic: so every index a kernel
 //! computes from its sizes (`ShaderDims`, the uniforms it is bound) must land
-//! inside the buffers it is bound, and every index it reads from a buffer
-//! (a minibatch's sample order) inside the buffer it indexes. Both engines run
+//! inside the buffers it is bound. No kernel reads an index from a buffer (a
+//! minibatch's sample order is computed from its key), so the sizes and the
+//! uniforms decide every index. Both engines run
 //! the same checks, so a recording that breaks them fails the same way on both,
 //! and before any of its steps ran.
 
@@ -49,12 +50,8 @@ pub fn check_dims(d: &ShaderDims) -> anyhow::Result<()> {
 pub enum Contents<'a> {
     /// The buffer itself (the CPU twins' slices).
     Data(&'a [u8]),
-    /// What the engine's ledger kept: a uniform's bytes, and the largest
-    /// word ever uploaded (`None` once a kernel wrote the buffer).
-    Tracked {
-        uniform: &'a [u8],
-        max_word: Option<u32>,
-    },
+    /// What the engine's ledger kept: a uniform's bytes.
+    Tracked { uniform: &'a [u8] },
 }
 
 /// One buffer as a dispatch binds it.
@@ -71,39 +68,11 @@ impl Bound<'_> {
     fn uniform<T: Pod>(&self) -> Option<T> {
         let bytes = match self.contents {
             Contents::Data(d) => d,
-            Contents::Tracked { uniform, .. } => uniform,
+            Contents::Tracked { uniform } => uniform,
         };
         let n = size_of::<T>();
         (bytes.len() >= n).then(|| bytemuck::pod_read_unaligned(&bytes[..n]))
     }
-
-    fn max_word(&self) -> Option<u32> {
-        match self.contents {
-            Contents::Data(d) => Some(max_word(d)),
-            Contents::Tracked { max_word, .. } => max_word,
-        }
-    }
-}
-
-/// The largest little-endian u32 word of `bytes` (0 when empty). Every
-/// storage upload is scanned (a sample order of 8M words each epoch), as
-/// words when aligned, which the compiler vectorises, and on every core
-/// when large.
-pub fn max_word(bytes: &[u8]) -> u32 {
-    use rayon::prelude::*;
-    let whole = bytes.len() / 4 * 4;
-    match bytemuck::try_cast_slice::<u8, u32>(&bytes[..whole]) {
-        Ok(words) if words.len() >= 1 << 18 => words
-            .par_chunks(1 << 16)
-            .map(|c| c.iter().copied().max().unwrap_or(0))
-            .max(),
-        Ok(words) => words.iter().copied().max(),
-        Err(_) => bytes
-            .chunks_exact(4)
-            .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
-            .max(),
-    }
-    .unwrap_or(0)
 }
 
 /// The binding names of `kernel`, as the WGSL declares them, in `@binding` order.
@@ -155,19 +124,36 @@ impl Checker<'_, '_> {
             .with_context(|| format!("{}: its contents are unknown", self.at(i)))
     }
 
-    /// Every word of index buffer `i` is below `limit` (elements of what it indexes).
-    fn indices_below(&self, i: usize, limit: u128, what: &str) -> anyhow::Result<()> {
-        match self.bound[i].max_word() {
-            Some(m) if (m as u128) < limit => Ok(()),
-            Some(m) => bail!(
-                "{}: holds sample index {m}, but {what} has {limit} samples",
-                self.at(i)
-            ),
-            None => bail!(
-                "{}: a kernel wrote this buffer, so its indices cannot be checked: upload the sample order",
-                self.at(i)
-            ),
+    /// The sample orders' keys (binding 1 of adv_stats, 5 of grad) cover
+    /// `p.agents`, the positions read (`0..upto`) lie in each agent's order of
+    /// `p.batch`, and the agents' envs in the `[T][N]` buffers: returns the
+    /// samples the `[T][N]` buffers must hold (one past the largest index).
+    fn orders(&self, p: &GradParams, upto: u128) -> anyhow::Result<u128> {
+        let keys = if self.kernel == Kernel::Grad { 5 } else { 1 };
+        let (k, epa) = (p.agents as u128, p.envs_per_agent as u128);
+        self.need(keys, k * 4, || format!("{k} agents' keys"))?;
+        if upto > p.batch as u128 {
+            bail!(
+                "{}: reads positions up to {upto} of orders of {} samples",
+                self.kernel.name(),
+                p.batch
+            );
         }
+        if epa == 0 || k * epa > p.n_envs as u128 {
+            bail!(
+                "{}: {k} agents of {epa} envs each among {} envs",
+                self.kernel.name(),
+                p.n_envs
+            );
+        }
+        // agent_sample grows with the index when the agents' envs fit in
+        // n_envs, so the last agent's last sample is the largest.
+        if p.batch == 0 {
+            return Ok(0);
+        }
+        let last = p.batch as u128 - 1;
+        let t = last / epa;
+        Ok(t * p.n_envs as u128 + (k - 1) * epa + (last - t * epa) + 1)
     }
 
     /// The agents uniform: the WGSL declares `array<AgentParams, N_AGENTS>`.
@@ -365,14 +351,13 @@ pub fn check_dispatch(
             let groups = u(p.agents) * u(p.minibatches);
             c.covers(workgroups, groups, "one workgroup per agent and minibatch")?;
             if p.agents > 0 {
-                let last = u(p.agents - 1) * u(p.batch) + u(p.minibatches) * u(p.mb_size);
-                c.need(1, last * 4, || {
+                let reach = c.orders(&p, u(p.minibatches) * u(p.mb_size))?;
+                c.need(2, reach * 8, || {
                     format!(
-                        "{} agents' orders of {} samples, {} minibatches of {}",
-                        p.agents, p.batch, p.minibatches, p.mb_size
+                        "{} agents' {} samples among {} envs",
+                        p.agents, p.batch, p.n_envs
                     )
                 })?;
-                c.indices_below(1, c.bound[2].bytes as u128 / 8, "adv_ret")?;
             }
             c.need(3, groups * 8, || format!("{groups} minibatches"))?;
         }
@@ -402,19 +387,11 @@ pub fn check_dispatch(
             c.covers(workgroups, k * nb, "each agent's blocks")?;
             c.params(1, d)?;
             if p.agents > 0 && p.mb_size > 0 {
-                let last = (k - 1) * u(p.batch) + u(p.mb_start) + u(p.mb_size);
-                c.need(5, last * 4, || {
-                    format!(
-                        "{k} agents' orders of {} samples, minibatch {}..{}",
-                        p.batch,
-                        p.mb_start,
-                        p.mb_start + p.mb_size
-                    )
-                })?;
-                let samples = (c.bound[2].bytes as u128 / (od * 4))
-                    .min(c.bound[3].bytes as u128 / size_of::<Transition>() as u128)
-                    .min(c.bound[4].bytes as u128 / 8);
-                c.indices_below(5, samples, "obs_buf, transitions or adv_ret")?;
+                let reach = c.orders(&p, u(p.mb_start) + u(p.mb_size))?;
+                let what = || format!("{k} agents' {} samples among {} envs", p.batch, p.n_envs);
+                c.need(2, reach * od * 4, what)?;
+                c.need(3, reach * size_of::<Transition>() as u128, what)?;
+                c.need(4, reach * 8, what)?;
             }
             if p.norm_adv == 1 {
                 if p.mb_index >= p.minibatches {
@@ -473,10 +450,6 @@ struct Entry {
     kind: BufferKind,
     /// A uniform's contents (uploads land at its start).
     uniform: Vec<u8>,
-    /// The largest word in the buffer; `None` once a kernel wrote it.
-    max_word: Option<u32>,
-    /// Bytes from the start that may be nonzero.
-    extent: u64,
 }
 
 impl Entry {
@@ -484,21 +457,6 @@ impl Entry {
         if self.kind == BufferKind::Uniform {
             self.uniform[..data.len()].copy_from_slice(data);
         }
-        let m = max_word(data);
-        let len = data.len() as u64;
-        // Past `extent` the buffer is still zero.
-        if len >= self.extent {
-            self.max_word = Some(m);
-            self.extent = len;
-        } else {
-            self.max_word = self.max_word.map(|old| old.max(m));
-        }
-    }
-
-    /// A kernel wrote it: any of its bytes may hold anything.
-    fn written(&mut self) {
-        self.max_word = None;
-        self.extent = self.bytes;
     }
 }
 
@@ -521,8 +479,6 @@ impl Ledger {
             bytes,
             kind,
             uniform,
-            max_word: Some(0),
-            extent: 0,
         }));
         BufferId(self.entries.len() - 1)
     }
@@ -607,17 +563,11 @@ impl Ledger {
                                 kind: Some(e.kind),
                                 contents: Contents::Tracked {
                                     uniform: &e.uniform,
-                                    max_word: e.max_word,
                                 },
                             }
                         })
                         .collect();
                     check_dispatch(*kernel, dims, *workgroups, &bound).with_context(at)?;
-                    for (id, b) in bindings.iter().zip(kernel.bindings()) {
-                        if *b == Binding::ReadWrite {
-                            touched.get_mut(&id.0).expect("checked above").written();
-                        }
-                    }
                 }
                 Step::Copy { src, dst } => {
                     let from = entry(&self.entries, &mut touched, *src)
@@ -637,13 +587,6 @@ impl Ledger {
                             to.bytes,
                             to.kind
                         );
-                    }
-                    // Past the copied bytes the destination keeps what it had.
-                    if from.bytes >= to.extent {
-                        to.max_word = from.max_word;
-                        to.extent = from.extent;
-                    } else {
-                        to.max_word = from.max_word.zip(to.max_word).map(|(a, b)| a.max(b));
                     }
                 }
             }

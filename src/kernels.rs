@@ -394,9 +394,11 @@ pub struct GradBatch<'a> {
     pub transitions: &'a [Transition],
     /// `[batch]` (advantage, return).
     pub adv_ret: &'a [[f32; 2]],
-    /// `[K][p.batch]` sample indices of each agent; agent k's minibatch is
-    /// `perm[k * batch + mb_start..][..mb_size]`.
-    pub perm: &'a [u32],
+    /// `[K]` each agent's key of its sample order ([`crate::cpu::shuffle`]):
+    /// agent k's minibatch is positions `mb_start..mb_start + mb_size` of the
+    /// order of `p.batch` keyed by `shuffle_keys[k]`, each position `i` the
+    /// sample `agent_sample(k, order.index(i), p.n_envs, p.envs_per_agent)`.
+    pub shuffle_keys: &'a [u32],
 }
 
 /// Per-minibatch advantage (mean, 1/(std + 1e-8)) of `p.agents` agents'
@@ -405,7 +407,7 @@ pub fn adv_stats(
     engine: &mut dyn Engine,
     d: &ShaderDims,
     p: &GradParams,
-    perm: &[u32],
+    shuffle_keys: &[u32],
     adv_ret: &[[f32; 2]],
 ) -> anyhow::Result<Vec<[f32; 2]>> {
     let groups = p
@@ -414,7 +416,7 @@ pub fn adv_stats(
         .context("adv_stats: too many minibatches")?;
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
-    let perm = s.buffer("perm", BufferKind::Storage, perm)?;
+    let keys = s.buffer("shuffle_keys", BufferKind::Storage, shuffle_keys)?;
     let ar = s.buffer("adv_ret", BufferKind::Storage, adv_ret)?;
     let adv_norm = s.zeroed("adv_norm", groups as usize * 8)?;
     s.rec.dispatch(
@@ -422,7 +424,7 @@ pub fn adv_stats(
         groups,
         AdvStatsBindings {
             gradp,
-            perm,
+            shuffle_keys: keys,
             adv_ret: ar,
             adv_norm,
         },
@@ -467,16 +469,14 @@ pub fn grad(
             d.obs_dim()
         );
     }
-    let perm_needed = (k as u64 - 1) * p.batch as u64 + p.mb_start as u64 + p.mb_size as u64;
-    if p.n_blocks != p.mb_size.div_ceil(d.grad_block()) || (b.perm.len() as u64) < perm_needed {
+    if p.n_blocks != p.mb_size.div_ceil(d.grad_block()) || b.shuffle_keys.len() != k {
         anyhow::bail!(
-            "grad: a minibatch of {} in {} blocks (it takes {} of {}), and {} sample indices where {k} agents' batches of {} need {perm_needed}",
+            "grad: a minibatch of {} in {} blocks (it takes {} of {}), and {} order keys for {k} agents",
             p.mb_size,
             p.n_blocks,
             p.mb_size.div_ceil(d.grad_block()),
             d.grad_block(),
-            b.perm.len(),
-            p.batch
+            b.shuffle_keys.len(),
         );
     }
     if let Some(tr) = b.transitions.iter().find(|t| t.action >= d.n_actions) {
@@ -502,7 +502,7 @@ pub fn grad(
     let obs = s.buffer("obs", BufferKind::Storage, b.obs)?;
     let trans = s.buffer("transitions", BufferKind::Storage, b.transitions)?;
     let ar = s.buffer("adv_ret", BufferKind::Storage, b.adv_ret)?;
-    let perm = s.buffer("perm", BufferKind::Storage, b.perm)?;
+    let keys = s.buffer("shuffle_keys", BufferKind::Storage, b.shuffle_keys)?;
     let norm = s.buffer(
         "adv_norm",
         BufferKind::Storage,
@@ -524,7 +524,7 @@ pub fn grad(
             obs_buf: obs,
             transitions: trans,
             adv_ret: ar,
-            perm,
+            shuffle_keys: keys,
             adv_norm: norm,
             partials,
             agents,

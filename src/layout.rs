@@ -155,11 +155,17 @@ pub struct GradParams {
     pub norm_adv: u32,
     pub clip_vloss: u32,
     pub inv_mb: f32,
-    /// Samples per agent and epoch: agent k's order is `perm[k * batch..][..batch]`.
+    /// Samples per agent and epoch: agent k's order is the bijection of
+    /// `[0, batch)` keyed by `shuffle_keys[k]` (`cpu::shuffle::Shuffle`).
     pub batch: u32,
     /// Minibatches per epoch: agent k's are `adv_norm[k * minibatches..]`.
     pub minibatches: u32,
+    /// Envs of the `[T][N]` buffers and of each agent's block of them: agent
+    /// k's batch index i is sample `agent_sample(k, i, n_envs, envs_per_agent)`.
+    pub n_envs: u32,
+    pub envs_per_agent: u32,
     pub _pad0: u32,
+    pub _pad1: u32,
 }
 
 /// Twin of `agent_sample` (types.wgsl): the sample of `agent` at its own

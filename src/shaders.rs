@@ -136,6 +136,7 @@ fn shared_file(name: &str) -> &'static str {
         "shared/env" => include_str!("../shaders/shared/env.wgsl"),
         "shared/mlp" => include_str!("../shaders/shared/mlp.wgsl"),
         "shared/gae" => include_str!("../shaders/shared/gae.wgsl"),
+        "shared/shuffle" => include_str!("../shaders/shared/shuffle.wgsl"),
         other => panic!("unknown WGSL import {other}: add it to shaders::shared_file"),
     }
 }

@@ -12,10 +12,11 @@ use crate::consts::{
     ENV_THREADS, EV_GROUPS, LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL,
     STAT_CLIP_FRAC, STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
-use crate::dist::{shard_permutation, Local, Shards, Transport};
+use crate::cpu::shuffle::epoch_key;
+use crate::dist::{shard_stream, Local, Shards, Transport};
 use crate::layout::*;
 use crate::metrics::Metrics;
-use crate::model::{init_params, HostRng};
+use crate::model::init_params;
 use crate::recording::{BufferId, BufferKind, DownloadId, Downloads, Engine, Recording};
 use crate::shaders::ShaderDims;
 use anyhow::{bail, Context};
@@ -51,8 +52,8 @@ struct Buffers {
     adv_ret: BufferId,
     /// `[K][EV_GROUPS]` partial sums
     ev_out: BufferId,
-    /// `[K][B]` sample order of the epoch
-    perm: BufferId,
+    /// `[K]` key of each agent's (or shard's) sample order this epoch
+    shuffle_keys: BufferId,
     /// `[K][minibatches]` (mean, 1/(std + eps))
     adv_norm: BufferId,
     gradp: BufferId,
@@ -115,7 +116,7 @@ impl Buffers {
     fn adv_stats(&self) -> AdvStatsBindings {
         AdvStatsBindings {
             gradp: self.gradp,
-            perm: self.perm,
+            shuffle_keys: self.shuffle_keys,
             adv_ret: self.adv_ret,
             adv_norm: self.adv_norm,
         }
@@ -128,7 +129,7 @@ impl Buffers {
             obs_buf: self.obs,
             transitions: self.transitions,
             adv_ret: self.adv_ret,
-            perm: self.perm,
+            shuffle_keys: self.shuffle_keys,
             adv_norm: self.adv_norm,
             partials: self.partials,
             agents: self.agents,
@@ -159,7 +160,7 @@ impl Buffers {
             self.gaep,
             self.adv_ret,
             self.ev_out,
-            self.perm,
+            self.shuffle_keys,
             self.adv_norm,
             self.gradp,
             self.partials,
@@ -493,7 +494,7 @@ impl Trainer {
             gaep: uniform(e, "gaep", std::mem::size_of::<GaeParams>())?,
             adv_ret: storage(e, "adv_ret", tl * n * 8)?,
             ev_out: storage(e, "ev_out", k_agents * EV_GROUPS as u64 * 16)?,
-            perm: storage(e, "perm", k_agents * sizes.batch as u64 * 4)?,
+            shuffle_keys: storage(e, "shuffle_keys", k_agents * 4)?,
             adv_norm: storage(e, "adv_norm", k_agents * sizes.minibatches as u64 * 8)?,
             gradp: uniform(e, "gradp", std::mem::size_of::<GradParams>())?,
             partials: storage(e, "partials", k_agents * n_blocks * row * 4)?,
@@ -831,7 +832,10 @@ impl Trainer {
             inv_mb: 1.0 / (mb * self.shards.as_ref().map_or(1, |s| s.total)) as f32,
             batch: self.sizes.batch,
             minibatches: self.sizes.minibatches,
+            n_envs: n,
+            envs_per_agent: e,
             _pad0: 0,
+            _pad1: 0,
         };
         let p = dims.agent_params() as usize;
         let row = dims.grad_row();
@@ -843,7 +847,6 @@ impl Trainer {
             engine_s: 0.0,
             lrs,
         };
-        let mut perm = vec![0u32; blocks * self.sizes.batch as usize];
         // One agent's parameters before its Adam step (reused by every step).
         let mut before: Vec<f32> = Vec::with_capacity(p);
         // A sharded run normalises advantages on the host: the rollout goes
@@ -861,39 +864,18 @@ impl Trainer {
             learned.first = Some(out);
         }
         for epoch in 0..t.epochs {
-            // Each agent's own shuffle of its own samples, as its single run
-            // draws it, placed at their indices in the shared [T][N] buffers;
-            // a sharded run's shards each shuffle their own.
-            for k in 0..blocks {
-                let order = match &self.shards {
-                    Some(s) => shard_permutation(
-                        self.sizes.batch,
-                        t.seed,
-                        update,
-                        epoch,
-                        s.first + k as u32,
-                    ),
-                    None => permutation(
-                        self.sizes.batch,
-                        self.agents[k].cfg.train.seed,
-                        update,
-                        epoch,
-                    ),
-                };
-                let out = &mut perm[k * order.len()..(k + 1) * order.len()];
-                for (o, i) in out.iter_mut().zip(order) {
-                    *o = agent_sample(k as u32, i, n, e);
-                }
-            }
-            rec.upload(b.perm, &perm);
+            // Each agent's own order of its own samples, as its single run
+            // draws it; a sharded run's shards each draw their own. Only the
+            // keys go up: the kernels compute the orders (`cpu::shuffle`).
+            let keys: Vec<u32> = (0..blocks)
+                .map(|k| match &self.shards {
+                    Some(s) => epoch_key(t.seed, shard_stream(s.first + k as u32), update, epoch),
+                    None => epoch_key(self.agents[k].cfg.train.seed, 0, update, epoch),
+                })
+                .collect();
+            rec.upload(b.shuffle_keys, &keys);
             if let (Some(s), true) = (&mut self.shards, gradp.norm_adv == 1) {
-                let norms = s.adv_norms(
-                    &advantages,
-                    &perm,
-                    self.sizes.batch as usize,
-                    mb as usize,
-                    self.sizes.minibatches as usize,
-                )?;
+                let norms = s.adv_norms(&advantages, &keys, &gradp)?;
                 rec.upload(b.adv_norm, &norms.repeat(blocks));
             } else if gradp.norm_adv == 1 {
                 rec.upload(b.gradp, &[gradp]);
@@ -1171,18 +1153,4 @@ pub fn check_fits(cfg: &Config, engine: &dyn Engine) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// The epoch's sample order: a Fisher-Yates shuffle seeded by (seed, update, epoch).
-pub fn permutation(batch: u32, seed: u32, update: u32, epoch: u32) -> Vec<u32> {
-    let mut rng = HostRng::new(
-        seed as u64,
-        0x5EED_0000_0000 | ((update as u64) << 16) | epoch as u64,
-    );
-    let mut perm: Vec<u32> = (0..batch).collect();
-    for i in (1..batch as usize).rev() {
-        let j = rng.below(i as u32 + 1) as usize;
-        perm.swap(i, j);
-    }
-    perm
 }

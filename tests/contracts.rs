@@ -39,6 +39,7 @@ fn on_both(f: impl Fn(Box<dyn Engine>, &str)) {
     f(gpu(), "gpu");
 }
 
+#[track_caller]
 fn err_of<T>(r: anyhow::Result<T>, what: &str) -> String {
     match r {
         Ok(_) => panic!("{what}: expected an error"),
@@ -46,6 +47,7 @@ fn err_of<T>(r: anyhow::Result<T>, what: &str) -> String {
     }
 }
 
+#[track_caller]
 fn must_fail<T>(r: anyhow::Result<T>, what: &str, needle: &str) {
     match r {
         Ok(_) => panic!("{what}: expected an error"),
@@ -256,8 +258,9 @@ fn the_kernels_api_refuses_slices_that_do_not_fit() {
         let adv_ret =
             kernels::gae(e, d, false, &gp, &s.agents, &r.transitions, &r.last_value).unwrap();
 
+        // The batch is the rollout's 8 steps of 64 envs.
         let batch = 512u32;
-        let perm: Vec<u32> = (0..batch).rev().collect();
+        let keys = [7u32];
         let gradp = GradParams {
             agents: 1,
             mb_start: 0,
@@ -270,28 +273,62 @@ fn the_kernels_api_refuses_slices_that_do_not_fit() {
             inv_mb: 1.0 / 256.0,
             batch,
             minibatches: 2,
+            n_envs: 64,
+            envs_per_agent: 64,
             _pad0: 0,
+            _pad1: 0,
         };
         must_fail(
-            kernels::adv_stats(e, d, &gradp, &perm[..300], &adv_ret),
+            kernels::adv_stats(e, d, &gradp, &[], &adv_ret),
             name,
-            "perm",
+            "1 agents' keys",
         );
-        let mut far = perm.clone();
-        far[7] = batch;
         must_fail(
-            kernels::adv_stats(e, d, &gradp, &far, &adv_ret),
+            kernels::adv_stats(
+                e,
+                d,
+                &GradParams {
+                    minibatches: 3,
+                    ..gradp
+                },
+                &keys,
+                &adv_ret,
+            ),
             name,
-            "sample index 512",
+            "positions up to 768 of orders of 512",
         );
-        let norm = kernels::adv_stats(e, d, &gradp, &perm, &adv_ret).unwrap();
+        // Samples laid out among 65 envs reach past the 64 envs' buffers.
+        let wide = GradParams {
+            n_envs: 65,
+            ..gradp
+        };
+        must_fail(
+            kernels::adv_stats(e, d, &wide, &keys, &adv_ret),
+            name,
+            "samples among 65 envs",
+        );
+        must_fail(
+            kernels::adv_stats(
+                e,
+                d,
+                &GradParams {
+                    envs_per_agent: 0,
+                    ..gradp
+                },
+                &keys,
+                &adv_ret,
+            ),
+            name,
+            "agents of 0 envs each",
+        );
+        let norm = kernels::adv_stats(e, d, &gradp, &keys, &adv_ret).unwrap();
         let good = GradBatch {
             params: &s.params,
             agents: &s.agents,
             obs: &r.obs,
             transitions: &r.transitions,
             adv_ret: &adv_ret,
-            perm: &perm,
+            shuffle_keys: &keys,
         };
         kernels::grad(e, d, &gradp, &good, &norm).unwrap();
         must_fail(
@@ -325,9 +362,37 @@ fn the_kernels_api_refuses_slices_that_do_not_fit() {
             "action 9",
         );
         must_fail(
-            kernels::grad(e, d, &gradp, &GradBatch { perm: &far, ..good }, &norm),
+            kernels::grad(
+                e,
+                d,
+                &gradp,
+                &GradBatch {
+                    shuffle_keys: &[1, 2],
+                    ..good
+                },
+                &norm,
+            ),
             name,
-            "sample index 512",
+            "2 order keys for 1 agents",
+        );
+        must_fail(
+            kernels::grad(e, d, &wide, &good, &norm),
+            name,
+            "samples among 65 envs",
+        );
+        must_fail(
+            kernels::grad(
+                e,
+                d,
+                &GradParams {
+                    mb_start: 257,
+                    ..gradp
+                },
+                &good,
+                &norm,
+            ),
+            name,
+            "positions up to 513",
         );
         must_fail(
             kernels::grad(e, d, &gradp, &good, &norm[..1]),
@@ -609,12 +674,18 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
         rec.steps.push(dispatch(Kernel::GaeLoop, &d, 2, &gae));
         must_fail(e.run(&rec), name, "transitions");
 
-        // The gradient: a sample order a kernel wrote cannot be checked, one
-        // uploaded past the samples is refused.
+        // The gradient: minibatches laid out past the samples are refused,
+        // whatever the uniform's bytes say.
         let row = d.grad_row();
-        let gradp = e.create_buffer("gradp", 48, BufferKind::Uniform).unwrap();
-        let perm = e
-            .create_buffer("perm", 560 * 4, BufferKind::Storage)
+        let gradp = e
+            .create_buffer(
+                "gradp",
+                std::mem::size_of::<GradParams>() as u64,
+                BufferKind::Uniform,
+            )
+            .unwrap();
+        let keys = e
+            .create_buffer("shuffle_keys", 4, BufferKind::Storage)
             .unwrap();
         let norm = e
             .create_buffer("adv_norm", 16, BufferKind::Storage)
@@ -642,15 +713,17 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
             inv_mb: 1.0 / 560.0,
             batch: 560,
             minibatches: 1,
+            n_envs: 70,
+            envs_per_agent: 70,
             _pad0: 0,
+            _pad1: 0,
         };
         let grad = [
-            gradp, ids[1], ids[5], ids[6], adv_ret, perm, norm, partials, ids[10],
+            gradp, ids[1], ids[5], ids[6], adv_ret, keys, norm, partials, ids[10],
         ];
-        let order: Vec<u32> = (0..560).collect();
         let mut rec = Recording::default();
         rec.upload(gradp, &[gp]);
-        rec.upload(perm, &order);
+        rec.upload(keys, &[3u32]);
         rec.steps.push(dispatch(Kernel::Grad, &d, nb, &grad));
         rec.steps.push(dispatch(
             Kernel::GradReduce,
@@ -659,23 +732,22 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
             &[gradp, partials, grad_out],
         ));
         e.run(&rec).unwrap();
-        let mut far = order.clone();
-        far[100] = 560;
         let mut rec = Recording::default();
-        rec.upload(perm, &far);
+        rec.upload(
+            gradp,
+            &[GradParams {
+                n_envs: 71,
+                ..gp
+            }],
+        );
         rec.steps.push(dispatch(Kernel::Grad, &d, nb, &grad));
-        must_fail(e.run(&rec), name, "sample index 560");
-        // (that upload was refused with its recording: the order is still good)
+        must_fail(e.run(&rec), name, "samples among 71 envs");
+        // (that upload was refused with its recording: the uniform is still good)
         e.run(&with(dispatch(Kernel::Grad, &d, nb, &grad))).unwrap();
         let mut rec = Recording::default();
-        rec.steps.push(dispatch(
-            Kernel::GradReduce,
-            &d,
-            row as u32,
-            &[gradp, partials, perm],
-        ));
+        rec.upload(gradp, &[GradParams { mb_start: 1, ..gp }]);
         rec.steps.push(dispatch(Kernel::Grad, &d, nb, &grad));
-        must_fail(e.run(&rec), name, "a kernel wrote");
+        must_fail(e.run(&rec), name, "positions up to 561 of orders of 560");
         // Too few workgroups for the final reduce.
         let r = e.run(&with(dispatch(
             Kernel::GradReduce,
@@ -707,38 +779,4 @@ fn the_cpu_dispatch_checks_its_workgroups() {
     gridnav::cpu::dispatch(Kernel::EnvReset, &s.d, 2, &mut b).unwrap();
     let e = gridnav::cpu::dispatch(Kernel::EnvReset, &s.d, 2, &mut b[..4]).unwrap_err();
     assert!(format!("{e:#}").contains("4 buffers bound"), "{e:#}");
-}
-
-/// The ledger's scan of uploaded words, aligned or not, small or large.
-#[test]
-fn max_word_finds_the_largest_word() {
-    use gridnav::contract::max_word;
-    let mut rng = TestRng::new(3);
-    let words: Vec<u32> = (0..(1 << 19) + 5).map(|_| rng.below(1 << 30)).collect();
-    let mut bytes: Vec<u8> = vec![0];
-    bytes.extend_from_slice(bytemuck::cast_slice(&words));
-    let naive = |b: &[u8]| {
-        b.chunks_exact(4)
-            .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
-            .max()
-            .unwrap_or(0)
-    };
-    for (lo, hi) in [
-        (1, 1),
-        (1, 4),
-        (1, 5),
-        (1, 13),
-        (0, 13),
-        (1, bytes.len()),
-        (0, bytes.len()),
-    ] {
-        assert_eq!(
-            max_word(&bytes[lo..hi]),
-            naive(&bytes[lo..hi]),
-            "{lo}..{hi}"
-        );
-    }
-    let mut big = words.clone();
-    big[(1 << 19) - 7] = u32::MAX;
-    assert_eq!(max_word(bytemuck::cast_slice(&big)), u32::MAX);
 }

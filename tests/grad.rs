@@ -6,6 +6,7 @@ use common::*;
 use gridnav::consts::{
     LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
+use gridnav::cpu::shuffle::Shuffle;
 use gridnav::kernels::{self, GradBatch};
 use gridnav::layout::*;
 use gridnav::model::tensors;
@@ -45,7 +46,10 @@ struct Data {
     obs: Vec<f32>,
     transitions: Vec<Transition>,
     adv_ret: Vec<[f32; 2]>,
-    perm: Vec<u32>,
+    /// The key of the epoch's sample order, and that order (position i holds
+    /// sample `order[i]`: the batch is one step of `batch` envs).
+    key: u32,
+    order: Vec<u32>,
 }
 
 fn data(batch: usize, seed: u64) -> Data {
@@ -69,34 +73,36 @@ fn data(batch: usize, seed: u64) -> Data {
     let adv_ret = (0..batch)
         .map(|_| [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)])
         .collect();
-    let mut perm: Vec<u32> = (0..batch as u32).collect();
-    for i in (1..batch).rev() {
-        perm.swap(i, rng.below(i as u32 + 1) as usize);
-    }
+    let key = rng.below(u32::MAX);
     Data {
         params,
         agents: vec![AGENT],
         obs,
         transitions,
         adv_ret,
-        perm,
+        key,
+        order: Shuffle::new(key, batch as u32).order(),
     }
 }
 
-fn grad_params(loss: u32, mb_start: u32, mb_size: u32) -> GradParams {
+/// Minibatch `mb_index` of `mb_size` of a batch of 100, one step of 100 envs.
+fn grad_params(loss: u32, mb_index: u32, mb_size: u32) -> GradParams {
     GradParams {
         agents: 1,
-        mb_start,
+        mb_start: mb_index * mb_size,
         mb_size,
-        mb_index: 0,
+        mb_index,
         n_blocks: mb_size.div_ceil(DIMS.grad_block()),
         loss,
         norm_adv: (loss == LOSS_PPO) as u32,
         clip_vloss: (loss == LOSS_PPO) as u32,
         inv_mb: 1.0 / mb_size as f32,
         batch: 100,
-        minibatches: 1,
+        minibatches: 100 / mb_size,
+        n_envs: 100,
+        envs_per_agent: 100,
         _pad0: 0,
+        _pad1: 0,
     }
 }
 
@@ -132,7 +138,7 @@ fn loss(p: &[f64], d: &Data, g: &GradParams) -> f64 {
     let hp = d.agents[0];
     let od = DIMS.obs_dim() as usize;
     let idx: Vec<usize> = (0..g.mb_size as usize)
-        .map(|i| d.perm[g.mb_start as usize + i] as usize)
+        .map(|i| d.order[g.mb_start as usize + i] as usize)
         .collect();
     let advs: Vec<f64> = idx.iter().map(|&s| d.adv_ret[s][0] as f64).collect();
     let m = advs.len() as f64;
@@ -180,7 +186,7 @@ fn batch(d: &Data) -> GradBatch<'_> {
         obs: &d.obs,
         transitions: &d.transitions,
         adv_ret: &d.adv_ret,
-        perm: &d.perm,
+        shuffle_keys: std::slice::from_ref(&d.key),
     }
 }
 
@@ -189,18 +195,18 @@ fn adv_norm(
     d: &Data,
     g: &GradParams,
 ) -> Vec<[f32; 2]> {
-    // adv_stats reads minibatch m at m * mb_size; shift the permutation so minibatch 0 starts at mb_start.
-    let perm: Vec<u32> = d.perm[g.mb_start as usize..].to_vec();
-    kernels::adv_stats(engine, &DIMS, g, &perm, &d.adv_ret).unwrap()
+    kernels::adv_stats(engine, &DIMS, g, &[d.key], &d.adv_ret).unwrap()
 }
 
 #[test]
 fn adv_stats_match_direct_mean_and_std() {
     let d = data(100, 7);
-    let g = grad_params(LOSS_PPO, 13, 37);
-    let got = adv_norm(&mut *cpu(), &d, &g)[0];
+    let g = grad_params(LOSS_PPO, 1, 37);
+    let norms = adv_norm(&mut *cpu(), &d, &g);
+    assert_eq!(norms.len(), 2, "two minibatches of 37 in 100");
+    let got = norms[1];
     let advs: Vec<f64> = (0..37)
-        .map(|i| d.adv_ret[d.perm[13 + i] as usize][0] as f64)
+        .map(|i| d.adv_ret[d.order[37 + i] as usize][0] as f64)
         .collect();
     let mean = advs.iter().sum::<f64>() / 37.0;
     let std = (advs.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / 36.0).sqrt();
@@ -223,7 +229,7 @@ fn adv_stats_match_direct_mean_and_std() {
 fn cpu_gradient_matches_finite_differences() {
     for (loss_kind, seed) in [(LOSS_A2C, 1), (LOSS_PPO, 2), (LOSS_PPO, 3)] {
         let d = data(100, seed);
-        let g = grad_params(loss_kind, 13, 37);
+        let g = grad_params(loss_kind, 1, 37);
         let mut e = cpu();
         let norm = adv_norm(&mut *e, &d, &g);
         let got = kernels::grad(&mut *e, &DIMS, &g, &batch(&d), &norm).unwrap();
@@ -252,7 +258,7 @@ fn cpu_gradient_matches_finite_differences() {
 
 #[test]
 fn loss_statistics_match_reference() {
-    let d = data(64, 9);
+    let d = data(100, 9);
     let g = grad_params(LOSS_A2C, 0, 64);
     let got = kernels::grad(&mut *cpu(), &DIMS, &g, &batch(&d), &[]).unwrap();
     let stats = &got[DIMS.agent_params() as usize..];
@@ -263,7 +269,7 @@ fn loss_statistics_match_reference() {
             ent_coef: 0.0,
             ..AGENT
         }],
-        ..data(64, 9)
+        ..data(100, 9)
     };
     let p64: Vec<f64> = d.params.iter().map(|&v| v as f64).collect();
     let total = loss(&p64, &d0, &g);
@@ -290,55 +296,60 @@ fn check_population_gradient(engine: &mut dyn gridnav::recording::Engine, what: 
     let p = DIMS.agent_params() as usize;
     let (batch_k, mb) = (100usize, 30u32);
     let each: Vec<Data> = (0..K).map(|k| data(batch_k, 20 + k as u64)).collect();
-    let mut params = Vec::new();
-    let mut agents = Vec::new();
-    let mut perm = Vec::new();
+    // The agents' samples side by side: one step of K blocks of 100 envs.
+    let mut all_data = Data {
+        params: Vec::new(),
+        agents: Vec::new(),
+        obs: Vec::new(),
+        transitions: Vec::new(),
+        adv_ret: Vec::new(),
+        key: 0,
+        order: Vec::new(),
+    };
+    let mut keys = Vec::new();
     for (k, d) in each.iter().enumerate() {
-        params.extend_from_slice(&d.params);
-        agents.push(AgentParams {
+        all_data.params.extend_from_slice(&d.params);
+        all_data.obs.extend_from_slice(&d.obs);
+        all_data.transitions.extend_from_slice(&d.transitions);
+        all_data.adv_ret.extend_from_slice(&d.adv_ret);
+        all_data.agents.push(AgentParams {
             clip_coef: 0.1 + 0.1 * k as f32,
             vf_coef: 0.25 * (k + 1) as f32,
             ent_coef: 0.02 * k as f32,
             ..AGENT
         });
-        perm.extend_from_slice(&d.perm);
+        keys.push(d.key);
     }
-    // All agents read the same samples, each in its own order.
-    let shared = &each[0];
+    let d = &all_data;
     for loss_kind in [LOSS_A2C, LOSS_PPO] {
         let g = GradParams {
             agents: K as u32,
-            batch: batch_k as u32,
-            minibatches: 3,
-            mb_index: 1,
-            ..grad_params(loss_kind, mb, mb)
+            n_envs: (K * batch_k) as u32,
+            ..grad_params(loss_kind, 1, mb)
         };
-        let norm = kernels::adv_stats(engine, &dk, &g, &perm, &shared.adv_ret).unwrap();
+        let norm = kernels::adv_stats(engine, &dk, &g, &keys, &d.adv_ret).unwrap();
         assert_eq!(norm.len(), K * 3);
         let b = GradBatch {
-            params: &params,
-            agents: &agents,
-            perm: &perm,
-            ..batch(shared)
+            shuffle_keys: &keys,
+            ..batch(d)
         };
         let all = kernels::grad(engine, &dk, &g, &b, &norm).unwrap();
         let row = DIMS.grad_row();
         assert_eq!(all.len(), K * row);
         for k in 0..K {
-            let g1 = GradParams { agents: 1, ..g };
-            let perm_k = &perm[k * batch_k..(k + 1) * batch_k];
-            let norm_k = kernels::adv_stats(engine, &DIMS, &g1, perm_k, &shared.adv_ret).unwrap();
+            // Agent k alone, on its own 100 envs.
+            let g1 = grad_params(loss_kind, 1, mb);
+            let norm_k = adv_norm(engine, &each[k], &g1);
             assert_eq!(
                 norm_k[..],
                 norm[k * 3..(k + 1) * 3],
                 "{what} agent {k} adv_stats"
             );
             let one = GradBatch {
-                params: &params[k * p..(k + 1) * p],
-                agents: &agents[k..k + 1],
-                perm: perm_k,
-                ..batch(shared)
+                agents: &d.agents[k..k + 1],
+                ..batch(&each[k])
             };
+            assert_eq!(one.params, &d.params[k * p..(k + 1) * p]);
             let want = kernels::grad(engine, &DIMS, &g1, &one, &norm_k).unwrap();
             assert_eq!(
                 &all[k * row..(k + 1) * row],
@@ -363,21 +374,128 @@ fn gpu_gradient_matches_cpu_twin() {
     let mut g_engine = gpu();
     check_population_gradient(&mut *g_engine, "gpu");
     let mut c_engine = cpu();
-    for (loss_kind, seed, start, size) in [
-        (LOSS_A2C, 4, 13, 37),
+    for (loss_kind, seed, index, size) in [
+        (LOSS_A2C, 4, 1, 37),
         (LOSS_PPO, 5, 0, 100),
         (LOSS_PPO, 6, 99, 1),
     ] {
         let d = data(100, seed);
-        let g = grad_params(loss_kind, start, size);
+        let g = grad_params(loss_kind, index, size);
         let norm = adv_norm(&mut *c_engine, &d, &g);
         let want = kernels::grad(&mut *c_engine, &DIMS, &g, &batch(&d), &norm).unwrap();
         let got = kernels::grad(&mut *g_engine, &DIMS, &g, &batch(&d), &norm).unwrap();
         assert_close(
-            &format!("gradient loss {loss_kind} mb {start}+{size}"),
+            &format!("gradient loss {loss_kind} minibatch {index} of {size}"),
             &got,
             &want,
             1e-4,
         );
+    }
+}
+
+/// The epoch's order is a bijection of [0, n) for odd and power-of-two n,
+/// including n = 1 and sizes just past a power of four (the largest walks).
+#[test]
+fn sample_order_is_a_permutation() {
+    for n in [1u32, 2, 3, 7, 123, 861, 1000, 4096, 4097, 65537, 524_288] {
+        for key in [0u32, 1, 0xDEAD_BEEF] {
+            let mut seen = vec![false; n as usize];
+            for i in Shuffle::new(key, n).order() {
+                assert!(
+                    !std::mem::replace(&mut seen[i as usize], true),
+                    "n {n} key {key}: {i} twice"
+                );
+            }
+        }
+    }
+}
+
+/// Where an order puts sample 0, over many keys, is uniform: a chi-square
+/// over n = 7 positions (6 degrees of freedom, 99.99th percentile 27.9), and
+/// consecutive positions land far apart (no strided or blocked orders).
+#[test]
+fn sample_order_looks_uniform() {
+    let n = 7u32;
+    let keys = 14_000u32;
+    let mut counts = [0u32; 7];
+    for k in 0..keys {
+        let key = gridnav::cpu::shuffle::epoch_key(k, 0, 3, 1);
+        let pos = Shuffle::new(key, n)
+            .order()
+            .iter()
+            .position(|&s| s == 0)
+            .unwrap();
+        counts[pos] += 1;
+    }
+    let want = keys as f64 / n as f64;
+    let chi2: f64 = counts
+        .iter()
+        .map(|&c| (c as f64 - want).powi(2) / want)
+        .sum();
+    assert!(
+        chi2 < 27.9,
+        "positions of sample 0 {counts:?}: chi-square {chi2}"
+    );
+    let order = Shuffle::new(12_345, 4096).order();
+    let mean_gap = order
+        .windows(2)
+        .map(|w| w[0].abs_diff(w[1]) as f64)
+        .sum::<f64>()
+        / 4095.0;
+    // A uniform random pair of [0, n) is n / 3 apart on average.
+    assert!(
+        (mean_gap - 4096.0 / 3.0).abs() < 60.0,
+        "mean gap {mean_gap}"
+    );
+    // Epochs, updates, seeds and shards draw different orders.
+    let a = gridnav::cpu::shuffle::epoch_key;
+    let keys = [
+        a(1, 0, 0, 0),
+        a(1, 0, 0, 1),
+        a(1, 0, 1, 0),
+        a(2, 0, 0, 0),
+        a(1, 1, 0, 0),
+    ];
+    for (i, x) in keys.iter().enumerate() {
+        for y in &keys[i + 1..] {
+            assert_ne!(Shuffle::new(*x, 861).order(), Shuffle::new(*y, 861).order());
+        }
+    }
+}
+
+/// The GPU's adv_stats draws the twin's order bit for bit: with minibatches
+/// of one sample, each minibatch's mean is the advantage of the sample at its
+/// position, and sample s's advantage is s. Two agents of 7 envs over 123
+/// steps (n = 861 each), laid out in [T][14] buffers.
+#[test]
+fn gpu_draws_the_twins_sample_order() {
+    let (t, e, k) = (123u32, 7u32, 2u32);
+    let n = t * e;
+    let dk = ShaderDims { agents: k, ..DIMS };
+    let adv_ret: Vec<[f32; 2]> = (0..n * k).map(|s| [s as f32, 0.0]).collect();
+    let keys = [0x1234_5678u32, 99];
+    let g = GradParams {
+        agents: k,
+        mb_start: 0,
+        mb_size: 1,
+        mb_index: 0,
+        n_blocks: 1,
+        inv_mb: 1.0,
+        batch: n,
+        minibatches: n,
+        n_envs: k * e,
+        envs_per_agent: e,
+        ..grad_params(LOSS_PPO, 0, 1)
+    };
+    let want: Vec<f32> = (0..k)
+        .flat_map(|a| {
+            let order = Shuffle::new(keys[a as usize], n);
+            (0..n).map(move |i| agent_sample(a, order.index(i), k * e, e) as f32)
+        })
+        .collect();
+    for (name, mut engine) in [("cpu", cpu()), ("gpu", gpu())] {
+        let got = kernels::adv_stats(&mut *engine, &dk, &g, &keys, &adv_ret).unwrap();
+        let means: Vec<f32> = got.iter().map(|m| m[0]).collect();
+        assert_eq!(means, want, "{name}");
     }
 }

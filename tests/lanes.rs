@@ -384,7 +384,9 @@ fn gradient_kernel_equals_the_twins_for_odd_blocks() {
             agents: k,
             ..cfg.shader_dims()
         };
+        // Each agent's batch of 211 samples is one step of its own 211 envs.
         let (od, batch) = (d.obs_dim() as usize, 211usize);
+        let samples = k as usize * batch;
         let mut rng = TestRng::new(5 + h1 as u64);
         let params: Vec<f32> = (0..k * d.agent_params())
             .map(|_| rng.range(-0.5, 0.5))
@@ -395,8 +397,8 @@ fn gradient_kernel_equals_the_twins_for_odd_blocks() {
                 ..cfg.agent_params()
             })
             .collect();
-        let obs: Vec<f32> = (0..batch * od).map(|_| rng.range(0.0, 1.0)).collect();
-        let transitions: Vec<Transition> = (0..batch)
+        let obs: Vec<f32> = (0..samples * od).map(|_| rng.range(0.0, 1.0)).collect();
+        let transitions: Vec<Transition> = (0..samples)
             .map(|_| Transition {
                 action: rng.below(4),
                 logp: rng.range(-2.5, -0.5),
@@ -404,19 +406,17 @@ fn gradient_kernel_equals_the_twins_for_odd_blocks() {
                 ..Transition::default()
             })
             .collect();
-        let adv_ret: Vec<[f32; 2]> = (0..batch)
+        let adv_ret: Vec<[f32; 2]> = (0..samples)
             .map(|_| [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)])
             .collect();
-        let perm: Vec<u32> = (0..k as usize * batch)
-            .map(|_| rng.below(batch as u32))
-            .collect();
+        let keys: Vec<u32> = (0..k).map(|_| rng.below(u32::MAX)).collect();
         let b = GradBatch {
             params: &params,
             agents: &agents,
             obs: &obs,
             transitions: &transitions,
             adv_ret: &adv_ret,
-            perm: &perm,
+            shuffle_keys: &keys,
         };
         let norm: Vec<[f32; 2]> = (0..k).map(|_| [0.1, 1.3]).collect();
         for (loss, mb_size) in [
@@ -439,7 +439,10 @@ fn gradient_kernel_equals_the_twins_for_odd_blocks() {
                 inv_mb: 1.0 / mb_size as f32,
                 batch: batch as u32,
                 minibatches: 1,
+                n_envs: samples as u32,
+                envs_per_agent: batch as u32,
                 _pad0: 0,
+                _pad1: 0,
             };
             let what = format!("hidden {h1}-{h2}, {k} agents, mb {mb_size}");
             let want = kernels::grad(&mut CpuEngine::with_lanes(None), &d, &g, &b, &norm).unwrap();

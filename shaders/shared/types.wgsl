@@ -138,11 +138,17 @@ struct GradParams {
     norm_adv: u32,
     clip_vloss: u32,
     inv_mb: f32,
-    // Samples per agent and epoch: agent k's order is perm[k * batch ..][.. batch].
+    // Samples per agent and epoch: agent k's order is the bijection of
+    // [0, batch) keyed by shuffle_keys[k] (shared/shuffle.wgsl).
     batch: u32,
     // Minibatches per epoch: agent k's are adv_norm[k * minibatches ..].
     minibatches: u32,
+    // Envs of the [T][N] buffers and of each agent's block of them: agent k's
+    // batch index i is sample agent_sample(k, i, n_envs, envs_per_agent).
+    n_envs: u32,
+    envs_per_agent: u32,
     _pad0: u32,
+    _pad1: u32,
 }
 
 // The sample of agent `agent` at its own batch index `i` (t * envs_per_agent + e)

@@ -1,8 +1,9 @@
 //! Twin of `shaders/adv_stats.wgsl`: per-minibatch advantage mean and
 //! 1/(std + 1e-8), summed in the kernel's order (strided partials, then a tree).
 
+use super::shuffle::Shuffle;
 use crate::consts::ADV_STATS_THREADS;
-use crate::layout::GradParams;
+use crate::layout::{agent_sample, GradParams};
 use rayon::prelude::*;
 
 fn tree_sum(sums: &mut [f32; ADV_STATS_THREADS]) -> f32 {
@@ -16,17 +17,28 @@ fn tree_sum(sums: &mut [f32; ADV_STATS_THREADS]) -> f32 {
     sums[0]
 }
 
+/// WGSL: `minibatch_sample`, the `[T][N]` index at position `i` of the agent's order.
+fn minibatch_sample(p: &GradParams, order: &Shuffle, agent: usize, i: usize) -> usize {
+    agent_sample(
+        agent as u32,
+        order.index(i as u32),
+        p.n_envs,
+        p.envs_per_agent,
+    ) as usize
+}
+
 /// Workgroup `wg`: agent `wg / minibatches`, its minibatch `wg % minibatches`.
-pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], wg: usize) -> [f32; 2] {
+pub fn workgroup(p: &GradParams, keys: &[u32], adv_ret: &[[f32; 2]], wg: usize) -> [f32; 2] {
     let agent = wg / p.minibatches as usize;
     let m = wg - agent * p.minibatches as usize;
     let mb = p.mb_size as usize;
-    let start = agent * p.batch as usize + m * mb;
+    let order = Shuffle::new(keys[agent], p.batch);
+    let start = m * mb;
     let mut sums = [0.0f32; ADV_STATS_THREADS];
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
         for i in (j..mb).step_by(ADV_STATS_THREADS) {
-            acc += adv_ret[perm[start + i] as usize][0];
+            acc += adv_ret[minibatch_sample(p, &order, agent, start + i)][0];
         }
         *s = acc;
     }
@@ -34,7 +46,7 @@ pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], wg: usize) 
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
         for i in (j..mb).step_by(ADV_STATS_THREADS) {
-            let d = adv_ret[perm[start + i] as usize][0] - mean;
+            let d = adv_ret[minibatch_sample(p, &order, agent, start + i)][0] - mean;
             acc += d * d;
         }
         *s = acc;
@@ -47,16 +59,16 @@ pub fn workgroup(p: &GradParams, perm: &[u32], adv_ret: &[[f32; 2]], wg: usize) 
 /// The kernel over buffers in the order of [`crate::bindings::AdvStatsBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(b: &mut [&mut [u32]]) {
-    let [gradp, perm, adv_ret, adv_norm] = b else {
+    let [gradp, keys, adv_ret, adv_norm] = b else {
         unreachable!("adv_stats takes 4 bindings, as super::dispatch checked")
     };
     let p: GradParams = super::uniform(gradp);
-    let perm: &[u32] = perm;
+    let keys: &[u32] = keys;
     let adv_ret: &[[f32; 2]] = super::view(adv_ret);
     let out: &mut [[f32; 2]] = super::view_mut(adv_norm);
     // The GPU's workgroups past the last agent's minibatches return at once.
     out[..(p.agents * p.minibatches) as usize]
         .par_iter_mut()
         .enumerate()
-        .for_each(|(m, o)| *o = workgroup(&p, perm, adv_ret, m));
+        .for_each(|(m, o)| *o = workgroup(&p, keys, adv_ret, m));
 }

@@ -4,6 +4,7 @@
 
 use super::math::exp;
 use super::mlp::{actor_head, critic_head, grad_layers, log_softmax, trunk_forward, NetLayout};
+use super::shuffle::Shuffle;
 use crate::consts::{
     GRAD_LANES, GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
     STAT_CRITIC_LOSS, STAT_ENTROPY,
@@ -62,7 +63,8 @@ pub struct GradInputs<'a> {
     pub obs: &'a [f32],
     pub transitions: &'a [Transition],
     pub adv_ret: &'a [[f32; 2]],
-    pub perm: &'a [u32],
+    /// `[K]` each agent's key of the epoch's sample order.
+    pub shuffle_keys: &'a [u32],
     pub adv_norm: &'a [[f32; 2]],
 }
 
@@ -301,11 +303,13 @@ pub(crate) fn gather(
     let agent = block / p.n_blocks as usize;
     let local = block - agent * p.n_blocks as usize;
     let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
-    let first = agent * p.batch as usize + p.mb_start as usize + local * nb;
+    let first = p.mb_start + (local * nb) as u32;
+    let order = Shuffle::new(inp.shuffle_keys[agent], p.batch);
     g.count = count;
     g.agent = agent;
-    for (j, &sample) in inp.perm[first..first + count].iter().enumerate() {
-        let sample = sample as usize;
+    for j in 0..count {
+        let i = order.index(first + j as u32);
+        let sample = agent_sample(agent as u32, i, p.n_envs, p.envs_per_agent) as usize;
         g.trs[j] = inp.transitions[sample];
         g.ars[j] = inp.adv_ret[sample];
         g.xs[j * od..(j + 1) * od].copy_from_slice(&inp.obs[sample * od..(sample + 1) * od]);
@@ -373,7 +377,7 @@ pub(crate) fn run_with<S>(
     init: impl Fn() -> S + Sync + Send,
     wg: impl Fn(&mut S, &ShaderDims, &GradParams, &GradInputs, usize, &mut [f32]) + Sync + Send,
 ) {
-    let [gradp, params, obs, transitions, adv_ret, perm, adv_norm, partials, agents] = b else {
+    let [gradp, params, obs, transitions, adv_ret, keys, adv_norm, partials, agents] = b else {
         unreachable!("grad takes 9 bindings, as super::dispatch checked")
     };
     let p: GradParams = super::uniform(gradp);
@@ -383,7 +387,7 @@ pub(crate) fn run_with<S>(
         obs: super::view(obs),
         transitions: super::view(transitions),
         adv_ret: super::view(adv_ret),
-        perm,
+        shuffle_keys: keys,
         adv_norm: super::view(adv_norm),
     };
     let row = d.grad_row();

@@ -21,6 +21,7 @@ pub mod math;
 pub mod mlp;
 pub mod rng;
 pub mod rollout;
+pub mod shuffle;
 
 use crate::contract::{check_dispatch, Bound, Contents};
 use crate::shaders::{Kernel, ShaderDims};

@@ -11,9 +11,9 @@
 //! gets the single process's bits. MPI's own reductions are not used: with
 //! OpenMPI at 4 or more ranks `MPI_Allreduce` does not add in rank order.
 //!
-//! How a minibatch is drawn with shards: shard s shuffles its own
-//! `num_envs / S * rollout_len` samples with a seed from (seed, update,
-//! epoch, s) ([`shard_permutation`]), and minibatch m of the run is the union
+//! How a minibatch is drawn with shards: shard s orders its own
+//! `num_envs / S * rollout_len` samples by a key of (seed, update, epoch, s)
+//! ([`shard_stream`], `cpu::shuffle`), and minibatch m of the run is the union
 //! of every shard's m-th slice, so `num_envs / S * rollout_len` must split
 //! into `train.minibatches` slices.
 
@@ -23,7 +23,7 @@ mod transport;
 #[cfg(feature = "mpi")]
 pub mod mpi;
 
-pub use shards::{check_job, shard_permutation, ExchangeStats, Shards, PROBES};
+pub use shards::{check_job, shard_stream, ExchangeStats, Shards, PROBES};
 pub use transport::{Local, Transport};
 
 /// FNV-1a of `bytes`: a hash every rank computes the same way, whatever

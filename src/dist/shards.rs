@@ -3,9 +3,11 @@
 use super::{fnv1a, Transport};
 use crate::adam::Adam;
 use crate::config::Config;
-use crate::model::HostRng;
+use crate::cpu::shuffle::Shuffle;
+use crate::layout::{agent_sample, GradParams};
 use anyhow::{bail, Context};
 use bytemuck::Pod;
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// Gradient exchanges timed (each minibatch's allgather and shard-order sum).
@@ -151,32 +153,40 @@ impl Shards {
 
     /// Each minibatch's advantage (mean, 1 / (std + 1e-8)) over the union of
     /// every shard's slice, std unbiased as `adv_stats` computes it.
-    /// `adv[i]` is sample i's advantage on this rank; `perm` is `[local][batch]`
-    /// this epoch's sample order of each local shard, minibatch m at
-    /// `[m * mb, (m + 1) * mb)`.
+    /// `adv` is this rank's `[T][N]` advantages; `keys[k]` is local shard k's
+    /// order this epoch, minibatch m at its positions `[m * mb, (m + 1) * mb)`,
+    /// placed in `adv` as `p` (`n_envs`, `envs_per_agent`) says.
     pub fn adv_norms(
         &mut self,
         adv: &[f32],
-        perm: &[u32],
-        batch: usize,
-        mb: usize,
-        minibatches: usize,
+        keys: &[u32],
+        p: &GradParams,
     ) -> anyhow::Result<Vec<[f32; 2]>> {
-        let mut sums = Vec::with_capacity(self.local as usize * minibatches * 2);
-        for shard in perm.chunks_exact(batch) {
-            for m in 0..minibatches {
+        let (mb, minibatches) = (p.mb_size as usize, p.minibatches as usize);
+        let slices: Vec<(usize, usize)> = (0..keys.len())
+            .flat_map(|k| (0..minibatches).map(move |m| (k, m)))
+            .collect();
+        // Every (shard, minibatch) sum adds its samples in position order,
+        // whatever the threads.
+        let sums: Vec<[f64; 2]> = slices
+            .par_iter()
+            .map(|&(k, m)| {
+                let order = Shuffle::new(keys[k], p.batch);
                 let (mut s, mut sq) = (0f64, 0f64);
-                for &i in &shard[m * mb..(m + 1) * mb] {
+                for i in m * mb..(m + 1) * mb {
+                    let at =
+                        agent_sample(k as u32, order.index(i as u32), p.n_envs, p.envs_per_agent);
                     let a = *adv
-                        .get(i as usize)
+                        .get(at as usize)
                         .context("a sample index past the batch")?
                         as f64;
                     s += a;
                     sq += a * a;
                 }
-                sums.extend([s, sq]);
-            }
-        }
+                Ok([s, sq])
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let sums: Vec<f64> = sums.into_iter().flatten().collect();
         let all = self.gather(&sums)?;
         let n = (self.total as usize * mb) as f64;
         Ok((0..minibatches)
@@ -257,17 +267,8 @@ fn gather<T: Pod>(t: &mut dyn Transport, local: &[T]) -> anyhow::Result<Vec<T>> 
         .collect())
 }
 
-/// Shard `shard`'s sample order in an epoch: a Fisher-Yates shuffle of its
-/// `batch` samples seeded by (seed, update, epoch, shard).
-pub fn shard_permutation(batch: u32, seed: u32, update: u32, epoch: u32, shard: u32) -> Vec<u32> {
-    let mut rng = HostRng::new(
-        seed as u64 | ((shard as u64 + 1) << 32),
-        0x5AAD_0000_0000 | ((update as u64) << 16) | epoch as u64,
-    );
-    let mut perm: Vec<u32> = (0..batch).collect();
-    for i in (1..batch as usize).rev() {
-        let j = rng.below(i as u32 + 1) as usize;
-        perm.swap(i, j);
-    }
-    perm
+/// The stream of shard `shard`'s sample orders
+/// ([`crate::cpu::shuffle::epoch_key`]): stream 0 is a single run's.
+pub fn shard_stream(shard: u32) -> u32 {
+    shard + 1
 }
