@@ -137,12 +137,18 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
     } else {
         let unclipped = (v - ar.y) * (v - ar.y);
         var clipped = unclipped;
+        var vc = v;
         if gradp.clip_vloss == 1u {
-            let vc = tr.value + clamp(v - tr.value, -hp.clip_coef, hp.clip_coef);
+            vc = tr.value + clamp(v - tr.value, -hp.clip_coef, hp.clip_coef);
             clipped = (vc - ar.y) * (vc - ar.y);
         }
         critic_loss = 0.5 * max(unclipped, clipped);
-        dv = select(0.0, hp.vf_coef * (v - ar.y) * gradp.inv_mb, unclipped >= clipped);
+        // The larger term's derivative: inside the clip range the clipped
+        // value is v up to rounding and its derivative passes the clamp
+        // (bounds included, as torch.clamp's); outside it is 0.
+        let inside = abs(v - tr.value) <= hp.clip_coef;
+        let d_clipped = select(0.0, hp.vf_coef * (vc - ar.y) * gradp.inv_mb, inside);
+        dv = select(d_clipped, hp.vf_coef * (v - ar.y) * gradp.inv_mb, unclipped >= clipped);
     }
     stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * gradp.inv_mb;
     dels[j * DEL_STRIDE + DEL_DV] = dv;

@@ -733,13 +733,7 @@ fn engines_refuse_recordings_that_break_a_kernels_contract() {
         ));
         e.run(&rec).unwrap();
         let mut rec = Recording::default();
-        rec.upload(
-            gradp,
-            &[GradParams {
-                n_envs: 71,
-                ..gp
-            }],
-        );
+        rec.upload(gradp, &[GradParams { n_envs: 71, ..gp }]);
         rec.steps.push(dispatch(Kernel::Grad, &d, nb, &grad));
         must_fail(e.run(&rec), name, "samples among 71 envs");
         // (that upload was refused with its recording: the uniform is still good)

@@ -221,8 +221,14 @@ fn adv_stats_match_direct_mean_and_std() {
         got[1],
         1.0 / std
     );
-    let gpu_got = adv_norm(&mut *gpu(), &d, &g)[0];
-    assert_close("adv_stats gpu vs cpu", &gpu_got, &got, 1e-5);
+    let gpu_norms = adv_norm(&mut *gpu(), &d, &g);
+    let flat = |v: &[[f32; 2]]| v.iter().flatten().copied().collect::<Vec<f32>>();
+    assert_close(
+        "adv_stats gpu vs cpu",
+        &flat(&gpu_norms),
+        &flat(&norms),
+        1e-5,
+    );
 }
 
 #[test]

@@ -370,7 +370,8 @@ fn obs_after_equals_the_twins() {
 /// inside a chunk of lanes (sizes 1, 7, 13, 67, 129, 200) and on networks
 /// whose blocks are shorter than GRAD_LANES (32-32 takes 8 samples a block,
 /// 64-64 four): rows equal the twins' bit for bit at every width and on one
-/// thread, for one agent and for three.
+/// thread, for one agent and for three; so do adv_stats' minibatch
+/// statistics, whose sample orders the lanes draw W positions at a time.
 #[test]
 fn gradient_kernel_equals_the_twins_for_odd_blocks() {
     use gridnav::consts::{LOSS_A2C, LOSS_PPO};
@@ -452,9 +453,21 @@ fn gradient_kernel_equals_the_twins_for_odd_blocks() {
                 "one thread".into(),
                 Box::new(CpuEngine::with_threads(1).unwrap()),
             ));
+            // adv_stats over every whole minibatch of this size in the batch.
+            let ga = GradParams {
+                minibatches: batch as u32 / mb_size,
+                ..g
+            };
+            let flat = |v: Vec<[f32; 2]>| v.into_iter().flatten().collect::<Vec<f32>>();
+            let want_norm = flat(
+                kernels::adv_stats(&mut CpuEngine::with_lanes(None), &d, &ga, &keys, &adv_ret)
+                    .unwrap(),
+            );
             for (name, mut e) in all {
                 let got = kernels::grad(&mut *e, &d, &g, &b, &norm).unwrap();
                 assert_eq!(bits(&got), bits(&want), "{what}, {name}");
+                let got = flat(kernels::adv_stats(&mut *e, &d, &ga, &keys, &adv_ret).unwrap());
+                assert_eq!(bits(&got), bits(&want_norm), "{what}, adv_stats, {name}");
             }
         }
     }

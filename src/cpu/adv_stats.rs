@@ -29,16 +29,32 @@ fn minibatch_sample(p: &GradParams, order: &Shuffle, agent: usize, i: usize) -> 
 
 /// Workgroup `wg`: agent `wg / minibatches`, its minibatch `wg % minibatches`.
 pub fn workgroup(p: &GradParams, keys: &[u32], adv_ret: &[[f32; 2]], wg: usize) -> [f32; 2] {
+    let (agent, start) = minibatch_of(p, wg);
+    let order = Shuffle::new(keys[agent], p.batch);
+    minibatch_norm(p, adv_ret, |i| {
+        minibatch_sample(p, &order, agent, start + i)
+    })
+}
+
+/// Workgroup `wg`'s agent and the first position of its minibatch.
+pub(crate) fn minibatch_of(p: &GradParams, wg: usize) -> (usize, usize) {
     let agent = wg / p.minibatches as usize;
     let m = wg - agent * p.minibatches as usize;
+    (agent, m * p.mb_size as usize)
+}
+
+/// The workgroup's sums over its minibatch, whose i-th sample is `sample(i)`.
+pub(crate) fn minibatch_norm(
+    p: &GradParams,
+    adv_ret: &[[f32; 2]],
+    sample: impl Fn(usize) -> usize,
+) -> [f32; 2] {
     let mb = p.mb_size as usize;
-    let order = Shuffle::new(keys[agent], p.batch);
-    let start = m * mb;
     let mut sums = [0.0f32; ADV_STATS_THREADS];
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
         for i in (j..mb).step_by(ADV_STATS_THREADS) {
-            acc += adv_ret[minibatch_sample(p, &order, agent, start + i)][0];
+            acc += adv_ret[sample(i)][0];
         }
         *s = acc;
     }
@@ -46,7 +62,7 @@ pub fn workgroup(p: &GradParams, keys: &[u32], adv_ret: &[[f32; 2]], wg: usize) 
     for (j, s) in sums.iter_mut().enumerate() {
         let mut acc = 0.0f32;
         for i in (j..mb).step_by(ADV_STATS_THREADS) {
-            let d = adv_ret[minibatch_sample(p, &order, agent, start + i)][0] - mean;
+            let d = adv_ret[sample(i)][0] - mean;
             acc += d * d;
         }
         *s = acc;

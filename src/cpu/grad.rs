@@ -204,12 +204,19 @@ fn sample_backward(
     } else {
         let unclipped = (v - ar[1]) * (v - ar[1]);
         let mut clipped = unclipped;
+        let mut vc = v;
         if p.clip_vloss == 1 {
-            let vc = tr.value + (v - tr.value).clamp(-hp.clip_coef, hp.clip_coef);
+            vc = tr.value + (v - tr.value).clamp(-hp.clip_coef, hp.clip_coef);
             clipped = (vc - ar[1]) * (vc - ar[1]);
         }
+        // The larger term's derivative. Inside the clip range the clipped
+        // value is v up to rounding and its derivative passes through the
+        // clamp (as torch.clamp's does, bounds included); outside it is 0.
+        let inside = (v - tr.value).abs() <= hp.clip_coef;
         let dv = if unclipped >= clipped {
             hp.vf_coef * (v - ar[1]) * p.inv_mb
+        } else if inside {
+            hp.vf_coef * (vc - ar[1]) * p.inv_mb
         } else {
             0.0
         };
@@ -288,6 +295,16 @@ fn block_sum(nb: usize, term: impl Fn(usize) -> f32) -> f32 {
     lane_sum(lanes)
 }
 
+/// Block `block`'s agent, its first position in the agent's order and its
+/// sample count (the last block of a minibatch may hold fewer).
+pub(crate) fn block_positions(d: &ShaderDims, p: &GradParams, block: usize) -> (usize, u32, usize) {
+    let nb = d.grad_block() as usize;
+    let agent = block / p.n_blocks as usize;
+    let local = block - agent * p.n_blocks as usize;
+    let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
+    (agent, p.mb_start + (local * nb) as u32, count)
+}
+
 /// The block's samples, gathered from their places in the batch. They sit
 /// at random places: a loop of independent loads the CPU overlaps, instead
 /// of one cache miss per sample stalling the backward pass.
@@ -298,18 +315,33 @@ pub(crate) fn gather(
     block: usize,
     g: &mut Gathered,
 ) {
-    let nb = d.grad_block() as usize;
-    let od = d.obs_dim() as usize;
-    let agent = block / p.n_blocks as usize;
-    let local = block - agent * p.n_blocks as usize;
-    let count = (p.mb_size as usize).saturating_sub(local * nb).min(nb);
-    let first = p.mb_start + (local * nb) as u32;
+    let (agent, first, count) = block_positions(d, p, block);
     let order = Shuffle::new(inp.shuffle_keys[agent], p.batch);
-    g.count = count;
+    let mut samples = [0u32; GRAD_THREADS as usize];
+    for (j, s) in samples[..count].iter_mut().enumerate() {
+        *s = agent_sample(
+            agent as u32,
+            order.index(first + j as u32),
+            p.n_envs,
+            p.envs_per_agent,
+        );
+    }
+    gather_samples(d, inp, agent, &samples[..count], g);
+}
+
+/// Copies `samples` (indices into the `[T][N]` buffers) of `agent` into `g`.
+pub(crate) fn gather_samples(
+    d: &ShaderDims,
+    inp: &GradInputs,
+    agent: usize,
+    samples: &[u32],
+    g: &mut Gathered,
+) {
+    let od = d.obs_dim() as usize;
+    g.count = samples.len();
     g.agent = agent;
-    for j in 0..count {
-        let i = order.index(first + j as u32);
-        let sample = agent_sample(agent as u32, i, p.n_envs, p.envs_per_agent) as usize;
+    for (j, &sample) in samples.iter().enumerate() {
+        let sample = sample as usize;
         g.trs[j] = inp.transitions[sample];
         g.ars[j] = inp.adv_ret[sample];
         g.xs[j * od..(j + 1) * od].copy_from_slice(&inp.obs[sample * od..(sample + 1) * od]);

@@ -105,6 +105,7 @@ pub(crate) fn run_engine(
     match (kernel, width) {
         (Kernel::Rollout, Some(w)) => lanes::run_rollout(w, dims, bindings),
         (Kernel::EnvStep, Some(w)) => lanes::run_env_step(w, dims, bindings),
+        (Kernel::AdvStats, Some(w)) => lanes::adv_stats::run(w, bindings),
         (Kernel::Grad, Some(w)) => lanes::grad::run_grad(w, dims, bindings),
         (Kernel::GradReduce, Some(_)) => lanes::grad_reduce::run(dims, bindings),
         _ => run_checked(kernel, dims, bindings),

@@ -16,14 +16,16 @@
 //! result is bit-reproducible and bit-identical to the twin's.
 
 use super::mlp::{Trunk, MAX_HIDDEN};
+use super::order::Samples;
 use super::width::{self, LaneFn, Width};
 use crate::consts::{
-    GRAD_LANES, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
+    GRAD_LANES, GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
     STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
 use crate::cpu::grad::{self, BlockLayout, Gathered, GradInputs};
 use crate::cpu::math::exp;
 use crate::cpu::mlp::{grad_layers, NetLayout};
+use crate::cpu::shuffle::Shuffle;
 use crate::layout::GradParams;
 use crate::shaders::ShaderDims;
 
@@ -104,7 +106,19 @@ pub(crate) fn run_grad(w: Width, d: &ShaderDims, b: &mut [&mut [u32]]) {
         b,
         || Scratch::new(d),
         |s, d, p, inp, block, row| {
-            grad::gather(d, p, inp, block, &mut s.g);
+            let (agent, first, count) = grad::block_positions(d, p, block);
+            let mut samples = [0u32; GRAD_THREADS as usize];
+            width::run(
+                w,
+                Samples {
+                    p,
+                    order: Shuffle::new(inp.shuffle_keys[agent], p.batch),
+                    agent: agent as u32,
+                    first,
+                    out: &mut samples[..count],
+                },
+            );
+            grad::gather_samples(d, inp, agent, &samples[..count], &mut s.g);
             let store = &mut s.buf[s.offset..s.offset + s.len];
             width::run(
                 w,
@@ -382,12 +396,17 @@ fn backward<const W: usize>(
         } else {
             let unclipped = (v - ret) * (v - ret);
             let mut clipped = unclipped;
+            let mut vc = v;
             if p.clip_vloss == 1 {
-                let vc = old_value[lane] + (v - old_value[lane]).clamp(-hp.clip_coef, hp.clip_coef);
+                vc = old_value[lane] + (v - old_value[lane]).clamp(-hp.clip_coef, hp.clip_coef);
                 clipped = (vc - ret) * (vc - ret);
             }
+            // As the twin: the clipped term's derivative passes the clamp inside its range.
+            let inside = (v - old_value[lane]).abs() <= hp.clip_coef;
             let g = if unclipped >= clipped {
                 hp.vf_coef * (v - ret) * p.inv_mb
+            } else if inside {
+                hp.vf_coef * (vc - ret) * p.inv_mb
             } else {
                 0.0
             };

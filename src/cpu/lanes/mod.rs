@@ -1,7 +1,8 @@
 //! The lane engine: the CPU backend's `rollout` and `env_step`, W envs at a
 //! time in SIMD lanes ([`width`] picks W at run time), `grad`, W samples
-//! at a time (`lanes::grad`), and `grad_reduce` read row by row
-//! (`lanes::grad_reduce`).
+//! at a time (`lanes::grad`), `grad_reduce` read row by row
+//! (`lanes::grad_reduce`), and the epoch's sample order W positions at a
+//! time for `grad` and `adv_stats` (`lanes::order`, `lanes::adv_stats`).
 //!
 //! A chunk of W envs of one agent is loaded from the shared buffer layout into
 //! lanes (structure of arrays) at the start of a step range and stored back at
@@ -17,9 +18,11 @@
 //! twin's f32 operations in the twin's order, most of them by calling the
 //! twin's own pure functions per lane.
 
+pub(crate) mod adv_stats;
 pub(crate) mod grad;
 pub(crate) mod grad_reduce;
 mod mlp;
+pub(crate) mod order;
 pub mod width;
 
 use mlp::Trunk;
