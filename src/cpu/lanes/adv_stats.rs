@@ -22,19 +22,28 @@ pub(crate) fn run(w: Width, b: &mut [&mut [u32]]) {
     out[..(p.agents * p.minibatches) as usize]
         .par_iter_mut()
         .enumerate()
-        .for_each_init(Vec::new, |samples, (wg, o)| {
-            let (agent, start) = minibatch_of(&p, wg);
-            samples.resize(p.mb_size as usize, 0u32);
-            width::run(
-                w,
-                Samples {
-                    p: &p,
-                    order: Shuffle::new(keys[agent], p.batch),
-                    agent: agent as u32,
-                    first: start as u32,
-                    out: samples,
-                },
-            );
-            *o = minibatch_norm(&p, adv_ret, |i| samples[i] as usize);
+        .for_each(|(wg, o)| {
+            SAMPLES.with_borrow_mut(|samples| {
+                let (agent, start) = minibatch_of(&p, wg);
+                samples.resize(p.mb_size as usize, 0u32);
+                width::run(
+                    w,
+                    Samples {
+                        p: &p,
+                        order: Shuffle::new(keys[agent], p.batch),
+                        agent: agent as u32,
+                        first: start as u32,
+                        out: samples,
+                    },
+                );
+                *o = minibatch_norm(&p, adv_ret, |i| samples[i] as usize);
+            })
         });
+}
+
+thread_local! {
+    /// A minibatch's sample indices, kept by each thread from one call to the
+    /// next: a fresh vector of a minibatch's indices each call costs as much
+    /// in first-touch page faults as drawing them.
+    static SAMPLES: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
 }

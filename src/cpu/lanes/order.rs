@@ -21,11 +21,18 @@ impl LaneFn for Samples<'_> {
     #[inline(always)]
     fn call<const W: usize>(self) {
         let (p, agent) = (self.p, self.agent);
+        // One agent's envs filling the buffers: agent_sample is the identity,
+        // and skipping its division per lane is most of the cost here.
+        let identity = agent == 0 && p.n_envs == p.envs_per_agent;
         for (c, chunk) in self.out.chunks_mut(W).enumerate() {
             let at = self.first + (c * W) as u32;
             let idx = self.order.index_lanes::<W>(at, chunk.len());
             for (o, i) in chunk.iter_mut().zip(idx) {
-                *o = agent_sample(agent, i, p.n_envs, p.envs_per_agent);
+                *o = if identity {
+                    i
+                } else {
+                    agent_sample(agent, i, p.n_envs, p.envs_per_agent)
+                };
             }
         }
     }
