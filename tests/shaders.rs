@@ -199,7 +199,10 @@ fn host_structs_match_naga_layout() {
             inv_mb,
             batch,
             minibatches,
-            _pad0
+            n_envs,
+            envs_per_agent,
+            _pad0,
+            _pad1
         ]
     );
     check_struct!(
