@@ -3,7 +3,7 @@
 
 use super::shuffle::Shuffle;
 use crate::consts::ADV_STATS_THREADS;
-use crate::layout::{agent_sample, GradParams};
+use crate::layout::GradParams;
 use rayon::prelude::*;
 
 fn tree_sum(sums: &mut [f32; ADV_STATS_THREADS]) -> f32 {
@@ -17,22 +17,12 @@ fn tree_sum(sums: &mut [f32; ADV_STATS_THREADS]) -> f32 {
     sums[0]
 }
 
-/// WGSL: `minibatch_sample`, the `[T][N]` index at position `i` of the agent's order.
-fn minibatch_sample(p: &GradParams, order: &Shuffle, agent: usize, i: usize) -> usize {
-    agent_sample(
-        agent as u32,
-        order.index(i as u32),
-        p.n_envs,
-        p.envs_per_agent,
-    ) as usize
-}
-
 /// Workgroup `wg`: agent `wg / minibatches`, its minibatch `wg % minibatches`.
 pub fn workgroup(p: &GradParams, keys: &[u32], adv_ret: &[[f32; 2]], wg: usize) -> [f32; 2] {
     let (agent, start) = minibatch_of(p, wg);
     let order = Shuffle::new(keys[agent], p.batch);
     minibatch_norm(p, adv_ret, |i| {
-        minibatch_sample(p, &order, agent, start + i)
+        order.sample_at(p, agent as u32, (start + i) as u32) as usize
     })
 }
 

@@ -319,12 +319,7 @@ pub(crate) fn gather(
     let order = Shuffle::new(inp.shuffle_keys[agent], p.batch);
     let mut samples = [0u32; GRAD_THREADS as usize];
     for (j, s) in samples[..count].iter_mut().enumerate() {
-        *s = agent_sample(
-            agent as u32,
-            order.index(first + j as u32),
-            p.n_envs,
-            p.envs_per_agent,
-        );
+        *s = order.sample_at(p, agent as u32, first + j as u32);
     }
     gather_samples(d, inp, agent, &samples[..count], g);
 }

@@ -3,6 +3,7 @@
 //! indices that hold n (at least 2^8), cycle-walked back into `[0, n)`.
 
 use super::rng::{pcg_hash, rng_key};
+use crate::layout::{agent_sample, GradParams};
 
 /// One epoch's order of `n` samples, drawn by [`Shuffle::index`].
 #[derive(Clone, Copy, Debug)]
@@ -79,6 +80,14 @@ impl Shuffle {
             }
         }
         x
+    }
+
+    /// WGSL: `minibatch_sample` (adv_stats.wgsl; grad.wgsl spells it out):
+    /// the `[T][N]` index of the sample at position `i` of `agent`'s order,
+    /// the buffers laid out as `p` (`n_envs`, `envs_per_agent`) says.
+    #[inline]
+    pub fn sample_at(&self, p: &GradParams, agent: u32, i: u32) -> u32 {
+        agent_sample(agent, self.index(i), p.n_envs, p.envs_per_agent)
     }
 
     /// The whole order, position by position (for the host and the tests).

@@ -4,7 +4,7 @@ use super::{fnv1a, Transport};
 use crate::adam::Adam;
 use crate::config::Config;
 use crate::cpu::shuffle::Shuffle;
-use crate::layout::{agent_sample, GradParams};
+use crate::layout::GradParams;
 use anyhow::{bail, Context};
 use bytemuck::Pod;
 use rayon::prelude::*;
@@ -174,8 +174,7 @@ impl Shards {
                 let order = Shuffle::new(keys[k], p.batch);
                 let (mut s, mut sq) = (0f64, 0f64);
                 for i in m * mb..(m + 1) * mb {
-                    let at =
-                        agent_sample(k as u32, order.index(i as u32), p.n_envs, p.envs_per_agent);
+                    let at = order.sample_at(p, k as u32, i as u32);
                     let a = *adv
                         .get(at as usize)
                         .context("a sample index past the batch")?
