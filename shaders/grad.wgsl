@@ -1,9 +1,13 @@
-// Gradient of the a2c or ppo loss over one minibatch (DESIGN section 3,
-// LEARN), for every agent of a population at once: agent k owns workgroups
-// [k * n_blocks, (k + 1) * n_blocks). A workgroup takes GRAD_BLOCK samples: each sample's invocation
-// recomputes the activations from the stored observation and backpropagates
-// its loss into workgroup memory; then the workgroup sums every parameter's
-// gradient over its samples in a fixed order (lane_sum) and writes one partial row.
+// Gradient of the a2c or ppo loss over one minibatch (docs/performance.md,
+// "The gradient's summation order"), for every agent of a population at
+// once: agent k owns workgroups [k * n_blocks, (k + 1) * n_blocks). A
+// workgroup takes GRAD_BLOCK samples in stages of GRAD_STAGE, as many as its
+// workgroup memory holds: in stage k, invocations k * GRAD_STAGE + j recompute
+// their sample's activations from the stored observation and backpropagate its
+// loss into slot j; then every invocation carries its entries' sums through
+// the stage's samples and back into the workgroup's partial row. Each entry is
+// one chain over the block's samples in increasing order (fma for a weight, an
+// add for a bias or a statistic, from +0), whatever GRAD_STAGE is.
 // grad_reduce adds the rows. No float atomics, so results are bit-reproducible.
 // CPU twin: src/cpu/grad.rs.
 
@@ -46,9 +50,9 @@ const DEL_STRIDE: u32 = DEL_DV + 1u;
 // [K] each agent's clip range and loss coefficients.
 @group(0) @binding(8) var<uniform> agents: array<AgentParams, N_AGENTS>;
 
-var<workgroup> acts: array<f32, GRAD_BLOCK * ACT_STRIDE>;
-var<workgroup> dels: array<f32, GRAD_BLOCK * DEL_STRIDE>;
-var<workgroup> stats: array<f32, GRAD_BLOCK * N_STATS>;
+var<workgroup> acts: array<f32, GRAD_STAGE * ACT_STRIDE>;
+var<workgroup> dels: array<f32, GRAD_STAGE * DEL_STRIDE>;
+var<workgroup> stats: array<f32, GRAD_STAGE * N_STATS>;
 
 // Forward and backward of one sample; its loss terms are already divided by the minibatch size.
 fn sample_backward(j: u32, agent: u32, sample: u32) {
@@ -106,14 +110,14 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
     for (var i = 0u; i < H2; i++) {
         var acc = 0.0;
         for (var o = 0u; o < N_ACT; o++) {
-            acc += dels[j * DEL_STRIDE + DEL_DZ + o] * param(actor + L_WH + o * H2 + i);
+            acc = fma(dels[j * DEL_STRIDE + DEL_DZ + o], param(actor + L_WH + o * H2 + i), acc);
         }
         dels[j * DEL_STRIDE + DEL_D2 + i] = select(0.0, acc, h2[i] > 0.0);
     }
     for (var i = 0u; i < H1; i++) {
         var acc = 0.0;
         for (var o = 0u; o < H2; o++) {
-            acc += dels[j * DEL_STRIDE + DEL_D2 + o] * param(actor + L_W2 + o * H1 + i);
+            acc = fma(dels[j * DEL_STRIDE + DEL_D2 + o], param(actor + L_W2 + o * H1 + i), acc);
         }
         dels[j * DEL_STRIDE + DEL_D1 + i] = select(0.0, acc, h1[i] > 0.0);
     }
@@ -158,7 +162,7 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
     for (var i = 0u; i < H1; i++) {
         var acc = 0.0;
         for (var o = 0u; o < H2; o++) {
-            acc += dels[j * DEL_STRIDE + DEL_E2 + o] * param(critic + L_W2 + o * H1 + i);
+            acc = fma(dels[j * DEL_STRIDE + DEL_E2 + o], param(critic + L_W2 + o * H1 + i), acc);
         }
         dels[j * DEL_STRIDE + DEL_E1 + i] = select(0.0, acc, h1[i] > 0.0);
     }
@@ -170,69 +174,28 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
     }
 }
 
-// A sample past the minibatch's end contributes nothing.
-fn sample_zero(j: u32) {
-    for (var i = 0u; i < ACT_STRIDE; i++) {
-        acts[j * ACT_STRIDE + i] = 0.0;
-    }
-    for (var i = 0u; i < DEL_STRIDE; i++) {
-        dels[j * DEL_STRIDE + i] = 0.0;
-    }
-    for (var i = 0u; i < N_STATS; i++) {
-        stats[j * N_STATS + i] = 0.0;
-    }
-}
-
-// The summation order of every sum over a block's samples: sample s adds
-// into lane s % GRAD_LANES (lanes start at 0, samples in increasing order),
-// then lane k += lane k + stride for stride = GRAD_LANES / 2, ..., 1, and
-// lane 0 is the sum. The CPU backend's lane engine adds W samples at once in
-// exactly this order (src/cpu/lanes/grad.rs), so its bits are the twin's.
-// Here each lane's sum is one scalar loop, and the tree reads the lanes at
-// constant indices: indexing a private array by a variable in the inner loop
-// would keep it in memory (llvmpipe ran grad 30 % slower that way).
-// GRAD_LANES is 16 (src/cpu/grad.rs asserts it).
-fn lane_sum(l: array<f32, GRAD_LANES>) -> f32 {
-    let a0 = l[0] + l[8];
-    let a1 = l[1] + l[9];
-    let a2 = l[2] + l[10];
-    let a3 = l[3] + l[11];
-    let a4 = l[4] + l[12];
-    let a5 = l[5] + l[13];
-    let a6 = l[6] + l[14];
-    let a7 = l[7] + l[15];
-    let b0 = a0 + a4;
-    let b1 = a1 + a5;
-    let b2 = a2 + a6;
-    let b3 = a3 + a7;
-    return (b0 + b2) + (b1 + b3);
-}
-
-// One layer's weight [n_out][n_in] then bias [n_out], summed over the block's samples.
-fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32) {
+// One layer's weight [n_out][n_in] then bias [n_out]: each entry's chain
+// carried through the stage's n samples, from +0 in the first stage and from
+// the row afterwards (an invocation reads back what it wrote).
+fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32, first: bool, n: u32) {
     for (var q = lid; q < n_out * (n_in + 1u); q += GRAD_THREADS) {
-        var lanes = array<f32, GRAD_LANES>();
+        var acc = 0.0;
+        if !first {
+            acc = partials[out + q];
+        }
         if q < n_out * n_in {
             let o = q / n_in;
             let i = q - o * n_in;
-            for (var k = 0u; k < GRAD_LANES; k++) {
-                var acc = 0.0;
-                for (var s = k; s < GRAD_BLOCK; s += GRAD_LANES) {
-                    acc += dels[s * DEL_STRIDE + del + o] * acts[s * ACT_STRIDE + act + i];
-                }
-                lanes[k] = acc;
+            for (var s = 0u; s < n; s++) {
+                acc = fma(dels[s * DEL_STRIDE + del + o], acts[s * ACT_STRIDE + act + i], acc);
             }
         } else {
             let o = q - n_out * n_in;
-            for (var k = 0u; k < GRAD_LANES; k++) {
-                var acc = 0.0;
-                for (var s = k; s < GRAD_BLOCK; s += GRAD_LANES) {
-                    acc += dels[s * DEL_STRIDE + del + o];
-                }
-                lanes[k] = acc;
+            for (var s = 0u; s < n; s++) {
+                acc += dels[s * DEL_STRIDE + del + o];
             }
         }
-        partials[out + q] = lane_sum(lanes);
+        partials[out + q] = acc;
     }
 }
 
@@ -241,35 +204,40 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     let block = linear_workgroup(wid, nwg);
     let agent = block / gradp.n_blocks;
     let j = lid.x;
-    if j < GRAD_BLOCK {
-        let q = (block - agent * gradp.n_blocks) * GRAD_BLOCK + j;
-        if q < gradp.mb_size && agent < gradp.agents {
-            let i = shuffle_index(shuffle_new(shuffle_keys[agent], gradp.batch), gradp.mb_start + q);
-            sample_backward(j, agent, agent_sample(agent, i, gradp.n_envs, gradp.envs_per_agent));
-        } else {
-            sample_zero(j);
-        }
-    }
-    workgroupBarrier();
-    if agent >= gradp.agents {
-        return;
+    let first = (block - agent * gradp.n_blocks) * GRAD_BLOCK;
+    // The block's samples: none past the minibatch, none for a workgroup past the agents.
+    var count = 0u;
+    if agent < gradp.agents && first < gradp.mb_size {
+        count = min(GRAD_BLOCK, gradp.mb_size - first);
     }
     let row = block * GRAD_ROW;
-    layer_grad(j, row + L_W1, H1, OBS_DIM, DEL_D1, ACT_X);
-    layer_grad(j, row + L_W2, H2, H1, DEL_D2, ACT_A1);
-    layer_grad(j, row + L_WH, N_ACT, H2, DEL_DZ, ACT_A2);
-    layer_grad(j, row + ACTOR_P + L_W1, H1, OBS_DIM, DEL_E1, ACT_X);
-    layer_grad(j, row + ACTOR_P + L_W2, H2, H1, DEL_E2, ACT_C1);
-    layer_grad(j, row + ACTOR_P + L_WH, 1u, H2, DEL_DV, ACT_C2);
-    for (var k = j; k < N_STATS; k += GRAD_THREADS) {
-        var lanes = array<f32, GRAD_LANES>();
-        for (var l = 0u; l < GRAD_LANES; l++) {
+    for (var stage = 0u; stage * GRAD_STAGE < count; stage++) {
+        let s0 = stage * GRAD_STAGE;
+        let n = min(GRAD_STAGE, count - s0);
+        // Invocation j computes sample j, in its stage: none computes two, so
+        // none runs more loop iterations than one sample takes.
+        if j >= s0 && j < s0 + n {
+            let i = shuffle_index(shuffle_new(shuffle_keys[agent], gradp.batch), gradp.mb_start + first + j);
+            sample_backward(j - s0, agent, agent_sample(agent, i, gradp.n_envs, gradp.envs_per_agent));
+        }
+        workgroupBarrier();
+        let f = stage == 0u;
+        layer_grad(j, row + L_W1, H1, OBS_DIM, DEL_D1, ACT_X, f, n);
+        layer_grad(j, row + L_W2, H2, H1, DEL_D2, ACT_A1, f, n);
+        layer_grad(j, row + L_WH, N_ACT, H2, DEL_DZ, ACT_A2, f, n);
+        layer_grad(j, row + ACTOR_P + L_W1, H1, OBS_DIM, DEL_E1, ACT_X, f, n);
+        layer_grad(j, row + ACTOR_P + L_W2, H2, H1, DEL_E2, ACT_C1, f, n);
+        layer_grad(j, row + ACTOR_P + L_WH, 1u, H2, DEL_DV, ACT_C2, f, n);
+        for (var k = j; k < N_STATS; k += GRAD_THREADS) {
             var acc = 0.0;
-            for (var s = l; s < GRAD_BLOCK; s += GRAD_LANES) {
+            if !f {
+                acc = partials[row + AGENT_P + k];
+            }
+            for (var s = 0u; s < n; s++) {
                 acc += stats[s * N_STATS + k];
             }
-            lanes[l] = acc;
+            partials[row + AGENT_P + k] = acc;
         }
-        partials[row + AGENT_P + k] = lane_sum(lanes);
+        workgroupBarrier();
     }
 }

@@ -84,13 +84,8 @@ shared_consts! {
     // Invocations per workgroup (each kernel's `@workgroup_size`).
     /// The kernels with one invocation per env: env_reset, env_step, rollout, gae_loop.
     ENV_THREADS: u32 = 64;
-    /// grad: also the most samples a workgroup takes (`GRAD_BLOCK`).
+    /// grad: also the samples a workgroup takes and sums into one partial row (`GRAD_BLOCK`).
     GRAD_THREADS: u32 = 64;
-    /// grad: the interleaved partial sums of every parameter over a block's
-    /// samples (sample s into lane s % GRAD_LANES, then a tree over the
-    /// lanes), so the CPU backend sums W samples at once in SIMD lanes in the
-    /// kernel's own order, on 8 lanes or 16 alike. A power of two.
-    GRAD_LANES: usize = 16;
     /// grad_reduce: one workgroup per agent and row entry.
     REDUCE_THREADS: usize = 64;
     /// gae_scan: one workgroup per env, a chunk of steps per invocation.

@@ -23,12 +23,12 @@ pub struct CpuEngine {
 
 impl Default for CpuEngine {
     fn default() -> Self {
-        Self::with_lanes(Some(Width::detected()))
+        Self::with_lanes(Some(Width::preferred()))
     }
 }
 
 impl CpuEngine {
-    /// The lane engine at the widest width this CPU runs.
+    /// The lane engine at the width that runs fastest here ([`Width::preferred`]).
     pub fn new() -> Self {
         Self::default()
     }

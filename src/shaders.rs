@@ -346,14 +346,23 @@ impl ShaderDims {
     pub fn grad_row(&self) -> usize {
         self.agent_params() as usize + N_STATS
     }
-    /// Samples per grad workgroup: the largest power of two up to
-    /// [`GRAD_THREADS`] whose activations, output gradients and statistics
-    /// fit the workgroup memory.
+    /// Samples per grad workgroup and partial row: [`GRAD_THREADS`], for
+    /// every network. The order of each gradient sum is a chain over these
+    /// samples, so it does not depend on [`Self::grad_stage`].
     pub fn grad_block(&self) -> u32 {
+        GRAD_THREADS
+    }
+
+    /// Samples whose activations, output gradients and statistics a grad
+    /// workgroup holds in its workgroup memory at once: the largest power of
+    /// two up to [`Self::grad_block`] that fits. The workgroup runs its block
+    /// in `grad_block / grad_stage` stages, each entry's chain carried from
+    /// one stage to the next in its partial row.
+    pub fn grad_stage(&self) -> u32 {
         let act = self.obs_dim() + 2 * (self.h1 + self.h2);
         let del = 2 * (self.h1 + self.h2) + self.n_actions + 1;
         let per_sample = 4 * (act + del + N_STATS as u32);
-        let mut b = GRAD_THREADS;
+        let mut b = self.grad_block();
         while b > 1 && b * per_sample > GRAD_WORKGROUP_BYTES {
             b /= 2;
         }
@@ -373,6 +382,7 @@ impl ShaderDims {
             ("MAP_W", self.map_w),
             ("MAP_H", self.map_h),
             ("GRAD_BLOCK", self.grad_block()),
+            ("GRAD_STAGE", self.grad_stage()),
             ("N_AGENTS", self.agents),
             (
                 "PARAM_VEC4S",

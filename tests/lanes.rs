@@ -367,17 +367,24 @@ fn obs_after_equals_the_twins() {
 }
 
 /// The gradient kernel and its reduce alone, on minibatches whose blocks end
-/// inside a chunk of lanes (sizes 1, 7, 13, 67, 129, 200) and on networks
-/// whose blocks are shorter than GRAD_LANES (32-32 takes 8 samples a block,
-/// 64-64 four): rows equal the twins' bit for bit at every width and on one
-/// thread, for one agent and for three; so do adv_stats' minibatch
+/// inside a register tile (sizes 1, 7, 13, 67, 129, 200) and on networks whose
+/// layers are no multiple of the lane width (1-3, 13-6, 24-40) or fill it
+/// (8-8, 32-32, 64-64): rows equal the twins' bit for bit at every width and
+/// on one thread, for one agent and for three; so do adv_stats' minibatch
 /// statistics, whose sample orders the lanes draw W positions at a time.
 #[test]
 fn gradient_kernel_equals_the_twins_for_odd_blocks() {
     use gridnav::consts::{LOSS_A2C, LOSS_PPO};
     use gridnav::kernels::GradBatch;
     use gridnav::layout::{GradParams, Transition};
-    for (h1, h2, k) in [(8u32, 8u32, 1u32), (13, 6, 3), (32, 32, 1), (64, 64, 2)] {
+    for (h1, h2, k) in [
+        (8u32, 8u32, 1u32),
+        (1, 3, 1),
+        (13, 6, 3),
+        (24, 40, 1),
+        (32, 32, 1),
+        (64, 64, 2),
+    ] {
         let cfg = Config::default();
         let d = ShaderDims {
             h1,

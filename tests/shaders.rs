@@ -253,6 +253,7 @@ fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
         ("MAP_W", d.map_w as u64),
         ("MAP_H", d.map_h as u64),
         ("GRAD_BLOCK", d.grad_block() as u64),
+        ("GRAD_STAGE", d.grad_stage() as u64),
         ("N_AGENTS", d.agents as u64),
         (
             "PARAM_VEC4S",
@@ -291,7 +292,6 @@ fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
         ("HEADINGS", HEADINGS as u64),
         ("ENV_THREADS", ENV_THREADS as u64),
         ("GRAD_THREADS", GRAD_THREADS as u64),
-        ("GRAD_LANES", GRAD_LANES as u64),
         ("REDUCE_THREADS", REDUCE_THREADS as u64),
         ("SCAN_THREADS", SCAN_THREADS as u64),
         ("ADV_STATS_THREADS", ADV_STATS_THREADS as u64),

@@ -2,19 +2,22 @@
 // this declare `params: array<f32>`. Both networks share the trunk layout
 // (shared/layout.wgsl) at their own base offset. CPU twin: src/cpu/mlp.rs.
 
-// ReLU activations of the two hidden layers.
+// ReLU activations of the two hidden layers. Every dense sum is one chain:
+// acc = bias, then acc = fma(w_i, x_i, acc) for i = 0, 1, ..., the order the
+// CPU twin computes with mul_add, so the two differ only where a device does
+// not fuse fma.
 fn trunk_forward(base: u32, x: ptr<function, array<f32, OBS_DIM>>, h1: ptr<function, array<f32, H1>>, h2: ptr<function, array<f32, H2>>) {
     for (var o = 0u; o < H1; o++) {
         var acc = param(base + L_B1 + o);
         for (var i = 0u; i < OBS_DIM; i++) {
-            acc += param(base + L_W1 + o * OBS_DIM + i) * (*x)[i];
+            acc = fma(param(base + L_W1 + o * OBS_DIM + i), (*x)[i], acc);
         }
         (*h1)[o] = max(acc, 0.0);
     }
     for (var o = 0u; o < H2; o++) {
         var acc = param(base + L_B2 + o);
         for (var i = 0u; i < H1; i++) {
-            acc += param(base + L_W2 + o * H1 + i) * (*h1)[i];
+            acc = fma(param(base + L_W2 + o * H1 + i), (*h1)[i], acc);
         }
         (*h2)[o] = max(acc, 0.0);
     }
@@ -24,7 +27,7 @@ fn actor_head(base: u32, h2: ptr<function, array<f32, H2>>, logits: ptr<function
     for (var o = 0u; o < N_ACT; o++) {
         var acc = param(base + L_WH + N_ACT * H2 + o);
         for (var i = 0u; i < H2; i++) {
-            acc += param(base + L_WH + o * H2 + i) * (*h2)[i];
+            acc = fma(param(base + L_WH + o * H2 + i), (*h2)[i], acc);
         }
         (*logits)[o] = acc;
     }
@@ -33,7 +36,7 @@ fn actor_head(base: u32, h2: ptr<function, array<f32, H2>>, logits: ptr<function
 fn critic_head(base: u32, h2: ptr<function, array<f32, H2>>) -> f32 {
     var acc = param(base + L_WH + H2);
     for (var i = 0u; i < H2; i++) {
-        acc += param(base + L_WH + i) * (*h2)[i];
+        acc = fma(param(base + L_WH + i), (*h2)[i], acc);
     }
     return acc;
 }

@@ -1,12 +1,17 @@
 //! Twin of `shaders/grad.wgsl`: one workgroup's block of GRAD_BLOCK samples,
 //! forward and backward per sample into "workgroup memory", then every
-//! parameter's sum over the block in the kernel's fixed order (`lane_sum`).
+//! parameter's sum over the block in the kernel's fixed order: one chain per
+//! entry over the block's samples in increasing order, a fused multiply-add a
+//! sample for a weight (`fma(delta, activation, acc)`), an add for a bias or a
+//! loss statistic, from +0. That order does not depend on how many samples the
+//! GPU's workgroup memory holds at once, nor on the lane width: the lanes
+//! compute the same chains, vectorised across entries instead of samples.
 
 use super::math::exp;
 use super::mlp::{actor_head, critic_head, grad_layers, log_softmax, trunk_forward, NetLayout};
 use super::shuffle::Shuffle;
 use crate::consts::{
-    GRAD_LANES, GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
+    GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
     STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
 use crate::layout::*;
@@ -126,6 +131,91 @@ pub(crate) fn policy_terms(
     }
 }
 
+/// The actor's part of one sample's loss, from its log-probabilities `logp`
+/// (`[n_actions]`): writes d(loss)/d(logits) into `dz` and the actor's loss
+/// statistics into `st` (`[N_STATS]`), each already divided by the minibatch
+/// size. The twin and the lanes call it per sample, so both compute the
+/// same bits.
+pub(crate) fn actor_terms(
+    p: &GradParams,
+    hp: &AgentParams,
+    adv_norm: Option<[f32; 2]>,
+    logp: &[f32],
+    (tr, adv): (&Transition, f32),
+    dz: &mut [f32],
+    st: &mut [f32],
+) {
+    let na = logp.len();
+    let mut entropy = 0.0f32;
+    for &lp in logp {
+        entropy -= exp(lp) * lp;
+    }
+    let mut adv = adv;
+    if let Some(nrm) = adv_norm {
+        adv = (adv - nrm[0]) * nrm[1];
+    }
+    // An action past the policy's (a caller's transitions) reads the last
+    // one, as the WGSL does, instead of past the array.
+    let logp_a = logp[(tr.action as usize).min(na - 1)];
+    let log_ratio = logp_a - tr.logp;
+    let ratio = exp(log_ratio);
+    let (g_logp, actor_loss) = policy_terms(p, hp.clip_coef, adv, ratio, logp_a);
+    st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
+    st[STAT_ENTROPY] = entropy * p.inv_mb;
+    st[STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * p.inv_mb;
+    st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > hp.clip_coef {
+        p.inv_mb
+    } else {
+        0.0
+    };
+    let ent_scale = hp.ent_coef * p.inv_mb;
+    for k in 0..na {
+        let pk = exp(logp[k]);
+        let onehot = if k as u32 == tr.action { 1.0 } else { 0.0 };
+        dz[k] = g_logp * (onehot - pk) + ent_scale * pk * (logp[k] + entropy);
+    }
+}
+
+/// The critic's part of one sample's loss from its value `v`: d(loss)/dv
+/// and the critic-loss statistic, divided by the minibatch size.
+pub(crate) fn critic_terms(
+    p: &GradParams,
+    hp: &AgentParams,
+    v: f32,
+    tr: &Transition,
+    ret: f32,
+) -> (f32, f32) {
+    let (dv, critic_loss) = if p.loss == LOSS_A2C {
+        (-2.0 * (ret - v) * p.inv_mb, (ret - v) * (ret - v))
+    } else {
+        let unclipped = (v - ret) * (v - ret);
+        let mut clipped = unclipped;
+        let mut vc = v;
+        if p.clip_vloss == 1 {
+            vc = tr.value + (v - tr.value).clamp(-hp.clip_coef, hp.clip_coef);
+            clipped = (vc - ret) * (vc - ret);
+        }
+        // The larger term's derivative. Inside the clip range the clipped
+        // value is v up to rounding and its derivative passes through the
+        // clamp (as torch.clamp's does, bounds included); outside it is 0.
+        let inside = (v - tr.value).abs() <= hp.clip_coef;
+        let dv = if unclipped >= clipped {
+            hp.vf_coef * (v - ret) * p.inv_mb
+        } else if inside {
+            hp.vf_coef * (vc - ret) * p.inv_mb
+        } else {
+            0.0
+        };
+        (dv, 0.5 * unclipped.max(clipped))
+    };
+    (dv, critic_loss * p.inv_mb)
+}
+
+/// The advantage normalisation of `agent`'s current minibatch, when on.
+pub(crate) fn adv_norm(p: &GradParams, inp: &GradInputs, agent: usize) -> Option<[f32; 2]> {
+    (p.norm_adv == 1).then(|| inp.adv_norm[agent * p.minibatches as usize + p.mb_index as usize])
+}
+
 fn sample_backward(
     d: &ShaderDims,
     l: &BlockLayout,
@@ -147,48 +237,28 @@ fn sample_backward(
     trunk_forward(d, params, actor, x, &mut h1, &mut h2);
     actor_head(d, params, actor, &h2, &mut logp);
     log_softmax(&mut logp[..na]);
-    let mut entropy = 0.0f32;
-    for &lp in &logp[..na] {
-        entropy -= exp(lp) * lp;
-    }
-    let mut adv = ar[0];
-    if p.norm_adv == 1 {
-        let nrm = inp.adv_norm[agent * p.minibatches as usize + p.mb_index as usize];
-        adv = (adv - nrm[0]) * nrm[1];
-    }
-    // An action past the policy's (a caller's transitions) reads the last
-    // one, as the WGSL does, instead of past the array.
-    let logp_a = logp[(tr.action as usize).min(na - 1)];
-    let log_ratio = logp_a - tr.logp;
-    let ratio = exp(log_ratio);
-    let (g_logp, actor_loss) = policy_terms(p, hp.clip_coef, adv, ratio, logp_a);
     let st = &mut blk.stats[j * N_STATS..(j + 1) * N_STATS];
-    st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
-    st[STAT_ENTROPY] = entropy * p.inv_mb;
-    st[STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * p.inv_mb;
-    st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > hp.clip_coef {
-        p.inv_mb
-    } else {
-        0.0
-    };
     let dl = &mut blk.dels[j * l.del_stride..(j + 1) * l.del_stride];
-    let ent_scale = hp.ent_coef * p.inv_mb;
-    for k in 0..na {
-        let pk = exp(logp[k]);
-        let onehot = if k as u32 == tr.action { 1.0 } else { 0.0 };
-        dl[l.del_dz + k] = g_logp * (onehot - pk) + ent_scale * pk * (logp[k] + entropy);
-    }
+    actor_terms(
+        p,
+        hp,
+        adv_norm(p, inp, agent),
+        &logp[..na],
+        (&tr, ar[0]),
+        &mut dl[l.del_dz..l.del_dz + na],
+        st,
+    );
     for i in 0..n2 {
         let mut acc = 0.0f32;
         for o in 0..na {
-            acc += dl[l.del_dz + o] * params[actor + net.wh + o * n2 + i];
+            acc = dl[l.del_dz + o].mul_add(params[actor + net.wh + o * n2 + i], acc);
         }
         dl[l.del_d2 + i] = if h2[i] > 0.0 { acc } else { 0.0 };
     }
     for i in 0..n1 {
         let mut acc = 0.0f32;
         for o in 0..n2 {
-            acc += dl[l.del_d2 + o] * params[actor + net.w2 + o * n1 + i];
+            acc = dl[l.del_d2 + o].mul_add(params[actor + net.w2 + o * n1 + i], acc);
         }
         dl[i] = if h1[i] > 0.0 { acc } else { 0.0 };
     }
@@ -199,30 +269,8 @@ fn sample_backward(
 
     trunk_forward(d, params, critic, x, &mut h1, &mut h2);
     let v = critic_head(d, params, critic, &h2);
-    let (dv, critic_loss) = if p.loss == LOSS_A2C {
-        (-2.0 * (ar[1] - v) * p.inv_mb, (ar[1] - v) * (ar[1] - v))
-    } else {
-        let unclipped = (v - ar[1]) * (v - ar[1]);
-        let mut clipped = unclipped;
-        let mut vc = v;
-        if p.clip_vloss == 1 {
-            vc = tr.value + (v - tr.value).clamp(-hp.clip_coef, hp.clip_coef);
-            clipped = (vc - ar[1]) * (vc - ar[1]);
-        }
-        // The larger term's derivative. Inside the clip range the clipped
-        // value is v up to rounding and its derivative passes through the
-        // clamp (as torch.clamp's does, bounds included); outside it is 0.
-        let inside = (v - tr.value).abs() <= hp.clip_coef;
-        let dv = if unclipped >= clipped {
-            hp.vf_coef * (v - ar[1]) * p.inv_mb
-        } else if inside {
-            hp.vf_coef * (vc - ar[1]) * p.inv_mb
-        } else {
-            0.0
-        };
-        (dv, 0.5 * unclipped.max(clipped))
-    };
-    blk.stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * p.inv_mb;
+    let (dv, critic_loss) = critic_terms(p, hp, v, &tr, ar[1]);
+    blk.stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss;
     dl[l.del_dv] = dv;
     for i in 0..n2 {
         dl[l.del_e2 + i] = if h2[i] > 0.0 {
@@ -234,7 +282,7 @@ fn sample_backward(
     for i in 0..n1 {
         let mut acc = 0.0f32;
         for o in 0..n2 {
-            acc += dl[l.del_e2 + o] * params[critic + net.w2 + o * n1 + i];
+            acc = dl[l.del_e2 + o].mul_add(params[critic + net.w2 + o * n1 + i], acc);
         }
         dl[l.del_e1 + i] = if h1[i] > 0.0 { acc } else { 0.0 };
     }
@@ -242,22 +290,9 @@ fn sample_backward(
     ac[l.act_c2..l.act_c2 + n2].copy_from_slice(&h2[..n2]);
 }
 
-/// The sum of a block's samples from their lanes' partial sums: lane k +=
-/// lane k + stride for stride = GRAD_LANES / 2, ..., 1 (`lane_sum` in the
-/// WGSL, where the summation order is described). Sample s of the block was
-/// added into lane s % GRAD_LANES, in increasing s.
-#[inline(always)]
-pub(crate) fn lane_sum(lanes: [f32; GRAD_LANES]) -> f32 {
-    // The loop of the WGSL, unrolled so the compiler vectorises its first
-    // levels: lane k += lane k + 8, then + 4, + 2, + 1.
-    const { assert!(GRAD_LANES == 16) };
-    let l8: [f32; 8] = std::array::from_fn(|k| lanes[k] + lanes[k + 8]);
-    let l4: [f32; 4] = std::array::from_fn(|k| l8[k] + l8[k + 4]);
-    let l2 = [l4[0] + l4[2], l4[1] + l4[3]];
-    l2[0] + l2[1]
-}
-
-/// One layer's weight [n_out][n_in] then bias [n_out], summed over the block.
+/// One layer's weight [n_out][n_in] then bias [n_out], summed over the
+/// block's `nb` samples: weights as fused multiply-add chains, biases as adds.
+#[allow(clippy::too_many_arguments)]
 fn layer_grad(
     l: &BlockLayout,
     blk: &Block,
@@ -268,31 +303,21 @@ fn layer_grad(
     del: usize,
     act: usize,
 ) {
+    let d = |s: usize, o: usize| blk.dels[s * l.del_stride + del + o];
     for (q, o_q) in out[..n_out * (n_in + 1)].iter_mut().enumerate() {
-        *o_q = if q < n_out * n_in {
-            let (o, i) = (q / n_in, q % n_in);
-            block_sum(nb, |s| {
-                blk.dels[s * l.del_stride + del + o] * blk.acts[s * l.act_stride + act + i]
-            })
-        } else {
-            let o = q - n_out * n_in;
-            block_sum(nb, |s| blk.dels[s * l.del_stride + del + o])
-        };
-    }
-}
-
-/// `term(s)` summed over a block's `nb` samples in the kernel's order: lane
-/// k adds samples k, k + GRAD_LANES, ... in turn, then [`lane_sum`].
-fn block_sum(nb: usize, term: impl Fn(usize) -> f32) -> f32 {
-    let mut lanes = [0.0f32; GRAD_LANES];
-    for (k, lane) in lanes.iter_mut().enumerate() {
         let mut acc = 0.0f32;
-        for s in (k..nb).step_by(GRAD_LANES) {
-            acc += term(s);
+        if q < n_out * n_in {
+            let (o, i) = (q / n_in, q % n_in);
+            for s in 0..nb {
+                acc = d(s, o).mul_add(blk.acts[s * l.act_stride + act + i], acc);
+            }
+        } else {
+            for s in 0..nb {
+                acc += d(s, q - n_out * n_in);
+            }
         }
-        *lane = acc;
+        *o_q = acc;
     }
-    lane_sum(lanes)
 }
 
 /// Block `block`'s agent, its first position in the agent's order and its
@@ -355,7 +380,8 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     let mut g = Gathered::new();
     gather(d, p, inp, block, &mut g);
     let od = d.obs_dim() as usize;
-    for j in 0..g.count {
+    let nb = g.count;
+    for j in 0..nb {
         let x = &g.xs[j * od..(j + 1) * od];
         sample_backward(
             d,
@@ -382,7 +408,11 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     }
     let agent_p = d.agent_params() as usize;
     for k in 0..N_STATS {
-        row[agent_p + k] = block_sum(nb, |s| blk.stats[s * N_STATS + k]);
+        let mut acc = 0.0f32;
+        for s in 0..nb {
+            acc += blk.stats[s * N_STATS + k];
+        }
+        row[agent_p + k] = acc;
     }
 }
 

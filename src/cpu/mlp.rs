@@ -77,14 +77,15 @@ pub fn trunk_forward(
     );
 }
 
-/// out = relu(W x + b), W [out][in] row-major; each output's sum is
-/// b + w0 x0 + w1 x1 + ... in that order, as the WGSL loop adds it.
+/// out = relu(W x + b), W [out][in] row-major; each output is the chain
+/// acc = b, then acc = fma(w_i, x_i, acc) for i = 0, 1, ... in that order, as
+/// the WGSL loop computes it with `fma` and the lanes with `mul_add`.
 fn dense_relu(w: &[f32], b: &[f32], x: &[f32], out: &mut [f32]) {
     let n_in = x.len();
     for ((v, row), &bias) in out.iter_mut().zip(w.chunks_exact(n_in)).zip(b) {
         let mut acc = bias;
         for (wi, xi) in row.iter().zip(x) {
-            acc += wi * xi;
+            acc = wi.mul_add(*xi, acc);
         }
         *v = acc.max(0.0);
     }
@@ -96,7 +97,7 @@ pub fn actor_head(d: &ShaderDims, params: &[f32], base: usize, h2: &[f32], logit
     for o in 0..na {
         let mut acc = params[base + l.wh + na * n2 + o];
         for i in 0..n2 {
-            acc += params[base + l.wh + o * n2 + i] * h2[i];
+            acc = params[base + l.wh + o * n2 + i].mul_add(h2[i], acc);
         }
         logits[o] = acc;
     }
@@ -107,7 +108,7 @@ pub fn critic_head(d: &ShaderDims, params: &[f32], base: usize, h2: &[f32]) -> f
     let n2 = d.h2 as usize;
     let mut acc = params[base + l.wh + n2];
     for i in 0..n2 {
-        acc += params[base + l.wh + i] * h2[i];
+        acc = params[base + l.wh + i].mul_add(h2[i], acc);
     }
     acc
 }

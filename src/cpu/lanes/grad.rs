@@ -1,113 +1,221 @@
-//! The gradient kernel with W samples of a block in lanes: forward and
-//! backward of the actor and critic per lane, the twin's f32 operations in
-//! the twin's order (`super::super::grad::sample_backward`).
+//! The gradient kernel on the lane engine: a block's samples as rows, and
+//! every layer of the forward pass, the backward pass and the weight
+//! gradient as a small blocked matrix product with W *units* in lanes
+//! ([`gemm`]): a tile of 4 rows by 2W units sits in registers, each loaded
+//! weight (or activation) serves the tile's 4 rows, each broadcast value its
+//! 2W units, one fused multiply-add a term.
 //!
-//! The sums over the block's samples follow the kernel's summation order
-//! (`lane_sum` in `shaders/grad.wgsl`): sample s adds into lane
-//! s % GRAD_LANES, then a tree over the lanes. So the lanes never need
-//! taking apart into samples, as a per-sample order would: the backward pass
-//! keeps each chunk's activations and output gradients as lane vectors, and
-//! each parameter's sum is one pass over the block's chunks, W lanes at a time
-//! in registers ([`sum_chunks`]), then [`grad::lane_sum`]. With W = 8, chunk c
-//! of the block fills lanes 8 (c % 2) to 8 (c % 2) + 7; with W = 16 every
-//! chunk fills all sixteen.
-//! `grad_reduce` then adds the blocks' partial rows in block order. Every sum
-//! has one fixed order, whatever the lane width or the thread count, so the
-//! result is bit-reproducible and bit-identical to the twin's.
+//! The bits are the twin's (`super::super::grad`), at every width: the twin
+//! computes each output as one chain over its terms in a fixed order
+//! (`mul_add` a term), and a lane here is one output's chain in the same
+//! order. The forward pass chains over a layer's inputs, the backward pass
+//! over its outputs, and a weight's gradient over the block's samples in
+//! increasing order (`shaders/grad.wgsl` describes the order), so nothing
+//! vectorises across a chain: the lanes run across units, and the width only
+//! decides how many chains run at once.
+//!
+//! The per-sample loss terms run as the twin's: the actor's (log-softmax,
+//! entropy, the clipped surrogate) in sample lanes, W samples at once, the
+//! value loss by the twin's own function per sample.
 
-use super::mlp::{Trunk, MAX_HIDDEN};
 use super::order::Samples;
 use super::width::{self, LaneFn, Width};
 use crate::consts::{
-    GRAD_LANES, GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
-    STAT_CRITIC_LOSS, STAT_ENTROPY,
+    GRAD_THREADS, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC, STAT_CRITIC_LOSS,
+    STAT_ENTROPY,
 };
-use crate::cpu::grad::{self, BlockLayout, Gathered, GradInputs};
-use crate::cpu::math::exp;
+use crate::cpu::grad::{self, adv_norm, critic_terms, Gathered, GradInputs};
+use crate::cpu::math::{exp, ln};
 use crate::cpu::mlp::{grad_layers, NetLayout};
 use crate::cpu::shuffle::Shuffle;
-use crate::layout::GradParams;
+use crate::layout::{AgentParams, GradParams};
 use crate::shaders::ShaderDims;
 
-/// Where a chunk's lane vectors sit in the block's store: its inputs and
-/// activations (the actor's a1, a2 and the critic's c1, c2), output
-/// gradients (d1, d2, dz for the actor, e1, e2, dv for the critic) and loss
-/// statistics, W lanes each.
-struct Slots {
-    x: usize,
-    a1: usize,
-    a2: usize,
-    c1: usize,
-    c2: usize,
-    d1: usize,
-    d2: usize,
-    dz: usize,
-    e1: usize,
-    e2: usize,
-    dv: usize,
-    st: usize,
-    stride: usize,
+/// Padded widths are multiples of this, so one packing serves every lane
+/// width (8 or 16) and rows start on 64-byte boundaries.
+const PAD: usize = 16;
+/// Samples a block holds: the GPU's workgroup size.
+const BLOCK: usize = GRAD_THREADS as usize;
+/// Rows of a register tile.
+const TILE_ROWS: usize = 6;
+
+fn pad(n: usize) -> usize {
+    n.next_multiple_of(PAD)
 }
 
-impl Slots {
-    /// The twin's per-sample layout (activations, then output gradients,
-    /// then statistics), each float a vector of W lanes here.
-    fn new(d: &ShaderDims) -> Self {
-        let l = BlockLayout::new(d);
-        let dels = l.act_stride;
-        let st = dels + l.del_stride;
-        Slots {
-            x: 0,
-            a1: l.act_a1,
-            a2: l.act_a2,
-            c1: l.act_c1,
-            c2: l.act_c2,
-            d1: dels,
-            d2: dels + l.del_d2,
-            dz: dels + l.del_dz,
-            e1: dels + l.del_e1,
-            e2: dels + l.del_e2,
-            dv: dels + l.del_dv,
-            st,
-            stride: st + N_STATS,
-        }
-    }
-}
-
-/// One thread's scratch: its block's samples, and the store of their lane
-/// vectors (a block's chunks one after another) on a 64-byte boundary, so a
-/// vector never straddles a cache line.
-struct Scratch {
-    g: Box<Gathered>,
-    buf: Vec<f32>,
-    offset: usize,
+/// Where one network's weights sit once repacked for unit lanes, every row
+/// zero-padded to [`PAD`]: the forward pass reads each layer transposed
+/// (`[in][out]`, a row of outputs per input), the backward pass reads it as
+/// stored (`[out][in]`, a row of inputs per output).
+#[derive(Clone, Copy)]
+struct NetPack {
+    w1t: usize,
+    b1: usize,
+    w2t: usize,
+    b2: usize,
+    wht: usize,
+    bh: usize,
+    w2: usize,
+    wh: usize,
     len: usize,
 }
 
-impl Scratch {
-    fn new(d: &ShaderDims) -> Self {
-        // Whole chunks of up to 16 lanes, even for blocks of fewer samples.
-        let len = (d.grad_block() as usize).next_multiple_of(GRAD_LANES) * Slots::new(d).stride;
-        let buf = vec![0.0f32; len + 16];
-        let offset = buf.as_ptr().align_offset(64).min(16);
-        Scratch {
-            g: Gathered::new(),
-            buf,
-            offset,
+impl NetPack {
+    /// A network of `od` inputs, hidden layers of `n1` and `n2` and `nh` outputs.
+    fn new(od: usize, n1: usize, n2: usize, nh: usize) -> Self {
+        let w1t = 0;
+        let b1 = w1t + od * pad(n1);
+        let w2t = b1 + pad(n1);
+        let b2 = w2t + n1 * pad(n2);
+        let wht = b2 + pad(n2);
+        let bh = wht + n2 * pad(nh);
+        let w2 = bh + pad(nh);
+        let wh = w2 + n2 * pad(n1);
+        let len = wh + nh * pad(n2);
+        NetPack {
+            w1t,
+            b1,
+            w2t,
+            b2,
+            wht,
+            bh,
+            w2,
+            wh,
             len,
         }
     }
+
+    /// Packs the network at `params[base..]` (shared/layout.wgsl) into `out`.
+    fn pack(&self, d: &ShaderDims, nh: usize, params: &[f32], base: usize, out: &mut [f32]) {
+        let l = NetLayout::new(d);
+        let (od, n1, n2, _) = d.net_sizes();
+        let p = |at: usize| params[base + at];
+        // (weights, biases, inputs, outputs) as stored, and where their
+        // transpose and biases go.
+        let layers = [
+            (l.w1, l.b1, od, n1, self.w1t, self.b1),
+            (l.w2, l.b2, n1, n2, self.w2t, self.b2),
+            (l.wh, l.wh + nh * n2, n2, nh, self.wht, self.bh),
+        ];
+        for (w, b, n_in, n_out, wt, bias) in layers {
+            for o in 0..n_out {
+                for i in 0..n_in {
+                    out[wt + i * pad(n_out) + o] = p(w + o * n_in + i);
+                }
+                out[bias + o] = p(b + o);
+            }
+        }
+        // The backward pass reads layer 2 and the head as stored (no
+        // gradient flows back to the observation).
+        for (w, n_in, n_out, rows) in [(l.w2, n1, n2, self.w2), (l.wh, n2, nh, self.wh)] {
+            for o in 0..n_out {
+                for i in 0..n_in {
+                    out[rows + o * pad(n_in) + i] = p(w + o * n_in + i);
+                }
+            }
+        }
+    }
+}
+
+/// Every agent's actor and critic, packed (zeros in the padding).
+struct Packed {
+    actor: NetPack,
+    critic: NetPack,
+    stride: usize,
+    data: Vec<f32>,
+}
+
+impl Packed {
+    fn new(d: &ShaderDims, params: &[f32], agents: usize) -> Self {
+        let (od, n1, n2, na) = d.net_sizes();
+        let actor = NetPack::new(od, n1, n2, na);
+        let critic = NetPack::new(od, n1, n2, 1);
+        let stride = actor.len + critic.len;
+        let mut data = vec![0.0f32; agents * stride];
+        for (k, out) in data.chunks_exact_mut(stride).enumerate() {
+            let base = k * d.agent_params() as usize;
+            let (a, c) = out.split_at_mut(actor.len);
+            actor.pack(d, na, params, base, a);
+            critic.pack(d, 1, params, base + d.actor_params() as usize, c);
+        }
+        Packed {
+            actor,
+            critic,
+            stride,
+            data,
+        }
+    }
+}
+
+/// A block's per-sample rows, `[BLOCK][pad(width)]` each: inputs, the
+/// actor's activations a1, a2 and logits z, its output gradients dz, d2, d1,
+/// the critic's c1, c2 and value v, its output gradients dv, e2, e1, and the
+/// loss statistics.
+struct Rows {
+    x: Vec<f32>,
+    a1: Vec<f32>,
+    a2: Vec<f32>,
+    z: Vec<f32>,
+    dz: Vec<f32>,
+    d2: Vec<f32>,
+    d1: Vec<f32>,
+    c1: Vec<f32>,
+    c2: Vec<f32>,
+    v: Vec<f32>,
+    dv: Vec<f32>,
+    e2: Vec<f32>,
+    e1: Vec<f32>,
+    st: Vec<f32>,
+}
+
+impl Rows {
+    fn new(d: &ShaderDims) -> Self {
+        let (od, n1, n2, na) = d.net_sizes();
+        // Past the block's rows, those a last register tile reads.
+        let rows = |width: usize| vec![0.0f32; (BLOCK + TILE_ROWS) * pad(width)];
+        Rows {
+            x: rows(od),
+            a1: rows(n1),
+            a2: rows(n2),
+            z: rows(na),
+            dz: rows(na),
+            d2: rows(n2),
+            d1: rows(n1),
+            c1: rows(n1),
+            c2: rows(n2),
+            v: rows(1),
+            dv: rows(1),
+            e2: rows(n2),
+            e1: rows(n1),
+            st: rows(N_STATS),
+        }
+    }
+}
+
+/// One thread's scratch: its block's gathered samples and their rows.
+struct Scratch {
+    g: Box<Gathered>,
+    rows: Rows,
 }
 
 /// The grad kernel over its bindings ([`crate::bindings::GradBindings`], checked) at `width`.
 pub(crate) fn run_grad(w: Width, d: &ShaderDims, b: &mut [&mut [u32]]) {
+    // The parameters, read whole here (binding 1), repacked once per call.
+    let packed = {
+        let params: &[f32] = bytemuck::cast_slice(&*b[1]);
+        let agents = params.len() / d.agent_params() as usize;
+        Packed::new(d, params, agents)
+    };
     grad::run_with(
         d,
         b,
-        || Scratch::new(d),
+        || Scratch {
+            g: Gathered::new(),
+            rows: Rows::new(d),
+        },
         |s, d, p, inp, block, row| {
             let (agent, first, count) = grad::block_positions(d, p, block);
-            let mut samples = [0u32; GRAD_THREADS as usize];
+            let mut samples = [0u32; BLOCK];
             width::run(
                 w,
                 Samples {
@@ -119,7 +227,7 @@ pub(crate) fn run_grad(w: Width, d: &ShaderDims, b: &mut [&mut [u32]]) {
                 },
             );
             grad::gather_samples(d, inp, agent, &samples[..count], &mut s.g);
-            let store = &mut s.buf[s.offset..s.offset + s.len];
+            let net = &packed.data[agent * packed.stride..(agent + 1) * packed.stride];
             width::run(
                 w,
                 Block {
@@ -127,7 +235,9 @@ pub(crate) fn run_grad(w: Width, d: &ShaderDims, b: &mut [&mut [u32]]) {
                     p,
                     inp,
                     g: &s.g,
-                    store,
+                    packed: &packed,
+                    net,
+                    r: &mut s.rows,
                     row,
                 },
             );
@@ -140,201 +250,319 @@ struct Block<'a> {
     p: &'a GradParams,
     inp: &'a GradInputs<'a>,
     g: &'a Gathered,
-    store: &'a mut [f32],
+    packed: &'a Packed,
+    /// The block's agent's packed actor, then critic.
+    net: &'a [f32],
+    r: &'a mut Rows,
     row: &'a mut [f32],
 }
 
-impl LaneFn for Block<'_> {
-    type Out = ();
-    #[inline(always)]
-    fn call<const W: usize>(self) {
-        let (d, row) = (self.d, self.row);
-        let sl = Slots::new(d);
-        let store: &mut [[f32; W]] = bytemuck::cast_slice_mut(self.store);
-        // Made once a block, not once a chunk: zeroing them is not free.
-        let mut v = Values::<W>::new();
-        let mut chunks = 0;
-        while chunks * W < self.g.count {
-            let j0 = chunks * W;
-            let n = W.min(self.g.count - j0);
-            let out = &mut store[chunks * sl.stride..(chunks + 1) * sl.stride];
-            backward::<W>(d, self.p, self.inp, self.g, &sl, out, &mut v, j0, n);
-            chunks += 1;
-        }
-        let store = &store[..chunks * sl.stride];
-        // Each layer's output deltas and input activations in a chunk's store.
-        let slots = [
-            (sl.d1, sl.x),
-            (sl.d2, sl.a1),
-            (sl.dz, sl.a2),
-            (sl.e1, sl.x),
-            (sl.e2, sl.c1),
-            (sl.dv, sl.c2),
-        ];
-        for (g, (del, act)) in grad_layers(d).into_iter().zip(slots) {
-            let (n_out, n_in) = (g.n_out, g.n_in);
-            let out = &mut row[g.at..g.at + n_out * (n_in + 1)];
-            for o in 0..n_out {
-                for i in 0..n_in {
-                    out[o * n_in + i] = sum_chunks(store, sl.stride, |c| {
-                        let (g, a) = (c[del + o], c[act + i]);
-                        std::array::from_fn(|l| g[l] * a[l])
-                    });
-                }
-                out[n_out * n_in + o] = sum_chunks(store, sl.stride, |c| c[del + o]);
-            }
-        }
-        let at = d.agent_params() as usize;
-        for k in 0..N_STATS {
-            row[at + k] = sum_chunks(store, sl.stride, |c| c[sl.st + k]);
-        }
-    }
+/// A matrix read by [`gemm`]: element (r, k) at `data[r * row + k * col]`.
+#[derive(Clone, Copy)]
+struct Strided<'a> {
+    data: &'a [f32],
+    row: usize,
+    col: usize,
 }
 
-/// The sum over the block's samples of `term` (a chunk's W lanes of it) in
-/// the kernel's order: chunk c adds into lanes W c % GRAD_LANES to
-/// W c % GRAD_LANES + W - 1, in increasing c, then [`grad::lane_sum`]. The
-/// partial sums stay in registers: one pass over the chunks per parameter.
-#[inline(always)]
-fn sum_chunks<const W: usize>(
-    store: &[[f32; W]],
-    stride: usize,
-    term: impl Fn(&[[f32; W]]) -> [f32; W],
-) -> f32 {
-    // 8 lanes fill the sixteen in two chunks, 16 in one.
-    const { assert!(W == GRAD_LANES || 2 * W == GRAD_LANES) };
-    let mut low = [0.0f32; W];
-    let mut high = [0.0f32; W];
-    let mut chunks = store.chunks_exact(stride);
-    while let Some(c) = chunks.next() {
-        let t = term(c);
-        for l in 0..W {
-            low[l] += t[l];
-        }
-        if W < GRAD_LANES {
-            let Some(c) = chunks.next() else { break };
-            let t = term(c);
-            for l in 0..W {
-                high[l] += t[l];
-            }
-        }
-    }
-    let mut lanes = [0.0f32; GRAD_LANES];
-    lanes[..W].copy_from_slice(&low);
-    if W < GRAD_LANES {
-        lanes[W..].copy_from_slice(&high);
-    }
-    grad::lane_sum(lanes)
-}
-
-/// A chunk's activations and output gradients, in lanes.
-struct Values<const W: usize> {
-    t: Trunk<W>,
-    x: [[f32; W]; 20],
-    d1: [[f32; W]; MAX_HIDDEN],
-    d2: [[f32; W]; MAX_HIDDEN],
-    e1: [[f32; W]; MAX_HIDDEN],
-    e2: [[f32; W]; MAX_HIDDEN],
-}
-
-impl<const W: usize> Values<W> {
-    #[inline(always)]
-    fn new() -> Self {
-        Values {
-            t: Trunk::new(),
-            x: [[0.0; W]; 20],
-            d1: [[0.0; W]; MAX_HIDDEN],
-            d2: [[0.0; W]; MAX_HIDDEN],
-            e1: [[0.0; W]; MAX_HIDDEN],
-            e2: [[0.0; W]; MAX_HIDDEN],
-        }
-    }
-}
-
-/// Zeroes lanes `n..W` (samples past the block's end, which repeat its
-/// last), so they add nothing: x + (+-0) is x for every partial sum.
-#[inline(always)]
-fn zero_past<const W: usize>(v: &mut [[f32; W]], n: usize) {
-    for x in v {
-        for l in n..W {
-            x[l] = 0.0;
-        }
-    }
-}
-
-/// Samples `j0..j0 + n` of the block (n <= W; lanes past n repeat sample
-/// `j0 + n - 1` and are zeroed where they would add), into the chunk's `out`.
+/// `y(r, j..j + W) = init[j..] + sum over k < kn of x(r, k) * m[k * ms + j..]`
+/// for rows `r < rows` and units `j < jp` (a multiple of W), each lane one
+/// chain of fused multiply-adds over k in increasing order, from `init` or
+/// +0; `out(r, j, lanes)` takes each result. Rows run in tiles of
+/// [`TILE_ROWS`], so `x` must hold rows up to `rows` rounded up to that (the
+/// callers' buffers do; what those rows compute is not taken).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn backward<const W: usize>(
-    d: &ShaderDims,
-    p: &GradParams,
-    inp: &GradInputs,
-    g: &Gathered,
-    sl: &Slots,
-    out: &mut [[f32; W]],
-    v: &mut Values<W>,
-    j0: usize,
-    n: usize,
+fn gemm<const W: usize>(
+    rows: usize,
+    jp: usize,
+    kn: usize,
+    x: Strided,
+    m: &[f32],
+    ms: usize,
+    init: Option<&[f32]>,
+    mut out: impl FnMut(usize, usize, [f32; W]),
 ) {
-    let Values {
-        t,
-        x,
-        d1,
-        d2,
-        e1,
-        e2,
-    } = v;
-    let agent = g.agent;
-    let hp = &inp.agents[agent];
-    let net = NetLayout::new(d);
-    let (od, n1, n2, na) = d.net_sizes();
-    let actor = agent * d.agent_params() as usize;
-    let critic = actor + d.actor_params() as usize;
-    let params = inp.params;
-    let j = |lane: usize| j0 + lane.min(n - 1);
-    for (k, xk) in x[..od].iter_mut().enumerate() {
+    if rows == 0 || kn == 0 || jp == 0 {
+        // No term: every chain is its start.
+        for r in 0..rows {
+            for j in (0..jp).step_by(W) {
+                out(
+                    r,
+                    j,
+                    init.map_or([0.0; W], |b| b[j..j + W].try_into().unwrap()),
+                );
+            }
+        }
+        return;
+    }
+    // Every index the tiles read, checked once here rather than per load.
+    let last_row = rows.next_multiple_of(TILE_ROWS) - 1;
+    assert!(last_row * x.row + (kn - 1) * x.col < x.data.len());
+    assert!((kn - 1) * ms + jp <= m.len());
+    assert!(init.is_none_or(|b| b.len() >= jp));
+    let mut j = 0;
+    while j < jp {
+        if jp - j >= 2 * W {
+            tile::<W, 2>(rows, j, kn, x, m, ms, init, &mut out);
+            j += 2 * W;
+        } else {
+            tile::<W, 1>(rows, j, kn, x, m, ms, init, &mut out);
+            j += W;
+        }
+    }
+}
+
+/// [`gemm`]'s units `j..j + V W`, every row; its caller checked the bounds.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn tile<const W: usize, const V: usize>(
+    rows: usize,
+    j: usize,
+    kn: usize,
+    x: Strided,
+    m: &[f32],
+    ms: usize,
+    init: Option<&[f32]>,
+    out: &mut impl FnMut(usize, usize, [f32; W]),
+) {
+    let start: [[f32; W]; V] = match init {
+        Some(b) => std::array::from_fn(|v| b[j + v * W..j + (v + 1) * W].try_into().unwrap()),
+        None => [[0.0; W]; V],
+    };
+    let mut r0 = 0;
+    while r0 < rows {
+        let mut acc = [start; TILE_ROWS];
+        for k in 0..kn {
+            // SAFETY: k < kn and j + V W <= jp, rows r0 + r <= last_row:
+            // within the bounds gemm asserted.
+            let mv: [[f32; W]; V] = std::array::from_fn(|v| unsafe {
+                let at = k * ms + j + v * W;
+                std::ptr::read_unaligned(m.as_ptr().add(at) as *const [f32; W])
+            });
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let xs = unsafe { *x.data.get_unchecked((r0 + r) * x.row + k * x.col) };
+                for v in 0..V {
+                    for l in 0..W {
+                        acc[v][l] = xs.mul_add(mv[v][l], acc[v][l]);
+                    }
+                }
+            }
+        }
+        for (r, acc) in acc.iter().enumerate() {
+            if r0 + r < rows {
+                for (v, a) in acc.iter().enumerate() {
+                    out(r0 + r, j + v * W, *a);
+                }
+            }
+        }
+        r0 += TILE_ROWS;
+    }
+}
+
+/// `sum over s < count of y[s * ys + j]` for each j < n, a chain of adds
+/// over the samples, W units at a time, into `out[..n]`.
+#[inline(always)]
+fn column_sums<const W: usize>(y: &[f32], ys: usize, count: usize, n: usize, out: &mut [f32]) {
+    let mut j = 0;
+    while j < n {
+        let mut acc = [0.0f32; W];
+        for s in 0..count {
+            let v = &y[s * ys + j..s * ys + j + W];
+            for l in 0..W {
+                acc[l] += v[l];
+            }
+        }
+        let take = W.min(n - j);
+        out[j..j + take].copy_from_slice(&acc[..take]);
+        j += W;
+    }
+}
+
+/// A dense layer over the block's rows: `y[s] = act(b + W x[s])`, W read
+/// transposed from `wt` (`[n_in][pad(n_out)]`), each output one chain over
+/// the inputs from its bias, as the twin's `dense_relu`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) fn dense<const W: usize>(
+    count: usize,
+    x: &[f32],
+    n_in: usize,
+    wt: &[f32],
+    b: &[f32],
+    n_out: usize,
+    relu: bool,
+    y: &mut [f32],
+) {
+    let (xs, ys) = (pad(n_in), pad(n_out));
+    gemm::<W>(
+        count,
+        n_out.next_multiple_of(W),
+        n_in,
+        Strided {
+            data: x,
+            row: xs,
+            col: 1,
+        },
+        wt,
+        ys,
+        Some(b),
+        |s, j, v| {
+            let y = &mut y[s * ys + j..s * ys + j + W];
+            for l in 0..W {
+                y[l] = if relu { v[l].max(0.0) } else { v[l] };
+            }
+        },
+    );
+}
+
+/// Output gradients through a layer: `y[s][i] = (h[s][i] > 0) * sum over
+/// o < n_out of del[s][o] W[o][i]`, W read as stored (`[n_out][pad(n_in)]`),
+/// each one chain over the outputs from +0, as the twin's backward loops.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn back<const W: usize>(
+    count: usize,
+    del: &[f32],
+    n_out: usize,
+    w: &[f32],
+    h: &[f32],
+    n_in: usize,
+    y: &mut [f32],
+) {
+    let (ds, ys) = (pad(n_out), pad(n_in));
+    gemm::<W>(
+        count,
+        n_in.next_multiple_of(W),
+        n_out,
+        Strided {
+            data: del,
+            row: ds,
+            col: 1,
+        },
+        w,
+        ys,
+        None,
+        |s, j, v| {
+            let h = &h[s * ys + j..s * ys + j + W];
+            let y = &mut y[s * ys + j..s * ys + j + W];
+            for l in 0..W {
+                y[l] = if h[l] > 0.0 { v[l] } else { 0.0 };
+            }
+        },
+    );
+}
+
+/// A layer's gradient over the block: weights `[n_out][n_in]`, each
+/// `sum over s of del[s][o] act[s][i]` as one chain of fused multiply-adds
+/// over the samples in increasing order, then biases `[n_out]`, each a chain
+/// of adds; into `out`.
+#[inline(always)]
+fn layer_grad<const W: usize>(
+    count: usize,
+    del: &[f32],
+    n_out: usize,
+    act: &[f32],
+    n_in: usize,
+    out: &mut [f32],
+) {
+    let (ds, as_) = (pad(n_out), pad(n_in));
+    let (weights, biases) = out[..n_out * (n_in + 1)].split_at_mut(n_out * n_in);
+    gemm::<W>(
+        n_out,
+        n_in.next_multiple_of(W),
+        count,
+        Strided {
+            data: del,
+            row: 1,
+            col: ds,
+        },
+        act,
+        as_,
+        None,
+        |o, j, v| {
+            let take = W.min(n_in - j);
+            weights[o * n_in + j..o * n_in + j + take].copy_from_slice(&v[..take]);
+        },
+    );
+    column_sums::<W>(del, ds, count, n_out, biases);
+}
+
+/// The twin's `log_softmax` and [`actor_terms`] for samples `s0..s0 + n`
+/// (n <= W) in sample lanes, from their logits rows into their dz and
+/// statistics rows: each lane the twin's operations in the twin's order (the
+/// twin calls the same functions per sample; tests/lanes.rs holds the two
+/// equal). Lanes past n repeat sample `s0 + n - 1` and are not stored.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn actor_lanes<const W: usize>(
+    p: &GradParams,
+    hp: &AgentParams,
+    nrm: Option<[f32; 2]>,
+    na: usize,
+    g: &Gathered,
+    s0: usize,
+    n: usize,
+    r: &mut Rows,
+) {
+    let (pz, ps) = (pad(na), pad(N_STATS));
+    let j = |lane: usize| s0 + lane.min(n - 1);
+    let mut logp = [[0.0f32; W]; 4];
+    for (k, lp) in logp[..na].iter_mut().enumerate() {
         for lane in 0..W {
-            xk[lane] = g.xs[j(lane) * od + k];
+            lp[lane] = r.z[j(lane) * pz + k];
         }
     }
     let action: [u32; W] = std::array::from_fn(|lane| g.trs[j(lane)].action);
     let old_logp: [f32; W] = std::array::from_fn(|lane| g.trs[j(lane)].logp);
-    let old_value: [f32; W] = std::array::from_fn(|lane| g.trs[j(lane)].value);
-    let ar: [[f32; 2]; W] = std::array::from_fn(|lane| g.ars[j(lane)]);
-
-    let mut logp = [[0.0f32; W]; 4];
-    t.forward(d, params, actor, &x[..]);
-    t.actor_logp(d, params, actor, &mut logp);
-    let mut entropy = [0.0f32; W];
-    for lp in &logp[..na] {
-        for lane in 0..W {
-            entropy[lane] -= exp(lp[lane]) * lp[lane];
+    let adv: [f32; W] = std::array::from_fn(|lane| g.ars[j(lane)][0]);
+    // log_softmax.
+    let mut m = logp[0];
+    for z in &logp[1..na] {
+        for l in 0..W {
+            m[l] = m[l].max(z[l]);
         }
     }
-    let nrm = (p.norm_adv == 1)
-        .then(|| inp.adv_norm[agent * p.minibatches as usize + p.mb_index as usize]);
+    let mut sum = [0.0f32; W];
+    for z in &logp[..na] {
+        for l in 0..W {
+            sum[l] += exp(z[l] - m[l]);
+        }
+    }
+    let log_sum: [f32; W] = std::array::from_fn(|l| m[l] + ln(sum[l]));
+    for z in &mut logp[..na] {
+        for l in 0..W {
+            z[l] -= log_sum[l];
+        }
+    }
+    // actor_terms.
+    let mut entropy = [0.0f32; W];
+    for lp in &logp[..na] {
+        for l in 0..W {
+            entropy[l] -= exp(lp[l]) * lp[l];
+        }
+    }
     let mut g_logp = [0.0f32; W];
     let mut stats = [[0.0f32; N_STATS]; W];
-    for lane in 0..W {
-        let mut adv = ar[lane][0];
+    for l in 0..W {
+        let mut adv = adv[l];
         if let Some(nrm) = nrm {
             adv = (adv - nrm[0]) * nrm[1];
         }
         // logp[min(action, na - 1)] as selects, which vectorise (an index per lane does not).
-        let mut logp_a = logp[na - 1][lane];
+        let mut logp_a = logp[na - 1][l];
         for (k, lp) in logp[..na - 1].iter().enumerate() {
-            if action[lane] == k as u32 {
-                logp_a = lp[lane];
+            if action[l] == k as u32 {
+                logp_a = lp[l];
             }
         }
-        let log_ratio = logp_a - old_logp[lane];
+        let log_ratio = logp_a - old_logp[l];
         let ratio = exp(log_ratio);
         let (gl, actor_loss) = grad::policy_terms(p, hp.clip_coef, adv, ratio, logp_a);
-        g_logp[lane] = gl;
-        let st = &mut stats[lane];
+        g_logp[l] = gl;
+        let st = &mut stats[l];
         st[STAT_ACTOR_LOSS] = actor_loss * p.inv_mb;
-        st[STAT_ENTROPY] = entropy[lane] * p.inv_mb;
+        st[STAT_ENTROPY] = entropy[l] * p.inv_mb;
         st[STAT_APPROX_KL] = ((ratio - 1.0) - log_ratio) * p.inv_mb;
         st[STAT_CLIP_FRAC] = if (ratio - 1.0).abs() > hp.clip_coef {
             p.inv_mb
@@ -345,108 +573,150 @@ fn backward<const W: usize>(
     let ent_scale = hp.ent_coef * p.inv_mb;
     let mut dz = [[0.0f32; W]; 4];
     for k in 0..na {
-        for lane in 0..W {
-            let pk = exp(logp[k][lane]);
-            let onehot = if action[lane] == k as u32 { 1.0 } else { 0.0 };
-            dz[k][lane] =
-                g_logp[lane] * (onehot - pk) + ent_scale * pk * (logp[k][lane] + entropy[lane]);
+        for l in 0..W {
+            let pk = exp(logp[k][l]);
+            let onehot = if action[l] == k as u32 { 1.0 } else { 0.0 };
+            dz[k][l] = g_logp[l] * (onehot - pk) + ent_scale * pk * (logp[k][l] + entropy[l]);
         }
     }
-    for i in 0..n2 {
-        let mut acc = [0.0f32; W];
-        for (o, dzo) in dz[..na].iter().enumerate() {
-            let w = params[actor + net.wh + o * n2 + i];
-            for lane in 0..W {
-                acc[lane] += dzo[lane] * w;
-            }
+    for l in 0..n {
+        let s = s0 + l;
+        for k in 0..na {
+            r.dz[s * pz + k] = dz[k][l];
         }
-        for lane in 0..W {
-            d2[i][lane] = if t.h2[i][lane] > 0.0 { acc[lane] } else { 0.0 };
-        }
+        r.st[s * ps..s * ps + N_STATS].copy_from_slice(&stats[l]);
     }
-    for i in 0..n1 {
-        let mut acc = [0.0f32; W];
-        for (o, d2o) in d2[..n2].iter().enumerate() {
-            let w = params[actor + net.w2 + o * n1 + i];
-            for lane in 0..W {
-                acc[lane] += d2o[lane] * w;
-            }
-        }
-        for lane in 0..W {
-            d1[i][lane] = if t.h1[i][lane] > 0.0 { acc[lane] } else { 0.0 };
-        }
-    }
-    zero_past(&mut dz[..na], n);
-    zero_past(&mut d2[..n2], n);
-    zero_past(&mut d1[..n1], n);
-    out[sl.x..sl.x + od].copy_from_slice(&x[..od]);
-    out[sl.a1..sl.a1 + n1].copy_from_slice(&t.h1[..n1]);
-    out[sl.a2..sl.a2 + n2].copy_from_slice(&t.h2[..n2]);
-    out[sl.d1..sl.d1 + n1].copy_from_slice(&d1[..n1]);
-    out[sl.d2..sl.d2 + n2].copy_from_slice(&d2[..n2]);
-    out[sl.dz..sl.dz + na].copy_from_slice(&dz[..na]);
+}
 
-    t.forward(d, params, critic, &x[..]);
-    let v = t.critic(d, params, critic);
-    let mut dv = [0.0f32; W];
-    for lane in 0..W {
-        let (ret, v) = (ar[lane][1], v[lane]);
-        let (g, critic_loss) = if p.loss == LOSS_A2C {
-            (-2.0 * (ret - v) * p.inv_mb, (ret - v) * (ret - v))
-        } else {
-            let unclipped = (v - ret) * (v - ret);
-            let mut clipped = unclipped;
-            let mut vc = v;
-            if p.clip_vloss == 1 {
-                vc = old_value[lane] + (v - old_value[lane]).clamp(-hp.clip_coef, hp.clip_coef);
-                clipped = (vc - ret) * (vc - ret);
+impl LaneFn for Block<'_> {
+    type Out = ();
+    #[inline(always)]
+    fn call<const W: usize>(self) {
+        let Block {
+            d,
+            p,
+            inp,
+            g,
+            packed,
+            net,
+            r,
+            row,
+        } = self;
+        let (od, n1, n2, na) = d.net_sizes();
+        let (count, agent) = (g.count, g.agent);
+        let hp = &inp.agents[agent];
+        let (actor, critic) = net.split_at(packed.actor.len);
+        let (pa, pc) = (packed.actor, packed.critic);
+        for s in 0..count {
+            let x = &mut r.x[s * pad(od)..(s + 1) * pad(od)];
+            x[..od].copy_from_slice(&g.xs[s * od..(s + 1) * od]);
+            x[od..].fill(0.0);
+        }
+
+        // ACTOR: forward, the loss terms per sample, backward.
+        dense::<W>(
+            count,
+            &r.x,
+            od,
+            &actor[pa.w1t..],
+            &actor[pa.b1..],
+            n1,
+            true,
+            &mut r.a1,
+        );
+        dense::<W>(
+            count,
+            &r.a1,
+            n1,
+            &actor[pa.w2t..],
+            &actor[pa.b2..],
+            n2,
+            true,
+            &mut r.a2,
+        );
+        dense::<W>(
+            count,
+            &r.a2,
+            n2,
+            &actor[pa.wht..],
+            &actor[pa.bh..],
+            na,
+            false,
+            &mut r.z,
+        );
+        let nrm = adv_norm(p, inp, agent);
+        for s0 in (0..count).step_by(W) {
+            actor_lanes::<W>(p, hp, nrm, na, g, s0, W.min(count - s0), r);
+        }
+        back::<W>(count, &r.dz, na, &actor[pa.wh..], &r.a2, n2, &mut r.d2);
+        back::<W>(count, &r.d2, n2, &actor[pa.w2..], &r.a1, n1, &mut r.d1);
+
+        // CRITIC: forward, the value loss per sample, backward.
+        dense::<W>(
+            count,
+            &r.x,
+            od,
+            &critic[pc.w1t..],
+            &critic[pc.b1..],
+            n1,
+            true,
+            &mut r.c1,
+        );
+        dense::<W>(
+            count,
+            &r.c1,
+            n1,
+            &critic[pc.w2t..],
+            &critic[pc.b2..],
+            n2,
+            true,
+            &mut r.c2,
+        );
+        dense::<W>(
+            count,
+            &r.c2,
+            n2,
+            &critic[pc.wht..],
+            &critic[pc.bh..],
+            1,
+            false,
+            &mut r.v,
+        );
+        for s in 0..count {
+            let (dv, loss) = critic_terms(p, hp, r.v[s * PAD], &g.trs[s], g.ars[s][1]);
+            r.dv[s * PAD] = dv;
+            r.st[s * pad(N_STATS) + STAT_CRITIC_LOSS] = loss;
+        }
+        // Through the one-output head: a product, not a sum.
+        let wc = &critic[pc.wh..pc.wh + pad(n2)];
+        for s in 0..count {
+            let dv = r.dv[s * PAD];
+            let (h, e) = (&r.c2[s * pad(n2)..], &mut r.e2[s * pad(n2)..]);
+            for i in 0..n2 {
+                e[i] = if h[i] > 0.0 { dv * wc[i] } else { 0.0 };
             }
-            // As the twin: the clipped term's derivative passes the clamp inside its range.
-            let inside = (v - old_value[lane]).abs() <= hp.clip_coef;
-            let g = if unclipped >= clipped {
-                hp.vf_coef * (v - ret) * p.inv_mb
-            } else if inside {
-                hp.vf_coef * (vc - ret) * p.inv_mb
-            } else {
-                0.0
-            };
-            (g, 0.5 * unclipped.max(clipped))
-        };
-        dv[lane] = g;
-        stats[lane][STAT_CRITIC_LOSS] = critic_loss * p.inv_mb;
-    }
-    for i in 0..n2 {
-        let w = params[critic + net.wh + i];
-        for lane in 0..W {
-            e2[i][lane] = if t.h2[i][lane] > 0.0 {
-                dv[lane] * w
-            } else {
-                0.0
-            };
         }
-    }
-    for i in 0..n1 {
-        let mut acc = [0.0f32; W];
-        for (o, e2o) in e2[..n2].iter().enumerate() {
-            let w = params[critic + net.w2 + o * n1 + i];
-            for lane in 0..W {
-                acc[lane] += e2o[lane] * w;
+        back::<W>(count, &r.e2, n2, &critic[pc.w2..], &r.c1, n1, &mut r.e1);
+
+        // GRADIENT: each layer's output gradients against its inputs.
+        let layers: [(&[f32], &[f32]); 6] = [
+            (&r.d1, &r.x),
+            (&r.d2, &r.a1),
+            (&r.dz, &r.a2),
+            (&r.e1, &r.x),
+            (&r.e2, &r.c1),
+            (&r.dv, &r.c2),
+        ];
+        for (gl, (del, act)) in grad_layers(d).into_iter().zip(layers) {
+            layer_grad::<W>(count, del, gl.n_out, act, gl.n_in, &mut row[gl.at..]);
+        }
+        let at = d.agent_params() as usize;
+        for k in 0..N_STATS {
+            let mut acc = 0.0f32;
+            for s in 0..count {
+                acc += r.st[s * pad(N_STATS) + k];
             }
+            row[at + k] = acc;
         }
-        for lane in 0..W {
-            e1[i][lane] = if t.h1[i][lane] > 0.0 { acc[lane] } else { 0.0 };
-        }
-    }
-    let mut dv = [dv];
-    zero_past(&mut dv, n);
-    zero_past(&mut e2[..n2], n);
-    zero_past(&mut e1[..n1], n);
-    out[sl.c1..sl.c1 + n1].copy_from_slice(&t.h1[..n1]);
-    out[sl.c2..sl.c2 + n2].copy_from_slice(&t.h2[..n2]);
-    out[sl.e1..sl.e1 + n1].copy_from_slice(&e1[..n1]);
-    out[sl.e2..sl.e2 + n2].copy_from_slice(&e2[..n2]);
-    out[sl.dv] = dv[0];
-    for k in 0..N_STATS {
-        out[sl.st + k] = std::array::from_fn(|lane| if lane < n { stats[lane][k] } else { 0.0 });
     }
 }

@@ -1,6 +1,6 @@
 //! Twin of `shaders/shared/mlp.wgsl` in lanes: the dense layers, actor
 //! log-softmax and critic head of W inputs at once, each lane summing in the
-//! scalar twin's order (`super::super::mlp`).
+//! scalar twin's order (`super::super::mlp`), a fused multiply-add a term.
 
 use crate::cpu::math::{exp, ln};
 use crate::cpu::mlp::NetLayout;
@@ -9,8 +9,9 @@ use crate::shaders::ShaderDims;
 /// The largest hidden layer.
 pub(crate) const MAX_HIDDEN: usize = 64;
 
-/// `dense_relu` of the twin's MLP in lanes: each output is
-/// b + w0 x0 + w1 x1 + ... in that order, per lane.
+/// `dense_relu` of the twin's MLP in lanes: each output is the twin's chain
+/// b, then fma(w_i, x_i, acc) for i = 0, 1, ..., per lane. Outputs go four
+/// at a time, so each input vector loaded serves four chains.
 #[inline(always)]
 pub(crate) fn dense_relu<const W: usize>(
     w: &[f32],
@@ -18,17 +19,41 @@ pub(crate) fn dense_relu<const W: usize>(
     x: &[[f32; W]],
     out: &mut [[f32; W]],
 ) {
+    let n_out = out.len();
+    let mut o = 0;
+    while o + 4 <= n_out {
+        dense_rows::<W, 4>(w, b, x, out, o);
+        o += 4;
+    }
+    while o < n_out {
+        dense_rows::<W, 1>(w, b, x, out, o);
+        o += 1;
+    }
+}
+
+/// Outputs `o..o + R` of [`dense_relu`].
+#[inline(always)]
+fn dense_rows<const W: usize, const R: usize>(
+    w: &[f32],
+    b: &[f32],
+    x: &[[f32; W]],
+    out: &mut [[f32; W]],
+    o: usize,
+) {
     let n_in = x.len();
-    for (o, (v, &bias)) in out.iter_mut().zip(b).enumerate() {
-        let row = &w[o * n_in..(o + 1) * n_in];
-        let mut acc = [bias; W];
-        for (wi, xi) in row.iter().zip(x) {
+    let w = &w[o * n_in..(o + R) * n_in];
+    let mut acc: [[f32; W]; R] = std::array::from_fn(|r| [b[o + r]; W]);
+    for (i, xi) in x.iter().enumerate() {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let wi = w[r * n_in + i];
             for l in 0..W {
-                acc[l] += wi * xi[l];
+                acc[l] = wi.mul_add(xi[l], acc[l]);
             }
         }
+    }
+    for (r, acc) in acc.iter().enumerate() {
         for l in 0..W {
-            v[l] = acc[l].max(0.0);
+            out[o + r][l] = acc[l].max(0.0);
         }
     }
 }
@@ -82,7 +107,7 @@ impl<const W: usize> Trunk<W> {
             let row = &params[wh + o * n2..wh + (o + 1) * n2];
             for (wi, hi) in row.iter().zip(&self.h2[..n2]) {
                 for l in 0..W {
-                    acc[l] += wi * hi[l];
+                    acc[l] = wi.mul_add(hi[l], acc[l]);
                 }
             }
             logp[o] = acc;
@@ -118,7 +143,7 @@ impl<const W: usize> Trunk<W> {
         let mut acc = [params[wh + n2]; W];
         for (wi, hi) in params[wh..wh + n2].iter().zip(&self.h2[..n2]) {
             for l in 0..W {
-                acc[l] += wi * hi[l];
+                acc[l] = wi.mul_add(hi[l], acc[l]);
             }
         }
         acc

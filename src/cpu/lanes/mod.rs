@@ -23,6 +23,7 @@ pub(crate) mod grad;
 pub(crate) mod grad_reduce;
 mod mlp;
 pub(crate) mod order;
+mod probe;
 pub mod width;
 
 use mlp::Trunk;

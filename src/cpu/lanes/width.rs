@@ -10,8 +10,12 @@
 //! (variable shifts, gathers from the map, CORDIC) through their API, and over
 //! `multiversion` because the trampoline it generates is these twenty lines:
 //! no new dependency for them. The bits do not depend on the width: Rust never
-//! contracts `a * b + c` into an FMA and never reassociates, so a vectorised
-//! lane computes exactly what the scalar twin computes.
+//! contracts `a * b + c` into an FMA and never reassociates, and where the
+//! twin fuses it says so with `f32::mul_add`, which every width computes as
+//! one correctly rounded operation, so a vectorised lane computes exactly
+//! what the scalar twin computes. The AVX widths are compiled with FMA (every
+//! CPU with AVX2 and FMA3 qualifies); the portable width has it on aarch64
+//! (NEON) and calls the C library's `fmaf` on baseline x86-64.
 //!
 //! The release binary targets baseline x86-64 (SSE2) or aarch64 (NEON), so
 //! it runs anywhere; AVX2 and AVX-512 are used only where detected.
@@ -21,7 +25,7 @@
 pub enum Width {
     /// 16 lanes, AVX-512 (F, BW, DQ, VL).
     Avx512,
-    /// 8 lanes, AVX2.
+    /// 8 lanes, AVX2 and FMA.
     Avx2,
     /// 8 lanes in the target's baseline: SSE2 on x86-64, NEON on aarch64.
     Portable,
@@ -33,14 +37,42 @@ impl Width {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::is_x86_feature_detected as has;
-            if has!("avx512f") && has!("avx512bw") && has!("avx512dq") && has!("avx512vl") {
+            if has!("avx512f")
+                && has!("avx512bw")
+                && has!("avx512dq")
+                && has!("avx512vl")
+                && has!("fma")
+            {
                 return Width::Avx512;
             }
-            if has!("avx2") {
+            if has!("avx2") && has!("fma") {
                 return Width::Avx2;
             }
         }
         Width::Portable
+    }
+
+    /// The width the CPU backend runs: `GRIDNAV_LANES` (a [`Width::name`]'s
+    /// first word: `avx512`, `avx2` or `portable`) where set and available,
+    /// else the fastest of [`Width::available`] by a one-off probe, made once
+    /// per process. The bits do not depend on the width, so the choice only
+    /// changes the speed. The probe is needed because the widest is not
+    /// always the fastest: an AVX-512 unit that runs 512-bit operations as
+    /// two 256-bit halves gains nothing from 16 lanes.
+    pub fn preferred() -> Width {
+        static CHOICE: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
+        *CHOICE.get_or_init(|| {
+            let available = Width::available();
+            if let Ok(want) = std::env::var("GRIDNAV_LANES") {
+                if let Some(w) = available
+                    .iter()
+                    .find(|w| w.name().split(' ').next() == Some(&want))
+                {
+                    return *w;
+                }
+            }
+            super::probe::fastest(&available)
+        })
     }
 
     /// Every width this CPU runs, widest first (the tests run them all).
@@ -95,13 +127,13 @@ pub fn run<F: LaneFn>(width: Width, f: F) -> F::Out {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx2")]
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl,avx2,fma")]
 unsafe fn avx512<F: LaneFn>(f: F) -> F::Out {
     f.call::<16>()
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn avx2<F: LaneFn>(f: F) -> F::Out {
     f.call::<8>()
 }
