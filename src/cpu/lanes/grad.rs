@@ -361,21 +361,47 @@ fn tile<const W: usize, const V: usize>(
 }
 
 /// `sum over s < count of y[s * ys + j]` for each j < n, a chain of adds
-/// over the samples, W units at a time, into `out[..n]`.
+/// over the samples, into `out[..n]`: four vectors of W units at a time, so
+/// that four independent chains hide the adds' latency.
 #[inline(always)]
 fn column_sums<const W: usize>(y: &[f32], ys: usize, count: usize, n: usize, out: &mut [f32]) {
     let mut j = 0;
     while j < n {
-        let mut acc = [0.0f32; W];
-        for s in 0..count {
-            let v = &y[s * ys + j..s * ys + j + W];
+        if j + 4 * W <= n.next_multiple_of(W) {
+            column_group::<W, 4>(y, ys, count, n, j, out);
+            j += 4 * W;
+        } else {
+            column_group::<W, 1>(y, ys, count, n, j, out);
+            j += W;
+        }
+    }
+}
+
+/// [`column_sums`] of units `j..j + V W` (those below n stored).
+#[inline(always)]
+fn column_group<const W: usize, const V: usize>(
+    y: &[f32],
+    ys: usize,
+    count: usize,
+    n: usize,
+    j: usize,
+    out: &mut [f32],
+) {
+    let mut acc = [[0.0f32; W]; V];
+    for s in 0..count {
+        let v = &y[s * ys + j..s * ys + j + V * W];
+        for (k, acc) in acc.iter_mut().enumerate() {
             for l in 0..W {
-                acc[l] += v[l];
+                acc[l] += v[k * W + l];
             }
         }
-        let take = W.min(n - j);
-        out[j..j + take].copy_from_slice(&acc[..take]);
-        j += W;
+    }
+    for (k, acc) in acc.iter().enumerate() {
+        let at = j + k * W;
+        if at < n {
+            let take = W.min(n - at);
+            out[at..at + take].copy_from_slice(&acc[..take]);
+        }
     }
 }
 
@@ -408,7 +434,8 @@ pub(super) fn dense<const W: usize>(
         ys,
         Some(b),
         |s, j, v| {
-            let y = &mut y[s * ys + j..s * ys + j + W];
+            let at = s * ys + j;
+            let y: &mut [f32; W] = (&mut y[at..at + W]).try_into().unwrap();
             for l in 0..W {
                 y[l] = if relu { v[l].max(0.0) } else { v[l] };
             }
@@ -444,8 +471,9 @@ fn back<const W: usize>(
         ys,
         None,
         |s, j, v| {
-            let h = &h[s * ys + j..s * ys + j + W];
-            let y = &mut y[s * ys + j..s * ys + j + W];
+            let at = s * ys + j;
+            let h: &[f32; W] = h[at..at + W].try_into().unwrap();
+            let y: &mut [f32; W] = (&mut y[at..at + W]).try_into().unwrap();
             for l in 0..W {
                 y[l] = if h[l] > 0.0 { v[l] } else { 0.0 };
             }
@@ -689,11 +717,13 @@ impl LaneFn for Block<'_> {
         }
         // Through the one-output head: a product, not a sum.
         let wc = &critic[pc.wh..pc.wh + pad(n2)];
+        let p2 = pad(n2);
         for s in 0..count {
             let dv = r.dv[s * PAD];
-            let (h, e) = (&r.c2[s * pad(n2)..], &mut r.e2[s * pad(n2)..]);
-            for i in 0..n2 {
-                e[i] = if h[i] > 0.0 { dv * wc[i] } else { 0.0 };
+            let h = &r.c2[s * p2..(s + 1) * p2];
+            let e = &mut r.e2[s * p2..(s + 1) * p2];
+            for ((e, &h), &w) in e.iter_mut().zip(h).zip(wc) {
+                *e = if h > 0.0 { dv * w } else { 0.0 };
             }
         }
         back::<W>(count, &r.e2, n2, &critic[pc.w2..], &r.c1, n1, &mut r.e1);

@@ -10,8 +10,9 @@ use crate::shaders::ShaderDims;
 pub(crate) const MAX_HIDDEN: usize = 64;
 
 /// `dense_relu` of the twin's MLP in lanes: each output is the twin's chain
-/// b, then fma(w_i, x_i, acc) for i = 0, 1, ..., per lane. Outputs go four
-/// at a time, so each input vector loaded serves four chains.
+/// b, then fma(w_i, x_i, acc) for i = 0, 1, ..., per lane. Outputs go eight
+/// at a time: each input vector loaded serves eight chains, enough
+/// independent ones to keep both FMA units of a core busy.
 #[inline(always)]
 pub(crate) fn dense_relu<const W: usize>(
     w: &[f32],
@@ -20,8 +21,14 @@ pub(crate) fn dense_relu<const W: usize>(
     out: &mut [[f32; W]],
 ) {
     let n_out = out.len();
+    // Every index the rows read, checked once here rather than per load.
+    assert!(w.len() >= n_out * x.len() && b.len() >= n_out);
     let mut o = 0;
-    while o + 4 <= n_out {
+    while o + 8 <= n_out {
+        dense_rows::<W, 8>(w, b, x, out, o);
+        o += 8;
+    }
+    if o + 4 <= n_out {
         dense_rows::<W, 4>(w, b, x, out, o);
         o += 4;
     }
@@ -31,7 +38,7 @@ pub(crate) fn dense_relu<const W: usize>(
     }
 }
 
-/// Outputs `o..o + R` of [`dense_relu`].
+/// Outputs `o..o + R` of [`dense_relu`], which checked the bounds.
 #[inline(always)]
 fn dense_rows<const W: usize, const R: usize>(
     w: &[f32],
@@ -41,11 +48,11 @@ fn dense_rows<const W: usize, const R: usize>(
     o: usize,
 ) {
     let n_in = x.len();
-    let w = &w[o * n_in..(o + R) * n_in];
     let mut acc: [[f32; W]; R] = std::array::from_fn(|r| [b[o + r]; W]);
     for (i, xi) in x.iter().enumerate() {
         for (r, acc) in acc.iter_mut().enumerate() {
-            let wi = w[r * n_in + i];
+            // SAFETY: (o + r) * n_in + i < n_out * n_in <= w.len(), asserted.
+            let wi = unsafe { *w.get_unchecked((o + r) * n_in + i) };
             for l in 0..W {
                 acc[l] = wi.mul_add(xi[l], acc[l]);
             }
