@@ -176,26 +176,47 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
 
 // One layer's weight [n_out][n_in] then bias [n_out]: each entry's chain
 // carried through the stage's n samples, from +0 in the first stage and from
-// the row afterwards (an invocation reads back what it wrote).
+// the row afterwards (an invocation reads back what it wrote). An invocation
+// takes a tile of up to 4 weights of one output (o, i..i + 4), so each output
+// gradient it loads from workgroup memory serves 4 chains; a bias is a tile of
+// its own.
 fn layer_grad(lid: u32, out: u32, n_out: u32, n_in: u32, del: u32, act: u32, first: bool, n: u32) {
-    for (var q = lid; q < n_out * (n_in + 1u); q += GRAD_THREADS) {
-        var acc = 0.0;
-        if !first {
-            acc = partials[out + q];
-        }
-        if q < n_out * n_in {
-            let o = q / n_in;
-            let i = q - o * n_in;
+    let tiles_per_row = (n_in + 3u) / 4u;
+    for (var q = lid; q < n_out * (tiles_per_row + 1u); q += GRAD_THREADS) {
+        if q < n_out * tiles_per_row {
+            let o = q / tiles_per_row;
+            let i = (q - o * tiles_per_row) * 4u;
+            let w = min(4u, n_in - i);
+            let at = out + o * n_in + i;
+            var acc = vec4<f32>();
+            if !first {
+                for (var c = 0u; c < w; c++) {
+                    acc[c] = partials[at + c];
+                }
+            }
+            // Past n_in the tile reads the row's next activations (at the
+            // store's end the last one again) and keeps what it computes from them.
+            let end = GRAD_STAGE * ACT_STRIDE - 1u;
             for (var s = 0u; s < n; s++) {
-                acc = fma(dels[s * DEL_STRIDE + del + o], acts[s * ACT_STRIDE + act + i], acc);
+                let d = dels[s * DEL_STRIDE + del + o];
+                let a = s * ACT_STRIDE + act + i;
+                let x = vec4<f32>(acts[a], acts[min(a + 1u, end)], acts[min(a + 2u, end)], acts[min(a + 3u, end)]);
+                acc = fma(vec4<f32>(d), x, acc);
+            }
+            for (var c = 0u; c < w; c++) {
+                partials[at + c] = acc[c];
             }
         } else {
-            let o = q - n_out * n_in;
+            let o = q - n_out * tiles_per_row;
+            var acc = 0.0;
+            if !first {
+                acc = partials[out + n_out * n_in + o];
+            }
             for (var s = 0u; s < n; s++) {
                 acc += dels[s * DEL_STRIDE + del + o];
             }
+            partials[out + n_out * n_in + o] = acc;
         }
-        partials[out + q] = acc;
     }
 }
 

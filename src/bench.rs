@@ -83,9 +83,13 @@ pub struct Point {
     pub gae_scan_per_s: Option<Spread>,
     /// Gradient samples/s of the `ppo` updates (adv stats + grad + reduce).
     pub grad_samples_per_s: Option<Spread>,
-    /// Whole `ppo` updates (4 epochs x 4 minibatches), env steps/s.
+    /// The rollout's median rate in GFLOP/s ([`Flops::rollout_per_step`]).
+    pub rollout_gflops: Option<f64>,
+    /// The gradient's median rate in GFLOP/s ([`Flops::grad_per_sample`]).
+    pub grad_gflops: Option<f64>,
+    /// Whole `ppo` updates at the config's epochs and minibatches, env steps/s.
     pub ppo_sps: Option<Spread>,
-    /// Whole `a2c` updates, one gradient step over the whole batch, env steps/s.
+    /// Whole `a2c` updates at the config's epochs and minibatches, env steps/s.
     pub a2c_sps: Option<Spread>,
     /// Where a `ppo` update's time went (medians).
     pub ppo_split: Option<UpdateSplit>,
@@ -224,6 +228,8 @@ pub fn measure(
         gae_loop_per_s: kernel_rate(&loop_runs, &[Kernel::GaeLoop], work),
         gae_scan_per_s: kernel_rate(&scan_runs, &[Kernel::GaeScan], work),
         grad_samples_per_s: None,
+        rollout_gflops: None,
+        grad_gflops: None,
         ppo_sps: None,
         a2c_sps: None,
         ppo_split: None,
@@ -234,14 +240,9 @@ pub fn measure(
         return Ok((point, engine));
     }
 
-    // Whole updates, each loss on a fresh trainer. The ppo shape is pinned at
-    // 4 epochs x 4 minibatches, so the figure stays comparable when the
-    // training defaults change (docs/tuning.md moved them to 4 x 8).
-    let ppo = cfg.with_overrides(&[
-        "train.algo=\"ppo\"".into(),
-        "train.epochs=4".into(),
-        "train.minibatches=4".into(),
-    ])?;
+    // Whole updates, each loss on a fresh trainer, at the config's epochs
+    // and minibatches: what `train` runs with the same config.
+    let ppo = cfg.with_overrides(&["train.algo=\"ppo\"".into()])?;
     let mut trainer = Trainer::new(ppo.clone(), engine)?;
     let mut sps = Vec::new();
     let mut grad = Vec::new();
@@ -279,11 +280,7 @@ pub fn measure(
     point.grad_samples_per_s = Spread::of(grad);
     point.ppo_split = median_split(splits);
 
-    let a2c = cfg.with_overrides(&[
-        "train.algo=\"a2c\"".into(),
-        "train.epochs=1".into(),
-        "train.minibatches=1".into(),
-    ])?;
+    let a2c = cfg.with_overrides(&["train.algo=\"a2c\"".into()])?;
     let mut trainer = Trainer::new(a2c, engine)?;
     let mut sps = Vec::new();
     for rep in 0..o.warmup + o.reps {
@@ -293,7 +290,128 @@ pub fn measure(
         }
     }
     point.a2c_sps = Spread::of(sps);
+    let flops = Flops::of(&d);
+    point.rollout_gflops = point
+        .rollout_steps_per_s
+        .map(|s| s.median * flops.rollout_per_step / 1e9);
+    point.grad_gflops = point
+        .grad_samples_per_s
+        .map(|s| s.median * flops.grad_per_sample / 1e9);
     Ok((point, trainer.into_engine()))
+}
+
+/// The arithmetic the kernels do, counted from the network's shape: a
+/// multiply-add is 2 FLOPs; biases, activations, the softmax and the losses
+/// are not counted (under 2 % of the total at 32-32).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Flops {
+    /// The actor's and the critic's forward pass for one env step.
+    pub rollout_per_step: f64,
+    /// One gradient sample: both forward passes again, the backward passes
+    /// to the first hidden layer and every weight's gradient.
+    pub grad_per_sample: f64,
+}
+
+impl Flops {
+    pub fn of(d: &crate::shaders::ShaderDims) -> Flops {
+        let (od, n1, n2, na) = d.net_sizes();
+        let (od, n1, n2, na) = (od as f64, n1 as f64, n2 as f64, na as f64);
+        let weights = |heads: f64| od * n1 + n1 * n2 + n2 * heads;
+        let forward = weights(na) + weights(1.0);
+        // Deltas through the head and layer 2 of each net (the value head's is a product).
+        let backward = (na * n2 + n2 * n1) + (n2 + n2 * n1);
+        Flops {
+            rollout_per_step: 2.0 * forward,
+            grad_per_sample: 2.0 * (forward + backward + forward),
+        }
+    }
+}
+
+/// What `gridnav bench` assumes of the machine it runs on, printed with its
+/// figures so that figures from different machines can be told apart.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Machine {
+    /// The CPU's model name (`/proc/cpuinfo` on Linux; "unknown" elsewhere).
+    pub cpu: String,
+    /// Hardware threads the CPU backend runs on.
+    pub threads: usize,
+    /// The lane width the CPU backend runs ([`crate::cpu::lanes::width::Width::preferred`]).
+    pub lanes: String,
+    /// f32 lanes of one vector operation at that width.
+    pub lanes_f32: usize,
+    /// Whether the CPU has fused multiply-add.
+    pub fma: bool,
+    /// The clock read from the OS, GHz (the current one: turbo and
+    /// throttling move it).
+    pub ghz: Option<f64>,
+    /// threads x 2 vector units x lanes x (2 FLOPs with FMA, else 1) x GHz.
+    pub peak_gflops: Option<f64>,
+}
+
+impl Machine {
+    pub fn probe() -> Machine {
+        use crate::cpu::lanes::width::Width;
+        let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let field = |name: &str| {
+            info.lines()
+                .find(|l| l.starts_with(name))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|v| v.trim().to_string())
+        };
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let w = Width::preferred();
+        let fma = cpu_has_fma();
+        let ghz = field("cpu MHz")
+            .and_then(|v| v.parse::<f64>().ok())
+            .map(|m| m / 1e3);
+        // Two vector FMA (or add and multiply) units a core is what every
+        // x86-64 core since Haswell and Zen has, and Arm's big cores.
+        let per_cycle = 2.0 * w.lanes() as f64 * if fma { 2.0 } else { 1.0 };
+        Machine {
+            cpu: field("model name").unwrap_or_else(|| "unknown".into()),
+            threads,
+            lanes: w.name().into(),
+            lanes_f32: w.lanes(),
+            fma,
+            ghz,
+            peak_gflops: ghz.map(|g| threads as f64 * per_cycle * g),
+        }
+    }
+
+    /// One line for the table's head.
+    pub fn describe(&self) -> String {
+        let peak = match (self.ghz, self.peak_gflops) {
+            (Some(g), Some(p)) => format!(
+                "f32 peak {p:.0} GFLOP/s assumed ({} threads x 2 units x {} lanes x {} x {g:.2} GHz)",
+                self.threads,
+                self.lanes_f32,
+                if self.fma { "2 (FMA)" } else { "1" }
+            ),
+            _ => "no clock reading, so no peak".into(),
+        };
+        format!(
+            "CPU: {}, {} threads, lanes {}, FMA {}; {peak}",
+            self.cpu,
+            self.threads,
+            self.lanes,
+            if self.fma { "yes" } else { "no" }
+        )
+    }
+}
+
+fn cpu_has_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        true
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    {
+        false
+    }
 }
 
 /// Throughput of a population of `agents` agents at one number of envs per agent.

@@ -53,9 +53,14 @@ struct Data {
 }
 
 fn data(batch: usize, seed: u64) -> Data {
+    data_for(&DIMS, batch, seed)
+}
+
+/// [`data`] for the network of `d`.
+fn data_for(d: &ShaderDims, batch: usize, seed: u64) -> Data {
     let mut rng = TestRng::new(seed);
-    let od = DIMS.obs_dim() as usize;
-    let params = (0..DIMS.agent_params())
+    let od = d.obs_dim() as usize;
+    let params = (0..d.agent_params())
         .map(|_| rng.range(-0.8, 0.8))
         .collect();
     let obs = (0..batch * od).map(|_| rng.range(0.0, 1.0)).collect();
@@ -392,6 +397,45 @@ fn gpu_gradient_matches_cpu_twin() {
         let got = kernels::grad(&mut *g_engine, &DIMS, &g, &batch(&d), &norm).unwrap();
         assert_close(
             &format!("gradient loss {loss_kind} minibatch {index} of {size}"),
+            &got,
+            &want,
+            1e-4,
+        );
+    }
+}
+
+/// Networks whose block of 64 samples the GPU runs in several stages of
+/// workgroup memory (32-32 in 8, 64-64 with 16 rays in 4, 7-33 with an
+/// odd observation in 16), over minibatches whose last block is partial: the
+/// chains carried from stage to stage in the partial rows give the twin's
+/// gradient, within the tolerance of fma that a device may or may not fuse.
+#[test]
+fn gpu_gradient_matches_cpu_twin_over_stages() {
+    let mut g_engine = gpu();
+    let mut c_engine = cpu();
+    for (rays, h1, h2, loss_kind, size) in [
+        (8u32, 32u32, 32u32, LOSS_PPO, 100u32),
+        (16, 64, 64, LOSS_A2C, 71),
+        (3, 7, 33, LOSS_PPO, 100),
+    ] {
+        let d = ShaderDims {
+            rays,
+            h1,
+            h2,
+            ..DIMS
+        };
+        assert!(d.grad_stage() < d.grad_block(), "{d:?} runs in one stage");
+        let data = data_for(&d, 100, 7 + h1 as u64);
+        let g = GradParams {
+            n_blocks: size.div_ceil(d.grad_block()),
+            ..grad_params(loss_kind, 0, size)
+        };
+        let norm = adv_norm(&mut *c_engine, &data, &g);
+        let want = kernels::grad(&mut *c_engine, &d, &g, &batch(&data), &norm).unwrap();
+        let got = kernels::grad(&mut *g_engine, &d, &g, &batch(&data), &norm).unwrap();
+        assert!(want.iter().any(|x| *x != 0.0), "{d:?}: a zero gradient");
+        assert_close(
+            &format!("{h1}-{h2}, {rays} rays: gradient of a minibatch of {size}"),
             &got,
             &want,
             1e-4,

@@ -5,22 +5,42 @@
 // ReLU activations of the two hidden layers. Every dense sum is one chain:
 // acc = bias, then acc = fma(w_i, x_i, acc) for i = 0, 1, ..., the order the
 // CPU twin computes with mul_add, so the two differ only where a device does
-// not fuse fma.
+// not fuse fma. Outputs go four at a time (a vec4 of chains), so each input
+// read serves four of them.
 fn trunk_forward(base: u32, x: ptr<function, array<f32, OBS_DIM>>, h1: ptr<function, array<f32, H1>>, h2: ptr<function, array<f32, H2>>) {
-    for (var o = 0u; o < H1; o++) {
-        var acc = param(base + L_B1 + o);
+    for (var o = 0u; o < H1; o += 4u) {
+        let w = base + L_W1 + o * OBS_DIM;
+        var acc = param4(base + L_B1 + o, 1u, o, H1);
         for (var i = 0u; i < OBS_DIM; i++) {
-            acc = fma(param(base + L_W1 + o * OBS_DIM + i), (*x)[i], acc);
+            acc = fma(param4(w + i, OBS_DIM, o, H1), vec4<f32>((*x)[i]), acc);
         }
-        (*h1)[o] = max(acc, 0.0);
+        for (var c = 0u; c < min(4u, H1 - o); c++) {
+            (*h1)[o + c] = max(acc[c], 0.0);
+        }
     }
-    for (var o = 0u; o < H2; o++) {
-        var acc = param(base + L_B2 + o);
+    for (var o = 0u; o < H2; o += 4u) {
+        let w = base + L_W2 + o * H1;
+        var acc = param4(base + L_B2 + o, 1u, o, H2);
         for (var i = 0u; i < H1; i++) {
-            acc = fma(param(base + L_W2 + o * H1 + i), (*h1)[i], acc);
+            acc = fma(param4(w + i, H1, o, H2), vec4<f32>((*h1)[i]), acc);
         }
-        (*h2)[o] = max(acc, 0.0);
+        for (var c = 0u; c < min(4u, H2 - o); c++) {
+            (*h2)[o + c] = max(acc[c], 0.0);
+        }
     }
+}
+
+// Parameters at + c * stride for c < 4, of a layer of n outputs from output
+// o: past n the last one again, read without a loop (llvmpipe counts every
+// loop iteration against its limit), computed on and never stored.
+fn param4(at: u32, stride: u32, o: u32, n: u32) -> vec4<f32> {
+    let last = n - o - 1u;
+    return vec4<f32>(
+        param(at),
+        param(at + min(1u, last) * stride),
+        param(at + min(2u, last) * stride),
+        param(at + min(3u, last) * stride),
+    );
 }
 
 fn actor_head(base: u32, h2: ptr<function, array<f32, H2>>, logits: ptr<function, array<f32, N_ACT>>) {

@@ -162,7 +162,18 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         .iter()
         .map(|t| sweep_counts(a, &cfg, &*t.engine))
         .collect::<Result<Vec<_>, _>>()?;
+    let machine = gridnav::bench::Machine::probe();
     if !out.json && !out.quiet {
+        println!("{}", machine.describe());
+        let f = gridnav::bench::Flops::of(&cfg.shader_dims());
+        println!(
+            "network {:?}: {:.1} kFLOP a rollout step, {:.1} kFLOP a gradient sample; ppo and a2c at {} epochs x {} minibatches",
+            cfg.agent.hidden,
+            f.rollout_per_step / 1e3,
+            f.grad_per_sample / 1e3,
+            cfg.train.epochs,
+            cfg.train.minibatches
+        );
         println!("{}", header());
     }
     let total: usize = plans.iter().map(Vec::len).sum();
@@ -186,7 +197,7 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
             }
             pb.inc(1);
             if !out.json && !out.quiet {
-                pb.suspend(|| println!("{}", row(&t.adapter, &p)));
+                pb.suspend(|| println!("{}", row(&t.adapter, &p, machine.peak_gflops)));
             }
             points.push(p);
         }
@@ -207,6 +218,8 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
             "reps": a.reps,
             "warmup": a.warmup,
             "config": toml::Value::try_from(&cfg).ok(),
+            "machine": machine,
+            "flops": gridnav::bench::Flops::of(&cfg.shader_dims()),
             "results": results,
         });
         println!("{v}");
@@ -306,7 +319,7 @@ fn population_row(adapter: &str, k: u32, envs_per_agent: u32, p: &PopulationPoin
 
 pub fn header() -> String {
     format!(
-        "{:<22} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
+        "{:<22} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>13} {:>9} {:>9} {:>8} {:>9}",
         "engine",
         "N",
         "env/s",
@@ -314,6 +327,7 @@ pub fn header() -> String {
         "gae-loop",
         "gae-scan",
         "grad/s",
+        "GFLOP/s %pk",
         "ppo SPS",
         "a2c SPS",
         "host ms",
@@ -321,13 +335,14 @@ pub fn header() -> String {
     )
 }
 
-fn row(engine: &str, p: &Point) -> String {
+/// One point as a table row; `peak` is the CPU's (lavapipe runs on the same cores).
+fn row(engine: &str, p: &Point, peak: Option<f64>) -> String {
     let f = |s: &Option<Spread>| s.map_or("-".to_string(), |s| compact(s.median));
     // "llvmpipe (LLVM 15.0.6, 256 bits)" -> "llvmpipe".
     let short = engine.split(" (").next().unwrap_or(engine);
     let name: String = short.chars().take(22).collect();
     format!(
-        "{:<22} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}",
+        "{:<22} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>13} {:>9} {:>9} {:>8} {:>9}",
         name,
         p.num_envs,
         f(&p.env_steps_per_s),
@@ -335,6 +350,11 @@ fn row(engine: &str, p: &Point) -> String {
         f(&p.gae_loop_per_s),
         f(&p.gae_scan_per_s),
         f(&p.grad_samples_per_s),
+        match (p.grad_gflops, peak) {
+            (Some(g), Some(pk)) => format!("{g:.1} {:>4.0}%", 100.0 * g / pk),
+            (Some(g), None) => format!("{g:.1}"),
+            _ => "-".into(),
+        },
         f(&p.ppo_sps),
         f(&p.a2c_sps),
         p.ppo_split.map_or("-".into(), |s| format!(

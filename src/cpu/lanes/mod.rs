@@ -1,6 +1,6 @@
 //! The lane engine: the CPU backend's `rollout` and `env_step`, W envs at a
-//! time in SIMD lanes ([`width`] picks W at run time), `grad`, W samples
-//! at a time (`lanes::grad`), `grad_reduce` read row by row
+//! time in SIMD lanes ([`width`] picks W at run time), `grad` as blocked
+//! matrix products with W units in lanes (`lanes::grad`), `grad_reduce` read row by row
 //! (`lanes::grad_reduce`), and the epoch's sample order W positions at a
 //! time for `grad` and `adv_stats` (`lanes::order`, `lanes::adv_stats`).
 //!
