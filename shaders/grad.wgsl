@@ -54,22 +54,50 @@ var<workgroup> acts: array<f32, GRAD_STAGE * ACT_STRIDE>;
 var<workgroup> dels: array<f32, GRAD_STAGE * DEL_STRIDE>;
 var<workgroup> stats: array<f32, GRAD_STAGE * N_STATS>;
 
-// Forward and backward of one sample; its loss terms are already divided by the minibatch size.
+// A dense layer of slot j's activations in workgroup memory: acts[dst + o]
+// = act(b_o + sum over i of W[o][i] acts[src + i]), each output the chain of
+// shared/mlp.wgsl's trunk_forward, four outputs at a time. The activations
+// stay in workgroup memory rather than private arrays: llvmpipe keeps a
+// private array indexed by a loop variable in scratch memory, which made a
+// 32-32 gradient four times slower per FLOP than a 24-24 one.
+fn wg_dense(w: u32, b: u32, src: u32, n_in: u32, dst: u32, n_out: u32, relu: bool) {
+    for (var o = 0u; o < n_out; o += 4u) {
+        var acc = param4(b + o, 1u, o, n_out);
+        for (var i = 0u; i < n_in; i++) {
+            acc = fma(param4(w + o * n_in + i, n_in, o, n_out), vec4<f32>(acts[src + i]), acc);
+        }
+        if relu {
+            acc = max(acc, vec4<f32>(0.0));
+        }
+        for (var c = 0u; c < min(4u, n_out - o); c++) {
+            acts[dst + o + c] = acc[c];
+        }
+    }
+}
+
+// Forward and backward of one sample into slot j; its loss terms are already
+// divided by the minibatch size.
 fn sample_backward(j: u32, agent: u32, sample: u32) {
     let hp = agents[agent];
     let actor = agent * AGENT_P;
     let critic = actor + ACTOR_P;
     let tr = transitions[sample];
     let ar = adv_ret[sample];
-    var x: array<f32, OBS_DIM>;
+    let a = j * ACT_STRIDE;
+    let dl = j * DEL_STRIDE;
     for (var i = 0u; i < OBS_DIM; i++) {
-        x[i] = obs_buf[sample * OBS_DIM + i];
+        acts[a + ACT_X + i] = obs_buf[sample * OBS_DIM + i];
     }
-    var h1: array<f32, H1>;
-    var h2: array<f32, H2>;
+    wg_dense(actor + L_W1, actor + L_B1, a + ACT_X, OBS_DIM, a + ACT_A1, H1, true);
+    wg_dense(actor + L_W2, actor + L_B2, a + ACT_A1, H1, a + ACT_A2, H2, true);
     var logp: array<f32, N_ACT>;
-    trunk_forward(actor, &x, &h1, &h2);
-    actor_head(actor, &h2, &logp);
+    for (var o = 0u; o < N_ACT; o++) {
+        var acc = param(actor + L_WH + N_ACT * H2 + o);
+        for (var i = 0u; i < H2; i++) {
+            acc = fma(param(actor + L_WH + o * H2 + i), acts[a + ACT_A2 + i], acc);
+        }
+        logp[o] = acc;
+    }
     log_softmax(&logp);
     var entropy = 0.0;
     for (var k = 0u; k < N_ACT; k++) {
@@ -105,34 +133,29 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
     for (var k = 0u; k < N_ACT; k++) {
         let p = exp(logp[k]);
         let onehot = select(0.0, 1.0, k == tr.action);
-        dels[j * DEL_STRIDE + DEL_DZ + k] = g_logp * (onehot - p) + ent_scale * p * (logp[k] + entropy);
+        dels[dl + DEL_DZ + k] = g_logp * (onehot - p) + ent_scale * p * (logp[k] + entropy);
     }
     for (var i = 0u; i < H2; i++) {
         var acc = 0.0;
         for (var o = 0u; o < N_ACT; o++) {
-            acc = fma(dels[j * DEL_STRIDE + DEL_DZ + o], param(actor + L_WH + o * H2 + i), acc);
+            acc = fma(dels[dl + DEL_DZ + o], param(actor + L_WH + o * H2 + i), acc);
         }
-        dels[j * DEL_STRIDE + DEL_D2 + i] = select(0.0, acc, h2[i] > 0.0);
+        dels[dl + DEL_D2 + i] = select(0.0, acc, acts[a + ACT_A2 + i] > 0.0);
     }
     for (var i = 0u; i < H1; i++) {
         var acc = 0.0;
         for (var o = 0u; o < H2; o++) {
-            acc = fma(dels[j * DEL_STRIDE + DEL_D2 + o], param(actor + L_W2 + o * H1 + i), acc);
+            acc = fma(dels[dl + DEL_D2 + o], param(actor + L_W2 + o * H1 + i), acc);
         }
-        dels[j * DEL_STRIDE + DEL_D1 + i] = select(0.0, acc, h1[i] > 0.0);
-    }
-    for (var i = 0u; i < OBS_DIM; i++) {
-        acts[j * ACT_STRIDE + ACT_X + i] = x[i];
-    }
-    for (var i = 0u; i < H1; i++) {
-        acts[j * ACT_STRIDE + ACT_A1 + i] = h1[i];
-    }
-    for (var i = 0u; i < H2; i++) {
-        acts[j * ACT_STRIDE + ACT_A2 + i] = h2[i];
+        dels[dl + DEL_D1 + i] = select(0.0, acc, acts[a + ACT_A1 + i] > 0.0);
     }
 
-    trunk_forward(critic, &x, &h1, &h2);
-    let v = critic_head(critic, &h2);
+    wg_dense(critic + L_W1, critic + L_B1, a + ACT_X, OBS_DIM, a + ACT_C1, H1, true);
+    wg_dense(critic + L_W2, critic + L_B2, a + ACT_C1, H1, a + ACT_C2, H2, true);
+    var v = param(critic + L_WH + H2);
+    for (var i = 0u; i < H2; i++) {
+        v = fma(param(critic + L_WH + i), acts[a + ACT_C2 + i], v);
+    }
     var dv = 0.0;
     var critic_loss = 0.0;
     if gradp.loss == LOSS_A2C {
@@ -155,22 +178,16 @@ fn sample_backward(j: u32, agent: u32, sample: u32) {
         dv = select(d_clipped, hp.vf_coef * (v - ar.y) * gradp.inv_mb, unclipped >= clipped);
     }
     stats[j * N_STATS + STAT_CRITIC_LOSS] = critic_loss * gradp.inv_mb;
-    dels[j * DEL_STRIDE + DEL_DV] = dv;
+    dels[dl + DEL_DV] = dv;
     for (var i = 0u; i < H2; i++) {
-        dels[j * DEL_STRIDE + DEL_E2 + i] = select(0.0, dv * param(critic + L_WH + i), h2[i] > 0.0);
+        dels[dl + DEL_E2 + i] = select(0.0, dv * param(critic + L_WH + i), acts[a + ACT_C2 + i] > 0.0);
     }
     for (var i = 0u; i < H1; i++) {
         var acc = 0.0;
         for (var o = 0u; o < H2; o++) {
-            acc = fma(dels[j * DEL_STRIDE + DEL_E2 + o], param(critic + L_W2 + o * H1 + i), acc);
+            acc = fma(dels[dl + DEL_E2 + o], param(critic + L_W2 + o * H1 + i), acc);
         }
-        dels[j * DEL_STRIDE + DEL_E1 + i] = select(0.0, acc, h1[i] > 0.0);
-    }
-    for (var i = 0u; i < H1; i++) {
-        acts[j * ACT_STRIDE + ACT_C1 + i] = h1[i];
-    }
-    for (var i = 0u; i < H2; i++) {
-        acts[j * ACT_STRIDE + ACT_C2 + i] = h2[i];
+        dels[dl + DEL_E1 + i] = select(0.0, acc, acts[a + ACT_C1 + i] > 0.0);
     }
 }
 

@@ -221,6 +221,18 @@ fn bench_json_has_every_figure_for_both_engines() {
     ]);
     let v = stdout_json(&o);
     assert_eq!(v["rollout_len"], 16);
+    // The arithmetic counted from the 8-8 networks (obs 12, 4 actions):
+    // forward 12*8 + 8*8 + 8*4 + 12*8 + 8*8 + 8 = 360 multiply-adds, the
+    // deltas 4*8 + 8*8 + 8 + 8*8 = 168, the weight gradients 360 again.
+    assert_eq!(v["flops"]["rollout_per_step"], 720.0);
+    assert_eq!(v["flops"]["grad_per_sample"], 2.0 * (360.0 + 168.0 + 360.0));
+    let m = &v["machine"];
+    assert!(m["threads"].as_u64().unwrap() >= 1, "{m}");
+    assert!(!m["cpu"].as_str().unwrap().is_empty(), "{m}");
+    assert!([8, 16].contains(&m["lanes_f32"].as_u64().unwrap()), "{m}");
+    if let Some(peak) = m["peak_gflops"].as_f64() {
+        assert!(peak > 0.0, "{m}");
+    }
     let results = v["results"].as_array().unwrap();
     assert_eq!(results.len(), 2, "the adapter and the CPU backend");
     assert_eq!(results[1]["backend"], "cpu");
@@ -253,6 +265,11 @@ fn bench_json_has_every_figure_for_both_engines() {
         }
         // Training only up to --max-train-envs.
         assert!(points[0]["ppo_sps"]["median"].as_f64().unwrap() > 0.0);
+        if timed {
+            let grad = points[0]["grad_samples_per_s"]["median"].as_f64().unwrap();
+            let gflops = points[0]["grad_gflops"].as_f64().unwrap();
+            assert!((gflops - grad * 1776.0 / 1e9).abs() <= 1e-9 * gflops.max(1.0));
+        }
         assert!(points[0]["a2c_sps"]["median"].as_f64().unwrap() > 0.0);
         assert!(points[1]["ppo_sps"].is_null());
         let split = &points[0]["ppo_split"];
