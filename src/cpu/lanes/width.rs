@@ -64,11 +64,18 @@ impl Width {
         *CHOICE.get_or_init(|| {
             let available = Width::available();
             if let Ok(want) = std::env::var("GRIDNAV_LANES") {
-                if let Some(w) = available
-                    .iter()
-                    .find(|w| w.name().split(' ').next() == Some(&want))
-                {
-                    return *w;
+                match available.iter().find(|w| w.name().split(' ').next() == Some(&want)) {
+                    Some(w) => return *w,
+                    None => {
+                        let names: Vec<&str> = available
+                            .iter()
+                            .filter_map(|w| w.name().split(' ').next())
+                            .collect();
+                        eprintln!(
+                            "gridnav: GRIDNAV_LANES={want} is not a width this CPU runs ({}); measuring the fastest instead",
+                            names.join(", ")
+                        );
+                    }
                 }
             }
             super::probe::fastest(&available)
