@@ -18,6 +18,7 @@
 //! entropy, the clipped surrogate) in sample lanes, W samples at once, the
 //! value loss by the twin's own function per sample.
 
+use super::mlp::log_softmax;
 use super::order::Samples;
 use super::width::{self, LaneFn, Width};
 use crate::consts::{
@@ -25,7 +26,7 @@ use crate::consts::{
     STAT_ENTROPY,
 };
 use crate::cpu::grad::{self, adv_norm, critic_terms, Gathered, GradInputs};
-use crate::cpu::math::{exp, ln};
+use crate::cpu::math::exp;
 use crate::cpu::mlp::{grad_layers, NetLayout};
 use crate::cpu::shuffle::Shuffle;
 use crate::layout::{AgentParams, GradParams};
@@ -544,25 +545,7 @@ fn actor_lanes<const W: usize>(
     let action: [u32; W] = std::array::from_fn(|lane| g.trs[j(lane)].action);
     let old_logp: [f32; W] = std::array::from_fn(|lane| g.trs[j(lane)].logp);
     let adv: [f32; W] = std::array::from_fn(|lane| g.ars[j(lane)][0]);
-    // log_softmax.
-    let mut m = logp[0];
-    for z in &logp[1..na] {
-        for l in 0..W {
-            m[l] = m[l].max(z[l]);
-        }
-    }
-    let mut sum = [0.0f32; W];
-    for z in &logp[..na] {
-        for l in 0..W {
-            sum[l] += exp(z[l] - m[l]);
-        }
-    }
-    let log_sum: [f32; W] = std::array::from_fn(|l| m[l] + ln(sum[l]));
-    for z in &mut logp[..na] {
-        for l in 0..W {
-            z[l] -= log_sum[l];
-        }
-    }
+    log_softmax(&mut logp[..na]);
     // actor_terms.
     let mut entropy = [0.0f32; W];
     for lp in &logp[..na] {

@@ -119,27 +119,7 @@ impl<const W: usize> Trunk<W> {
             }
             logp[o] = acc;
         }
-        let mut m = logp[0];
-        for z in &logp[1..na] {
-            for l in 0..W {
-                m[l] = m[l].max(z[l]);
-            }
-        }
-        let mut sum = [0.0f32; W];
-        for z in &logp[..na] {
-            for l in 0..W {
-                sum[l] += exp(z[l] - m[l]);
-            }
-        }
-        let mut log_sum = [0.0f32; W];
-        for l in 0..W {
-            log_sum[l] = m[l] + ln(sum[l]);
-        }
-        for z in &mut logp[..na] {
-            for l in 0..W {
-                z[l] -= log_sum[l];
-            }
-        }
+        log_softmax(&mut logp[..na]);
     }
 
     /// `critic_head`, in lanes.
@@ -154,5 +134,29 @@ impl<const W: usize> Trunk<W> {
             }
         }
         acc
+    }
+}
+
+/// The twin's `log_softmax` of W sets of logits at once (`z[k][lane]`), in
+/// place, each lane the twin's operations in its order.
+#[inline(always)]
+pub(crate) fn log_softmax<const W: usize>(z: &mut [[f32; W]]) {
+    let mut m = z[0];
+    for v in &z[1..] {
+        for l in 0..W {
+            m[l] = m[l].max(v[l]);
+        }
+    }
+    let mut sum = [0.0f32; W];
+    for v in z.iter() {
+        for l in 0..W {
+            sum[l] += exp(v[l] - m[l]);
+        }
+    }
+    let log_sum: [f32; W] = std::array::from_fn(|l| m[l] + ln(sum[l]));
+    for v in z.iter_mut() {
+        for l in 0..W {
+            v[l] -= log_sum[l];
+        }
     }
 }
