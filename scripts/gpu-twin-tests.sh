@@ -9,6 +9,7 @@ GPU_TWIN_TESTS=(
   "rollout kernels_without_naga_runtime_checks_compute_what_the_checked_build_does"
   "gae gpu_kernels_match_cpu_twins"
   "grad gpu_gradient_matches_cpu_twin"
+  "grad gpu_gradient_matches_cpu_twin_over_stages"
   "eval gpu_evaluation_matches_cpu_backend_and_runs_whole_episodes"
   "train gpu_update_matches_cpu_backend"
   "min_reachable gpu_min_reachable_is_bit_exact_with_the_twins"
