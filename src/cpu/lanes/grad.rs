@@ -444,6 +444,52 @@ pub(super) fn dense<const W: usize>(
     );
 }
 
+/// One network's forward pass over the block's input rows `x`: its two
+/// ReLU layers and its head of `nh` outputs into `out` (h1, h2, head rows),
+/// from the network packed at `net` as `pack` lays it out.
+#[inline(always)]
+fn forward<const W: usize>(
+    d: &ShaderDims,
+    count: usize,
+    pack: &NetPack,
+    net: &[f32],
+    nh: usize,
+    x: &[f32],
+    [h1, h2, head]: [&mut Vec<f32>; 3],
+) {
+    let (od, n1, n2, _) = d.net_sizes();
+    dense::<W>(
+        count,
+        x,
+        od,
+        &net[pack.w1t..],
+        &net[pack.b1..],
+        n1,
+        true,
+        h1,
+    );
+    dense::<W>(
+        count,
+        h1,
+        n1,
+        &net[pack.w2t..],
+        &net[pack.b2..],
+        n2,
+        true,
+        h2,
+    );
+    dense::<W>(
+        count,
+        h2,
+        n2,
+        &net[pack.wht..],
+        &net[pack.bh..],
+        nh,
+        false,
+        head,
+    );
+}
+
 /// Output gradients through a layer: `y[s][i] = (h[s][i] > 0) * sum over
 /// o < n_out of del[s][o] W[o][i]`, W read as stored (`[n_out][pad(n_in)]`),
 /// each one chain over the outputs from +0, as the twin's backward loops.
@@ -625,36 +671,8 @@ impl LaneFn for Block<'_> {
         }
 
         // ACTOR: forward, the loss terms per sample, backward.
-        dense::<W>(
-            count,
-            &r.x,
-            od,
-            &actor[pa.w1t..],
-            &actor[pa.b1..],
-            n1,
-            true,
-            &mut r.a1,
-        );
-        dense::<W>(
-            count,
-            &r.a1,
-            n1,
-            &actor[pa.w2t..],
-            &actor[pa.b2..],
-            n2,
-            true,
-            &mut r.a2,
-        );
-        dense::<W>(
-            count,
-            &r.a2,
-            n2,
-            &actor[pa.wht..],
-            &actor[pa.bh..],
-            na,
-            false,
-            &mut r.z,
-        );
+        let (a1, a2, z) = (&mut r.a1, &mut r.a2, &mut r.z);
+        forward::<W>(d, count, &pa, actor, na, &r.x, [a1, a2, z]);
         let nrm = adv_norm(p, inp, agent);
         for s0 in (0..count).step_by(W) {
             actor_lanes::<W>(p, hp, nrm, na, g, s0, W.min(count - s0), r);
@@ -663,36 +681,8 @@ impl LaneFn for Block<'_> {
         back::<W>(count, &r.d2, n2, &actor[pa.w2..], &r.a1, n1, &mut r.d1);
 
         // CRITIC: forward, the value loss per sample, backward.
-        dense::<W>(
-            count,
-            &r.x,
-            od,
-            &critic[pc.w1t..],
-            &critic[pc.b1..],
-            n1,
-            true,
-            &mut r.c1,
-        );
-        dense::<W>(
-            count,
-            &r.c1,
-            n1,
-            &critic[pc.w2t..],
-            &critic[pc.b2..],
-            n2,
-            true,
-            &mut r.c2,
-        );
-        dense::<W>(
-            count,
-            &r.c2,
-            n2,
-            &critic[pc.wht..],
-            &critic[pc.bh..],
-            1,
-            false,
-            &mut r.v,
-        );
+        let (c1, c2, v) = (&mut r.c1, &mut r.c2, &mut r.v);
+        forward::<W>(d, count, &pc, critic, 1, &r.x, [c1, c2, v]);
         for s in 0..count {
             let (dv, loss) = critic_terms(p, hp, r.v[s * PAD], &g.trs[s], g.ars[s][1]);
             r.dv[s * PAD] = dv;
