@@ -3,43 +3,34 @@
 //!
 //! Environments, the policy's forward pass, GAE and the loss gradients run
 //! as WGSL compute shaders through wgpu ([`gpu::GpuEngine`]); every kernel
-//! has a CPU twin in [`cpu`] that is both the tests' reference and a backend
-//! of its own ([`cpu_engine::CpuEngine`]). The host runs Adam ([`adam`]).
+//! has a CPU twin in [`cpu`] that is both the tests' reference and an engine
+//! of its own ([`cpu::engine::CpuEngine`]). The host runs Adam
+//! ([`learn::adam`]).
 //!
-//! - [`config::Config`]: every setting, one doc line each.
-//! - [`trainer::Trainer`]: one update at a time, returning [`metrics::Metrics`],
-//!   for one agent or a population ([`population`]: K agents, sweeps).
-//! - [`kernels`]: each kernel on its own from host slices, on either backend.
-//! - [`tensorboard`]: a run's TensorBoard event files, one scalar per metric per update.
+//! The crate is built in layers, each a folder; a layer imports only the
+//! layers below it (tests/layers.rs holds the tree to that), lowest first:
+//!
+//! | layer | owns |
+//! | --- | --- |
+//! | [`engine`] | the engine trait, recordings, kernel bindings and contracts, shader dims |
+//! | [`config`] | every setting, presets, sweeps, validation |
+//! | [`cpu`], [`gpu`] | the two engines: CPU twins and lanes; wgpu |
+//! | [`device`], [`env`], [`out`] | opening an engine; map files, the vector env, evaluation; metrics, TensorBoard, plots, renders |
+//! | [`dist`] | one agent over shards and MPI ranks |
+//! | [`learn`] | the trainer, Adam, networks, checkpoints, inference |
+//! | [`run`] | a training run and its directory, resume, populations |
+//! | [`bench`] | throughput and learning benchmarks |
+//!
+//! The command-line tool (`src/main.rs`, `src/cli/`) sits on top.
 
-pub mod act;
-pub mod adam;
-pub mod atomic;
-pub mod backend;
 pub mod bench;
-pub mod bench_learning;
-pub mod bindings;
-pub mod checkpoint;
 pub mod config;
-pub mod consts;
-pub mod contract;
 pub mod cpu;
-pub mod cpu_engine;
+pub mod device;
 pub mod dist;
-pub mod evaluate;
+pub mod engine;
+pub mod env;
 pub mod gpu;
-pub mod kernels;
-pub mod layout;
-pub mod mapfile;
-pub mod metrics;
-pub mod model;
-pub mod plot;
-pub mod population;
-pub mod recording;
-pub mod render;
+pub mod learn;
+pub mod out;
 pub mod run;
-pub mod run_dir;
-pub mod shaders;
-pub mod tensorboard;
-pub mod trainer;
-pub mod vec_env;

@@ -106,7 +106,7 @@ fn main() -> ExitCode {
             sweeps,
             out: dir,
             resume,
-        } => cli::train::train(cli::train::TrainArgs {
+        } => cli::train(cli::train::TrainArgs {
             cfg,
             device: cli.device,
             updates,

@@ -1,12 +1,12 @@
-//! The `act` kernel (batched inference, `gridnav::act`): on the adapter
+//! The `act` kernel (batched inference, `gridnav::learn::act`): on the adapter
 //! against its CPU twin, both against a forward pass written out here, and
 //! bad batches refused.
 
 mod common;
 use common::*;
-use gridnav::act::{act_on_host, Actor};
 use gridnav::config::Config;
-use gridnav::shaders::ShaderDims;
+use gridnav::engine::shaders::ShaderDims;
+use gridnav::learn::act::{act_on_host, Actor};
 
 fn setup(extra: &[&str]) -> (ShaderDims, Vec<f32>) {
     let cfg: Config = config_with(&[], extra);
@@ -153,9 +153,9 @@ fn bad_batches_and_networks_are_refused() {
 
 #[test]
 fn engines_refuse_act_dispatches_outside_their_buffers() {
-    use gridnav::bindings::ActBindings;
-    use gridnav::layout::ActParams;
-    use gridnav::recording::{BufferKind, Engine, Recording};
+    use gridnav::engine::bindings::ActBindings;
+    use gridnav::engine::layout::ActParams;
+    use gridnav::engine::recording::{BufferKind, Engine, Recording};
     let (d, params) = setup(&["env.rays=8"]);
     for (make, name) in [(cpu as fn() -> Box<dyn Engine>, "CPU"), (gpu, "adapter")] {
         let mut e = make();

@@ -1,6 +1,6 @@
 //! Host optimiser against hand-computed PyTorch-formula values.
 
-use gridnav::adam::{annealed_lr, clip_grad_norm, Adam};
+use gridnav::learn::adam::{annealed_lr, clip_grad_norm, Adam};
 
 /// torch.optim.Adam's update written out in f64 for one parameter.
 fn torch_adam(p0: f64, grads: &[f64], lr: f64) -> Vec<f64> {

@@ -4,9 +4,9 @@
 
 mod common;
 use common::*;
-use gridnav::bindings;
-use gridnav::recording::{BufferKind, Engine, Recording};
-use gridnav::shaders::{Kernel, ShaderDims};
+use gridnav::engine::bindings;
+use gridnav::engine::recording::{BufferKind, Engine, Recording};
+use gridnav::engine::shaders::{Kernel, ShaderDims};
 
 fn dims(agents: u32, maze: bool, turtlebot: bool, h1: u32) -> ShaderDims {
     ShaderDims {

@@ -31,8 +31,8 @@ fn train_json_prints_one_object_per_update_with_the_metric_names() {
         assert_eq!(rows.len(), 3);
         for (i, r) in rows.iter().enumerate() {
             let keys: Vec<&String> = r.as_object().unwrap().keys().collect();
-            assert_eq!(keys.len(), gridnav::metrics::Metrics::NAMES.len());
-            for name in gridnav::metrics::Metrics::NAMES {
+            assert_eq!(keys.len(), gridnav::out::metrics::Metrics::NAMES.len());
+            for name in gridnav::out::metrics::Metrics::NAMES {
                 assert!(r.get(name).is_some(), "missing {name}");
             }
             assert_eq!(r["update"], i as u64 + 1);

@@ -7,14 +7,14 @@ mod common;
 use common::*;
 use gridnav::bench::{measure, measure_population, BenchOptions};
 use gridnav::config::Config;
-use gridnav::consts::{LOSS_A2C, LOSS_PPO};
-use gridnav::evaluate::{run_episodes, EvalOptions};
-use gridnav::kernels::{self, GradBatch};
-use gridnav::layout::*;
-use gridnav::model::init_params;
-use gridnav::recording::{BufferId, BufferKind, Engine, Recording, Step};
-use gridnav::shaders::{Kernel, ShaderDims};
-use gridnav::trainer::Trainer;
+use gridnav::engine::consts::{LOSS_A2C, LOSS_PPO};
+use gridnav::engine::kernels::{self, GradBatch};
+use gridnav::engine::layout::*;
+use gridnav::engine::recording::{BufferId, BufferKind, Engine, Recording, Step};
+use gridnav::engine::shaders::{Kernel, ShaderDims};
+use gridnav::env::evaluate::{run_episodes, EvalOptions};
+use gridnav::learn::model::init_params;
+use gridnav::learn::trainer::Trainer;
 
 fn small(extra: &[&str]) -> Config {
     config_with(
@@ -112,7 +112,7 @@ fn trainers_refuse_checkpoints_of_other_sizes() {
                 "parameters",
                 (|c| {
                     c.params.pop();
-                }) as fn(&mut gridnav::checkpoint::Checkpoint),
+                }) as fn(&mut gridnav::learn::checkpoint::Checkpoint),
             ),
             ("Adam first moments", |c| c.adam.m.push(0.0)),
             ("Adam second moments", |c| c.adam.v.clear()),

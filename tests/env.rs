@@ -4,10 +4,10 @@
 mod common;
 use common::*;
 use gridnav::config::{Config, MapKind};
-use gridnav::consts::FLAG_TRUNCATED;
-use gridnav::kernels::{self, Envs};
-use gridnav::layout::*;
-use gridnav::shaders::ShaderDims;
+use gridnav::engine::consts::FLAG_TRUNCATED;
+use gridnav::engine::kernels::{self, Envs};
+use gridnav::engine::layout::*;
+use gridnav::engine::shaders::ShaderDims;
 
 fn config(w: u32, h: u32, rays: u32, ray_range: u32, max_steps: u32, t: u32) -> Config {
     let s = [
@@ -590,8 +590,8 @@ fn one_step(cfg: &Config, picture: &[&str], s: EnvState, actions: &[u32]) -> ker
 
 #[test]
 fn turtlebot_headings_are_cos_and_sin_to_2e4() {
-    use gridnav::consts::HEADINGS;
     use gridnav::cpu::env::direction;
+    use gridnav::engine::consts::HEADINGS;
     for h in 0..HEADINGS {
         let a = std::f64::consts::TAU * h as f64 / HEADINGS as f64;
         let (c, s) = direction(h);
@@ -709,7 +709,7 @@ fn file_config(w: u32, h: u32, extra: &[&str]) -> Config {
 fn file_maps_are_drawn_per_episode_from_the_file() {
     let cfg = file_config(8, 8, &[]);
     let d = cfg.shader_dims();
-    let bank = gridnav::mapfile::load(&cfg).unwrap();
+    let bank = gridnav::env::map_file::load(&cfg).unwrap();
     assert_eq!(bank.len(), 2 * d.map_words() as usize);
     let mut p = cfg.env_params(300, 300);
     p.file_maps = 2;
@@ -739,7 +739,7 @@ fn gpu_file_maps_are_bit_exact_with_cpu_twin() {
     for dynamics in ["grid", "turtlebot"] {
         let cfg = file_config(8, 8, &[&format!("env.dynamics=\"{dynamics}\"")]);
         let d = cfg.shader_dims();
-        let bank = gridnav::mapfile::load(&cfg).unwrap();
+        let bank = gridnav::env::map_file::load(&cfg).unwrap();
         let n = 45;
         let mut p = cfg.env_params(n, n);
         p.file_maps = 2;

@@ -7,13 +7,13 @@
 
 mod common;
 use common::*;
-use gridnav::bindings::EnvStepBindings;
 use gridnav::config::Config;
-use gridnav::consts::ENV_THREADS;
-use gridnav::kernels::{self, bank_words, Envs};
-use gridnav::layout::*;
-use gridnav::recording::{BufferKind, Engine, Recording};
-use gridnav::shaders::{step_ranges, ShaderDims};
+use gridnav::engine::bindings::EnvStepBindings;
+use gridnav::engine::consts::ENV_THREADS;
+use gridnav::engine::kernels::{self, bank_words, Envs};
+use gridnav::engine::layout::*;
+use gridnav::engine::recording::{BufferKind, Engine, Recording};
+use gridnav::engine::shaders::{step_ranges, ShaderDims};
 
 /// What `env_step` over `actions` (`[T][N]`) leaves, run with `obs_after`.
 #[derive(Debug, PartialEq)]
@@ -171,7 +171,7 @@ fn check_against_flag_off(make: &dyn Fn() -> Box<dyn Engine>, name: &str) {
 }
 
 fn random_actions(len: usize, seed: u64, n_actions: u32) -> Vec<u32> {
-    let mut rng = gridnav::model::HostRng::new(seed, 0xAC7);
+    let mut rng = gridnav::learn::model::HostRng::new(seed, 0xAC7);
     (0..len).map(|_| rng.below(n_actions)).collect()
 }
 

@@ -4,8 +4,8 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
-use gridnav::evaluate::{run_episodes, EvalOptions};
-use gridnav::model::{init_params, tensors};
+use gridnav::env::evaluate::{run_episodes, EvalOptions};
+use gridnav::learn::model::{init_params, tensors};
 
 /// The default config with 8-8 networks (cheap on lavapipe), then `sets`.
 fn cfg(sets: &[&str]) -> Config {

@@ -3,10 +3,10 @@
 
 mod common;
 use common::*;
-use gridnav::consts::{FLAG_TERMINATED, FLAG_TRUNCATED};
-use gridnav::kernels;
-use gridnav::layout::*;
-use gridnav::shaders::ShaderDims;
+use gridnav::engine::consts::{FLAG_TERMINATED, FLAG_TRUNCATED};
+use gridnav::engine::kernels;
+use gridnav::engine::layout::*;
+use gridnav::engine::shaders::ShaderDims;
 
 /// Kernels for `agents` agents.
 fn dims(agents: u32) -> ShaderDims {
@@ -116,7 +116,7 @@ fn flat(v: &[[f32; 2]]) -> Vec<f32> {
     v.iter().flat_map(|p| *p).collect()
 }
 
-fn run(engine: &mut dyn gridnav::recording::Engine, scan: bool, c: &Case) -> Vec<f32> {
+fn run(engine: &mut dyn gridnav::engine::recording::Engine, scan: bool, c: &Case) -> Vec<f32> {
     let d = dims(c.agents.len() as u32);
     flat(
         &kernels::gae(

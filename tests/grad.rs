@@ -3,14 +3,14 @@
 
 mod common;
 use common::*;
-use gridnav::consts::{
+use gridnav::cpu::shuffle::Shuffle;
+use gridnav::engine::consts::{
     LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
-use gridnav::cpu::shuffle::Shuffle;
-use gridnav::kernels::{self, GradBatch};
-use gridnav::layout::*;
-use gridnav::model::tensors;
-use gridnav::shaders::ShaderDims;
+use gridnav::engine::kernels::{self, GradBatch};
+use gridnav::engine::layout::*;
+use gridnav::engine::shaders::ShaderDims;
+use gridnav::learn::model::tensors;
 
 const DIMS: ShaderDims = ShaderDims {
     rays: 3,
@@ -196,7 +196,7 @@ fn batch(d: &Data) -> GradBatch<'_> {
 }
 
 fn adv_norm(
-    engine: &mut dyn gridnav::recording::Engine,
+    engine: &mut dyn gridnav::engine::recording::Engine,
     d: &Data,
     g: &GradParams,
 ) -> Vec<[f32; 2]> {
@@ -298,7 +298,7 @@ fn loss_statistics_match_reference() {
 /// A population's gradient: K agents, each with its own parameters, clip
 /// range, coefficients, sample order and advantage normalisation, in one
 /// dispatch; agent k's row must be exactly what a one-agent call gives.
-fn check_population_gradient(engine: &mut dyn gridnav::recording::Engine, what: &str) {
+fn check_population_gradient(engine: &mut dyn gridnav::engine::recording::Engine, what: &str) {
     const K: usize = 3;
     let dk = ShaderDims {
         agents: K as u32,

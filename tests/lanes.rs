@@ -6,14 +6,14 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
+use gridnav::cpu::engine::CpuEngine;
 use gridnav::cpu::lanes::width::Width;
-use gridnav::cpu_engine::CpuEngine;
-use gridnav::evaluate::{run_episodes, EvalOptions};
-use gridnav::kernels::{self, Envs, Rollout};
-use gridnav::layout::{AgentParams, EnvParams};
-use gridnav::model::init_params;
-use gridnav::recording::Engine;
-use gridnav::shaders::ShaderDims;
+use gridnav::engine::kernels::{self, Envs, Rollout};
+use gridnav::engine::layout::{AgentParams, EnvParams};
+use gridnav::engine::recording::Engine;
+use gridnav::engine::shaders::ShaderDims;
+use gridnav::env::evaluate::{run_episodes, EvalOptions};
+use gridnav::learn::model::init_params;
 
 struct Case {
     cfg: Config,
@@ -35,7 +35,7 @@ fn case(sets: &[&str], k: u32, epa: u32) -> Case {
     let cfg = Config::default().with_overrides(&all).unwrap();
     let mut d = cfg.shader_dims();
     d.agents = k;
-    let bank = gridnav::mapfile::load(&cfg).unwrap();
+    let bank = gridnav::env::map_file::load(&cfg).unwrap();
     let mut p = cfg.env_params(k * epa, epa);
     p.file_maps = bank.len() as u32 / d.map_words();
     let agents = (0..k)
@@ -251,7 +251,7 @@ fn training_updates_equal_the_twins() {
         );
         let cfg = Config::default().with_overrides(&all).unwrap();
         let train = |e: Box<dyn Engine>| {
-            let mut t = gridnav::trainer::Trainer::new(cfg.clone(), e).unwrap();
+            let mut t = gridnav::learn::trainer::Trainer::new(cfg.clone(), e).unwrap();
             let metrics: Vec<String> = (0..3)
                 .map(|_| {
                     let mut m = t.update().unwrap();
@@ -275,11 +275,11 @@ fn training_updates_equal_the_twins() {
 /// transitions, states, maps and stats equal the twins' at every width.
 #[test]
 fn obs_after_equals_the_twins() {
-    use gridnav::bindings::EnvStepBindings;
-    use gridnav::consts::ENV_THREADS;
-    use gridnav::kernels::bank_words;
-    use gridnav::recording::{BufferKind, Recording};
-    use gridnav::shaders::step_ranges;
+    use gridnav::engine::bindings::EnvStepBindings;
+    use gridnav::engine::consts::ENV_THREADS;
+    use gridnav::engine::kernels::bank_words;
+    use gridnav::engine::recording::{BufferKind, Recording};
+    use gridnav::engine::shaders::step_ranges;
     for dynamics in ["grid", "turtlebot"] {
         let dyn_set = format!("env.dynamics=\"{dynamics}\"");
         let c = case(
@@ -305,7 +305,7 @@ fn obs_after_equals_the_twins() {
             let envp = buf(std::mem::size_of::<EnvParams>(), BufferKind::Uniform);
             let agents = buf(std::mem::size_of::<AgentParams>(), BufferKind::Uniform);
             let state = buf(
-                n * std::mem::size_of::<gridnav::layout::EnvState>(),
+                n * std::mem::size_of::<gridnav::engine::layout::EnvState>(),
                 BufferKind::Storage,
             );
             let maps = buf(envs.maps.len() * 4, BufferKind::Storage);
@@ -349,10 +349,10 @@ fn obs_after_equals_the_twins() {
             let ids = [obs, trans, state, maps, stats].map(|b| rec.download(b));
             let mut out = e.run(&rec).unwrap();
             let obs: Vec<f32> = out.take(ids[0], t * n * od).unwrap();
-            let trans: Vec<gridnav::layout::Transition> = out.take(ids[1], t * n).unwrap();
-            let states: Vec<gridnav::layout::EnvState> = out.take(ids[2], n).unwrap();
+            let trans: Vec<gridnav::engine::layout::Transition> = out.take(ids[1], t * n).unwrap();
+            let states: Vec<gridnav::engine::layout::EnvState> = out.take(ids[2], n).unwrap();
             let maps: Vec<u32> = out.take(ids[3], envs.maps.len()).unwrap();
-            let stats: Vec<gridnav::layout::EpisodeStats> = out.take(ids[4], n).unwrap();
+            let stats: Vec<gridnav::engine::layout::EpisodeStats> = out.take(ids[4], n).unwrap();
             (bits(&obs), trans, states, maps, stats)
         };
         let want = run(&mut twins);
@@ -374,9 +374,9 @@ fn obs_after_equals_the_twins() {
 /// statistics, whose sample orders the lanes draw W positions at a time.
 #[test]
 fn gradient_kernel_equals_the_twins_for_odd_blocks() {
-    use gridnav::consts::{LOSS_A2C, LOSS_PPO};
-    use gridnav::kernels::GradBatch;
-    use gridnav::layout::{GradParams, Transition};
+    use gridnav::engine::consts::{LOSS_A2C, LOSS_PPO};
+    use gridnav::engine::kernels::GradBatch;
+    use gridnav::engine::layout::{GradParams, Transition};
     for (h1, h2, k) in [
         (8u32, 8u32, 1u32),
         (1, 3, 1),

@@ -4,9 +4,9 @@
 
 mod common;
 use common::bin::*;
-use gridnav::bench_learning::{return_at, UpdatePoint};
+use gridnav::bench::learning::{return_at, UpdatePoint};
 use gridnav::config::Config;
-use gridnav::trainer::Trainer;
+use gridnav::learn::trainer::Trainer;
 
 /// Env steps of the regression run: 16 updates of 1024 envs x 128 steps,
 /// stage 1's budget in docs/tuning.md.

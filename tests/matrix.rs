@@ -49,7 +49,10 @@ fn tensors_hash(file: &Path) -> u64 {
     for name in names {
         let t = &map[name];
         let off = t["data_offsets"].as_array().unwrap();
-        let (a, b) = (off[0].as_u64().unwrap() as usize, off[1].as_u64().unwrap() as usize);
+        let (a, b) = (
+            off[0].as_u64().unwrap() as usize,
+            off[1].as_u64().unwrap() as usize,
+        );
         h.bytes(name.as_bytes())
             .bytes(t["dtype"].to_string().as_bytes())
             .bytes(t["shape"].to_string().as_bytes())
@@ -109,7 +112,14 @@ fn checkpoints(dir: &Path) -> Vec<PathBuf> {
 /// Trains `extra` on `backend` into a fresh dir: `name weights metrics`.
 fn train(rows: &mut String, name: &str, backend: &str, extra: &[&str]) -> PathBuf {
     let out = tmp(&format!("matrix-{name}"));
-    let mut args = vec!["train", "--preset", "smoke", "--backend", backend, "--quiet"];
+    let mut args = vec![
+        "train",
+        "--preset",
+        "smoke",
+        "--backend",
+        backend,
+        "--quiet",
+    ];
     args.extend(["--out", out.to_str().unwrap()]);
     args.extend(extra);
     ok(&args);
@@ -121,9 +131,16 @@ fn record(rows: &mut String, name: &str, out: &Path) {
     let mut w = Fnv::new();
     for c in checkpoints(out) {
         let rel = c.strip_prefix(out).unwrap().to_string_lossy().into_owned();
-        w.bytes(rel.as_bytes()).bytes(&tensors_hash(&c).to_le_bytes());
+        w.bytes(rel.as_bytes())
+            .bytes(&tensors_hash(&c).to_le_bytes());
     }
-    writeln!(rows, "{name} weights {:016x} metrics {:016x}", w.0, metrics_hash(out)).unwrap();
+    writeln!(
+        rows,
+        "{name} weights {:016x} metrics {:016x}",
+        w.0,
+        metrics_hash(out)
+    )
+    .unwrap();
 }
 
 fn eval(rows: &mut String, name: &str, backend: &str, run: &Path) {
@@ -173,7 +190,14 @@ fn cpu_results_are_unchanged() {
         &mut rows,
         "cpu-population",
         "cpu",
-        &["--updates", "2", "--agents", "2", "--sweep", "train.lr=0.01,0.003"],
+        &[
+            "--updates",
+            "2",
+            "--agents",
+            "2",
+            "--sweep",
+            "train.lr=0.01,0.003",
+        ],
     );
     // A resume: 2 updates, then on to 4 from the newest checkpoint.
     let resumed = train(&mut rows, "cpu-resume-first", "cpu", &["--updates", "2"]);
@@ -193,7 +217,14 @@ fn cpu_results_are_unchanged() {
         &mut rows,
         "cpu-mapfile",
         "cpu",
-        &["--updates", "2", "--set", "env.map=\"file\"", "--set", &map_set],
+        &[
+            "--updates",
+            "2",
+            "--set",
+            "env.map=\"file\"",
+            "--set",
+            &map_set,
+        ],
     );
     let turtle = train(
         &mut rows,
@@ -206,7 +237,14 @@ fn cpu_results_are_unchanged() {
         &mut rows,
         "cpu-shards",
         "cpu",
-        &["--updates", "2", "--set", "train.num_envs=12", "--set", "train.shards=4"],
+        &[
+            "--updates",
+            "2",
+            "--set",
+            "train.num_envs=12",
+            "--set",
+            "train.shards=4",
+        ],
     );
     train(
         &mut rows,

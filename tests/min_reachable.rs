@@ -7,9 +7,9 @@ mod common;
 use common::bin::*;
 use common::*;
 use gridnav::config::Config;
-use gridnav::kernels::{self, Envs};
-use gridnav::layout::EnvParams;
-use gridnav::shaders::{ShaderDims, LOOP_LIMIT};
+use gridnav::engine::kernels::{self, Envs};
+use gridnav::engine::layout::EnvParams;
+use gridnav::engine::shaders::{ShaderDims, LOOP_LIMIT};
 
 const MAP_FILE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
 
@@ -35,7 +35,7 @@ fn params(cfg: &Config, n: u32, bank: &[u32]) -> EnvParams {
 
 fn reset(cfg: &Config, n: u32) -> (ShaderDims, Envs) {
     let d = cfg.shader_dims();
-    let bank = gridnav::mapfile::load(cfg).unwrap();
+    let bank = gridnav::env::map_file::load(cfg).unwrap();
     let p = params(cfg, n, &bank);
     let envs = kernels::env_reset(&mut *cpu(), &d, &p, &[cfg.agent_params()], &bank).unwrap();
     (d, envs)
@@ -242,7 +242,7 @@ fn min_reachable_zero_draws_the_maps_of_the_generator_before_it() {
             ],
         );
         let d = cfg.shader_dims();
-        let bank = gridnav::mapfile::load(&cfg).unwrap();
+        let bank = gridnav::env::map_file::load(&cfg).unwrap();
         let p = params(&cfg, n, &bank);
         let mut c = cpu();
         let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &bank).unwrap();
@@ -334,7 +334,7 @@ fn connected_generators_never_redraw() {
     let run = |map: &str, w: u32, h: u32, min: &str| {
         let cfg = config(map, w, h, &["env.max_steps=3", "train.rollout_len=30", min]);
         let d = cfg.shader_dims();
-        let bank = gridnav::mapfile::load(&cfg).unwrap();
+        let bank = gridnav::env::map_file::load(&cfg).unwrap();
         let n = if w * h > 1000 { 9 } else { 41 };
         let p = params(&cfg, n, &bank);
         let mut c = cpu();
@@ -489,7 +489,7 @@ fn gpu_every_generator_is_bit_exact_with_min_reachable() {
                 ],
             );
             let d = cfg.shader_dims();
-            let bank = gridnav::mapfile::load(&cfg).unwrap();
+            let bank = gridnav::env::map_file::load(&cfg).unwrap();
             let p = params(&cfg, n, &bank);
             let (mut g, mut c) = (gpu(), cpu());
             let a = [cfg.agent_params()];
@@ -545,7 +545,7 @@ fn gpu_worst_case_resets_fit_llvmpipe_s_loop_budget() {
         let n = 64;
         let p = params(&cfg, n, &[]);
         let a = [cfg.agent_params()];
-        let weights = gridnav::model::init_params(&d, cfg.agent.init, 9);
+        let weights = gridnav::learn::model::init_params(&d, cfg.agent.init, 9);
         let (mut g, mut c) = (gpu(), cpu());
         let what = format!("{dynamics} {network:?}");
         let start = kernels::env_reset(&mut *c, &d, &p, &a, &[]).unwrap();

@@ -8,7 +8,7 @@
 
 mod common;
 use common::bin::{stderr_lines, tmp};
-use gridnav::checkpoint::Checkpoint;
+use gridnav::learn::checkpoint::Checkpoint;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};

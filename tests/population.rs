@@ -4,10 +4,10 @@
 
 mod common;
 use common::*;
-use gridnav::checkpoint::Checkpoint;
 use gridnav::config::Config;
-use gridnav::metrics::Metrics;
-use gridnav::trainer::Trainer;
+use gridnav::learn::checkpoint::Checkpoint;
+use gridnav::learn::trainer::Trainer;
+use gridnav::out::metrics::Metrics;
 
 fn config(sets: &[&str]) -> Config {
     config_with(

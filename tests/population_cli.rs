@@ -143,7 +143,7 @@ fn a_population_run_writes_every_agent_and_resumes_exactly() {
             "agent {k}"
         );
         let ck = |root: &Path| {
-            gridnav::checkpoint::Checkpoint::load(
+            gridnav::learn::checkpoint::Checkpoint::load(
                 &root.join(&a).join("checkpoints/update-000008.safetensors"),
             )
             .unwrap()

@@ -6,11 +6,11 @@
 
 mod common;
 
-use gridnav::cpu_engine::CpuEngine;
-use gridnav::recording::{
+use gridnav::cpu::engine::CpuEngine;
+use gridnav::engine::recording::{
     split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording,
 };
-use gridnav::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
+use gridnav::engine::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
 use naga::back::{glsl, hlsl, msl, spv};
 use naga::proc::{BoundsCheckPolicies, BoundsCheckPolicy};
 use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
@@ -356,11 +356,12 @@ fn kernels_stay_within_webgpu_default_limits() {
     let grad_wg: u32 = global_sizes(&module, naga::AddressSpace::WorkGroup)
         .iter()
         .sum();
-    assert_eq!(grad_wg, gridnav::shaders::GRAD_WORKGROUP_BYTES);
+    assert_eq!(grad_wg, gridnav::engine::shaders::GRAD_WORKGROUP_BYTES);
     assert_eq!(grad_wg, webgpu.max_compute_workgroup_storage_size);
     // Parameters move to storage past this size, so no network's can exceed it.
     assert!(
-        u64::from(gridnav::shaders::PARAMS_UNIFORM_BYTES) <= webgpu.max_uniform_buffer_binding_size
+        u64::from(gridnav::engine::shaders::PARAMS_UNIFORM_BYTES)
+            <= webgpu.max_uniform_buffer_binding_size
     );
     // docs/portability.md quotes these (cargo test --test portability -- --nocapture).
     eprintln!(
@@ -437,7 +438,7 @@ impl Engine for WebGpuDefaults {
     fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
         let l = &self.limits;
         for step in &rec.steps {
-            let gridnav::recording::Step::Dispatch {
+            let gridnav::engine::recording::Step::Dispatch {
                 kernel,
                 dims,
                 workgroups,
@@ -525,8 +526,9 @@ fn preset_updates_stay_within_webgpu_default_limits() {
         cfg.train.updates = 1;
         let engine = WebGpuDefaults::new();
         let dispatches = engine.dispatches.clone();
-        gridnav::trainer::check_fits(&cfg, &engine).unwrap_or_else(|e| panic!("{name}: {e}"));
-        let mut trainer = gridnav::trainer::Trainer::new(cfg, Box::new(engine))
+        gridnav::learn::trainer::check_fits(&cfg, &engine)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mut trainer = gridnav::learn::trainer::Trainer::new(cfg, Box::new(engine))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         trainer.update().unwrap_or_else(|e| panic!("{name}: {e}"));
         assert!(dispatches.get() > 0, "{name}: no dispatch was checked");
@@ -540,7 +542,7 @@ fn preset_updates_stay_within_webgpu_default_limits() {
 fn runs_past_the_default_storage_binding_are_refused_with_what_fits() {
     let cfg = common::config_with(&["train.num_envs=65536"], &[]);
     let engine = WebGpuDefaults::new();
-    let err = gridnav::trainer::check_fits(&cfg, &engine)
+    let err = gridnav::learn::trainer::check_fits(&cfg, &engine)
         .expect_err("65,536 envs x 128 steps of 12 observations exceed 128 MiB")
         .to_string();
     assert!(

@@ -4,9 +4,9 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
-use gridnav::consts::FLAG_TRUNCATED;
-use gridnav::kernels;
-use gridnav::model::init_params;
+use gridnav::engine::consts::FLAG_TRUNCATED;
+use gridnav::engine::kernels;
+use gridnav::learn::model::init_params;
 
 #[test]
 fn gpu_rollout_matches_cpu_twin() {
@@ -49,7 +49,7 @@ fn gpu_rollout_matches_cpu_twin() {
                 .map(|s| (s.x, s.y, s.tx, s.ty, s.episode, s.step))
                 .collect::<Vec<_>>()
         );
-        let field = |r: &kernels::Rollout, f: fn(&gridnav::layout::Transition) -> f32| {
+        let field = |r: &kernels::Rollout, f: fn(&gridnav::engine::layout::Transition) -> f32| {
             r.transitions.iter().map(f).collect::<Vec<f32>>()
         };
         assert_close(
@@ -115,8 +115,8 @@ fn kernels_without_naga_runtime_checks_compute_what_the_checked_build_does() {
     assert_eq!(a.obs, b.obs);
     assert_eq!(a.transitions, b.transitions);
     assert_eq!(a.last_value, b.last_value);
-    let mut t1 = gridnav::trainer::Trainer::new(cfg.clone(), Box::new(fast)).unwrap();
-    let mut t2 = gridnav::trainer::Trainer::new(cfg, Box::new(checked)).unwrap();
+    let mut t1 = gridnav::learn::trainer::Trainer::new(cfg.clone(), Box::new(fast)).unwrap();
+    let mut t2 = gridnav::learn::trainer::Trainer::new(cfg, Box::new(checked)).unwrap();
     for _ in 0..2 {
         assert_eq!(
             t1.update().unwrap().actor_loss,

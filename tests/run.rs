@@ -34,7 +34,7 @@ fn smoke_run_writes_every_artefact() {
     );
     let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], gridnav::metrics::Metrics::NAMES.join(","));
+    assert_eq!(lines[0], gridnav::out::metrics::Metrics::NAMES.join(","));
     assert_eq!(lines.len(), 1 + 6);
     assert!(lines[6].starts_with("6,"));
     assert_eq!(metric_rows(&dir).len(), 6);
@@ -94,12 +94,12 @@ fn checkpoint_tensors_are_named_and_shaped_as_pytorch_sequential() {
         .filter(|n| n.starts_with("actor.") || n.starts_with("critic."))
         .collect();
     assert_eq!(net.len(), expected.len());
-    let ck = gridnav::checkpoint::Checkpoint::load(&ckpt(&dir, 2)).unwrap();
+    let ck = gridnav::learn::checkpoint::Checkpoint::load(&ckpt(&dir, 2)).unwrap();
     assert_eq!(ck.update, 2);
     assert_eq!(ck.adam.step, 2 * 2 * 2);
     // The file's weights are the parameter vector at the model's offsets.
     let w: Vec<f32> = bytemuck::pod_collect_to_vec(st.tensor("actor.2.weight").unwrap().data());
-    let t = gridnav::model::tensors(&ck.config.shader_dims());
+    let t = gridnav::learn::model::tensors(&ck.config.shader_dims());
     let off = t
         .iter()
         .find(|t| t.name == "actor.2.weight")
@@ -126,7 +126,8 @@ fn a_resumed_run_ends_bit_identical_to_an_uninterrupted_one() {
         from.to_str().unwrap(),
     ]);
     assert_eq!(metric_rows(&resumed), metric_rows(&whole));
-    let final_params = |d: &Path| gridnav::checkpoint::Checkpoint::load(&ckpt(d, 6)).unwrap();
+    let final_params =
+        |d: &Path| gridnav::learn::checkpoint::Checkpoint::load(&ckpt(d, 6)).unwrap();
     let (a, b) = (final_params(&whole), final_params(&resumed));
     assert_eq!(a.params, b.params);
     assert_eq!(a.adam, b.adam);
@@ -233,7 +234,7 @@ fn ctrl_c_checkpoints_exits_130_and_the_run_resumes_to_the_same_result() {
     ok(&args);
     assert_eq!(metric_rows(&dir), metric_rows(&whole));
     let p = |d: &Path| {
-        gridnav::checkpoint::Checkpoint::load(&ckpt(d, k + 2))
+        gridnav::learn::checkpoint::Checkpoint::load(&ckpt(d, k + 2))
             .unwrap()
             .params
     };

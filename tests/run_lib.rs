@@ -4,12 +4,12 @@
 
 mod common;
 use common::bin::*;
-use gridnav::backend::{self, Opened};
-use gridnav::checkpoint::Checkpoint;
 use gridnav::config::Config;
+use gridnav::device::{self, Opened};
 use gridnav::gpu::adapter::{AdapterRequest, BackendChoice};
+use gridnav::learn::checkpoint::Checkpoint;
+use gridnav::run::dir::RunDir;
 use gridnav::run::{Plan, Run, RunError, RunSummary, Status};
-use gridnav::run_dir::RunDir;
 use std::path::Path;
 use std::sync::atomic::Ordering;
 
@@ -18,7 +18,7 @@ fn cpu() -> Opened {
         backend: BackendChoice::Cpu,
         name: None,
     };
-    backend::open(&req).expect("the CPU backend")
+    device::open(&req).expect("the CPU backend")
 }
 
 fn checkpoint_files(dir: &Path) -> Vec<String> {
@@ -171,7 +171,7 @@ fn summaries_of_another_schema_are_refused() {
 }
 
 /// Runs `plan` to its end; its metrics without the wall-clock `sps`.
-fn run_to_end(plan: Plan) -> (Vec<gridnav::metrics::Metrics>, Run) {
+fn run_to_end(plan: Plan) -> (Vec<gridnav::out::metrics::Metrics>, Run) {
     let mut run = Run::start(plan, cpu()).unwrap();
     let mut rows = Vec::new();
     while !run.is_finished() {

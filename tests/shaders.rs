@@ -4,8 +4,8 @@
 
 mod common;
 
-use gridnav::layout::*;
-use gridnav::shaders::{Binding, Kernel, ShaderDims};
+use gridnav::engine::layout::*;
+use gridnav::engine::shaders::{Binding, Kernel, ShaderDims};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn parse(kernel: Kernel, d: &ShaderDims) -> naga::Module {
@@ -94,7 +94,7 @@ fn grad_workgroup_memory_fits_the_webgpu_minimum() {
             .map(|(_, g)| layouter[g.ty].size)
             .sum();
         assert!(
-            bytes <= gridnav::shaders::GRAD_WORKGROUP_BYTES,
+            bytes <= gridnav::engine::shaders::GRAD_WORKGROUP_BYTES,
             "{d:?}: {bytes} bytes of workgroup memory"
         );
         assert!(d.grad_block() >= 1);
@@ -238,7 +238,7 @@ fn prelude_consts(d: &ShaderDims) -> Vec<(String, u64)> {
 /// What the prelude must say for `d`: every size and every shared constant,
 /// each read from the Rust item it stands for.
 fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
-    use gridnav::consts::*;
+    use gridnav::engine::consts::*;
     let maze_stack = if d.maze {
         d.map_w.div_ceil(2) * d.map_h.div_ceil(2)
     } else {

@@ -4,10 +4,10 @@
 //! R dividing S; and its sums reproduce the unsharded run's gradient.
 
 use gridnav::config::Config;
-use gridnav::cpu_engine::CpuEngine;
+use gridnav::cpu::engine::CpuEngine;
 use gridnav::dist::Transport;
-use gridnav::metrics::Metrics;
-use gridnav::trainer::Trainer;
+use gridnav::learn::trainer::Trainer;
+use gridnav::out::metrics::Metrics;
 use std::sync::{Arc, Barrier, Mutex};
 
 /// 15 envs in 3 shards of 5 (odd), 8 steps: 40 samples a shard, 4 slices of 10.
@@ -80,7 +80,7 @@ impl Transport for Threads {
 fn ranks_run(
     cfg: &Config,
     ranks: usize,
-    from: Option<&gridnav::checkpoint::Checkpoint>,
+    from: Option<&gridnav::learn::checkpoint::Checkpoint>,
     updates: u32,
 ) -> Vec<(Vec<f32>, Vec<Metrics>)> {
     let handles: Vec<_> = threads(ranks)

@@ -50,7 +50,7 @@ fn check(dirs: &[&Path]) {
 }
 
 fn event_files(dir: &Path) -> Vec<PathBuf> {
-    gridnav::tensorboard::event_files(dir).expect("readable run directory")
+    gridnav::out::tensorboard::event_files(dir).expect("readable run directory")
 }
 
 /// Removes a run directory's checkpoints after `update`, as a crash after

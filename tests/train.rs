@@ -4,7 +4,7 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
-use gridnav::trainer::Trainer;
+use gridnav::learn::trainer::Trainer;
 
 fn small(sets: &[&str]) -> Config {
     config_with(
@@ -158,7 +158,7 @@ fn learning_raises_return_on_gpu() {
 
 #[test]
 fn a_run_restored_from_checkpoint_bytes_continues_bit_for_bit() {
-    use gridnav::checkpoint::Checkpoint;
+    use gridnav::learn::checkpoint::Checkpoint;
     for on_gpu in [false, true] {
         let cfg = small(&["env.map=\"random\"", "train.updates=6"]);
         let mut whole = trainer(&cfg, on_gpu);
@@ -189,7 +189,7 @@ fn a_run_restored_from_checkpoint_bytes_continues_bit_for_bit() {
 
 #[test]
 fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
-    use gridnav::evaluate::{run_episodes, EvalOptions};
+    use gridnav::env::evaluate::{run_episodes, EvalOptions};
     let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
     for dynamics in ["grid", "turtlebot"] {
         for map in ["open", "random", "rooms", "maze", "file"] {

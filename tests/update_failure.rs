@@ -5,8 +5,8 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
-use gridnav::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording};
-use gridnav::trainer::Trainer;
+use gridnav::engine::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording};
+use gridnav::learn::trainer::Trainer;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 

@@ -6,9 +6,9 @@ mod common;
 
 use common::{config_with, cpu, gpu, TestRng};
 use gridnav::config::Config;
-use gridnav::kernels;
-use gridnav::recording::Engine;
-use gridnav::vec_env::VecEnv;
+use gridnav::engine::kernels;
+use gridnav::engine::recording::Engine;
+use gridnav::env::vec_env::VecEnv;
 
 const N: usize = 70;
 const T: usize = 45;
@@ -41,7 +41,7 @@ fn kernel_path(
     let mut p = cfg.env_params(N as u32, N as u32);
     p.max_steps = max_steps;
     p.rollout_len = T as u32 + 1;
-    let agent = gridnav::layout::AgentParams {
+    let agent = gridnav::engine::layout::AgentParams {
         seed,
         ..cfg.agent_params()
     };

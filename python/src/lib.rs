@@ -4,11 +4,11 @@
 //! back as numpy arrays that own the Rust vectors (no copy).
 
 use gridnav::config::Config;
-use gridnav::cpu_engine::CpuEngine;
+use gridnav::cpu::engine::CpuEngine;
+use gridnav::engine::recording::Engine;
+use gridnav::env::vec_env::VecEnv;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
-use gridnav::recording::Engine;
-use gridnav::vec_env::VecEnv;
 use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -97,7 +97,7 @@ pub(crate) fn resolve_config(
 
 /// The engine `backend` and `adapter` ask for, as the CLI's `--backend` and
 /// `--adapter` choose it (a software rasterizer only when asked for by name
-/// or backend). `backend::open` chooses the same way but gives an engine
+/// or backend). `device::open` chooses the same way but gives an engine
 /// that is not `Send`, which a Python object holding it must be.
 pub(crate) fn open_engine(
     backend: &str,
@@ -125,7 +125,7 @@ pub(crate) fn open_engine(
     }
 }
 
-/// `num_envs` envs on an engine (see `gridnav::vec_env::VecEnv`).
+/// `num_envs` envs on an engine (see `gridnav::env::vec_env::VecEnv`).
 #[pyclass(module = "gridnav._core", name = "VecEnv")]
 struct PyVecEnv {
     inner: Mutex<Option<VecEnv<SendEngine>>>,
@@ -328,7 +328,7 @@ impl PyVecEnv {
                     .flat_map(|y| (0..w).map(move |x| (x, y)))
                     .map(|(x, y)| (map[y as usize * rw + (x as usize >> 5)] >> (x & 31)) & 1 == 1)
                     .collect();
-                let trace = gridnav::render::EpisodeTrace {
+                let trace = gridnav::out::render::EpisodeTrace {
                     width: w,
                     height: h,
                     free,
@@ -339,7 +339,7 @@ impl PyVecEnv {
                         s.step, s.ret, s.targets
                     ),
                 };
-                frames.push(gridnav::render::render_rgb(&[trace], cell_px)?);
+                frames.push(gridnav::out::render::render_rgb(&[trace], cell_px)?);
             }
             Ok(frames)
         })?;
@@ -395,18 +395,20 @@ fn kernel_env_step<'py>(
             let mut engine = CpuEngine::new();
             let mut p = cfg.env_params(num_envs, num_envs);
             p.rollout_len = t as u32;
-            let agent = gridnav::layout::AgentParams {
+            let agent = gridnav::engine::layout::AgentParams {
                 seed,
                 ..cfg.agent_params()
             };
-            let bank = gridnav::mapfile::load(&cfg)?;
+            let bank = gridnav::env::map_file::load(&cfg)?;
             p.file_maps = bank.len() as u32 / d.map_words();
-            let mut envs = gridnav::kernels::env_reset(&mut engine, &d, &p, &[agent], &bank)?;
+            let mut envs =
+                gridnav::engine::kernels::env_reset(&mut engine, &d, &p, &[agent], &bank)?;
             for s in &mut envs.states {
                 s.step = 0;
                 s.counted = 1;
             }
-            let out = gridnav::kernels::env_step(&mut engine, &d, &p, &[agent], &envs, actions)?;
+            let out =
+                gridnav::engine::kernels::env_step(&mut engine, &d, &p, &[agent], &envs, actions)?;
             let rewards: Vec<f32> = out.transitions.iter().map(|tr| tr.reward).collect();
             anyhow::Ok((out.obs, rewards, d.obs_dim() as usize))
         })
@@ -442,23 +444,23 @@ fn raw_env_rate(
         let mut engine = open_engine(&backend, adapter)?;
         let mut p = cfg.env_params(num_envs, num_envs);
         p.rollout_len = steps;
-        let bank = gridnav::mapfile::load(&cfg)?;
+        let bank = gridnav::env::map_file::load(&cfg)?;
         p.file_maps = bank.len() as u32 / d.map_words();
         let agents = [cfg.agent_params()];
-        let mut rng = gridnav::model::HostRng::new(7, 0xBE7C);
+        let mut rng = gridnav::learn::model::HostRng::new(7, 0xBE7C);
         let work = num_envs as usize * steps as usize;
         let actions: Vec<u32> = (0..work).map(|_| rng.below(d.n_actions)).collect();
-        let envs = gridnav::kernels::env_reset(&mut *engine, &d, &p, &agents, &bank)?;
+        let envs = gridnav::engine::kernels::env_reset(&mut *engine, &d, &p, &agents, &bank)?;
         let (mut kernel, mut wall) = (Vec::new(), Vec::new());
         for rep in 0..=reps.max(1) {
             engine.set_profiling(true);
             let start = std::time::Instant::now();
-            gridnav::kernels::env_step(&mut *engine, &d, &p, &agents, &envs, &actions)?;
+            gridnav::engine::kernels::env_step(&mut *engine, &d, &p, &agents, &envs, &actions)?;
             let secs = start.elapsed().as_secs_f64();
             let prof = engine.take_profile();
             engine.set_profiling(false);
             if rep > 0 {
-                kernel.push(work as f64 / prof.seconds(gridnav::shaders::Kernel::EnvStep));
+                kernel.push(work as f64 / prof.seconds(gridnav::engine::shaders::Kernel::EnvStep));
                 wall.push(work as f64 / secs);
             }
         }

@@ -1,10 +1,10 @@
 //! `gridnav._core.Policy`: a checkpoint's actor acting on batches of
-//! observations on an engine (`gridnav::act`), with its sampling uniforms
+//! observations on an engine (`gridnav::learn::act`), with its sampling uniforms
 //! drawn on the host so that every engine samples the same actions.
 
 use crate::{open_engine, value_error, SendEngine};
-use gridnav::act::{act_on_host, Actor};
-use gridnav::model::HostRng;
+use gridnav::learn::act::{act_on_host, Actor};
+use gridnav::learn::model::HostRng;
 use gridnav::run::Trained;
 use numpy::{IntoPyArray, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -36,7 +36,7 @@ impl PyPolicy {
             .map_err(|_| PyValueError::new_err("observations must be a C-contiguous float32 array"))
     }
 
-    fn dims(&self) -> gridnav::shaders::ShaderDims {
+    fn dims(&self) -> gridnav::engine::shaders::ShaderDims {
         *self.actor.lock().unwrap_or_else(|p| p.into_inner()).dims()
     }
 

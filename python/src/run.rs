@@ -2,7 +2,7 @@
 //! checkpoints for Python (`Policy` is in `policy.rs`).
 
 use crate::{resolve_config, value_error};
-use gridnav::backend;
+use gridnav::device;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
 use gridnav::run::{Plan, Run, Trained};
@@ -53,7 +53,7 @@ fn start(plan: Plan, place: &Place) -> anyhow::Result<Run> {
     let choice = backend_choice(&place.backend)?;
     let opened = match place.index {
         Some(i) => open_numbered(choice, i, place.adapter.as_deref())?,
-        None => backend::open(&AdapterRequest {
+        None => device::open(&AdapterRequest {
             backend: choice,
             name: place.adapter.clone(),
         })?,
@@ -100,7 +100,7 @@ fn open_numbered(
     choice: BackendChoice,
     index: usize,
     name: Option<&str>,
-) -> anyhow::Result<backend::Opened> {
+) -> anyhow::Result<device::Opened> {
     let list = numbered(choice)?;
     let Some(a) = list.get(index) else {
         let seen: Vec<String> = list.iter().map(|a| a.get_info().name).collect();
@@ -124,7 +124,7 @@ fn open_numbered(
     }
     let (device, queue) = adapter::open_device(a)?;
     let label = format!("{} ({:?})", info.name, info.backend);
-    Ok(backend::Opened {
+    Ok(device::Opened {
         engine: Box::new(GpuEngine::new(device, queue, label)),
         fallback_note: None,
         adapter: info.name.clone(),
@@ -353,7 +353,7 @@ pub fn load_checkpoint<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'p
     let mut d = ck.config.shader_dims();
     d.agents = 1;
     let tensors = PyDict::new(py);
-    for tensor in gridnav::model::tensors(&d) {
+    for tensor in gridnav::learn::model::tensors(&d) {
         let values = ck.params[tensor.offset..tensor.offset + tensor.len()].to_vec();
         tensors.set_item(
             &tensor.name,

@@ -6,10 +6,10 @@ use gridnav::bench::{
     agent_counts, env_counts, measure, measure_population, BenchOptions, Point, PopulationPoint,
     Spread,
 };
-use gridnav::cpu_engine::CpuEngine;
+use gridnav::cpu::engine::CpuEngine;
+use gridnav::engine::recording::Engine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
-use gridnav::recording::Engine;
 
 #[derive(clap::Args, Clone)]
 pub struct BenchArgs {
@@ -87,7 +87,7 @@ fn largest_fitting(cfg: &gridnav::config::Config, engine: &dyn Engine, max: u32)
     while n > 1 {
         let fits = cfg
             .with_overrides(&[format!("train.num_envs={n}")])
-            .map(|c| gridnav::trainer::check_fits(&c, engine).is_ok())
+            .map(|c| gridnav::learn::trainer::check_fits(&c, engine).is_ok())
             .unwrap_or(false);
         if fits {
             break;
@@ -154,7 +154,7 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         warmup: a.warmup,
         max_train_envs: a.max_train_envs,
     };
-    input(gridnav::mapfile::load(&cfg))?;
+    input(gridnav::env::map_file::load(&cfg))?;
     if let Some(k) = a.agents {
         return bench_population(a, &cfg, &opts, targets, k, out);
     }

@@ -1,8 +1,8 @@
 //! `gridnav bench --learning`: the flags of the learning-quality benchmark,
-//! its training run and its table (the figures are [`gridnav::bench_learning`]'s).
+//! its training run and its table (the figures are [`gridnav::bench::learning`]'s).
 
 use super::{input, open_device, run, ConfigArgs, DeviceArgs, Failure, Output};
-use gridnav::bench_learning::{
+use gridnav::bench::learning::{
     budget_name, population_config, read_run, to_json, write_png, Report, DEFAULT_BUDGETS,
 };
 use gridnav::run::{Plan, Run, Status};
@@ -68,7 +68,7 @@ pub fn bench_learning(
         let dir = a
             .out
             .clone()
-            .unwrap_or_else(|| gridnav::run_dir::RunDir::default_path("learning"));
+            .unwrap_or_else(|| gridnav::run::dir::RunDir::default_path("learning"));
         train(cfg, &dir, device, out)?;
         configs.extend(run(read_run(&dir, &cfg_args.name()))?);
         Some(dir)
@@ -142,7 +142,7 @@ fn train(
 fn write_outputs(dir: &Path, json: &serde_json::Value, reports: &[Report]) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)?;
     let text = serde_json::to_string_pretty(json)? + "\n";
-    gridnav::atomic::write_bytes(&dir.join("learning.json"), text.as_bytes())?;
+    gridnav::out::atomic::write_bytes(&dir.join("learning.json"), text.as_bytes())?;
     write_png(
         &dir.join("learning.png"),
         "mean episode return over seeds: median, interquartile band",
@@ -163,7 +163,7 @@ fn table(reports: &[Report], budgets: &[u64]) -> String {
         s += &format!(" {:>21}", format!("return@{}", budget_name(b)));
     }
     s += &format!(" {:>21}\n", "auc");
-    let cell = |v: Option<&gridnav::bench_learning::AtBudget>| match v.and_then(|a| a.spread) {
+    let cell = |v: Option<&gridnav::bench::learning::AtBudget>| match v.and_then(|a| a.spread) {
         Some(q) => format!("{:.1} [{:.1}, {:.1}]", q.median, q.q1, q.q3),
         None => "-".into(),
     };

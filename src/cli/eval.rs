@@ -3,8 +3,8 @@
 
 use super::{input, open_device, run, CheckpointArgs, DeviceArgs, Failure, Output};
 use anyhow::bail;
-use gridnav::evaluate::{summarise, Trace};
-use gridnav::render::{render_ascii, render_gif, render_png, EpisodeTrace};
+use gridnav::env::evaluate::{summarise, Trace};
+use gridnav::out::render::{render_ascii, render_gif, render_png, EpisodeTrace};
 use gridnav::run::Trained;
 use std::path::{Path, PathBuf};
 

@@ -9,12 +9,22 @@ pub mod ranks;
 pub mod train;
 
 use anyhow::Context;
-use gridnav::backend::{self, Opened};
 use gridnav::config::Config;
+use gridnav::device::{self, Opened};
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
+
+/// `gridnav train`: one process, or one rank of an MPI job that mpirun or
+/// srun started.
+pub fn train(a: train::TrainArgs) -> Result<(), Failure> {
+    #[cfg(feature = "mpi")]
+    if gridnav::dist::mpi::launched() {
+        return ranks::train(a);
+    }
+    train::local(a)
+}
 
 #[derive(clap::Args, Clone)]
 pub struct DeviceArgs {
@@ -184,7 +194,7 @@ pub fn open_device_at(
         device.adapter.clone(),
     ))?;
     let pick = input(device.pick(fallback))?;
-    let opened = input(backend::open_at(&req, pick))?;
+    let opened = input(device::open_at(&req, pick))?;
     if let Some(note) = &opened.fallback_note {
         if !out.quiet {
             eprintln!("{note}");

@@ -61,11 +61,8 @@ pub fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
     Ok(Plan::new(cfg, &a.cfg.name(), a.out.clone())?)
 }
 
-pub fn train(a: TrainArgs) -> Result<(), Failure> {
-    #[cfg(feature = "mpi")]
-    if gridnav::dist::mpi::launched() {
-        return super::ranks::train(a);
-    }
+/// `gridnav train` in one process.
+pub fn local(a: TrainArgs) -> Result<(), Failure> {
     let out = a.output;
     let plan = plan(&a)?;
     let opened = open_device(&a.device, out)?;
@@ -159,7 +156,7 @@ fn show_step(
 
 /// Where a completed run was saved.
 fn saved_lines(summary: &RunSummary, dir: &Path) {
-    let events = gridnav::tensorboard::event_files(dir).is_ok_and(|f| !f.is_empty());
+    let events = gridnav::out::tensorboard::event_files(dir).is_ok_and(|f| !f.is_empty());
     let tb = if events {
         "events.out.tfevents.*, "
     } else {

@@ -1,8 +1,8 @@
 //! Twin of `shaders/act.wgsl`.
 
 use super::{mlp, Shared};
-use crate::layout::ActParams;
-use crate::shaders::ShaderDims;
+use crate::engine::layout::ActParams;
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
 #[allow(clippy::too_many_arguments)]
@@ -34,7 +34,7 @@ pub fn main(
     logps.set(b, logp[action as usize]);
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::ActBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::ActBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [actp, params, obs_in, uniforms, actions, logps] = b else {

@@ -2,8 +2,8 @@
 //! 1/(std + 1e-8), summed in the kernel's order (strided partials, then a tree).
 
 use super::shuffle::Shuffle;
-use crate::consts::ADV_STATS_THREADS;
-use crate::layout::GradParams;
+use crate::engine::consts::ADV_STATS_THREADS;
+use crate::engine::layout::GradParams;
 use rayon::prelude::*;
 
 fn tree_sum(sums: &mut [f32; ADV_STATS_THREADS]) -> f32 {
@@ -62,7 +62,7 @@ pub(crate) fn minibatch_norm(
     [mean, 1.0 / (var_unbiased.sqrt() + 1e-8)]
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::AdvStatsBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::AdvStatsBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(b: &mut [&mut [u32]]) {
     let [gradp, keys, adv_ret, adv_norm] = b else {

@@ -1,12 +1,12 @@
 //! Twin of `shaders/shared/env.wgsl`: the `grid` environment, one env at a time.
 
 use super::rng::{pcg_hash4, rng_key, rng_u32, unit_f32};
-use crate::consts::{
+use crate::engine::consts::{
     DRAW_MAP, DRAW_TARGET, DRAW_TURN, GEN_FILE, GEN_MAZE, GEN_RANDOM, GEN_ROOMS, HEADINGS,
     MAX_MAP_ATTEMPTS, REACH_ATTEMPTS,
 };
-use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats};
-use crate::shaders::ShaderDims;
+use crate::engine::layout::{AgentParams, EnvParams, EnvState, EpisodeStats};
+use crate::engine::shaders::ShaderDims;
 
 /// One env as a kernel invocation sees it: the uniform, the sizes, its index
 /// and its own `[2][MAP_WORDS]` slice of the map buffer (free, then reachable).

@@ -1,9 +1,9 @@
 //! Twin of `shaders/env_reset.wgsl`.
 
 use super::env::Env;
-use crate::consts::DRAW_OFFSET;
-use crate::layout::{AgentParams, EnvParams, EnvState};
-use crate::shaders::ShaderDims;
+use crate::engine::consts::DRAW_OFFSET;
+use crate::engine::layout::{AgentParams, EnvParams, EnvState};
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
 pub fn main(
@@ -30,7 +30,7 @@ pub fn main(
     *state = s;
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::EnvResetBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::EnvResetBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, env_state, maps, bank, agents] = b else {

@@ -2,9 +2,11 @@
 
 use super::env::Env;
 use super::Shared;
-use crate::consts::FLAG_TRUNCATED;
-use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition};
-use crate::shaders::ShaderDims;
+use crate::engine::consts::FLAG_TRUNCATED;
+use crate::engine::layout::{
+    AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition,
+};
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
 #[allow(clippy::too_many_arguments)]
@@ -77,7 +79,7 @@ pub fn main(
     *ep_stats = stats;
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::EnvStepBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::EnvStepBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, env_state, maps, ep_stats, actions, obs, transitions, range, bank, agents] = b

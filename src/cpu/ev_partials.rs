@@ -1,7 +1,7 @@
 //! Twin of `shaders/ev_partials.wgsl`.
 
-use crate::consts::{EV_GROUPS, EV_THREADS};
-use crate::layout::{agent_sample, GaeParams, Transition};
+use crate::engine::consts::{EV_GROUPS, EV_THREADS};
+use crate::engine::layout::{agent_sample, GaeParams, Transition};
 use rayon::prelude::*;
 
 /// Workgroup `wg`: agent `wg / EV_GROUPS`, its group `wg % EV_GROUPS`.
@@ -39,9 +39,9 @@ pub fn workgroup(
     sums[0]
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::EvPartialsBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::EvPartialsBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
-pub(crate) fn run(d: &crate::shaders::ShaderDims, b: &mut [&mut [u32]]) {
+pub(crate) fn run(d: &crate::engine::shaders::ShaderDims, b: &mut [&mut [u32]]) {
     let [gaep, transitions, adv_ret, ev_out] = b else {
         unreachable!("ev_partials takes 4 bindings, as super::dispatch checked")
     };

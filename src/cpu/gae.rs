@@ -2,8 +2,8 @@
 //! A_t = b_t + a_t * A_{t+1}; returns (a_t, b_t).
 
 use super::Shared;
-use crate::consts::{FLAG_TERMINATED, FLAG_TRUNCATED};
-use crate::layout::{AgentParams, GaeParams, Transition};
+use crate::engine::consts::{FLAG_TERMINATED, FLAG_TRUNCATED};
+use crate::engine::layout::{AgentParams, GaeParams, Transition};
 
 pub fn gae_coefficients(
     p: &GaeParams,

@@ -2,7 +2,7 @@
 
 use super::gae::{gae_coefficients, GaeBindings};
 use super::Shared;
-use crate::layout::{AgentParams, GaeParams, Transition};
+use crate::engine::layout::{AgentParams, GaeParams, Transition};
 use rayon::prelude::*;
 
 pub fn main(
@@ -24,7 +24,7 @@ pub fn main(
     }
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::GaeBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::GaeBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(b: &mut [&mut [u32]]) {
     let g = GaeBindings::new(b);

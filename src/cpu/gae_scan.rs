@@ -4,8 +4,8 @@
 
 use super::gae::{gae_coefficients, GaeBindings};
 use super::Shared;
-use crate::consts::SCAN_THREADS;
-use crate::layout::{AgentParams, GaeParams, Transition};
+use crate::engine::consts::SCAN_THREADS;
+use crate::engine::layout::{AgentParams, GaeParams, Transition};
 use rayon::prelude::*;
 
 pub fn workgroup(
@@ -57,7 +57,7 @@ pub fn workgroup(
     }
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::GaeBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::GaeBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(b: &mut [&mut [u32]]) {
     let g = GaeBindings::new(b);

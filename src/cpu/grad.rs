@@ -10,12 +10,12 @@
 use super::math::exp;
 use super::mlp::{actor_head, critic_head, grad_layers, log_softmax, trunk_forward, NetLayout};
 use super::shuffle::Shuffle;
-use crate::consts::{
+use crate::engine::consts::{
     GRAD_THREADS, LOSS_A2C, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC,
     STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
-use crate::layout::*;
-use crate::shaders::ShaderDims;
+use crate::engine::layout::*;
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
 /// Offsets of one sample's activations and output gradients (ACT_* and DEL_* in the WGSL).
@@ -416,7 +416,7 @@ pub fn workgroup(d: &ShaderDims, p: &GradParams, inp: &GradInputs, block: usize,
     }
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::GradBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::GradBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     run_with(

@@ -1,9 +1,9 @@
 //! Twin of `shaders/grad_reduce.wgsl`: each entry summed over the blocks'
 //! partial rows in the kernel's order (strided partials, then a tree).
 
-use crate::consts::REDUCE_THREADS;
-use crate::layout::GradParams;
-use crate::shaders::ShaderDims;
+use crate::engine::consts::REDUCE_THREADS;
+use crate::engine::layout::GradParams;
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
 /// Workgroup `wg`: agent `wg / row`, its entry `wg % row`.
@@ -29,7 +29,7 @@ pub fn workgroup(p: &GradParams, partials: &[f32], row: usize, wg: usize) -> f32
     sums[0]
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::GradReduceBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::GradReduceBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [gradp, partials, grad_out] = b else {

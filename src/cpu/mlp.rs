@@ -2,7 +2,7 @@
 //! flat parameter slice laid out as in `shaders/shared/layout.wgsl`.
 
 use super::math::{exp, ln};
-use crate::shaders::ShaderDims;
+use crate::engine::shaders::ShaderDims;
 
 /// Offsets inside one network (shared/layout.wgsl L_*).
 #[derive(Clone, Copy, Debug)]

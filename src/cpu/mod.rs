@@ -7,6 +7,7 @@
 
 pub mod act;
 pub mod adv_stats;
+pub mod engine;
 pub mod env;
 pub mod env_reset;
 pub mod env_step;
@@ -23,8 +24,8 @@ pub mod rng;
 pub mod rollout;
 pub mod shuffle;
 
-use crate::contract::{check_dispatch, Bound, Contents};
-use crate::shaders::{Kernel, ShaderDims};
+use crate::engine::contract::{check_dispatch, Bound, Contents};
+use crate::engine::shaders::{Kernel, ShaderDims};
 use std::marker::PhantomData;
 
 /// A buffer that parallel invocations write at disjoint indices, as a GPU
@@ -72,7 +73,7 @@ impl<'a, T: Copy> Shared<'a, T> {
 
 /// Runs `kernel`, built for `dims`, over `workgroups` workgroups with
 /// `bindings` in `@binding` order, after checking them against the kernel's
-/// contract ([`crate::contract::check_dispatch`]): a dispatch that would
+/// contract ([`crate::engine::contract::check_dispatch`]): a dispatch that would
 /// index past a buffer, or whose workgroups do not cover its work, fails
 /// before anything runs.
 pub fn dispatch(

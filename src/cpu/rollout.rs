@@ -6,9 +6,11 @@ use super::mlp::{
 };
 use super::rng::unit_f32;
 use super::Shared;
-use crate::consts::{DRAW_ACTION, FLAG_TRUNCATED};
-use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition};
-use crate::shaders::ShaderDims;
+use crate::engine::consts::{DRAW_ACTION, FLAG_TRUNCATED};
+use crate::engine::layout::{
+    AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition,
+};
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
 #[allow(clippy::too_many_arguments)]
@@ -95,7 +97,7 @@ pub fn main(
     *ep_stats = stats;
 }
 
-/// The kernel over buffers in the order of [`crate::bindings::RolloutBindings`], which
+/// The kernel over buffers in the order of [`crate::engine::bindings::RolloutBindings`], which
 /// [`super::dispatch`] checked against the kernel's contract.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range, bank, agents] =

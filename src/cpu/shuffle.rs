@@ -3,7 +3,7 @@
 //! indices that hold n (at least 2^8), cycle-walked back into `[0, n)`.
 
 use super::rng::{pcg_hash, rng_key};
-use crate::layout::{agent_sample, GradParams};
+use crate::engine::layout::{agent_sample, GradParams};
 
 /// One epoch's order of `n` samples, drawn by [`Shuffle::index`].
 #[derive(Clone, Copy, Debug)]

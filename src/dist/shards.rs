@@ -1,10 +1,9 @@
 //! This process's shards of a sharded run, and the sums across shards.
 
 use super::{fnv1a, Transport};
-use crate::adam::Adam;
 use crate::config::Config;
 use crate::cpu::shuffle::Shuffle;
-use crate::layout::GradParams;
+use crate::engine::layout::GradParams;
 use anyhow::{bail, Context};
 use bytemuck::Pod;
 use rayon::prelude::*;
@@ -202,15 +201,18 @@ impl Shards {
             .collect())
     }
 
-    /// Fails, naming the rank, when any rank's parameters or Adam state differ
-    /// from rank 0's: the sums are exact, so any difference is a bug or a
+    /// Fails, naming the rank, when any rank's parameters or optimiser
+    /// state (`state`: Adam's moments and step, as bytes) differ from rank 0's: the sums are exact, so any difference is a bug or a
     /// rank on other inputs. Baselines' `check_synced` runs every few
     /// updates; this is one 8-byte allgather, so the trainer runs it every update.
-    pub fn check_synced(&mut self, update: u32, params: &[f32], adam: &Adam) -> anyhow::Result<()> {
+    pub fn check_synced(
+        &mut self,
+        update: u32,
+        params: &[f32],
+        state: &[u8],
+    ) -> anyhow::Result<()> {
         let mut bytes: Vec<u8> = bytemuck::cast_slice(params).to_vec();
-        bytes.extend_from_slice(bytemuck::cast_slice(&adam.m));
-        bytes.extend_from_slice(bytemuck::cast_slice(&adam.v));
-        bytes.extend_from_slice(&adam.step.to_le_bytes());
+        bytes.extend_from_slice(state);
         let all: Vec<u64> = self.gather(&[fnv1a(&bytes)])?;
         if let Some(k) = all.iter().position(|h| *h != all[0]) {
             bail!(

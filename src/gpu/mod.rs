@@ -2,11 +2,11 @@
 
 pub mod adapter;
 
-use crate::contract::Ledger;
-use crate::recording::{
+use crate::engine::contract::Ledger;
+use crate::engine::recording::{
     split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step,
 };
-use crate::shaders::{Binding, Kernel, ShaderDims};
+use crate::engine::shaders::{Binding, Kernel, ShaderDims};
 use anyhow::{anyhow, bail, Context};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -224,7 +224,7 @@ impl GpuEngine {
             // (`dims`, compiled in) and its uniforms, and every index it reads
             // from a buffer by what that buffer indexes: `Engine::run` checks
             // both against the buffers bound before anything runs
-            // (crate::contract); every loop is bounded by a constant or a
+            // (crate::engine::contract); every loop is bounded by a constant or a
             // uniform. The tests hold every kernel against its CPU twin at odd
             // sizes, the rollout with and without naga's checks, and hand each
             // contract mismatched buffers. Removing the checks is worth 1.1-1.3x.

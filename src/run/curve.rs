@@ -1,8 +1,8 @@
 //! `curve.png` of a run directory, from its `metrics.jsonl`.
 
 use crate::config::{value_name, Config, Dynamics};
-use crate::plot::{curve_png, CurvePoint, Series};
-use crate::run_dir::RunDir;
+use crate::out::plot::{curve_png, CurvePoint, Series};
+use crate::run::dir::RunDir;
 
 /// The curve points of a run directory's `metrics.jsonl`.
 pub fn curve_points(dir: &RunDir) -> anyhow::Result<Vec<CurvePoint>> {

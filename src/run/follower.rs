@@ -2,7 +2,7 @@
 //! shards in step with rank 0's [`super::Run`] and write nothing.
 
 use super::{failed, Plan, RunError};
-use crate::backend::Opened;
+use crate::device::Opened;
 use crate::dist::Transport;
 
 /// Trains this process's shards of `plan` to the last update, taking part in

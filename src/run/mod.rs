@@ -1,14 +1,14 @@
 //! A training run as a library object: it starts from a config (or resumes
 //! from a run directory or checkpoint file) on an engine, writes its run
-//! directory ([`crate::run_dir`]), steps one update at a time, checkpoints on
+//! directory ([`crate::run::dir`]), steps one update at a time, checkpoints on
 //! its cadence and prunes, stops cleanly when asked (Ctrl-C), and ends with a
 //! typed [`RunSummary`]. The CLI's `train`, and every other face, is a thin
 //! layer over it:
 //!
 //! ```no_run
-//! use gridnav::{backend, config::Config, gpu::adapter::AdapterRequest, run::{Plan, Run}};
+//! use gridnav::{device, config::Config, gpu::adapter::AdapterRequest, run::{Plan, Run}};
 //! let cfg = Config::preset("smoke")?;
-//! let device = backend::open(&AdapterRequest::from_flags_and_env(None, None)?)?;
+//! let device = device::open(&AdapterRequest::from_flags_and_env(None, None)?)?;
 //! let mut run = Run::start(Plan::new(cfg, "smoke", Some("runs/smoke".into()))?, device)?;
 //! while !run.is_finished() {
 //!     let step = run.step()?;
@@ -20,6 +20,7 @@
 //! ```
 
 mod curve;
+pub mod dir;
 mod follower;
 mod population;
 mod resume;
@@ -32,14 +33,14 @@ pub use population::sweep_values;
 pub use summary::{RunSummary, Status, SCHEMA_VERSION};
 pub use trained::{held_out_maps, Trained, EVAL_SEED_OFFSET};
 
-use crate::backend::Opened;
-use crate::checkpoint::Checkpoint;
 use crate::config::{value_name, Config};
+use crate::device::Opened;
 use crate::dist::Transport;
-use crate::metrics::Metrics;
-use crate::run_dir::{MetricsLog, RunDir};
-use crate::tensorboard::TensorBoardLog;
-use crate::trainer::{check_fits, Trainer};
+use crate::learn::checkpoint::Checkpoint;
+use crate::learn::trainer::{check_fits, Trainer};
+use crate::out::metrics::Metrics;
+use crate::out::tensorboard::TensorBoardLog;
+use crate::run::dir::{MetricsLog, RunDir};
 use population::Population;
 use resume::Resume;
 use std::path::{Path, PathBuf};
@@ -93,7 +94,7 @@ impl Plan {
     pub fn new(cfg: Config, name: &str, out: Option<PathBuf>) -> Result<Plan, RunError> {
         input(cfg.validate())?;
         input(cfg.agent_configs())?;
-        let bank = input(crate::mapfile::load(&cfg))?;
+        let bank = input(crate::env::map_file::load(&cfg))?;
         Ok(Plan {
             cfg,
             name: name.to_string(),
@@ -170,7 +171,7 @@ impl Plan {
     /// line when the checkpoint was written on another engine.
     fn trainer(
         &self,
-        engine: Box<dyn crate::recording::Engine>,
+        engine: Box<dyn crate::engine::recording::Engine>,
         mut transport: Option<Box<dyn Transport>>,
         notes: &mut Vec<String>,
     ) -> Result<Trainer, RunError> {

@@ -3,9 +3,9 @@
 //! and the run directory it goes on writing.
 
 use super::population;
-use crate::checkpoint::Checkpoint;
 use crate::config::Config;
-use crate::run_dir::RunDir;
+use crate::learn::checkpoint::Checkpoint;
+use crate::run::dir::RunDir;
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 
@@ -82,12 +82,12 @@ impl Resume {
             let d = RunDir::create(&self.out)?;
             if let Some(src) = &self.source {
                 d.copy_metrics_from(src)?;
-                crate::tensorboard::copy_events(src, &d.path)?;
+                crate::out::tensorboard::copy_events(src, &d.path)?;
                 let src = RunDir { path: src.clone() };
                 for k in (0..agents).filter(|_| population) {
                     let to = RunDir::create(&d.agent_path(k))?;
                     to.copy_metrics_from(&src.agent_path(k))?;
-                    crate::tensorboard::copy_events(&src.agent_path(k), &to.path)?;
+                    crate::out::tensorboard::copy_events(&src.agent_path(k), &to.path)?;
                 }
             }
             d

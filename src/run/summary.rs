@@ -11,7 +11,7 @@
 //! | `gridnav_version` | all | the crate version that wrote it |
 //! | `status` | all | `completed`, `interrupted`, `failed` (the run) or `stopped` (an agent that stopped learning) |
 //! | `preset` | all | the run's name: preset, config file stem, or `resumed` |
-//! | `adapter`, `backend`, `engine` | all | where it ran ([`crate::recording::Engine::describe`]) |
+//! | `adapter`, `backend`, `engine` | all | where it ran ([`crate::engine::recording::Engine::describe`]) |
 //! | `seed` | all | `train.seed` (an agent's own seed in its directory) |
 //! | `updates` | all | updates done |
 //! | `env_steps`, `episodes` | runs | counters over all envs |
@@ -24,8 +24,8 @@
 //! | `population_dir`, `agent`, `values`, `stopped` | an agent's | its population, index, swept values, why it stopped |
 //! | `generalization` | after `eval --generalization` | the held-out map table ([`Generalization`]) |
 
-use crate::evaluate::Summary as EvalSummary;
-use crate::metrics::Metrics;
+use crate::env::evaluate::Summary as EvalSummary;
+use crate::out::metrics::Metrics;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -172,7 +172,7 @@ impl RunSummary {
     /// Writes `path` atomically (a crash leaves the old summary or the new one).
     pub fn write(&self, path: &Path) -> anyhow::Result<()> {
         let text = serde_json::to_string_pretty(self)? + "\n";
-        crate::atomic::write_bytes(path, text.as_bytes())
+        crate::out::atomic::write_bytes(path, text.as_bytes())
     }
 
     /// The best agent of a population's summary: `"best agent: k (values), seed s, return r; ..."`.

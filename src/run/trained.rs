@@ -3,11 +3,11 @@
 //! config to evaluate it under and the maps it trained on.
 
 use super::summary::{Generalization, MapResult};
-use crate::checkpoint::Checkpoint;
 use crate::config::{value_name, Config, MapKind};
-use crate::evaluate::{run_episodes, summarise, Episode, EvalOptions, Trace};
-use crate::recording::Engine;
-use crate::run_dir::RunDir;
+use crate::engine::recording::Engine;
+use crate::env::evaluate::{run_episodes, summarise, Episode, EvalOptions, Trace};
+use crate::learn::checkpoint::Checkpoint;
+use crate::run::dir::RunDir;
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 
@@ -76,7 +76,7 @@ impl Trained {
         if own {
             Ok(self.checkpoint.bank.clone())
         } else {
-            crate::mapfile::load(cfg)
+            crate::env::map_file::load(cfg)
         }
     }
 

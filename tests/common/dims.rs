@@ -1,6 +1,6 @@
 //! The network and map sizes the shader tests build every kernel at.
 
-use gridnav::shaders::ShaderDims;
+use gridnav::engine::shaders::ShaderDims;
 
 /// Odd sizes: a one-unit layer, non-square maps, widths that are not a
 /// multiple of 32, 16 rays, the largest network and map, small populations.
@@ -68,7 +68,7 @@ pub fn config_sizes() -> Vec<(String, ShaderDims)> {
             for rays in [0, 8] {
                 for hidden in ["[8, 8]", "[64, 64]"] {
                     for side in [16, 64] {
-                        for agents in [1, 3, gridnav::shaders::MAX_AGENTS] {
+                        for agents in [1, 3, gridnav::engine::shaders::MAX_AGENTS] {
                             let mut sets = vec![
                                 format!("env.dynamics=\"{dynamics}\""),
                                 format!("env.map=\"{map}\""),

@@ -6,10 +6,10 @@
 pub mod bin;
 pub mod dims;
 
-use gridnav::cpu_engine::CpuEngine;
+use gridnav::cpu::engine::CpuEngine;
+use gridnav::engine::recording::Engine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
-use gridnav::recording::Engine;
 
 pub fn cpu() -> Box<dyn Engine> {
     Box::new(CpuEngine::new())

@@ -7,10 +7,10 @@ use super::order::Samples;
 use super::width::{self, Width};
 use crate::cpu::adv_stats::{minibatch_norm, minibatch_of};
 use crate::cpu::shuffle::Shuffle;
-use crate::layout::GradParams;
+use crate::engine::layout::GradParams;
 use rayon::prelude::*;
 
-/// The kernel over its bindings ([`crate::bindings::AdvStatsBindings`], checked) at `width`.
+/// The kernel over its bindings ([`crate::engine::bindings::AdvStatsBindings`], checked) at `width`.
 pub(crate) fn run(w: Width, b: &mut [&mut [u32]]) {
     let [gradp, keys, adv_ret, adv_norm] = b else {
         unreachable!("adv_stats takes 4 bindings, as the dispatch checked")

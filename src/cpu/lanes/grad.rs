@@ -21,16 +21,16 @@
 use super::mlp::log_softmax;
 use super::order::Samples;
 use super::width::{self, LaneFn, Width};
-use crate::consts::{
-    GRAD_THREADS, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC, STAT_CRITIC_LOSS,
-    STAT_ENTROPY,
-};
 use crate::cpu::grad::{self, adv_norm, critic_terms, Gathered, GradInputs};
 use crate::cpu::math::exp;
 use crate::cpu::mlp::{grad_layers, NetLayout};
 use crate::cpu::shuffle::Shuffle;
-use crate::layout::{AgentParams, GradParams};
-use crate::shaders::ShaderDims;
+use crate::engine::consts::{
+    GRAD_THREADS, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL, STAT_CLIP_FRAC, STAT_CRITIC_LOSS,
+    STAT_ENTROPY,
+};
+use crate::engine::layout::{AgentParams, GradParams};
+use crate::engine::shaders::ShaderDims;
 
 /// Padded widths are multiples of this, so one packing serves every lane
 /// width (8 or 16) and rows start on 64-byte boundaries.
@@ -199,7 +199,7 @@ struct Scratch {
     rows: Rows,
 }
 
-/// The grad kernel over its bindings ([`crate::bindings::GradBindings`], checked) at `width`.
+/// The grad kernel over its bindings ([`crate::engine::bindings::GradBindings`], checked) at `width`.
 pub(crate) fn run_grad(w: Width, d: &ShaderDims, b: &mut [&mut [u32]]) {
     // The parameters, read whole here (binding 1), repacked once per call.
     let packed = {

@@ -9,15 +9,15 @@
 //! strided sums. Each entry's sum sees the same operands in the same order,
 //! so the bits are the twin's, and the loads are sequential and vectorise.
 
-use crate::consts::REDUCE_THREADS;
-use crate::layout::GradParams;
-use crate::shaders::ShaderDims;
+use crate::engine::consts::REDUCE_THREADS;
+use crate::engine::layout::GradParams;
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
 /// Consecutive entries of a row one task sums.
 const RUN: usize = 64;
 
-/// The kernel over buffers in the order of [`crate::bindings::GradReduceBindings`], checked.
+/// The kernel over buffers in the order of [`crate::engine::bindings::GradReduceBindings`], checked.
 pub(crate) fn run(d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [gradp, partials, grad_out] = b else {
         unreachable!("grad_reduce takes 3 bindings, as super::super::dispatch checked")

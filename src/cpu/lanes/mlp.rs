@@ -4,7 +4,7 @@
 
 use crate::cpu::math::{exp, ln};
 use crate::cpu::mlp::NetLayout;
-use crate::shaders::ShaderDims;
+use crate::engine::shaders::ShaderDims;
 
 /// The largest hidden layer.
 pub(crate) const MAX_HIDDEN: usize = 64;

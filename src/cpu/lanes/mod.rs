@@ -26,6 +26,8 @@ pub(crate) mod order;
 mod probe;
 pub mod width;
 
+pub use probe::preferred;
+
 use mlp::Trunk;
 
 use super::env::{direction, distance, distance2_fx, Env};
@@ -33,9 +35,11 @@ use super::math::exp;
 use super::mlp::critic_value;
 use super::rng::{rng_u32, unit_f32};
 use super::Shared;
-use crate::consts::{DRAW_ACTION, DRAW_TURN, FLAG_TRUNCATED, HEADINGS};
-use crate::layout::{AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition};
-use crate::shaders::ShaderDims;
+use crate::engine::consts::{DRAW_ACTION, DRAW_TURN, FLAG_TRUNCATED, HEADINGS};
+use crate::engine::layout::{
+    AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition,
+};
+use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 use width::{LaneFn, Width};
 
@@ -77,8 +81,8 @@ struct Chunk<'a> {
 }
 
 /// Runs `rollout` (with `params`) or `env_step` (with `actions`) over its
-/// bindings, at `width`. Bindings as in [`crate::bindings::RolloutBindings`]
-/// or [`crate::bindings::EnvStepBindings`], already checked.
+/// bindings, at `width`. Bindings as in [`crate::engine::bindings::RolloutBindings`]
+/// or [`crate::engine::bindings::EnvStepBindings`], already checked.
 pub(crate) fn run_rollout(width: Width, d: &ShaderDims, b: &mut [&mut [u32]]) {
     let [envp, params, env_state, maps, ep_stats, obs, transitions, last_value, range, bank, agents] =
         b

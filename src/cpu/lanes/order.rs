@@ -4,7 +4,7 @@
 
 use super::width::LaneFn;
 use crate::cpu::shuffle::Shuffle;
-use crate::layout::{agent_sample, GradParams};
+use crate::engine::layout::{agent_sample, GradParams};
 
 /// Fills `out` with the samples at positions `first..first + out.len()` of
 /// `agent`'s order.

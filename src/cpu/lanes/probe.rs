@@ -1,4 +1,4 @@
-//! The one-off probe behind [`Width::preferred`]: the two inner loops that
+//! The one-off probe behind [`preferred`]: the two inner loops that
 //! bound the CPU backend's training, timed at each width this CPU runs, the
 //! fastest kept. A 32-32 layer of the gradient's blocked product over a
 //! block of 64 samples and of the rollout's dense layer over W envs, a few
@@ -8,6 +8,36 @@ use super::grad::dense;
 use super::mlp::dense_relu;
 use super::width::{self, LaneFn, Width};
 use std::time::{Duration, Instant};
+
+/// The width the CPU backend runs: `GRIDNAV_LANES` (a [`Width::name`]'s
+/// first word: `avx512`, `avx2` or `portable`) where set and available,
+/// else the fastest of [`Width::available`] by a one-off probe, made once
+/// per process. The bits do not depend on the width, so the choice only
+/// changes the speed. The probe is needed because the widest is not
+/// always the fastest: an AVX-512 unit that runs 512-bit operations as
+/// two 256-bit halves gains nothing from 16 lanes.
+pub fn preferred() -> Width {
+    static CHOICE: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
+    *CHOICE.get_or_init(|| {
+        let available = Width::available();
+        if let Ok(want) = std::env::var("GRIDNAV_LANES") {
+            match available.iter().find(|w| w.name().split(' ').next() == Some(&want)) {
+                Some(w) => return *w,
+                None => {
+                    let names: Vec<&str> = available
+                        .iter()
+                        .filter_map(|w| w.name().split(' ').next())
+                        .collect();
+                    eprintln!(
+                        "gridnav: GRIDNAV_LANES={want} is not a width this CPU runs ({}); measuring the fastest instead",
+                        names.join(", ")
+                    );
+                }
+            }
+        }
+        fastest(&available)
+    })
+}
 
 /// The fastest of `widths` (the first one on a tie or a single width).
 pub(super) fn fastest(widths: &[Width]) -> Width {

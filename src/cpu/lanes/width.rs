@@ -52,36 +52,6 @@ impl Width {
         Width::Portable
     }
 
-    /// The width the CPU backend runs: `GRIDNAV_LANES` (a [`Width::name`]'s
-    /// first word: `avx512`, `avx2` or `portable`) where set and available,
-    /// else the fastest of [`Width::available`] by a one-off probe, made once
-    /// per process. The bits do not depend on the width, so the choice only
-    /// changes the speed. The probe is needed because the widest is not
-    /// always the fastest: an AVX-512 unit that runs 512-bit operations as
-    /// two 256-bit halves gains nothing from 16 lanes.
-    pub fn preferred() -> Width {
-        static CHOICE: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
-        *CHOICE.get_or_init(|| {
-            let available = Width::available();
-            if let Ok(want) = std::env::var("GRIDNAV_LANES") {
-                match available.iter().find(|w| w.name().split(' ').next() == Some(&want)) {
-                    Some(w) => return *w,
-                    None => {
-                        let names: Vec<&str> = available
-                            .iter()
-                            .filter_map(|w| w.name().split(' ').next())
-                            .collect();
-                        eprintln!(
-                            "gridnav: GRIDNAV_LANES={want} is not a width this CPU runs ({}); measuring the fastest instead",
-                            names.join(", ")
-                        );
-                    }
-                }
-            }
-            super::probe::fastest(&available)
-        })
-    }
-
     /// Every width this CPU runs, widest first (the tests run them all).
     pub fn available() -> Vec<Width> {
         match Width::detected() {

@@ -1,14 +1,16 @@
 //! The one config struct (TOML, `deny_unknown_fields`), its embedded default
 //! (`configs/default.toml`), `--set section.key=value` overrides and validation.
 
-use crate::consts::{GEN_FILE, GEN_MAZE, GEN_OPEN, GEN_RANDOM, GEN_ROOMS, HEADINGS};
+pub mod sweep;
+
+use crate::engine::consts::{GEN_FILE, GEN_MAZE, GEN_OPEN, GEN_RANDOM, GEN_ROOMS, HEADINGS};
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 
-pub use crate::population::{PopulationConfig, Sweep, SWEEPABLE};
+pub use crate::config::sweep::{PopulationConfig, Sweep, SWEEPABLE};
 
 /// The embedded default config, as shipped in `configs/default.toml`.
-pub const DEFAULT_TOML: &str = include_str!("../configs/default.toml");
+pub const DEFAULT_TOML: &str = include_str!("../../configs/default.toml");
 
 /// The presets built into the binary (`--preset NAME`), each a partial TOML
 /// over the default: name, file text, one-line description.
@@ -20,12 +22,12 @@ pub const PRESETS: [(&str, &str, &str); 3] = [
     ),
     (
         "paper",
-        include_str!("../configs/paper.toml"),
+        include_str!("../../configs/paper.toml"),
         "the paper's setup: one env, a2c, 8-8 nets, minibatch 256, 1000 episodes of 1000 steps",
     ),
     (
         "smoke",
-        include_str!("../configs/smoke.toml"),
+        include_str!("../../configs/smoke.toml"),
         "seconds on any backend: 8x8 map, 64 envs x 32 steps, 6 updates",
     ),
 ];
@@ -445,7 +447,7 @@ impl Config {
             "population.agents",
             pop.agents,
             1,
-            crate::shaders::MAX_AGENTS,
+            crate::engine::shaders::MAX_AGENTS,
         )?;
         if t.num_envs % pop.agents != 0 {
             bail!(
@@ -466,9 +468,9 @@ impl Config {
     }
 
     /// The values this config gives the kernels' per-agent settings.
-    pub fn agent_params(&self) -> crate::layout::AgentParams {
+    pub fn agent_params(&self) -> crate::engine::layout::AgentParams {
         let (e, t) = (&self.env, &self.train);
-        crate::layout::AgentParams {
+        crate::engine::layout::AgentParams {
             seed: t.seed,
             gamma: t.gamma,
             lambda: t.gae_lambda,
@@ -665,8 +667,8 @@ fn one_line(s: &str) -> String {
 
 impl Config {
     /// The sizes compiled into the kernels for this config.
-    pub fn shader_dims(&self) -> crate::shaders::ShaderDims {
-        crate::shaders::ShaderDims {
+    pub fn shader_dims(&self) -> crate::engine::shaders::ShaderDims {
+        crate::engine::shaders::ShaderDims {
             rays: self.env.rays,
             h1: self.agent.hidden[0],
             h2: self.agent.hidden[1],
@@ -683,7 +685,7 @@ impl Config {
     }
 
     /// The env kernels' uniform for `n_envs` envs in blocks of `envs_per_agent`.
-    pub fn env_params(&self, n_envs: u32, envs_per_agent: u32) -> crate::layout::EnvParams {
+    pub fn env_params(&self, n_envs: u32, envs_per_agent: u32) -> crate::engine::layout::EnvParams {
         let e = &self.env;
         let mut ray_dir = [[0i32; 4]; 16];
         for (r, d) in ray_dir.iter_mut().enumerate().take(e.rays as usize) {
@@ -696,7 +698,7 @@ impl Config {
                 0,
             ];
         }
-        crate::layout::EnvParams {
+        crate::engine::layout::EnvParams {
             n_envs,
             envs_per_agent,
             rollout_len: self.train.rollout_len,
@@ -729,8 +731,8 @@ impl Config {
     }
 
     /// The GAE kernels' uniform.
-    pub fn gae_params(&self) -> crate::layout::GaeParams {
-        crate::layout::GaeParams {
+    pub fn gae_params(&self) -> crate::engine::layout::GaeParams {
+        crate::engine::layout::GaeParams {
             n_envs: self.train.num_envs,
             rollout_len: self.train.rollout_len,
             envs_per_agent: self.train.num_envs / self.population.agents,

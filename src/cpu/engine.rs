@@ -3,9 +3,9 @@
 //! `rollout`, `env_step` and `grad`, which run on the lane engine
 //! ([`crate::cpu::lanes`]): the same bits, W envs at a time.
 
-use crate::contract::Ledger;
 use crate::cpu::lanes::width::Width;
-use crate::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step};
+use crate::engine::contract::Ledger;
+use crate::engine::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step};
 use anyhow::Context;
 
 /// Serves kernels of any size: each dispatch names its own `ShaderDims`.
@@ -23,12 +23,12 @@ pub struct CpuEngine {
 
 impl Default for CpuEngine {
     fn default() -> Self {
-        Self::with_lanes(Some(Width::preferred()))
+        Self::with_lanes(Some(crate::cpu::lanes::preferred()))
     }
 }
 
 impl CpuEngine {
-    /// The lane engine at the width that runs fastest here ([`Width::preferred`]).
+    /// The lane engine at the width that runs fastest here ([`crate::cpu::lanes::preferred`]).
     pub fn new() -> Self {
         Self::default()
     }

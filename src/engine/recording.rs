@@ -1,22 +1,13 @@
 //! An update recorded as a plain list of steps (upload, dispatch, download)
 //! that either backend runs: [`crate::gpu::GpuEngine`] on a wgpu device, or
-//! [`crate::cpu_engine::CpuEngine`] on the CPU twins.
+//! [`crate::cpu::engine::CpuEngine`] on the CPU twins.
 
-use crate::bindings::KernelCall;
-use crate::shaders::{Kernel, ShaderDims};
+use crate::engine::bindings::KernelCall;
+use crate::engine::shaders::{Kernel, ShaderDims};
 use anyhow::{bail, Context};
 use bytemuck::Pod;
 
-/// A buffer owned by an engine.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct BufferId(pub(crate) usize);
-
-/// What a buffer is bound as.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BufferKind {
-    Uniform,
-    Storage,
-}
+pub use super::buffer::{BufferId, BufferKind};
 
 #[derive(Clone, Debug)]
 pub enum Step {
@@ -121,7 +112,7 @@ impl Recording {
     }
 
     /// Runs a kernel, built for `dims`, over `workgroups` workgroups on the
-    /// buffers of its bindings struct (`crate::bindings`).
+    /// buffers of its bindings struct (`crate::engine::bindings`).
     pub fn dispatch(&mut self, dims: &ShaderDims, workgroups: u32, call: impl Into<KernelCall>) {
         let call = call.into();
         self.steps.push(Step::Dispatch {
@@ -151,7 +142,7 @@ impl Recording {
 /// A backend that owns buffers and runs recordings. One engine serves
 /// kernels of any [`ShaderDims`]: each dispatch names its own, and pipelines
 /// are built on first use and kept per (kernel, dims). `run` checks every
-/// step against [`crate::contract`] before any runs, and fails rather than
+/// step against [`crate::engine::contract`] before any runs, and fails rather than
 /// run a dispatch outside its buffers.
 pub trait Engine {
     /// A zeroed buffer of `bytes` bytes (rounded up to a multiple of 16).

@@ -1,10 +1,10 @@
 //! Opening an engine for a request: a wgpu adapter when there is one, the CPU
 //! backend when asked or when there is none.
 
-use crate::cpu_engine::CpuEngine;
+use crate::cpu::engine::CpuEngine;
+use crate::engine::recording::Engine;
 use crate::gpu::adapter::{self, AdapterRequest};
 use crate::gpu::GpuEngine;
-use crate::recording::Engine;
 
 pub struct Opened {
     pub engine: Box<dyn Engine>,

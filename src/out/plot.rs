@@ -41,7 +41,7 @@ pub struct CurvePoint {
 const WIDTH: u32 = 1200;
 const HEIGHT: u32 = 450;
 const FONT: &str = "sans-serif";
-static DEJAVU_SANS: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 /// Colour-blind-friendly qualitative palette (Okabe–Ito, without yellow,
 /// which vanishes on white).

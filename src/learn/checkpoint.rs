@@ -7,10 +7,10 @@
 //! the resolved config, the update index, Adam's step and the episode
 //! statistics carried between updates.
 
-use crate::adam::Adam;
 use crate::config::Config;
-use crate::layout::EnvState;
-use crate::model::tensors;
+use crate::engine::layout::EnvState;
+use crate::learn::adam::Adam;
+use crate::learn::model::tensors;
 use anyhow::{bail, Context};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::HashMap;
@@ -32,7 +32,7 @@ pub struct Checkpoint {
     pub episodes: u64,
     /// The last mean return, targets and collisions per episode (repeated while no episode ends).
     pub last_episode_stats: [Option<f64>; 3],
-    /// The agent's parameters (layout of [`crate::model::tensors`]).
+    /// The agent's parameters (layout of [`crate::learn::model::tensors`]).
     pub params: Vec<f32>,
     /// Adam's moments and step.
     pub adam: Adam,
@@ -42,7 +42,7 @@ pub struct Checkpoint {
     pub maps: Vec<u32>,
     /// `[file_maps][map_words]` the map file's maps the run trained on (empty unless env.map = "file").
     pub bank: Vec<u32>,
-    /// The engine that wrote it, as [`crate::recording::Engine::results_id`]
+    /// The engine that wrote it, as [`crate::engine::recording::Engine::results_id`]
     /// (bit-identical resumes need the same one).
     pub engine: String,
     /// Why this agent of a population stopped learning, when it did (its
@@ -235,7 +235,7 @@ impl Checkpoint {
 
     /// Writes the checkpoint atomically: the old file stays whole if this fails.
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        crate::atomic::write_bytes(path, &self.to_bytes()?)
+        crate::out::atomic::write_bytes(path, &self.to_bytes()?)
     }
 
     /// Fails unless the checkpoint's network is the one `cfg` describes.

@@ -4,21 +4,21 @@
 //! run on either engine. An update works on a copy of what it changes and
 //! keeps it only when it succeeds.
 
-use crate::adam::{annealed_lr, clip_grad_norm, Adam};
-use crate::bindings::*;
-use crate::checkpoint::Checkpoint;
 use crate::config::{Algo, Config, GaeKernel, Sizes};
-use crate::consts::{
+use crate::cpu::shuffle::epoch_key;
+use crate::dist::{shard_stream, Local, Shards, Transport};
+use crate::engine::bindings::*;
+use crate::engine::consts::{
     ENV_THREADS, EV_GROUPS, LOSS_A2C, LOSS_PPO, N_STATS, STAT_ACTOR_LOSS, STAT_APPROX_KL,
     STAT_CLIP_FRAC, STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
-use crate::cpu::shuffle::epoch_key;
-use crate::dist::{shard_stream, Local, Shards, Transport};
-use crate::layout::*;
-use crate::metrics::Metrics;
-use crate::model::init_params;
-use crate::recording::{BufferId, BufferKind, DownloadId, Downloads, Engine, Recording};
-use crate::shaders::ShaderDims;
+use crate::engine::layout::*;
+use crate::engine::recording::{BufferId, BufferKind, DownloadId, Downloads, Engine, Recording};
+use crate::engine::shaders::ShaderDims;
+use crate::learn::adam::{annealed_lr, clip_grad_norm, Adam};
+use crate::learn::checkpoint::Checkpoint;
+use crate::learn::model::init_params;
+use crate::out::metrics::Metrics;
 use anyhow::{bail, Context};
 use std::borrow::Cow;
 use std::time::Instant;
@@ -233,12 +233,12 @@ pub struct UpdateTiming {
 impl Trainer {
     /// Sets up buffers, initial parameters and every env on `engine`.
     pub fn new(cfg: Config, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
-        let bank = crate::mapfile::load(&cfg)?;
+        let bank = crate::env::map_file::load(&cfg)?;
         Self::with_map_bank(cfg, engine, bank)
     }
 
     /// [`Trainer::new`] with the map file's maps already read
-    /// ([`crate::mapfile::load`]; empty unless `env.map = "file"`).
+    /// ([`crate::env::map_file::load`]; empty unless `env.map = "file"`).
     pub fn with_map_bank(
         cfg: Config,
         engine: Box<dyn Engine>,
@@ -430,7 +430,7 @@ impl Trainer {
             dims.agents = s.local;
         }
         let k_agents = dims.agents as u64;
-        crate::contract::check_dims(&dims)?;
+        crate::engine::contract::check_dims(&dims)?;
         let mw = dims.map_words() as usize;
         if bank.len() % mw != 0 || (cfg.env.map == crate::config::MapKind::File) == bank.is_empty()
         {
@@ -502,12 +502,14 @@ impl Trainer {
             bank: storage(
                 e,
                 "map_bank",
-                crate::kernels::bank_words(&bank).len() as u64 * 4,
+                crate::engine::kernels::bank_words(&bank).len() as u64 * 4,
             )?,
             ranges: Vec::new(),
         };
-        let step_ranges =
-            crate::shaders::step_ranges(t.rollout_len, dims.rollout_chunk(&cfg.env_params(1, 1)));
+        let step_ranges = crate::engine::shaders::step_ranges(
+            t.rollout_len,
+            dims.rollout_chunk(&cfg.env_params(1, 1)),
+        );
         for _ in &step_ranges {
             b.ranges.push(uniform(
                 &mut *engine,
@@ -559,7 +561,7 @@ impl Trainer {
         envp.file_maps = bank.len() as u32 / dims.map_words();
         rec.upload(b.envp, &[envp]);
         rec.upload(b.agents, &agent_params);
-        rec.upload(b.bank, crate::kernels::bank_words(&bank));
+        rec.upload(b.bank, crate::engine::kernels::bank_words(&bank));
         rec.upload(b.gaep, &[gaep]);
         for (id, r) in b.ranges.iter().zip(&step_ranges) {
             rec.upload(*id, &[*r]);
@@ -590,7 +592,7 @@ impl Trainer {
     }
 
     /// Every agent's parameters, `[K][agent_params]` (layout of one agent in
-    /// [`crate::model::tensors`]).
+    /// [`crate::learn::model::tensors`]).
     pub fn params(&self) -> &[f32] {
         &self.params
     }
@@ -704,7 +706,7 @@ impl Trainer {
             .and_then(|learned| self.metrics(update, start, reads, learned, &mut staged))
             .and_then(|done| {
                 if let Some(s) = &mut self.shards {
-                    s.check_synced(update, &staged.params, &staged.states[0].adam)?;
+                    s.check_synced(update, &staged.params, &staged.states[0].adam.state_bytes())?;
                 }
                 if let Some(s) = self
                     .shards

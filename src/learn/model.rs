@@ -4,7 +4,7 @@
 //! initialisation rules.
 
 use crate::config::Init;
-use crate::shaders::ShaderDims;
+use crate::engine::shaders::ShaderDims;
 
 /// One tensor of the parameter vector.
 #[derive(Clone, Debug, PartialEq)]

@@ -1,13 +1,13 @@
 //! A run's directory: `config.toml` (resolved), `metrics.csv` and
 //! `metrics.jsonl` (one row per update, appended and flushed as each update
-//! ends), TensorBoard's `events.out.tfevents.*` ([`crate::tensorboard`]),
+//! ends), TensorBoard's `events.out.tfevents.*` ([`crate::out::tensorboard`]),
 //! `curve.png`, `summary.json` and `checkpoints/update-NNNNNN.safetensors`.
 //! A population's directory has the same files for the population as a whole
 //! (metrics are the mean over its agents) and one such directory per agent in
 //! `agents/agent-NNNN`, holding that agent's config, metrics and checkpoints.
 
 use crate::config::Config;
-use crate::metrics::Metrics;
+use crate::out::metrics::Metrics;
 use crate::run::summary::RunSummary;
 use anyhow::{bail, Context};
 use std::io::Write;
@@ -63,7 +63,7 @@ impl RunDir {
     }
 
     pub fn write_config(&self, cfg: &Config) -> anyhow::Result<()> {
-        crate::atomic::write_bytes(&self.path.join("config.toml"), cfg.to_toml().as_bytes())
+        crate::out::atomic::write_bytes(&self.path.join("config.toml"), cfg.to_toml().as_bytes())
     }
 
     pub fn checkpoint_path(&self, update: u32) -> PathBuf {
@@ -198,7 +198,7 @@ impl RunDir {
                     kept.push('\n');
                 }
             }
-            crate::atomic::write_bytes(path, kept.as_bytes())?;
+            crate::out::atomic::write_bytes(path, kept.as_bytes())?;
         }
         let open = |p: &Path| {
             std::fs::OpenOptions::new()

@@ -4,11 +4,11 @@
 //! The uniforms the sampled actions are drawn at are the caller's, so a host
 //! stream gives the same actions on every engine.
 
-use crate::bindings::ActBindings;
-use crate::consts::ENV_THREADS;
-use crate::layout::ActParams;
-use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::ShaderDims;
+use crate::engine::bindings::ActBindings;
+use crate::engine::consts::ENV_THREADS;
+use crate::engine::layout::ActParams;
+use crate::engine::recording::{BufferId, BufferKind, Engine, Recording};
+use crate::engine::shaders::ShaderDims;
 use anyhow::{bail, Context};
 
 /// One batch's actions and their log-probabilities.
@@ -40,7 +40,7 @@ impl<E: Engine + ?Sized> Actor<E> {
     /// The actor of `params` (one agent's actor then critic, laid out for
     /// `dims`) on `engine`.
     pub fn new(dims: ShaderDims, params: &[f32], mut engine: Box<E>) -> anyhow::Result<Self> {
-        crate::contract::check_dims(&dims)?;
+        crate::engine::contract::check_dims(&dims)?;
         if dims.agents != 1 {
             bail!("an actor is one agent's, not {}", dims.agents);
         }
@@ -166,7 +166,7 @@ pub fn act_on_host(
     uniforms: &[f32],
     greedy: bool,
 ) -> anyhow::Result<Acted> {
-    crate::contract::check_dims(dims)?;
+    crate::engine::contract::check_dims(dims)?;
     if params.len() != dims.agent_params() as usize {
         bail!(
             "{} parameters for a network of {}",

@@ -3,8 +3,8 @@
 //! each kernel). [`KernelCall::buffers`] is the one place a struct turns into
 //! the positional list an engine binds. Shapes: K agents, N envs, T steps.
 
-use crate::recording::BufferId;
-use crate::shaders::Kernel;
+use super::buffer::BufferId;
+use crate::engine::shaders::Kernel;
 
 macro_rules! kernel_bindings {
     ($(#[$meta:meta])* $name:ident { $($(#[$fmeta:meta])* $field:ident,)+ }) => {

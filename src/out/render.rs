@@ -13,7 +13,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, ensure, Context, Result};
 use plotters::prelude::*;
 
-use crate::plot::{ensure_font, write_atomic, write_png_rgb};
+use crate::out::plot::{ensure_font, write_atomic, write_png_rgb};
 
 /// One episode on one map, cell coordinates with (0,0) the lower-left cell, +y up.
 pub struct EpisodeTrace {
@@ -748,7 +748,7 @@ fn write_frame<W: std::io::Write>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plot::tests::decode_png;
+    use crate::out::plot::tests::decode_png;
     use std::fs::{self, File};
     use std::io::BufReader;
     use std::path::PathBuf;

@@ -29,6 +29,15 @@ impl Adam {
         }
     }
 
+    /// The state as bytes (moments, then the step count), for checks that
+    /// ranks agree.
+    pub fn state_bytes(&self) -> Vec<u8> {
+        let mut bytes: Vec<u8> = bytemuck::cast_slice(&self.m).to_vec();
+        bytes.extend_from_slice(bytemuck::cast_slice(&self.v));
+        bytes.extend_from_slice(&self.step.to_le_bytes());
+        bytes
+    }
+
     /// One step of `params -= lr * m_hat / (sqrt(v_hat) + eps)` in PyTorch's operation order.
     pub fn step(&mut self, params: &mut [f32], grad: &[f32], lr: f64) {
         assert_eq!(params.len(), grad.len());

@@ -1,5 +1,5 @@
 //! The constants the kernels and the host share, defined here and nowhere
-//! else: the WGSL prelude ([`crate::shaders::ShaderDims::prelude`]) emits
+//! else: the WGSL prelude ([`crate::engine::shaders::ShaderDims::prelude`]) emits
 //! every one of them as a `const NAME: u32`, so no shader defines its own
 //! copy (tests/shaders.rs keeps it that way) and the CPU twins, the config
 //! and the trainer import them from here.
@@ -63,7 +63,7 @@ shared_consts! {
     /// With `env.min_reachable` > 0: maps drawn at most (kept only with a
     /// target and the start region) before the generator gives an open map,
     /// the bound that keeps a reset within the loop budget
-    /// ([`crate::shaders::ShaderDims::reset_iterations`]).
+    /// ([`crate::engine::shaders::ShaderDims::reset_iterations`]).
     REACH_ATTEMPTS: u32 = 8;
 
     // Draw numbers of the env random stream: the high byte names what a draw is for.

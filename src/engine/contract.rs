@@ -8,17 +8,17 @@
 //! the same checks, so a recording that breaks them fails the same way on both,
 //! and before any of its steps ran.
 
-use crate::consts::ENV_THREADS;
-use crate::layout::*;
-use crate::recording::{BufferId, BufferKind, Recording, Step};
-use crate::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
+use crate::engine::consts::ENV_THREADS;
+use crate::engine::layout::*;
+use crate::engine::recording::{BufferId, BufferKind, Recording, Step};
+use crate::engine::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
 use anyhow::{bail, Context};
 use bytemuck::Pod;
 use std::collections::HashMap;
 use std::mem::size_of;
 
 /// Workgroups of the explained-variance partial sums per agent (ev_partials.wgsl EV_GROUPS).
-const EV_GROUPS: u64 = crate::consts::EV_GROUPS as u64;
+const EV_GROUPS: u64 = crate::engine::consts::EV_GROUPS as u64;
 
 /// Fails unless the kernels can be built for `d`: the sizes the config allows.
 pub fn check_dims(d: &ShaderDims) -> anyhow::Result<()> {
@@ -77,7 +77,7 @@ impl Bound<'_> {
 
 /// The binding names of `kernel`, as the WGSL declares them, in `@binding` order.
 fn binding_name(kernel: Kernel, i: usize) -> &'static str {
-    crate::bindings::names(kernel)
+    crate::engine::bindings::names(kernel)
         .get(i)
         .copied()
         .unwrap_or("?")

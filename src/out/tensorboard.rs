@@ -22,7 +22,7 @@
 //! same steps: TensorBoard only drops such points on a `SessionLog.START`
 //! event, and not in every loader.
 
-use crate::metrics::Metrics;
+use crate::out::metrics::Metrics;
 use anyhow::{bail, Context};
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -3,13 +3,13 @@
 //! offset), runs `max_steps` steps through the same rollout kernel as
 //! training, and reports that one episode.
 
-use crate::bindings::{EnvResetBindings, RolloutBindings};
 use crate::config::Config;
-use crate::consts::ENV_THREADS;
-use crate::kernels::Scratch;
-use crate::layout::*;
-use crate::recording::{BufferId, BufferKind, Engine};
-use crate::shaders::{step_ranges, ShaderDims};
+use crate::engine::bindings::{EnvResetBindings, RolloutBindings};
+use crate::engine::consts::ENV_THREADS;
+use crate::engine::kernels::Scratch;
+use crate::engine::layout::*;
+use crate::engine::recording::{BufferId, BufferKind, Engine};
+use crate::engine::shaders::{step_ranges, ShaderDims};
 use anyhow::{bail, Context};
 
 /// Episodes run side by side. Fixed, so that episode i gets the same seed
@@ -102,7 +102,7 @@ pub fn run_episodes(
         agents: 1,
         ..cfg.shader_dims()
     };
-    crate::contract::check_dims(&dims)?;
+    crate::engine::contract::check_dims(&dims)?;
     if params.len() != dims.agent_params() as usize {
         bail!(
             "{} parameters for the network of the config, which has {}",
@@ -129,7 +129,7 @@ pub fn run_episodes(
     }
     let bank = match &opts.bank {
         Some(b) => b.clone(),
-        None => crate::mapfile::load(cfg)?,
+        None => crate::env::map_file::load(cfg)?,
     };
     if bank.len() % dims.map_words() as usize != 0 {
         bail!(
@@ -179,7 +179,7 @@ pub fn run_episodes(
     let bank_buf = bufs.buffer(
         "map_bank",
         BufferKind::Storage,
-        crate::kernels::bank_words(&bank),
+        crate::engine::kernels::bank_words(&bank),
     )?;
     let mut episodes = Vec::with_capacity(opts.episodes as usize);
     let mut traces = Vec::new();

@@ -12,10 +12,10 @@
 //! defaults or in the learning code shows as a change in them.
 
 use crate::config::Config;
-use crate::metrics::Metrics;
-use crate::plot::{quartile_bands_png, QuartileBand};
+use crate::out::metrics::Metrics;
+use crate::out::plot::{quartile_bands_png, QuartileBand};
+use crate::run::dir::RunDir;
 use crate::run::sweep_values;
-use crate::run_dir::RunDir;
 use anyhow::{bail, Context};
 use serde::Serialize;
 use std::path::Path;

@@ -3,11 +3,11 @@
 //! against the CPU twins. Every call makes its buffers, runs one recording
 //! and frees them.
 
-use crate::bindings::*;
-use crate::consts::ENV_THREADS;
-use crate::layout::*;
-use crate::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
-use crate::shaders::{step_ranges, ShaderDims};
+use crate::engine::bindings::*;
+use crate::engine::consts::ENV_THREADS;
+use crate::engine::layout::*;
+use crate::engine::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
+use crate::engine::shaders::{step_ranges, ShaderDims};
 use anyhow::Context;
 use bytemuck::Pod;
 
@@ -87,7 +87,7 @@ impl Drop for Scratch<'_> {
 pub struct Envs {
     pub states: Vec<EnvState>,
     pub maps: Vec<u32>,
-    /// `[file_maps][map_words]` the map file's maps (`crate::mapfile`), empty for other generators.
+    /// `[file_maps][map_words]` the map file's maps (`crate::env::map_file`), empty for other generators.
     pub bank: Vec<u32>,
 }
 
@@ -110,7 +110,7 @@ fn check_agents(
     agents: &[AgentParams],
     bank: &[u32],
 ) -> anyhow::Result<()> {
-    crate::contract::check_dims(d)?;
+    crate::engine::contract::check_dims(d)?;
     let mw = d.map_words() as usize;
     if bank.len() % mw != 0 || bank.len() / mw < p.file_maps as usize {
         anyhow::bail!(
@@ -340,7 +340,7 @@ pub fn gae(
     last_value: &[f32],
 ) -> anyhow::Result<Vec<[f32; 2]>> {
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
-    crate::contract::check_dims(d)?;
+    crate::engine::contract::check_dims(d)?;
     if p.envs_per_agent == 0
         || agents.len() * p.envs_per_agent as usize != n
         || agents.len() != d.agents as usize
@@ -443,7 +443,7 @@ pub fn grad(
     b: &GradBatch,
     adv_norm: &[[f32; 2]],
 ) -> anyhow::Result<Vec<f32>> {
-    crate::contract::check_dims(d)?;
+    crate::engine::contract::check_dims(d)?;
     if p.agents != d.agents
         || b.agents.len() != d.agents as usize
         || b.params.len() != (d.agents * d.agent_params()) as usize

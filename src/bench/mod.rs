@@ -7,12 +7,14 @@
 //! work (uploads, submits, readbacks) and the host's (Adam, clipping, shuffles).
 //! Inputs are seeded, so two runs measure the same work.
 
+pub mod learning;
+
 use crate::config::Config;
-use crate::kernels;
-use crate::model::{init_params, HostRng};
-use crate::recording::{Engine, Profile};
-use crate::shaders::Kernel;
-use crate::trainer::Trainer;
+use crate::engine::kernels;
+use crate::engine::recording::{Engine, Profile};
+use crate::engine::shaders::Kernel;
+use crate::learn::model::{init_params, HostRng};
+use crate::learn::trainer::Trainer;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -109,7 +111,7 @@ pub struct OneThread {
 
 /// env_step and rollout rates of the CPU backend on one thread at N = `n`.
 pub fn measure_one_thread(o: &BenchOptions, n: u32) -> anyhow::Result<OneThread> {
-    let mut engine = crate::cpu_engine::CpuEngine::with_threads(1)?;
+    let mut engine = crate::cpu::engine::CpuEngine::with_threads(1)?;
     let (env, rollout) = kernel_rates(&mut engine, o, n)?;
     Ok(OneThread {
         env_steps_per_s: env,
@@ -129,7 +131,7 @@ fn kernel_rates(
     let mut rng = HostRng::new(7, 0xBE7C);
     let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
     let params = init_params(&d, cfg.agent.init, 1);
-    let bank = crate::mapfile::load(&cfg)?;
+    let bank = crate::env::map_file::load(&cfg)?;
     let mut p = cfg.env_params(n, n);
     p.file_maps = bank.len() as u32 / d.map_words();
     let agents = [cfg.agent_params()];
@@ -193,7 +195,7 @@ pub fn measure(
     let mut rng = HostRng::new(7, 0xBE7C);
     let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
     let params = init_params(&d, cfg.agent.init, 1);
-    let bank = crate::mapfile::load(&cfg)?;
+    let bank = crate::env::map_file::load(&cfg)?;
     let mut p = p;
     p.file_maps = bank.len() as u32 / d.map_words();
     let agents = [cfg.agent_params()];
@@ -208,7 +210,7 @@ pub fn measure(
         Ok(())
     })?;
     let r = last.expect("at least one rollout");
-    let gp = crate::layout::GaeParams {
+    let gp = crate::engine::layout::GaeParams {
         n_envs: n,
         envs_per_agent: n,
         ..cfg.gae_params()
@@ -236,7 +238,7 @@ pub fn measure(
         bytes_per_env: None,
         one_thread: None,
     };
-    if n > o.max_train_envs || crate::trainer::check_fits(&cfg, &*engine).is_err() {
+    if n > o.max_train_envs || crate::learn::trainer::check_fits(&cfg, &*engine).is_err() {
         return Ok((point, engine));
     }
 
@@ -313,7 +315,7 @@ pub struct Flops {
 }
 
 impl Flops {
-    pub fn of(d: &crate::shaders::ShaderDims) -> Flops {
+    pub fn of(d: &crate::engine::shaders::ShaderDims) -> Flops {
         let (od, n1, n2, na) = d.net_sizes();
         let (od, n1, n2, na) = (od as f64, n1 as f64, n2 as f64, na as f64);
         let weights = |heads: f64| od * n1 + n1 * n2 + n2 * heads;
@@ -335,7 +337,7 @@ pub struct Machine {
     pub cpu: String,
     /// Hardware threads the CPU backend runs on.
     pub threads: usize,
-    /// The lane width the CPU backend runs ([`crate::cpu::lanes::width::Width::preferred`]).
+    /// The lane width the CPU backend runs ([`crate::cpu::lanes::preferred`]).
     pub lanes: String,
     /// f32 lanes of one vector operation at that width.
     pub lanes_f32: usize,
@@ -350,7 +352,6 @@ pub struct Machine {
 
 impl Machine {
     pub fn probe() -> Machine {
-        use crate::cpu::lanes::width::Width;
         let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
         let field = |name: &str| {
             info.lines()
@@ -359,7 +360,7 @@ impl Machine {
                 .map(|v| v.trim().to_string())
         };
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let w = Width::preferred();
+        let w = crate::cpu::lanes::preferred();
         let fma = cpu_has_fma();
         let ghz = field("cpu MHz")
             .and_then(|v| v.parse::<f64>().ok())

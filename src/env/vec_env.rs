@@ -11,7 +11,7 @@
 //! it ([`VecEnv::reset_envs`], or the reset mask of [`VecEnv::step`]). A
 //! reset is the kernel's own auto-reset, run by its CPU twin on the host's
 //! copy of the envs, so the trajectories are those of
-//! [`crate::kernels::env_step`] with the same seed, episode after episode.
+//! [`crate::engine::kernels::env_step`] with the same seed, episode after episode.
 //!
 //! The env states stay on the engine: the host counts each env's steps
 //! itself, and reads the states back only at a step that ends an episode
@@ -20,13 +20,13 @@
 //! the observation *before* the step, on a copy of the states whose own
 //! step is thrown away.
 
-use crate::bindings::{EnvResetBindings, EnvStepBindings};
 use crate::config::Config;
-use crate::consts::ENV_THREADS;
 use crate::cpu::env::Env;
-use crate::layout::*;
-use crate::recording::{BufferId, BufferKind, Engine, Recording};
-use crate::shaders::ShaderDims;
+use crate::engine::bindings::{EnvResetBindings, EnvStepBindings};
+use crate::engine::consts::ENV_THREADS;
+use crate::engine::layout::*;
+use crate::engine::recording::{BufferId, BufferKind, Engine, Recording};
+use crate::engine::shaders::ShaderDims;
 use anyhow::{bail, Context};
 
 /// One episode that ended at a step.
@@ -131,7 +131,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         }
         let mut dims = cfg.shader_dims();
         dims.agents = 1;
-        let bank = crate::mapfile::load(cfg)?;
+        let bank = crate::env::map_file::load(cfg)?;
         let mut envp = cfg.env_params(num_envs, num_envs);
         envp.rollout_len = 1;
         envp.max_steps = u32::MAX;
@@ -187,7 +187,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             bank: storage(
                 e,
                 "map_bank",
-                crate::kernels::bank_words(&bank).len() as u64 * 4,
+                crate::engine::kernels::bank_words(&bank).len() as u64 * 4,
             )?,
         };
         let mut rec = Recording::default();
@@ -201,7 +201,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             };
             rec.upload(range, &[one]);
         }
-        rec.upload(b.bank, crate::kernels::bank_words(&bank));
+        rec.upload(b.bank, crate::engine::kernels::bank_words(&bank));
         engine.run(&rec).context("setting up the envs")?;
         Ok(VecEnv {
             engine,
@@ -258,7 +258,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     }
 
     /// Starts every env's first episode from `seed` (as
-    /// [`crate::kernels::env_reset`] does, but at step 0 and counted) and
+    /// [`crate::engine::kernels::env_reset`] does, but at step 0 and counted) and
     /// returns the first observations.
     pub fn reset(&mut self, seed: u32) -> anyhow::Result<Vec<f32>> {
         self.agent.seed = seed;
