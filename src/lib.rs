@@ -12,6 +12,7 @@
 //!
 //! | layer | owns |
 //! | --- | --- |
+//! | [`error`] | the one [`Error`] type and its classes |
 //! | [`engine`] | the engine trait, recordings, kernel bindings and contracts, shader dims |
 //! | [`config`] | every setting, presets, sweeps, validation |
 //! | [`cpu`], [`gpu`] | the two engines: CPU twins and lanes; wgpu |
@@ -29,8 +30,11 @@ pub mod cpu;
 pub mod device;
 pub mod dist;
 pub mod engine;
+pub mod error;
 pub mod env;
 pub mod gpu;
 pub mod learn;
 pub mod out;
 pub mod run;
+
+pub use error::{Error, ErrorKind, Result};

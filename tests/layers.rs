@@ -11,19 +11,20 @@ use std::path::Path;
 /// Each layer and its level: a layer may import only layers of lower level,
 /// so layers of one level are independent of each other.
 const LAYERS: &[(&str, u32)] = &[
-    ("engine", 0),
-    ("config", 1),
-    ("cpu", 2),
-    ("gpu", 2),
-    ("device", 3),
-    ("env", 3),
-    ("out", 3),
-    ("dist", 4),
-    ("learn", 5),
-    ("run", 6),
-    ("bench", 7),
+    ("error", 0),
+    ("engine", 1),
+    ("config", 2),
+    ("cpu", 3),
+    ("gpu", 3),
+    ("device", 4),
+    ("env", 4),
+    ("out", 4),
+    ("dist", 5),
+    ("learn", 6),
+    ("run", 7),
+    ("bench", 8),
     // The binary: `src/main.rs` and `src/cli/`.
-    ("bin", 8),
+    ("bin", 9),
 ];
 
 /// A module path, `engine::recording` or `bin::cli::train`; "" is the library root.
