@@ -194,3 +194,11 @@ macro_rules! ensure {
         }
     };
 }
+
+/// While modules move from `anyhow` to [`Error`]: an untyped error is a
+/// failure. Removed with the last `anyhow` use.
+impl From<anyhow::Error> for Error {
+    fn from(e: anyhow::Error) -> Self {
+        Error::Failed(format!("{e:#}"))
+    }
+}
