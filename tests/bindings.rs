@@ -41,15 +41,14 @@ fn every_bindings_struct_matches_its_wgsl() {
                 })
                 .collect();
             declared.sort();
-            let names = bindings::names(kernel);
+            let names: Vec<&str> = bindings::table(kernel).iter().map(|s| s.name).collect();
             assert_eq!(
                 declared.len(),
                 names.len(),
                 "{}: bindings declared vs struct fields",
                 kernel.name()
             );
-            assert_eq!(names.len(), kernel.bindings().len(), "{}", kernel.name());
-            for (i, ((group, binding, name), field)) in declared.iter().zip(names).enumerate() {
+            for (i, ((group, binding, name), field)) in declared.iter().zip(&names).enumerate() {
                 assert_eq!(*group, 0, "{}: {name} in group {group}", kernel.name());
                 assert_eq!(
                     *binding as usize,

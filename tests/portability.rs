@@ -7,10 +7,11 @@
 mod common;
 
 use gridnav::cpu::engine::CpuEngine;
+use gridnav::engine::bindings::{self, Binding};
 use gridnav::engine::recording::{
     split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording,
 };
-use gridnav::engine::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
+use gridnav::engine::shaders::{Kernel, ShaderDims, MAX_AGENTS};
 use naga::back::{glsl, hlsl, msl, spv};
 use naga::proc::{BoundsCheckPolicies, BoundsCheckPolicy};
 use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
@@ -43,9 +44,9 @@ fn parse(kernel: Kernel, d: &ShaderDims) -> Result<(naga::Module, ModuleInfo), S
 }
 
 /// The resource bindings the engine's bind group layout provides: group 0,
-/// one per entry of `Kernel::bindings`.
+/// one per entry of `bindings::table`.
 fn engine_bindings(kernel: Kernel) -> Vec<ResourceBinding> {
-    (0..kernel.bindings().len() as u32)
+    (0..bindings::table(kernel).len() as u32)
         .map(|binding| ResourceBinding { group: 0, binding })
         .collect()
 }
@@ -70,7 +71,9 @@ fn translate(
     };
     let mutable = |rb: &ResourceBinding| {
         matches!(
-            kernel.bindings().get(rb.binding as usize),
+            bindings::table(kernel)
+                .get(rb.binding as usize)
+                .map(|s| s.binding),
             Some(Binding::ReadWrite)
         )
     };
@@ -265,10 +268,9 @@ fn a_binding_the_engine_does_not_provide_fails_translation() {
 
 /// Storage and uniform buffers one kernel binds at `d`.
 fn buffers_per_stage(kernel: Kernel, d: &ShaderDims) -> (u32, u32) {
-    kernel
-        .bindings()
+    bindings::table(kernel)
         .iter()
-        .fold((0, 0), |(storage, uniform), b| match b {
+        .fold((0, 0), |(storage, uniform), s| match s.binding {
             Binding::Uniform => (storage, uniform + 1),
             Binding::ReadOnly | Binding::ReadWrite => (storage + 1, uniform),
             Binding::Params if d.params_in_uniform() => (storage, uniform + 1),
@@ -309,7 +311,7 @@ fn kernels_stay_within_webgpu_default_limits() {
                 uniform <= webgpu.max_uniform_buffers_per_shader_stage,
                 "{what}: {uniform} uniform buffers"
             );
-            assert!(kernel.bindings().len() as u32 <= webgpu.max_bindings_per_bind_group);
+            assert!(bindings::table(kernel).len() as u32 <= webgpu.max_bindings_per_bind_group);
 
             let (module, _) = parse(kernel, &d).unwrap_or_else(|e| panic!("{what}: {e}"));
             // Every uniform, the parameters and the agents' settings included, as naga lays it out.
@@ -462,10 +464,11 @@ impl Engine for WebGpuDefaults {
                 "{}: {storage} storage and {uniform} uniform buffers",
                 kernel.name()
             );
-            for (i, (id, binding)) in bindings.iter().zip(kernel.bindings()).enumerate() {
+            let table = bindings::table(*kernel);
+            for (i, (id, slot)) in bindings.iter().zip(table).enumerate() {
                 let bytes = self.buffers[id];
                 // As the engine binds it: the parameters are a uniform while they fit one.
-                let max = match binding {
+                let max = match slot.binding {
                     Binding::Uniform => l.max_uniform_buffer_binding_size,
                     Binding::Params if dims.params_in_uniform() => {
                         l.max_uniform_buffer_binding_size

@@ -4,8 +4,9 @@
 
 mod common;
 
+use gridnav::engine::bindings::{self, Binding};
 use gridnav::engine::layout::*;
-use gridnav::engine::shaders::{Binding, Kernel, ShaderDims};
+use gridnav::engine::shaders::{Kernel, ShaderDims};
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 
 fn parse(kernel: Kernel, d: &ShaderDims) -> naga::Module {
@@ -46,14 +47,14 @@ fn every_kernel_validates() {
                 .count();
             assert_eq!(
                 n_bindings,
-                kernel.bindings().len(),
+                bindings::table(kernel).len(),
                 "{} binding count",
                 kernel.name()
             );
             // Each binding is declared as the engines bind it.
             for (_, g) in module.global_variables.iter() {
                 let Some(rb) = &g.binding else { continue };
-                let want = match kernel.bindings()[rb.binding as usize] {
+                let want = match bindings::table(kernel)[rb.binding as usize].binding {
                     Binding::Params if d.params_in_uniform() => Binding::Uniform,
                     Binding::Params => Binding::ReadOnly,
                     b => b,

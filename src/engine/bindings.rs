@@ -1,22 +1,74 @@
-//! One struct of buffers per kernel, fields named and ordered as the WGSL's
-//! `@binding` declarations (tests/bindings.rs holds them to naga's parse of
-//! each kernel). [`KernelCall::buffers`] is the one place a struct turns into
-//! the positional list an engine binds. Shapes: K agents, N envs, T steps.
+//! Each kernel's bindings, written once: one table per kernel of every
+//! buffer's name and how it is bound, in `@binding` order, from which come
+//! the struct of buffers a caller fills ([`EnvStepBindings`], ...), the
+//! binding layout the wgpu engine builds ([`table`]), the indices the
+//! dispatch contracts read buffers at ([`EnvStepBindings::AT`], ...) and the
+//! names tests/bindings.rs and tests/shaders.rs hold to naga's parse of each
+//! kernel's WGSL (names, order, address space and access).
+//! [`KernelCall::buffers`] is the one place a struct turns into the
+//! positional list an engine binds. Shapes: K agents, N envs, T steps.
 
 use super::buffer::BufferId;
 use crate::engine::shaders::Kernel;
 
+/// How a kernel binds one buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Binding {
+    Uniform,
+    ReadOnly,
+    ReadWrite,
+    /// The agents' parameters: a uniform when they fit one
+    /// ([`crate::engine::shaders::ShaderDims::params_in_uniform`]), else
+    /// read-only storage.
+    Params,
+}
+
+/// One binding of a kernel: the WGSL variable's name and how it is bound.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Slot {
+    pub name: &'static str,
+    pub binding: Binding,
+}
+
+/// The index of `name` in `table`; a name not in it fails to compile.
+const fn slot(table: &[Slot], name: &str) -> usize {
+    let mut i = 0;
+    while i < table.len() {
+        let (a, b) = (table[i].name.as_bytes(), name.as_bytes());
+        if a.len() == b.len() {
+            let mut j = 0;
+            while j < a.len() && a[j] == b[j] {
+                j += 1;
+            }
+            if j == a.len() {
+                return i;
+            }
+        }
+        i += 1;
+    }
+    panic!("no binding of that name")
+}
+
 macro_rules! kernel_bindings {
-    ($(#[$meta:meta])* $name:ident { $($(#[$fmeta:meta])* $field:ident,)+ }) => {
+    ($(#[$meta:meta])* $name:ident / $slots:ident { $($(#[$fmeta:meta])* $field:ident: $kind:ident,)+ }) => {
         $(#[$meta])*
         #[derive(Clone, Copy, Debug, PartialEq, Eq)]
         pub struct $name {
             $($(#[$fmeta])* pub $field: BufferId,)+
         }
 
+        /// Where each buffer of the struct beside it binds: its `@binding` index.
+        #[derive(Clone, Copy, Debug)]
+        pub struct $slots {
+            $(pub $field: usize,)+
+        }
+
         impl $name {
-            /// The WGSL variable names, in `@binding` order.
-            pub const NAMES: &'static [&'static str] = &[$(stringify!($field)),+];
+            /// The kernel's bindings in `@binding` order: the one table.
+            pub const TABLE: &'static [Slot] = &[$(Slot { name: stringify!($field), binding: Binding::$kind }),+];
+
+            /// Each buffer's `@binding` index, by name.
+            pub const AT: $slots = $slots { $($field: slot(Self::TABLE, stringify!($field)),)+ };
 
             fn ids(&self) -> Vec<BufferId> {
                 vec![$(self.$field),+]
@@ -27,169 +79,169 @@ macro_rules! kernel_bindings {
 
 kernel_bindings! {
     /// `env_reset.wgsl`: starts every env.
-    EnvResetBindings {
+    EnvResetBindings / EnvResetSlots {
         /// `envp`: uniform `EnvParams`.
-        envp,
+        envp: Uniform,
         /// `env_state`: `[N]` `EnvState`, written.
-        env_state,
+        env_state: ReadWrite,
         /// `maps`: `[N][2][map_words]` free and reachable cells, written.
-        maps,
+        maps: ReadWrite,
         /// `map_bank`: `[file_maps][map_words]` the map file's maps (one word when unused).
-        map_bank,
+        map_bank: ReadOnly,
         /// `agents`: uniform `[K]` `AgentParams`.
-        agents,
+        agents: Uniform,
     }
 }
 
 kernel_bindings! {
     /// `env_step.wgsl`: the environment alone, with given actions.
-    EnvStepBindings {
+    EnvStepBindings / EnvStepSlots {
         /// `envp`: uniform `EnvParams`.
-        envp,
+        envp: Uniform,
         /// `env_state`: `[N]` `EnvState`, carried across dispatches.
-        env_state,
+        env_state: ReadWrite,
         /// `maps`: `[N][2][map_words]` free and reachable cells.
-        maps,
+        maps: ReadWrite,
         /// `ep_stats`: `[N]` `EpisodeStats` of the episodes that ended.
-        ep_stats,
+        ep_stats: ReadWrite,
         /// `actions`: `[T][N]` u32 actions to take.
-        actions,
+        actions: ReadOnly,
         /// `obs_buf`: `[T][N][obs_dim]` f32 observations, written.
-        obs_buf,
+        obs_buf: ReadWrite,
         /// `transitions`: `[T][N]` `Transition`, written.
-        transitions,
+        transitions: ReadWrite,
         /// `range`: uniform `StepRange`, the steps of this dispatch.
-        range,
+        range: Uniform,
         /// `map_bank`: `[file_maps][map_words]` the map file's maps (one word when unused).
-        map_bank,
+        map_bank: ReadOnly,
         /// `agents`: uniform `[K]` `AgentParams`.
-        agents,
+        agents: Uniform,
     }
 }
 
 kernel_bindings! {
     /// `rollout.wgsl`: the fused rollout.
-    RolloutBindings {
+    RolloutBindings / RolloutSlots {
         /// `envp`: uniform `EnvParams`.
-        envp,
+        envp: Uniform,
         /// `params`: `[K][agent_params]` f32, actor then critic of each agent.
-        params,
+        params: Params,
         /// `env_state`: `[N]` `EnvState`, carried across updates.
-        env_state,
+        env_state: ReadWrite,
         /// `maps`: `[N][2][map_words]` free and reachable cells.
-        maps,
+        maps: ReadWrite,
         /// `ep_stats`: `[N]` `EpisodeStats` of the episodes that ended.
-        ep_stats,
+        ep_stats: ReadWrite,
         /// `obs_buf`: `[T][N][obs_dim]` f32 observations, written.
-        obs_buf,
+        obs_buf: ReadWrite,
         /// `transitions`: `[T][N]` `Transition`, written.
-        transitions,
+        transitions: ReadWrite,
         /// `last_value`: `[N]` f32 value after the last step, written.
-        last_value,
+        last_value: ReadWrite,
         /// `range`: uniform `StepRange`, the steps of this dispatch.
-        range,
+        range: Uniform,
         /// `map_bank`: `[file_maps][map_words]` the map file's maps (one word when unused).
-        map_bank,
+        map_bank: ReadOnly,
         /// `agents`: uniform `[K]` `AgentParams`.
-        agents,
+        agents: Uniform,
     }
 }
 
 kernel_bindings! {
     /// `gae_loop.wgsl` and `gae_scan.wgsl`: GAE.
-    GaeBindings {
+    GaeBindings / GaeSlots {
         /// `gaep`: uniform `GaeParams`.
-        gaep,
+        gaep: Uniform,
         /// `transitions`: `[T][N]` `Transition`.
-        transitions,
+        transitions: ReadOnly,
         /// `last_value`: `[N]` f32 value after the last step.
-        last_value,
+        last_value: ReadOnly,
         /// `adv_ret`: `[T][N]` (advantage, return), written.
-        adv_ret,
+        adv_ret: ReadWrite,
         /// `agents`: uniform `[K]` `AgentParams`.
-        agents,
+        agents: Uniform,
     }
 }
 
 kernel_bindings! {
     /// `ev_partials.wgsl`: the explained variance's partial sums.
-    EvPartialsBindings {
+    EvPartialsBindings / EvPartialsSlots {
         /// `gaep`: uniform `GaeParams`.
-        gaep,
+        gaep: Uniform,
         /// `transitions`: `[T][N]` `Transition` (their values).
-        transitions,
+        transitions: ReadOnly,
         /// `adv_ret`: `[T][N]` (advantage, return).
-        adv_ret,
+        adv_ret: ReadOnly,
         /// `ev_out`: `[K][EV_GROUPS]` vec4 partial sums, written.
-        ev_out,
+        ev_out: ReadWrite,
     }
 }
 
 kernel_bindings! {
     /// `adv_stats.wgsl`: per-minibatch advantage mean and scale.
-    AdvStatsBindings {
+    AdvStatsBindings / AdvStatsSlots {
         /// `gradp`: uniform `GradParams`.
-        gradp,
+        gradp: Uniform,
         /// `shuffle_keys`: `[K]` u32 key of each agent's sample order this epoch.
-        shuffle_keys,
+        shuffle_keys: ReadOnly,
         /// `adv_ret`: `[T][N]` (advantage, return).
-        adv_ret,
+        adv_ret: ReadOnly,
         /// `adv_norm`: `[K][minibatches]` (mean, 1 / (std + 1e-8)), written.
-        adv_norm,
+        adv_norm: ReadWrite,
     }
 }
 
 kernel_bindings! {
     /// `grad.wgsl`: the minibatch gradient, in per-block partial rows.
-    GradBindings {
+    GradBindings / GradSlots {
         /// `gradp`: uniform `GradParams`.
-        gradp,
+        gradp: Uniform,
         /// `params`: `[K][agent_params]` f32.
-        params,
+        params: Params,
         /// `obs_buf`: `[T][N][obs_dim]` f32 observations.
-        obs_buf,
+        obs_buf: ReadOnly,
         /// `transitions`: `[T][N]` `Transition`.
-        transitions,
+        transitions: ReadOnly,
         /// `adv_ret`: `[T][N]` (advantage, return).
-        adv_ret,
+        adv_ret: ReadOnly,
         /// `shuffle_keys`: `[K]` u32 key of each agent's sample order this epoch.
-        shuffle_keys,
+        shuffle_keys: ReadOnly,
         /// `adv_norm`: `[K][minibatches]` (mean, 1 / (std + 1e-8)).
-        adv_norm,
+        adv_norm: ReadOnly,
         /// `partials`: `[K][n_blocks][grad_row]` f32 per-block sums, written.
-        partials,
+        partials: ReadWrite,
         /// `agents`: uniform `[K]` `AgentParams`.
-        agents,
+        agents: Uniform,
     }
 }
 
 kernel_bindings! {
     /// `grad_reduce.wgsl`: sums the partial rows.
-    GradReduceBindings {
+    GradReduceBindings / GradReduceSlots {
         /// `gradp`: uniform `GradParams`.
-        gradp,
+        gradp: Uniform,
         /// `partials`: `[K][n_blocks][grad_row]` f32 per-block sums.
-        partials,
+        partials: ReadOnly,
         /// `grad_out`: `[K][grad_row]` f32 gradient, then loss statistics, written.
-        grad_out,
+        grad_out: ReadWrite,
     }
 }
 
 kernel_bindings! {
     /// `act.wgsl`: batched inference, the actor's actions for given observations.
-    ActBindings {
+    ActBindings / ActSlots {
         /// `actp`: uniform `ActParams`.
-        actp,
+        actp: Uniform,
         /// `params`: `[agent_params]` f32, one agent's actor then critic (uniform or storage).
-        params,
+        params: Params,
         /// `obs_in`: `[B][obs_dim]` f32 observations.
-        obs_in,
+        obs_in: ReadOnly,
         /// `uniforms`: `[B]` f32 in [0, 1), where the sampled actions are drawn.
-        uniforms,
+        uniforms: ReadOnly,
         /// `actions`: `[B]` u32 actions, written.
-        actions,
+        actions: ReadWrite,
         /// `logps`: `[B]` f32 their log-probabilities, written.
-        logps,
+        logps: ReadWrite,
     }
 }
 
@@ -240,18 +292,18 @@ impl KernelCall {
     }
 }
 
-/// `kernel`'s binding names (its struct's fields), in `@binding` order.
-pub fn names(kernel: Kernel) -> &'static [&'static str] {
+/// `kernel`'s bindings (its struct's table), in `@binding` order.
+pub fn table(kernel: Kernel) -> &'static [Slot] {
     match kernel {
-        Kernel::EnvReset => EnvResetBindings::NAMES,
-        Kernel::EnvStep => EnvStepBindings::NAMES,
-        Kernel::Rollout => RolloutBindings::NAMES,
-        Kernel::GaeLoop | Kernel::GaeScan => GaeBindings::NAMES,
-        Kernel::AdvStats => AdvStatsBindings::NAMES,
-        Kernel::Grad => GradBindings::NAMES,
-        Kernel::GradReduce => GradReduceBindings::NAMES,
-        Kernel::EvPartials => EvPartialsBindings::NAMES,
-        Kernel::Act => ActBindings::NAMES,
+        Kernel::EnvReset => EnvResetBindings::TABLE,
+        Kernel::EnvStep => EnvStepBindings::TABLE,
+        Kernel::Rollout => RolloutBindings::TABLE,
+        Kernel::GaeLoop | Kernel::GaeScan => GaeBindings::TABLE,
+        Kernel::AdvStats => AdvStatsBindings::TABLE,
+        Kernel::Grad => GradBindings::TABLE,
+        Kernel::GradReduce => GradReduceBindings::TABLE,
+        Kernel::EvPartials => EvPartialsBindings::TABLE,
+        Kernel::Act => ActBindings::TABLE,
     }
 }
 

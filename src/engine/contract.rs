@@ -8,11 +8,13 @@
 //! the same checks, so a recording that breaks them fails the same way on both,
 //! and before any of its steps ran.
 
+use crate::engine::bindings::{self, *};
 use crate::engine::consts::ENV_THREADS;
 use crate::engine::layout::*;
 use crate::engine::recording::{BufferId, BufferKind, Recording, Step};
-use crate::engine::shaders::{Binding, Kernel, ShaderDims, MAX_AGENTS};
-use anyhow::{bail, Context};
+use crate::engine::shaders::{Kernel, ShaderDims, MAX_AGENTS};
+use crate::error::{Context, Error, Result};
+use crate::{bail, ensure};
 use bytemuck::Pod;
 use std::collections::HashMap;
 use std::mem::size_of;
@@ -21,10 +23,13 @@ use std::mem::size_of;
 const EV_GROUPS: u64 = crate::engine::consts::EV_GROUPS as u64;
 
 /// Fails unless the kernels can be built for `d`: the sizes the config allows.
-pub fn check_dims(d: &ShaderDims) -> anyhow::Result<()> {
+pub fn check_dims(d: &ShaderDims) -> Result<()> {
     let in_range = |what: &str, v: u32, lo: u32, hi: u32| {
         if v < lo || v > hi {
-            bail!("kernel sizes: {what} = {v} is out of range {lo}..={hi}");
+            bail!(
+                Input,
+                "kernel sizes: {what} = {v} is out of range {lo}..={hi}"
+            );
         }
         Ok(())
     };
@@ -37,6 +42,7 @@ pub fn check_dims(d: &ShaderDims) -> anyhow::Result<()> {
     let actions = if d.turtlebot { 2 } else { 4 };
     if d.n_actions != actions {
         bail!(
+            Input,
             "kernel sizes: {} actions, but the {} dynamics have {actions}",
             d.n_actions,
             if d.turtlebot { "turtlebot" } else { "grid" }
@@ -77,10 +83,7 @@ impl Bound<'_> {
 
 /// The binding names of `kernel`, as the WGSL declares them, in `@binding` order.
 fn binding_name(kernel: Kernel, i: usize) -> &'static str {
-    crate::engine::bindings::names(kernel)
-        .get(i)
-        .copied()
-        .unwrap_or("?")
+    bindings::table(kernel).get(i).map_or("?", |s| s.name)
 }
 
 /// One kernel's checks over its bound buffers.
@@ -99,10 +102,11 @@ impl Checker<'_, '_> {
     }
 
     /// Binding `i` holds at least `bytes` bytes; `what` says why it must.
-    fn need(&self, i: usize, bytes: u128, what: impl FnOnce() -> String) -> anyhow::Result<()> {
+    fn need(&self, i: usize, bytes: u128, what: impl FnOnce() -> String) -> Result<()> {
         let have = self.bound[i].bytes;
         if (have as u128) < bytes {
             bail!(
+                Input,
                 "{}: the buffer has {have} bytes, the kernel uses {bytes} ({})",
                 self.at(i),
                 what()
@@ -111,7 +115,7 @@ impl Checker<'_, '_> {
         Ok(())
     }
 
-    fn uniform<T: Pod>(&self, i: usize) -> anyhow::Result<T> {
+    fn uniform<T: Pod>(&self, i: usize) -> Result<T> {
         self.need(i, size_of::<T>() as u128, || {
             std::any::type_name::<T>()
                 .rsplit("::")
@@ -121,19 +125,18 @@ impl Checker<'_, '_> {
         })?;
         self.bound[i]
             .uniform()
-            .with_context(|| format!("{}: its contents are unknown", self.at(i)))
+            .ok_or_else(|| Error::input(format!("{}: its contents are unknown", self.at(i))))
     }
 
-    /// The sample orders' keys (binding 1 of adv_stats, 5 of grad) cover
-    /// `p.agents`, the positions read (`0..upto`) lie in each agent's order of
+    /// The sample orders' keys (binding `keys`) cover `p.agents`, the positions read (`0..upto`) lie in each agent's order of
     /// `p.batch`, and the agents' envs in the `[T][N]` buffers: returns the
     /// samples the `[T][N]` buffers must hold (one past the largest index).
-    fn orders(&self, p: &GradParams, upto: u128) -> anyhow::Result<u128> {
-        let keys = if self.kernel == Kernel::Grad { 5 } else { 1 };
+    fn orders(&self, p: &GradParams, keys: usize, upto: u128) -> Result<u128> {
         let (k, epa) = (p.agents as u128, p.envs_per_agent as u128);
         self.need(keys, k * 4, || format!("{k} agents' keys"))?;
         if upto > p.batch as u128 {
             bail!(
+                Input,
                 "{}: reads positions up to {upto} of orders of {} samples",
                 self.kernel.name(),
                 p.batch
@@ -141,6 +144,7 @@ impl Checker<'_, '_> {
         }
         if epa == 0 || k * epa > p.n_envs as u128 {
             bail!(
+                Input,
                 "{}: {k} agents of {epa} envs each among {} envs",
                 self.kernel.name(),
                 p.n_envs
@@ -157,7 +161,7 @@ impl Checker<'_, '_> {
     }
 
     /// The agents uniform: the WGSL declares `array<AgentParams, N_AGENTS>`.
-    fn agents(&self, i: usize, d: &ShaderDims) -> anyhow::Result<()> {
+    fn agents(&self, i: usize, d: &ShaderDims) -> Result<()> {
         self.need(
             i,
             d.agents as u128 * size_of::<AgentParams>() as u128,
@@ -166,15 +170,16 @@ impl Checker<'_, '_> {
     }
 
     /// The agents' parameters, `[K][agent_params]` f32.
-    fn params(&self, i: usize, d: &ShaderDims) -> anyhow::Result<()> {
+    fn params(&self, i: usize, d: &ShaderDims) -> Result<()> {
         self.need(i, d.agents as u128 * d.agent_params() as u128 * 4, || {
             format!("{} agents of {} parameters", d.agents, d.agent_params())
         })
     }
 
-    fn covers(&self, workgroups: u32, needed: u128, what: &str) -> anyhow::Result<()> {
+    fn covers(&self, workgroups: u32, needed: u128, what: &str) -> Result<()> {
         if (workgroups as u128) < needed {
             bail!(
+                Input,
                 "{}: {workgroups} workgroups do not cover the work: {what} needs {needed}",
                 self.kernel.name()
             );
@@ -184,13 +189,14 @@ impl Checker<'_, '_> {
 }
 
 /// Envs in blocks of `epa` per agent must name agents the kernels were built for.
-fn check_agent_blocks(kernel: Kernel, d: &ShaderDims, n: u32, epa: u32) -> anyhow::Result<()> {
+fn check_agent_blocks(kernel: Kernel, d: &ShaderDims, n: u32, epa: u32) -> Result<()> {
     if epa == 0 {
-        bail!("{}: envs_per_agent is 0", kernel.name());
+        bail!(Input, "{}: envs_per_agent is 0", kernel.name());
     }
     let agents = n.div_ceil(epa);
     if agents > d.agents {
         bail!(
+            Input,
             "{}: {n} envs in blocks of {epa} make {agents} agents, but the kernels are built for {}",
             kernel.name(),
             d.agents
@@ -206,241 +212,360 @@ pub fn check_dispatch(
     d: &ShaderDims,
     workgroups: u32,
     bound: &[Bound],
-) -> anyhow::Result<()> {
+) -> Result<()> {
     check_dims(d)?;
-    let kinds = kernel.bindings();
-    if bound.len() != kinds.len() {
+    let table = bindings::table(kernel);
+    if bound.len() != table.len() {
         bail!(
+            Input,
             "{}: {} buffers bound, the kernel declares {}",
             kernel.name(),
             bound.len(),
-            kinds.len()
+            table.len()
         );
     }
     let c = Checker { kernel, bound };
-    for (i, (b, want)) in bound.iter().zip(kinds).enumerate() {
-        let want = match want {
+    for (i, (b, slot)) in bound.iter().zip(table).enumerate() {
+        let want = match slot.binding {
             Binding::Uniform => BufferKind::Uniform,
             _ => BufferKind::Storage,
         };
         if let Some(kind) = b.kind {
-            if kind != want {
-                bail!(
-                    "{}: a {kind:?} buffer where the kernel binds {want:?}",
-                    c.at(i)
-                );
-            }
+            ensure!(
+                kind == want,
+                Input,
+                "{}: a {kind:?} buffer where the kernel binds {want:?}",
+                c.at(i)
+            );
         }
     }
-    let u = |v: u32| v as u128;
-    let od = u(d.obs_dim());
-    let mw = u(d.map_words());
     match kernel {
-        Kernel::EnvReset | Kernel::EnvStep | Kernel::Rollout => {
-            let p: EnvParams = c.uniform(0)?;
-            let n = u(p.n_envs);
-            check_agent_blocks(kernel, d, p.n_envs, p.envs_per_agent)?;
-            if p.max_steps == 0 {
-                bail!("{}: max_steps is 0", kernel.name());
-            }
-            c.covers(
-                workgroups,
-                n.div_ceil(ENV_THREADS as u128),
-                "one invocation per env",
-            )?;
-            // Positions of env_state, maps, map_bank and agents, then the stepping ones.
-            let (state, maps, bank, agents) = match kernel {
-                Kernel::EnvReset => (1, 2, 3, 4),
-                Kernel::EnvStep => (1, 2, 8, 9),
-                _ => (2, 3, 9, 10),
-            };
-            c.need(state, n * size_of::<EnvState>() as u128, || {
-                format!("{n} env states")
-            })?;
-            c.need(maps, n * 2 * mw * 4, || {
-                format!("{n} envs x 2 masks x {mw} words")
-            })?;
-            c.need(bank, u(p.file_maps) * mw * 4, || {
-                format!("{} file maps x {mw} words", p.file_maps)
-            })?;
-            c.agents(agents, d)?;
-            if kernel == Kernel::EnvReset {
-                return Ok(());
-            }
-            let (stats, obs, trans, range) = match kernel {
-                Kernel::EnvStep => (3, 5, 6, 7),
-                _ => (4, 5, 6, 8),
-            };
-            let r: StepRange = c.uniform(range)?;
-            if r.t_begin > r.t_end {
-                bail!(
-                    "{}: step range {}..{} runs backwards",
-                    kernel.name(),
-                    r.t_begin,
-                    r.t_end
-                );
-            }
-            if r.obs_after > u32::from(kernel == Kernel::EnvStep) {
-                bail!(
-                    "{}: obs_after is {}; only env_step takes 1 (after each step)",
-                    kernel.name(),
-                    r.obs_after
-                );
-            }
-            let rows = u(r.t_end) * n;
-            c.need(stats, n * size_of::<EpisodeStats>() as u128, || {
-                format!("{n} episode statistics")
-            })?;
-            c.need(obs, rows * od * 4, || {
-                format!("{} steps x {n} envs x {od} features", r.t_end)
-            })?;
-            c.need(trans, rows * size_of::<Transition>() as u128, || {
-                format!("{} steps x {n} envs", r.t_end)
-            })?;
-            if kernel == Kernel::EnvStep {
-                c.need(4, rows * 4, || {
-                    format!("{} steps x {n} envs of actions", r.t_end)
-                })?;
-            } else {
-                c.params(1, d)?;
-                c.need(7, n * 4, || format!("{n} values"))?;
-            }
-        }
-        Kernel::GaeLoop | Kernel::GaeScan => {
-            let p: GaeParams = c.uniform(0)?;
-            let (n, t) = (u(p.n_envs), u(p.rollout_len));
-            check_agent_blocks(kernel, d, p.n_envs, p.envs_per_agent)?;
-            if kernel == Kernel::GaeScan {
-                c.covers(workgroups, n, "one workgroup per env")?;
-            } else {
-                c.covers(
-                    workgroups,
-                    n.div_ceil(ENV_THREADS as u128),
-                    "one invocation per env",
-                )?;
-            }
-            c.need(1, t * n * size_of::<Transition>() as u128, || {
-                format!("{t} steps x {n} envs")
-            })?;
-            c.need(2, n * 4, || format!("{n} values"))?;
-            c.need(3, t * n * 8, || format!("{t} steps x {n} envs"))?;
-            c.agents(4, d)?;
-        }
-        Kernel::EvPartials => {
-            let p: GaeParams = c.uniform(0)?;
-            let (n, t, epa) = (u(p.n_envs), u(p.rollout_len), u(p.envs_per_agent));
-            if p.envs_per_agent == 0 {
-                bail!("{}: envs_per_agent is 0", kernel.name());
-            }
-            let k = u(d.agents);
-            c.covers(workgroups, k * EV_GROUPS as u128, "each agent's groups")?;
-            // Agent k's last sample sits at (T - 1) * N + k * epa + epa - 1.
-            let reach = if t == 0 { 0 } else { (t - 1) * n + k * epa };
-            let what = || format!("{k} agents x {epa} envs over {t} steps of {n} envs");
-            c.need(1, reach * size_of::<Transition>() as u128, what)?;
-            c.need(2, reach * 8, what)?;
-            c.need(3, k * EV_GROUPS as u128 * 16, || {
-                format!("{k} agents x {EV_GROUPS} partial sums")
-            })?;
-        }
-        Kernel::AdvStats => {
-            let p: GradParams = c.uniform(0)?;
-            if p.minibatches == 0 {
-                bail!("{}: minibatches is 0", kernel.name());
-            }
-            let groups = u(p.agents) * u(p.minibatches);
-            c.covers(workgroups, groups, "one workgroup per agent and minibatch")?;
-            if p.agents > 0 {
-                let reach = c.orders(&p, u(p.minibatches) * u(p.mb_size))?;
-                c.need(2, reach * 8, || {
-                    format!(
-                        "{} agents' {} samples among {} envs",
-                        p.agents, p.batch, p.n_envs
-                    )
-                })?;
-            }
-            c.need(3, groups * 8, || format!("{groups} minibatches"))?;
-        }
-        Kernel::Grad => {
-            let p: GradParams = c.uniform(0)?;
-            let block = u(d.grad_block());
-            if p.n_blocks == 0 {
-                bail!("{}: n_blocks is 0", kernel.name());
-            }
-            if p.agents > d.agents {
-                bail!(
-                    "{}: {} agents in the minibatch, the kernels are built for {}",
-                    kernel.name(),
-                    p.agents,
-                    d.agents
-                );
-            }
-            if u(p.n_blocks) * block < u(p.mb_size) {
-                bail!(
-                    "{}: {} blocks of {block} samples do not cover a minibatch of {}",
-                    kernel.name(),
-                    p.n_blocks,
-                    p.mb_size
-                );
-            }
-            let (k, nb) = (u(p.agents), u(p.n_blocks));
-            c.covers(workgroups, k * nb, "each agent's blocks")?;
-            c.params(1, d)?;
-            if p.agents > 0 && p.mb_size > 0 {
-                let reach = c.orders(&p, u(p.mb_start) + u(p.mb_size))?;
-                let what = || format!("{k} agents' {} samples among {} envs", p.batch, p.n_envs);
-                c.need(2, reach * od * 4, what)?;
-                c.need(3, reach * size_of::<Transition>() as u128, what)?;
-                c.need(4, reach * 8, what)?;
-            }
-            if p.norm_adv == 1 {
-                if p.mb_index >= p.minibatches {
-                    bail!(
-                        "{}: minibatch {} of {}",
-                        kernel.name(),
-                        p.mb_index,
-                        p.minibatches
-                    );
-                }
-                c.need(6, k * u(p.minibatches) * 8, || {
-                    format!("{k} agents x {} minibatches", p.minibatches)
-                })?;
-            }
-            c.need(7, k * nb * u(d.grad_row() as u32) * 4, || {
-                format!("{k} agents x {nb} blocks x {} floats", d.grad_row())
-            })?;
-            c.agents(8, d)?;
-        }
-        Kernel::Act => {
-            let p: ActParams = c.uniform(0)?;
-            let (b, od) = (u(p.n_obs), u(d.obs_dim()));
-            if d.agents != 1 {
-                bail!("act: kernels built for {} agents; it serves one", d.agents);
-            }
-            c.covers(
-                workgroups,
-                b.div_ceil(ENV_THREADS as u128),
-                "one invocation per observation",
-            )?;
-            c.params(1, d)?;
-            c.need(2, b * od * 4, || {
-                format!("{b} observations x {od} features")
-            })?;
-            for (i, what) in [(3, "uniforms"), (4, "actions"), (5, "log-probabilities")] {
-                c.need(i, b * 4, || format!("{b} {what}"))?;
-            }
-        }
-        Kernel::GradReduce => {
-            let p: GradParams = c.uniform(0)?;
-            let (k, nb, row) = (u(p.agents), u(p.n_blocks), u(d.grad_row() as u32));
-            c.covers(workgroups, k * row, "one workgroup per agent and entry")?;
-            c.need(1, k * nb * row * 4, || {
-                format!("{k} agents x {nb} blocks x {row} floats")
-            })?;
-            c.need(2, k * row * 4, || format!("{k} agents x {row} floats"))?;
-        }
+        Kernel::EnvReset => check_env_reset(&c, d, workgroups),
+        Kernel::EnvStep => check_env_step(&c, d, workgroups),
+        Kernel::Rollout => check_rollout(&c, d, workgroups),
+        Kernel::GaeLoop | Kernel::GaeScan => check_gae(&c, d, workgroups),
+        Kernel::EvPartials => check_ev_partials(&c, d, workgroups),
+        Kernel::AdvStats => check_adv_stats(&c, workgroups),
+        Kernel::Grad => check_grad(&c, d, workgroups),
+        Kernel::Act => check_act(&c, d, workgroups),
+        Kernel::GradReduce => check_grad_reduce(&c, d, workgroups),
+    }
+}
+
+fn u(v: u32) -> u128 {
+    v as u128
+}
+
+/// Where the env kernels keep the env's own buffers.
+struct EnvSlots {
+    envp: usize,
+    env_state: usize,
+    maps: usize,
+    map_bank: usize,
+    agents: usize,
+}
+
+/// What every env kernel binds: its uniform, each env's state and maps, the
+/// map bank and the agents. Returns the uniform.
+fn check_envs(c: &Checker, d: &ShaderDims, workgroups: u32, s: EnvSlots) -> Result<EnvParams> {
+    let kernel = c.kernel;
+    let p: EnvParams = c.uniform(s.envp)?;
+    let n = u(p.n_envs);
+    let mw = u(d.map_words());
+    check_agent_blocks(kernel, d, p.n_envs, p.envs_per_agent)?;
+    ensure!(p.max_steps != 0, Input, "{}: max_steps is 0", kernel.name());
+    c.covers(
+        workgroups,
+        n.div_ceil(ENV_THREADS as u128),
+        "one invocation per env",
+    )?;
+    c.need(s.env_state, n * size_of::<EnvState>() as u128, || {
+        format!("{n} env states")
+    })?;
+    c.need(s.maps, n * 2 * mw * 4, || {
+        format!("{n} envs x 2 masks x {mw} words")
+    })?;
+    c.need(s.map_bank, u(p.file_maps) * mw * 4, || {
+        format!("{} file maps x {mw} words", p.file_maps)
+    })?;
+    c.agents(s.agents, d)?;
+    Ok(p)
+}
+
+/// Where the stepping kernels write a dispatch's steps.
+struct StepSlots {
+    ep_stats: usize,
+    obs_buf: usize,
+    transitions: usize,
+    range: usize,
+}
+
+/// The steps of a dispatch (its `StepRange`) and the buffers they fill.
+/// Returns the range.
+fn check_steps(c: &Checker, d: &ShaderDims, p: &EnvParams, s: StepSlots) -> Result<StepRange> {
+    let kernel = c.kernel;
+    let (n, od) = (u(p.n_envs), u(d.obs_dim()));
+    let r: StepRange = c.uniform(s.range)?;
+    ensure!(
+        r.t_begin <= r.t_end,
+        Input,
+        "{}: step range {}..{} runs backwards",
+        kernel.name(),
+        r.t_begin,
+        r.t_end
+    );
+    ensure!(
+        r.obs_after <= u32::from(kernel == Kernel::EnvStep),
+        Input,
+        "{}: obs_after is {}; only env_step takes 1 (after each step)",
+        kernel.name(),
+        r.obs_after
+    );
+    let rows = u(r.t_end) * n;
+    c.need(s.ep_stats, n * size_of::<EpisodeStats>() as u128, || {
+        format!("{n} episode statistics")
+    })?;
+    c.need(s.obs_buf, rows * od * 4, || {
+        format!("{} steps x {n} envs x {od} features", r.t_end)
+    })?;
+    c.need(
+        s.transitions,
+        rows * size_of::<Transition>() as u128,
+        || format!("{} steps x {n} envs", r.t_end),
+    )?;
+    Ok(r)
+}
+
+fn check_env_reset(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = EnvResetBindings::AT;
+    let envs = EnvSlots {
+        envp: at.envp,
+        env_state: at.env_state,
+        maps: at.maps,
+        map_bank: at.map_bank,
+        agents: at.agents,
+    };
+    check_envs(c, d, workgroups, envs).map(|_| ())
+}
+
+fn check_env_step(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = EnvStepBindings::AT;
+    let envs = EnvSlots {
+        envp: at.envp,
+        env_state: at.env_state,
+        maps: at.maps,
+        map_bank: at.map_bank,
+        agents: at.agents,
+    };
+    let p = check_envs(c, d, workgroups, envs)?;
+    let steps = StepSlots {
+        ep_stats: at.ep_stats,
+        obs_buf: at.obs_buf,
+        transitions: at.transitions,
+        range: at.range,
+    };
+    let r = check_steps(c, d, &p, steps)?;
+    let n = u(p.n_envs);
+    c.need(at.actions, u(r.t_end) * n * 4, || {
+        format!("{} steps x {n} envs of actions", r.t_end)
+    })
+}
+
+fn check_rollout(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = RolloutBindings::AT;
+    let envs = EnvSlots {
+        envp: at.envp,
+        env_state: at.env_state,
+        maps: at.maps,
+        map_bank: at.map_bank,
+        agents: at.agents,
+    };
+    let p = check_envs(c, d, workgroups, envs)?;
+    let steps = StepSlots {
+        ep_stats: at.ep_stats,
+        obs_buf: at.obs_buf,
+        transitions: at.transitions,
+        range: at.range,
+    };
+    check_steps(c, d, &p, steps)?;
+    c.params(at.params, d)?;
+    let n = u(p.n_envs);
+    c.need(at.last_value, n * 4, || format!("{n} values"))
+}
+
+fn check_gae(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = GaeBindings::AT;
+    let p: GaeParams = c.uniform(at.gaep)?;
+    let (n, t) = (u(p.n_envs), u(p.rollout_len));
+    check_agent_blocks(c.kernel, d, p.n_envs, p.envs_per_agent)?;
+    if c.kernel == Kernel::GaeScan {
+        c.covers(workgroups, n, "one workgroup per env")?;
+    } else {
+        c.covers(
+            workgroups,
+            n.div_ceil(ENV_THREADS as u128),
+            "one invocation per env",
+        )?;
+    }
+    c.need(
+        at.transitions,
+        t * n * size_of::<Transition>() as u128,
+        || format!("{t} steps x {n} envs"),
+    )?;
+    c.need(at.last_value, n * 4, || format!("{n} values"))?;
+    c.need(at.adv_ret, t * n * 8, || format!("{t} steps x {n} envs"))?;
+    c.agents(at.agents, d)
+}
+
+fn check_ev_partials(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = EvPartialsBindings::AT;
+    let p: GaeParams = c.uniform(at.gaep)?;
+    let (n, t, epa) = (u(p.n_envs), u(p.rollout_len), u(p.envs_per_agent));
+    ensure!(
+        p.envs_per_agent != 0,
+        Input,
+        "{}: envs_per_agent is 0",
+        c.kernel.name()
+    );
+    let k = u(d.agents);
+    c.covers(workgroups, k * EV_GROUPS as u128, "each agent's groups")?;
+    // Agent k's last sample sits at (T - 1) * N + k * epa + epa - 1.
+    let reach = if t == 0 { 0 } else { (t - 1) * n + k * epa };
+    let what = || format!("{k} agents x {epa} envs over {t} steps of {n} envs");
+    c.need(
+        at.transitions,
+        reach * size_of::<Transition>() as u128,
+        what,
+    )?;
+    c.need(at.adv_ret, reach * 8, what)?;
+    c.need(at.ev_out, k * EV_GROUPS as u128 * 16, || {
+        format!("{k} agents x {EV_GROUPS} partial sums")
+    })
+}
+
+fn check_adv_stats(c: &Checker, workgroups: u32) -> Result<()> {
+    let at = AdvStatsBindings::AT;
+    let p: GradParams = c.uniform(at.gradp)?;
+    ensure!(
+        p.minibatches != 0,
+        Input,
+        "{}: minibatches is 0",
+        c.kernel.name()
+    );
+    let groups = u(p.agents) * u(p.minibatches);
+    c.covers(workgroups, groups, "one workgroup per agent and minibatch")?;
+    if p.agents > 0 {
+        let reach = c.orders(&p, at.shuffle_keys, u(p.minibatches) * u(p.mb_size))?;
+        c.need(at.adv_ret, reach * 8, || {
+            format!(
+                "{} agents' {} samples among {} envs",
+                p.agents, p.batch, p.n_envs
+            )
+        })?;
+    }
+    c.need(at.adv_norm, groups * 8, || format!("{groups} minibatches"))
+}
+
+/// The gradient's uniform against the kernels it runs on.
+fn check_grad_params(kernel: Kernel, d: &ShaderDims, p: &GradParams) -> Result<()> {
+    let block = u(d.grad_block());
+    ensure!(p.n_blocks != 0, Input, "{}: n_blocks is 0", kernel.name());
+    ensure!(
+        p.agents <= d.agents,
+        Input,
+        "{}: {} agents in the minibatch, the kernels are built for {}",
+        kernel.name(),
+        p.agents,
+        d.agents
+    );
+    ensure!(
+        u(p.n_blocks) * block >= u(p.mb_size),
+        Input,
+        "{}: {} blocks of {block} samples do not cover a minibatch of {}",
+        kernel.name(),
+        p.n_blocks,
+        p.mb_size
+    );
+    Ok(())
+}
+
+fn check_grad(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = GradBindings::AT;
+    let p: GradParams = c.uniform(at.gradp)?;
+    check_grad_params(c.kernel, d, &p)?;
+    let (k, nb, od) = (u(p.agents), u(p.n_blocks), u(d.obs_dim()));
+    c.covers(workgroups, k * nb, "each agent's blocks")?;
+    c.params(at.params, d)?;
+    if p.agents > 0 && p.mb_size > 0 {
+        let reach = c.orders(&p, at.shuffle_keys, u(p.mb_start) + u(p.mb_size))?;
+        let what = || format!("{k} agents' {} samples among {} envs", p.batch, p.n_envs);
+        c.need(at.obs_buf, reach * od * 4, what)?;
+        c.need(
+            at.transitions,
+            reach * size_of::<Transition>() as u128,
+            what,
+        )?;
+        c.need(at.adv_ret, reach * 8, what)?;
+    }
+    if p.norm_adv == 1 {
+        ensure!(
+            p.mb_index < p.minibatches,
+            Input,
+            "{}: minibatch {} of {}",
+            c.kernel.name(),
+            p.mb_index,
+            p.minibatches
+        );
+        c.need(at.adv_norm, k * u(p.minibatches) * 8, || {
+            format!("{k} agents x {} minibatches", p.minibatches)
+        })?;
+    }
+    c.need(at.partials, k * nb * u(d.grad_row() as u32) * 4, || {
+        format!("{k} agents x {nb} blocks x {} floats", d.grad_row())
+    })?;
+    c.agents(at.agents, d)
+}
+
+fn check_act(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = ActBindings::AT;
+    let p: ActParams = c.uniform(at.actp)?;
+    let (b, od) = (u(p.n_obs), u(d.obs_dim()));
+    ensure!(
+        d.agents == 1,
+        Input,
+        "act: kernels built for {} agents; it serves one",
+        d.agents
+    );
+    c.covers(
+        workgroups,
+        b.div_ceil(ENV_THREADS as u128),
+        "one invocation per observation",
+    )?;
+    c.params(at.params, d)?;
+    c.need(at.obs_in, b * od * 4, || {
+        format!("{b} observations x {od} features")
+    })?;
+    for (i, what) in [
+        (at.uniforms, "uniforms"),
+        (at.actions, "actions"),
+        (at.logps, "log-probabilities"),
+    ] {
+        c.need(i, b * 4, || format!("{b} {what}"))?;
     }
     Ok(())
+}
+
+fn check_grad_reduce(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = GradReduceBindings::AT;
+    let p: GradParams = c.uniform(at.gradp)?;
+    let (k, nb, row) = (u(p.agents), u(p.n_blocks), u(d.grad_row() as u32));
+    c.covers(workgroups, k * row, "one workgroup per agent and entry")?;
+    c.need(at.partials, k * nb * row * 4, || {
+        format!("{k} agents x {nb} blocks x {row} floats")
+    })?;
+    c.need(at.grad_out, k * row * 4, || {
+        format!("{k} agents x {row} floats")
+    })
 }
 
 /// What an engine's ledger keeps of one buffer.
@@ -496,7 +621,7 @@ impl Ledger {
 
     /// Checks every step of `rec` in order, as its uploads and dispatches
     /// would leave the buffers, and on success keeps what they leave.
-    pub fn check(&mut self, rec: &Recording) -> anyhow::Result<()> {
+    pub fn check(&mut self, rec: &Recording) -> Result<()> {
         let checked = self.check_only(rec)?;
         self.commit(checked);
         Ok(())
@@ -504,20 +629,19 @@ impl Ledger {
 
     /// [`Ledger::check`] without keeping anything yet: what `rec` leaves,
     /// for [`Ledger::commit`] once the engine is sure it runs all of it.
-    pub fn check_only(&self, rec: &Recording) -> anyhow::Result<Checked> {
+    pub fn check_only(&self, rec: &Recording) -> Result<Checked> {
         let mut touched: HashMap<usize, Entry> = HashMap::new();
         fn entry<'a>(
             entries: &'a [Option<Entry>],
             touched: &'a mut HashMap<usize, Entry>,
             id: BufferId,
-        ) -> anyhow::Result<&'a mut Entry> {
+        ) -> Result<&'a mut Entry> {
             match touched.entry(id.0) {
                 std::collections::hash_map::Entry::Occupied(o) => Ok(o.into_mut()),
                 std::collections::hash_map::Entry::Vacant(v) => {
-                    let e = entries
-                        .get(id.0)
-                        .and_then(Option::as_ref)
-                        .with_context(|| format!("buffer {} was released or never made", id.0))?;
+                    let e = entries.get(id.0).and_then(Option::as_ref).ok_or_else(|| {
+                        Error::input(format!("buffer {} was released or never made", id.0))
+                    })?;
                     Ok(v.insert(e.clone()))
                 }
             }
@@ -529,6 +653,7 @@ impl Ledger {
                     let e = entry(&self.entries, &mut touched, *buffer).with_context(at)?;
                     if data.len() as u64 > e.bytes {
                         bail!(
+                            Input,
                             "{}: upload of {} bytes into buffer {} of {} bytes",
                             at(),
                             data.len(),
@@ -549,7 +674,13 @@ impl Ledger {
                 } => {
                     for (i, a) in bindings.iter().enumerate() {
                         if bindings[..i].contains(a) {
-                            bail!("{}: {} binds buffer {} twice", at(), kernel.name(), a.0);
+                            bail!(
+                                Input,
+                                "{}: {} binds buffer {} twice",
+                                at(),
+                                kernel.name(),
+                                a.0
+                            );
                         }
                         entry(&self.entries, &mut touched, *a)
                             .with_context(|| format!("{}: {}", at(), kernel.name()))?;
@@ -578,6 +709,7 @@ impl Ledger {
                         from.kind == BufferKind::Storage && to.kind == BufferKind::Storage;
                     if from.bytes > to.bytes || !storage || src == dst {
                         bail!(
+                            Input,
                             "{}: copies go between two storage buffers, the destination at least as large: buffer {} ({} bytes, {:?}) into buffer {} ({} bytes, {:?})",
                             at(),
                             src.0,

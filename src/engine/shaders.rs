@@ -24,17 +24,6 @@ pub enum Kernel {
     Act,
 }
 
-/// How a kernel binds one buffer.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Binding {
-    Uniform,
-    ReadOnly,
-    ReadWrite,
-    /// The agents' parameters: a uniform when they fit one
-    /// ([`ShaderDims::params_in_uniform`]), else read-only storage.
-    Params,
-}
-
 impl Kernel {
     pub const ALL: [Kernel; 10] = [
         Kernel::EnvReset,
@@ -76,30 +65,6 @@ impl Kernel {
             Kernel::GradReduce => include_str!("../../shaders/grad_reduce.wgsl"),
             Kernel::EvPartials => include_str!("../../shaders/ev_partials.wgsl"),
             Kernel::Act => include_str!("../../shaders/act.wgsl"),
-        }
-    }
-
-    /// Bindings in `@binding` order (all in group 0), as the WGSL declares them.
-    pub fn bindings(self) -> &'static [Binding] {
-        use Binding::*;
-        match self {
-            Kernel::EnvReset => &[Uniform, ReadWrite, ReadWrite, ReadOnly, Uniform],
-            Kernel::EnvStep => &[
-                Uniform, ReadWrite, ReadWrite, ReadWrite, ReadOnly, ReadWrite, ReadWrite, Uniform,
-                ReadOnly, Uniform,
-            ],
-            Kernel::Rollout => &[
-                Uniform, Params, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite, ReadWrite,
-                Uniform, ReadOnly, Uniform,
-            ],
-            Kernel::GaeLoop | Kernel::GaeScan => &[Uniform, ReadOnly, ReadOnly, ReadWrite, Uniform],
-            Kernel::EvPartials | Kernel::AdvStats => &[Uniform, ReadOnly, ReadOnly, ReadWrite],
-            Kernel::Grad => &[
-                Uniform, Params, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadOnly, ReadWrite,
-                Uniform,
-            ],
-            Kernel::GradReduce => &[Uniform, ReadOnly, ReadWrite],
-            Kernel::Act => &[Uniform, Params, ReadOnly, ReadOnly, ReadWrite, ReadWrite],
         }
     }
 
@@ -151,7 +116,7 @@ fn expand(src: &str, dims: &ShaderDims, out: &mut String, seen: &mut Vec<String>
             }
         } else if let Some(binding) = line.trim().strip_prefix("// #params ") {
             // WGSL has no conditional declarations, so the generator writes
-            // the one that fits ([`Binding::Params`]).
+            // the one that fits ([`crate::engine::bindings::Binding::Params`]).
             let space = if dims.params_in_uniform() {
                 "uniform"
             } else {

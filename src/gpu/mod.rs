@@ -2,11 +2,12 @@
 
 pub mod adapter;
 
+use crate::engine::bindings::{self, Binding};
 use crate::engine::contract::Ledger;
 use crate::engine::recording::{
     split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step,
 };
-use crate::engine::shaders::{Binding, Kernel, ShaderDims};
+use crate::engine::shaders::{Kernel, ShaderDims};
 use anyhow::{anyhow, bail, Context};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -160,15 +161,14 @@ impl GpuEngine {
             return Ok(l.clone());
         }
         let params_uniform = key.1;
-        let entries: Vec<wgpu::BindGroupLayoutEntry> = kernel
-            .bindings()
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings::table(kernel)
             .iter()
             .enumerate()
-            .map(|(i, b)| wgpu::BindGroupLayoutEntry {
+            .map(|(i, slot)| wgpu::BindGroupLayoutEntry {
                 binding: i as u32,
                 visibility: wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer {
-                    ty: match b {
+                    ty: match slot.binding {
                         Binding::Uniform => wgpu::BufferBindingType::Uniform,
                         Binding::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
                         Binding::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
@@ -422,8 +422,8 @@ impl GpuEngine {
             if !dims.params_in_uniform() {
                 continue;
             }
-            for (i, (id, b)) in bindings.iter().zip(kernel.bindings()).enumerate() {
-                if *b != Binding::Params {
+            for (i, (id, slot)) in bindings.iter().zip(bindings::table(*kernel)).enumerate() {
+                if slot.binding != Binding::Params {
                     continue;
                 }
                 if let Some(buf) = self.buffers.get(id.0).and_then(Option::as_ref) {
