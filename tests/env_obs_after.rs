@@ -39,7 +39,7 @@ fn run(
     p.rollout_len = t as u32;
     let od = d.obs_dim() as usize;
     let mut rec = Recording::default();
-    let mut buffer = |label: &str, bytes: usize, kind| -> anyhow::Result<_> {
+    let mut buffer = |label: &str, bytes: usize, kind| -> gridnav::Result<_> {
         engine.create_buffer(label, bytes as u64, kind)
     };
     let envp = buffer(

@@ -428,7 +428,7 @@ impl Engine for WebGpuDefaults {
         label: &str,
         bytes: u64,
         kind: BufferKind,
-    ) -> anyhow::Result<BufferId> {
+    ) -> gridnav::Result<BufferId> {
         let id = self.inner.create_buffer(label, bytes, kind)?;
         self.buffers.insert(id, bytes);
         Ok(id)
@@ -437,7 +437,7 @@ impl Engine for WebGpuDefaults {
         self.buffers.remove(&buffer);
         self.inner.release(buffer)
     }
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
+    fn run(&mut self, rec: &Recording) -> gridnav::Result<Downloads> {
         let l = &self.limits;
         for step in &rec.steps {
             let gridnav::engine::recording::Step::Dispatch {

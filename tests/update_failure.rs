@@ -48,16 +48,19 @@ impl Engine for Flaky {
         label: &str,
         bytes: u64,
         kind: BufferKind,
-    ) -> anyhow::Result<BufferId> {
+    ) -> gridnav::Result<BufferId> {
         self.inner.create_buffer(label, bytes, kind)
     }
     fn release(&mut self, buffer: BufferId) {
         self.inner.release(buffer)
     }
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
+    fn run(&mut self, rec: &Recording) -> gridnav::Result<Downloads> {
         let n = self.runs.fetch_add(1, Ordering::SeqCst) + 1;
         if n == self.fail_on.load(Ordering::SeqCst) {
-            anyhow::bail!("run {n} failed on purpose");
+            return Err(gridnav::Error::device(
+                gridnav::error::DeviceFault::Lost,
+                format!("run {n} failed on purpose"),
+            ));
         }
         self.inner.run(rec)
     }

@@ -137,10 +137,14 @@ fn kernel_rates(
     let agents = [cfg.agent_params()];
     let envs = kernels::env_reset(engine, &d, &p, &agents, &bank)?;
     let env_runs = repeat(engine, o, |e| {
-        kernels::env_step(e, &d, &p, &agents, &envs, &actions).map(|_| ())
+        kernels::env_step(e, &d, &p, &agents, &envs, &actions)
+            .map(|_| ())
+            .map_err(Into::into)
     })?;
     let rollout_runs = repeat(engine, o, |e| {
-        kernels::rollout(e, &d, &p, &agents, &params, &envs).map(|_| ())
+        kernels::rollout(e, &d, &p, &agents, &params, &envs)
+            .map(|_| ())
+            .map_err(Into::into)
     })?;
     Ok((
         kernel_rate(&env_runs, &[Kernel::EnvStep], work),
@@ -202,7 +206,9 @@ pub fn measure(
     let envs = kernels::env_reset(&mut *engine, &d, &p, &agents, &bank)?;
 
     let env_runs = repeat(&mut *engine, o, |e| {
-        kernels::env_step(e, &d, &p, &agents, &envs, &actions).map(|_| ())
+        kernels::env_step(e, &d, &p, &agents, &envs, &actions)
+            .map(|_| ())
+            .map_err(Into::into)
     })?;
     let mut last = None;
     let rollout_runs = repeat(&mut *engine, o, |e| {
@@ -216,10 +222,14 @@ pub fn measure(
         ..cfg.gae_params()
     };
     let loop_runs = repeat(&mut *engine, o, |e| {
-        kernels::gae(e, &d, false, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
+        kernels::gae(e, &d, false, &gp, &agents, &r.transitions, &r.last_value)
+            .map(|_| ())
+            .map_err(Into::into)
     })?;
     let scan_runs = repeat(&mut *engine, o, |e| {
-        kernels::gae(e, &d, true, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
+        kernels::gae(e, &d, true, &gp, &agents, &r.transitions, &r.last_value)
+            .map(|_| ())
+            .map_err(Into::into)
     })?;
 
     let mut point = Point {

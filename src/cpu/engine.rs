@@ -3,10 +3,11 @@
 //! `rollout`, `env_step` and `grad`, which run on the lane engine
 //! ([`crate::cpu::lanes`]): the same bits, W envs at a time.
 
+use crate::bail;
 use crate::cpu::lanes::width::Width;
 use crate::engine::contract::Ledger;
 use crate::engine::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step};
-use anyhow::Context;
+use crate::error::{DeviceFault, Error, Result};
 
 /// Serves kernels of any size: each dispatch names its own `ShaderDims`.
 pub struct CpuEngine {
@@ -46,43 +47,52 @@ impl CpuEngine {
     }
 
     /// The lane engine on a pool of `threads` threads of its own.
-    pub fn with_threads(threads: usize) -> anyhow::Result<Self> {
+    pub fn with_threads(threads: usize) -> Result<Self> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
-            .build()?;
+            .build()
+            .map_err(|e| {
+                Error::device(
+                    DeviceFault::Unavailable,
+                    format!("starting {threads} CPU threads: {e}"),
+                )
+            })?;
         Ok(CpuEngine {
             pool: Some(std::sync::Arc::new(pool)),
             ..Self::default()
         })
     }
 
-    fn buffer_mut(&mut self, id: BufferId) -> anyhow::Result<&mut Vec<u32>> {
+    fn buffer_mut(&mut self, id: BufferId) -> Result<&mut Vec<u32>> {
         self.buffers
             .get_mut(id.0)
             .and_then(Option::as_mut)
-            .with_context(|| format!("buffer {} was released", id.0))
+            .ok_or_else(|| Error::input(format!("buffer {} was released", id.0)))
     }
 }
 
 impl Engine for CpuEngine {
-    fn create_buffer(
-        &mut self,
-        label: &str,
-        bytes: u64,
-        kind: BufferKind,
-    ) -> anyhow::Result<BufferId> {
+    fn create_buffer(&mut self, label: &str, bytes: u64, kind: BufferKind) -> Result<BufferId> {
         // As WebGPU's guaranteed uniform binding size, so both engines refuse alike.
         if kind == BufferKind::Uniform && bytes > 65536 {
-            anyhow::bail!("uniform buffer '{label}' of {bytes} bytes: uniforms hold at most 65536");
+            return Err(Error::device(
+                DeviceFault::Limit,
+                format!("uniform buffer '{label}' of {bytes} bytes: uniforms hold at most 65536"),
+            ));
         }
-        let too_large = || format!("buffer '{label}' of {bytes} bytes does not fit in memory");
+        let too_large = || {
+            Error::device(
+                DeviceFault::OutOfMemory,
+                format!("buffer '{label}' of {bytes} bytes does not fit in memory"),
+            )
+        };
         let words = usize::try_from(bytes.div_ceil(16))
             .ok()
             .and_then(|w| w.checked_mul(4))
-            .with_context(too_large)?
+            .ok_or_else(too_large)?
             .max(4);
         let mut buf = Vec::new();
-        buf.try_reserve_exact(words).ok().with_context(too_large)?;
+        buf.try_reserve_exact(words).map_err(|_| too_large())?;
         buf.resize(words, 0);
         self.buffers.push(Some(buf));
         let id = self.ledger.create(bytes, kind);
@@ -97,7 +107,7 @@ impl Engine for CpuEngine {
         self.ledger.release(buffer);
     }
 
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
+    fn run(&mut self, rec: &Recording) -> Result<Downloads> {
         // Nothing runs unless every step keeps its contract.
         self.ledger.check(rec)?;
         let mut out = Vec::new();
@@ -130,7 +140,8 @@ impl Engine for CpuEngine {
                                 for (id, b) in taken {
                                     self.buffers[id.0] = Some(b);
                                 }
-                                anyhow::bail!(
+                                bail!(
+                                    Input,
                                     "{}: buffer {} is bound twice or was released",
                                     kernel.name(),
                                     id.0

@@ -26,6 +26,7 @@ pub mod shuffle;
 
 use crate::engine::contract::{check_dispatch, Bound, Contents};
 use crate::engine::shaders::{Kernel, ShaderDims};
+use crate::error::Result;
 use std::marker::PhantomData;
 
 /// A buffer that parallel invocations write at disjoint indices, as a GPU
@@ -81,7 +82,7 @@ pub fn dispatch(
     dims: &ShaderDims,
     workgroups: u32,
     bindings: &mut [&mut [u32]],
-) -> anyhow::Result<()> {
+) -> Result<()> {
     let bound: Vec<Bound> = bindings
         .iter()
         .map(|b| Bound {

@@ -3,12 +3,14 @@
 //! against the CPU twins. Every call makes its buffers, runs one recording
 //! and frees them.
 
+use super::env_buffers::EnvBuffers;
 use crate::engine::bindings::*;
 use crate::engine::consts::ENV_THREADS;
 use crate::engine::layout::*;
 use crate::engine::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
 use crate::engine::shaders::{step_ranges, ShaderDims};
-use anyhow::Context;
+use crate::error::{Classify, Result};
+use crate::{bail, ensure};
 use bytemuck::Pod;
 
 /// Buffers made on a caller's engine for one call, and the recording that
@@ -33,7 +35,7 @@ impl<'a> Scratch<'a> {
         label: &str,
         kind: BufferKind,
         data: &[T],
-    ) -> anyhow::Result<BufferId> {
+    ) -> Result<BufferId> {
         let id = self
             .engine
             .create_buffer(label, std::mem::size_of_val(data) as u64, kind)?;
@@ -44,29 +46,42 @@ impl<'a> Scratch<'a> {
         Ok(id)
     }
 
-    pub(crate) fn zeroed(&mut self, label: &str, bytes: usize) -> anyhow::Result<BufferId> {
+    pub(crate) fn zeroed(&mut self, label: &str, bytes: usize) -> Result<BufferId> {
         self.made(label, bytes as u64, BufferKind::Storage)
     }
 
     /// A zeroed buffer of `bytes` bytes.
-    pub(crate) fn made(
-        &mut self,
-        label: &str,
-        bytes: u64,
-        kind: BufferKind,
-    ) -> anyhow::Result<BufferId> {
+    pub(crate) fn made(&mut self, label: &str, bytes: u64, kind: BufferKind) -> Result<BufferId> {
         let id = self.engine.create_buffer(label, bytes, kind)?;
         self.ids.push(id);
         Ok(id)
     }
 
+    /// The env buffer set ([`EnvBuffers`]) for `n` envs of `agents` agents,
+    /// freed with the scratch.
+    pub(crate) fn env_buffers(
+        &mut self,
+        d: &ShaderDims,
+        n: u32,
+        agents: u32,
+        bank_words: usize,
+    ) -> Result<EnvBuffers> {
+        let (engine, ids) = (&mut *self.engine, &mut self.ids);
+        let mut make = |label: &str, bytes: u64, kind: BufferKind| {
+            let id = engine.create_buffer(label, bytes, kind)?;
+            ids.push(id);
+            Ok(id)
+        };
+        EnvBuffers::create(&mut make, d, n, agents, bank_words)
+    }
+
     /// Runs the recording so far (and starts a new one).
-    pub(crate) fn flush(&mut self) -> anyhow::Result<Downloads> {
+    pub(crate) fn flush(&mut self) -> Result<Downloads> {
         let rec = std::mem::take(&mut self.rec);
         self.engine.run(&rec)
     }
 
-    fn run(mut self) -> anyhow::Result<Downloads> {
+    fn run(mut self) -> Result<Downloads> {
         let rec = std::mem::take(&mut self.rec);
         self.engine.run(&rec)
     }
@@ -91,29 +106,17 @@ pub struct Envs {
     pub bank: Vec<u32>,
 }
 
-/// A bank buffer's contents: the maps, or one word when there are none
-/// (a binding cannot be empty).
-pub fn bank_words(bank: &[u32]) -> &[u32] {
-    if bank.is_empty() {
-        &[0]
-    } else {
-        bank
-    }
-}
+pub use super::env_buffers::bank_words;
 
 /// Fails unless `agents` holds the `d.agents` agents whose envs `p` splits
 /// into blocks, `d` are sizes the kernels can be built for, and `bank` holds
 /// the `p.file_maps` maps the kernels will read.
-fn check_agents(
-    d: &ShaderDims,
-    p: &EnvParams,
-    agents: &[AgentParams],
-    bank: &[u32],
-) -> anyhow::Result<()> {
+fn check_agents(d: &ShaderDims, p: &EnvParams, agents: &[AgentParams], bank: &[u32]) -> Result<()> {
     crate::engine::contract::check_dims(d)?;
     let mw = d.map_words() as usize;
     if bank.len() % mw != 0 || bank.len() / mw < p.file_maps as usize {
-        anyhow::bail!(
+        bail!(
+            Input,
             "a map bank of {} words for {} maps of {mw} words",
             bank.len(),
             p.file_maps
@@ -123,7 +126,8 @@ fn check_agents(
         || p.envs_per_agent == 0
         || p.n_envs != d.agents * p.envs_per_agent
     {
-        anyhow::bail!(
+        bail!(
+            Input,
             "{} agents' settings for a kernel built for {} agents, and n_envs = {} in blocks of {}: they must agree",
             agents.len(),
             d.agents,
@@ -143,28 +147,27 @@ pub fn env_reset(
     p: &EnvParams,
     agents: &[AgentParams],
     bank: &[u32],
-) -> anyhow::Result<Envs> {
+) -> Result<Envs> {
     check_agents(d, p, agents, bank)?;
     let n = p.n_envs as usize;
     let mw = 2 * d.map_words() as usize;
     let mut s = Scratch::new(engine);
-    let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
-    let state = s.zeroed("env_state", n * std::mem::size_of::<EnvState>())?;
-    let maps = s.zeroed("maps", n * mw * 4)?;
-    let bank_buf = s.buffer("map_bank", BufferKind::Storage, bank_words(bank))?;
-    let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
+    let b = s.env_buffers(d, p.n_envs, agents.len() as u32, bank_words(bank).len())?;
+    s.rec.upload(b.envp, std::slice::from_ref(p));
+    s.rec.upload(b.map_bank, bank_words(bank));
+    s.rec.upload(b.agents, agents);
     s.rec.dispatch(
         d,
         (n as u32).div_ceil(ENV_THREADS),
         EnvResetBindings {
-            envp,
-            env_state: state,
-            maps,
-            map_bank: bank_buf,
-            agents,
+            envp: b.envp,
+            env_state: b.env_state,
+            maps: b.maps,
+            map_bank: b.map_bank,
+            agents: b.agents,
         },
     );
-    let (state, maps) = (s.rec.download(state), s.rec.download(maps));
+    let (state, maps) = (s.rec.download(b.env_state), s.rec.download(b.maps));
     let mut out = s.run()?;
     Ok(Envs {
         states: out.take(state, n)?,
@@ -188,37 +191,66 @@ pub struct Rollout {
     pub last_value: Vec<f32>,
 }
 
+/// Fails unless `envs` and `policy` hold what `p`'s T steps of N envs read.
+fn check_steps(
+    d: &ShaderDims,
+    p: &EnvParams,
+    agents: &[AgentParams],
+    envs: &Envs,
+    policy: std::result::Result<&[f32], &[u32]>,
+) -> Result<()> {
+    check_agents(d, p, agents, &envs.bank)?;
+    let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
+    let mw = 2 * d.map_words() as usize;
+    ensure!(
+        envs.states.len() == n && envs.maps.len() == n * mw,
+        Input,
+        "{} env states and {} map words for {n} envs of {mw} words each",
+        envs.states.len(),
+        envs.maps.len()
+    );
+    match policy {
+        Err(actions) => ensure!(
+            actions.len() == t * n,
+            Input,
+            "{} actions for {t} steps of {n} envs",
+            actions.len()
+        ),
+        Ok(params) => ensure!(
+            params.len() == (d.agents * d.agent_params()) as usize,
+            Input,
+            "{} parameters given for {} agents of {} each",
+            params.len(),
+            d.agents,
+            d.agent_params()
+        ),
+    }
+    Ok(())
+}
+
 fn steps(
     engine: &mut dyn Engine,
     d: &ShaderDims,
     p: &EnvParams,
     agents: &[AgentParams],
     envs: &Envs,
-    policy: Result<&[f32], &[u32]>,
-) -> anyhow::Result<Rollout> {
-    check_agents(d, p, agents, &envs.bank)?;
+    policy: std::result::Result<&[f32], &[u32]>,
+) -> Result<Rollout> {
+    check_steps(d, p, agents, envs, policy)?;
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
     let od = d.obs_dim() as usize;
-    let mw = 2 * d.map_words() as usize;
-    if envs.states.len() != n || envs.maps.len() != n * mw {
-        anyhow::bail!(
-            "{} env states and {} map words for {n} envs of {mw} words each",
-            envs.states.len(),
-            envs.maps.len()
-        );
-    }
-    if let Err(actions) = policy {
-        if actions.len() != t * n {
-            anyhow::bail!("{} actions for {t} steps of {n} envs", actions.len());
-        }
-    }
     let mut s = Scratch::new(engine);
-    let envp = s.buffer("envp", BufferKind::Uniform, std::slice::from_ref(p))?;
-    let state = s.buffer("env_state", BufferKind::Storage, &envs.states)?;
-    let maps = s.buffer("maps", BufferKind::Storage, &envs.maps)?;
-    let bank = s.buffer("map_bank", BufferKind::Storage, bank_words(&envs.bank))?;
-    let agents = s.buffer("agents", BufferKind::Uniform, agents)?;
-    let stats = s.zeroed("ep_stats", n * std::mem::size_of::<EpisodeStats>())?;
+    let b = s.env_buffers(
+        d,
+        p.n_envs,
+        agents.len() as u32,
+        bank_words(&envs.bank).len(),
+    )?;
+    s.rec.upload(b.envp, std::slice::from_ref(p));
+    s.rec.upload(b.env_state, &envs.states);
+    s.rec.upload(b.maps, &envs.maps);
+    s.rec.upload(b.map_bank, bank_words(&envs.bank));
+    s.rec.upload(b.agents, agents);
     let obs = s.zeroed("obs", t * n * od * 4)?;
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
     let wg = (n as u32).div_ceil(ENV_THREADS);
@@ -228,62 +260,49 @@ fn steps(
     }
     let last = match policy {
         Ok(params) => {
-            if params.len() != (d.agents * d.agent_params()) as usize {
-                anyhow::bail!(
-                    "{} parameters given for {} agents of {} each",
-                    params.len(),
-                    d.agents,
-                    d.agent_params()
-                );
-            }
             let params = s.buffer("params", BufferKind::Storage, params)?;
             let last_value = s.zeroed("last_value", n * 4)?;
             for range in ranges {
-                s.rec.dispatch(
-                    d,
-                    wg,
-                    RolloutBindings {
-                        envp,
-                        params,
-                        env_state: state,
-                        maps,
-                        ep_stats: stats,
-                        obs_buf: obs,
-                        transitions: trans,
-                        last_value,
-                        range,
-                        map_bank: bank,
-                        agents,
-                    },
-                );
+                let call = RolloutBindings {
+                    envp: b.envp,
+                    params,
+                    env_state: b.env_state,
+                    maps: b.maps,
+                    ep_stats: b.ep_stats,
+                    obs_buf: obs,
+                    transitions: trans,
+                    last_value,
+                    range,
+                    map_bank: b.map_bank,
+                    agents: b.agents,
+                };
+                s.rec.dispatch(d, wg, call);
             }
             Some(last_value)
         }
         Err(actions) => {
             let actions = s.buffer("actions", BufferKind::Storage, actions)?;
             for range in ranges {
-                s.rec.dispatch(
-                    d,
-                    wg,
-                    EnvStepBindings {
-                        envp,
-                        env_state: state,
-                        maps,
-                        ep_stats: stats,
-                        actions,
-                        obs_buf: obs,
-                        transitions: trans,
-                        range,
-                        map_bank: bank,
-                        agents,
-                    },
-                );
+                let call = EnvStepBindings {
+                    envp: b.envp,
+                    env_state: b.env_state,
+                    maps: b.maps,
+                    ep_stats: b.ep_stats,
+                    actions,
+                    obs_buf: obs,
+                    transitions: trans,
+                    range,
+                    map_bank: b.map_bank,
+                    agents: b.agents,
+                };
+                s.rec.dispatch(d, wg, call);
             }
             None
         }
     };
     let rec = &mut s.rec;
-    let (state, maps, stats) = (rec.download(state), rec.download(maps), rec.download(stats));
+    let (state, maps) = (rec.download(b.env_state), rec.download(b.maps));
+    let stats = rec.download(b.ep_stats);
     let (obs, trans) = (rec.download(obs), rec.download(trans));
     let last = last.map(|l| rec.download(l));
     let mut out = s.run()?;
@@ -312,7 +331,7 @@ pub fn rollout(
     agents: &[AgentParams],
     params: &[f32],
     envs: &Envs,
-) -> anyhow::Result<Rollout> {
+) -> Result<Rollout> {
     steps(engine, d, p, agents, envs, Ok(params))
 }
 
@@ -324,7 +343,7 @@ pub fn env_step(
     agents: &[AgentParams],
     envs: &Envs,
     actions: &[u32],
-) -> anyhow::Result<Rollout> {
+) -> Result<Rollout> {
     steps(engine, d, p, agents, envs, Err(actions))
 }
 
@@ -338,14 +357,15 @@ pub fn gae(
     agents: &[AgentParams],
     transitions: &[Transition],
     last_value: &[f32],
-) -> anyhow::Result<Vec<[f32; 2]>> {
+) -> Result<Vec<[f32; 2]>> {
     let (n, t) = (p.n_envs as usize, p.rollout_len as usize);
     crate::engine::contract::check_dims(d)?;
     if p.envs_per_agent == 0
         || agents.len() * p.envs_per_agent as usize != n
         || agents.len() != d.agents as usize
     {
-        anyhow::bail!(
+        bail!(
+            Input,
             "gae: {} agents' settings for {n} envs in blocks of {}, kernels built for {} agents",
             agents.len(),
             p.envs_per_agent,
@@ -353,7 +373,8 @@ pub fn gae(
         );
     }
     if transitions.len() != t * n || last_value.len() != n {
-        anyhow::bail!(
+        bail!(
+            Input,
             "gae: {} transitions and {} last values for {t} steps of {n} envs",
             transitions.len(),
             last_value.len()
@@ -409,11 +430,11 @@ pub fn adv_stats(
     p: &GradParams,
     shuffle_keys: &[u32],
     adv_ret: &[[f32; 2]],
-) -> anyhow::Result<Vec<[f32; 2]>> {
+) -> Result<Vec<[f32; 2]>> {
     let groups = p
         .agents
         .checked_mul(p.minibatches)
-        .context("adv_stats: too many minibatches")?;
+        .or_input("adv_stats: too many minibatches")?;
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let keys = s.buffer("shuffle_keys", BufferKind::Storage, shuffle_keys)?;
@@ -442,13 +463,14 @@ pub fn grad(
     p: &GradParams,
     b: &GradBatch,
     adv_norm: &[[f32; 2]],
-) -> anyhow::Result<Vec<f32>> {
+) -> Result<Vec<f32>> {
     crate::engine::contract::check_dims(d)?;
     if p.agents != d.agents
         || b.agents.len() != d.agents as usize
         || b.params.len() != (d.agents * d.agent_params()) as usize
     {
-        anyhow::bail!(
+        bail!(
+            Input,
             "grad: {} agents in the parameters, {} settings and {} parameters for kernels built for {} agents of {} parameters",
             p.agents,
             b.agents.len(),
@@ -461,7 +483,8 @@ pub fn grad(
     let row = d.grad_row();
     let samples = b.transitions.len();
     if b.adv_ret.len() != samples || b.obs.len() != samples * d.obs_dim() as usize {
-        anyhow::bail!(
+        bail!(
+            Input,
             "grad: {} transitions, {} (advantage, return) pairs and {} observation floats: one each per sample ({} floats per observation)",
             samples,
             b.adv_ret.len(),
@@ -470,7 +493,8 @@ pub fn grad(
         );
     }
     if p.n_blocks != p.mb_size.div_ceil(d.grad_block()) || b.shuffle_keys.len() != k {
-        anyhow::bail!(
+        bail!(
+            Input,
             "grad: a minibatch of {} in {} blocks (it takes {} of {}), and {} order keys for {k} agents",
             p.mb_size,
             p.n_blocks,
@@ -480,7 +504,8 @@ pub fn grad(
         );
     }
     if let Some(tr) = b.transitions.iter().find(|t| t.action >= d.n_actions) {
-        anyhow::bail!(
+        bail!(
+            Input,
             "grad: action {} of a policy with {} actions",
             tr.action,
             d.n_actions
@@ -489,7 +514,8 @@ pub fn grad(
     if p.norm_adv == 1
         && (p.mb_index >= p.minibatches || adv_norm.len() != k * p.minibatches as usize)
     {
-        anyhow::bail!(
+        bail!(
+            Input,
             "grad: {} advantage statistics for {k} agents x {} minibatches (minibatch {})",
             adv_norm.len(),
             p.minibatches,

@@ -12,6 +12,7 @@ pub mod bindings;
 pub mod buffer;
 pub mod consts;
 pub mod contract;
+pub mod env_buffers;
 pub mod kernels;
 pub mod layout;
 pub mod recording;

@@ -2,9 +2,10 @@
 //! that either backend runs: [`crate::gpu::GpuEngine`] on a wgpu device, or
 //! [`crate::cpu::engine::CpuEngine`] on the CPU twins.
 
+use crate::bail;
 use crate::engine::bindings::KernelCall;
 use crate::engine::shaders::{Kernel, ShaderDims};
-use anyhow::{bail, Context};
+use crate::error::{Classify, Result};
 use bytemuck::Pod;
 
 pub use super::buffer::{BufferId, BufferKind};
@@ -64,13 +65,19 @@ impl Downloads {
     }
 
     /// The raw bytes of download `id` (the whole buffer, rounded up to 16 bytes).
-    pub fn bytes(&self, id: DownloadId) -> anyhow::Result<&[u8]> {
+    pub fn bytes(&self, id: DownloadId) -> Result<&[u8]> {
         match self.items.get(id.index) {
             Some((b, Some(bytes))) if *b == id.buffer => Ok(bytes),
             Some((b, None)) if *b == id.buffer => {
-                bail!("download {} of buffer {} was already taken", id.index, b.0)
+                bail!(
+                    Input,
+                    "download {} of buffer {} was already taken",
+                    id.index,
+                    b.0
+                )
             }
             _ => bail!(
+                Input,
                 "download {} of buffer {} is not in this run's downloads",
                 id.index,
                 id.buffer.0
@@ -79,13 +86,14 @@ impl Downloads {
     }
 
     /// The first `len` elements of download `id`.
-    pub fn get<T: Pod>(&self, id: DownloadId, len: usize) -> anyhow::Result<Vec<T>> {
+    pub fn get<T: Pod>(&self, id: DownloadId, len: usize) -> Result<Vec<T>> {
         let bytes = self.bytes(id)?;
         let want = len
             .checked_mul(std::mem::size_of::<T>())
-            .context("download length overflows")?;
+            .or_input("download length overflows")?;
         if bytes.len() < want {
             bail!(
+                Input,
                 "buffer {} read back {} bytes, fewer than {len} elements of {} bytes",
                 id.buffer.0,
                 bytes.len(),
@@ -96,7 +104,7 @@ impl Downloads {
     }
 
     /// [`Downloads::get`], freeing the download's bytes.
-    pub fn take<T: Pod>(&mut self, id: DownloadId, len: usize) -> anyhow::Result<Vec<T>> {
+    pub fn take<T: Pod>(&mut self, id: DownloadId, len: usize) -> Result<Vec<T>> {
         let out = self.get(id, len)?;
         self.items[id.index].1 = None;
         Ok(out)
@@ -146,16 +154,11 @@ impl Recording {
 /// run a dispatch outside its buffers.
 pub trait Engine {
     /// A zeroed buffer of `bytes` bytes (rounded up to a multiple of 16).
-    fn create_buffer(
-        &mut self,
-        label: &str,
-        bytes: u64,
-        kind: BufferKind,
-    ) -> anyhow::Result<BufferId>;
+    fn create_buffer(&mut self, label: &str, bytes: u64, kind: BufferKind) -> Result<BufferId>;
     /// Frees a buffer; its id must not be used again.
     fn release(&mut self, buffer: BufferId);
     /// Runs every step in order and returns what the downloads read.
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads>;
+    fn run(&mut self, rec: &Recording) -> Result<Downloads>;
     /// One line naming the backend and device, for logs and summaries.
     fn describe(&self) -> String;
     /// What the engine's results depend on: two engines with the same id

@@ -527,7 +527,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         );
         let obs = rec.download(self.b.obs);
         let mut out = self.engine.run(&rec).context("observing the envs")?;
-        out.take(obs, self.n * self.obs_dim())
+        Ok(out.take(obs, self.n * self.obs_dim())?)
     }
 
     /// Gives the engine back with the envs' buffers released.

@@ -8,7 +8,7 @@ use crate::engine::recording::{
     split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording, Step,
 };
 use crate::engine::shaders::{Kernel, ShaderDims};
-use anyhow::{anyhow, bail, Context};
+use crate::error::{DeviceFault, Error, Result};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
@@ -33,7 +33,7 @@ pub struct GpuEngine {
     staging: HashMap<(usize, usize), wgpu::Buffer>,
     bind_groups: HashMap<(LayoutKey, Vec<usize>), wgpu::BindGroup>,
     /// Errors wgpu reported outside an error scope, and device loss.
-    fault: Arc<Mutex<Option<String>>>,
+    fault: Arc<Mutex<Option<(DeviceFault, String)>>>,
     /// Dispatch times from timestamp queries, while profiling.
     profile: Option<Profile>,
     /// Query set, resolve buffer and readback buffer for `capacity` dispatches.
@@ -57,18 +57,25 @@ impl GpuEngine {
     /// benchmarks pick the adapter); `label` names it in logs. It runs
     /// kernels of any size: each dispatch names its own.
     pub fn new(device: wgpu::Device, queue: wgpu::Queue, label: String) -> Self {
-        let fault = Arc::new(Mutex::new(None::<String>));
+        let fault = Arc::new(Mutex::new(None::<(DeviceFault, String)>));
         let f = fault.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let kind = match e {
+                wgpu::Error::OutOfMemory { .. } => DeviceFault::OutOfMemory,
+                _ => DeviceFault::Failed,
+            };
             f.lock()
                 .unwrap()
-                .get_or_insert_with(|| format!("wgpu error: {e}"));
+                .get_or_insert_with(|| (kind, format!("wgpu error: {e}")));
         }));
         let f = fault.clone();
         device.set_device_lost_callback(move |reason, msg| {
-            f.lock()
-                .unwrap()
-                .get_or_insert_with(|| format!("GPU device lost ({reason:?}): {msg}"));
+            f.lock().unwrap().get_or_insert_with(|| {
+                (
+                    DeviceFault::Lost,
+                    format!("GPU device lost ({reason:?}): {msg}"),
+                )
+            });
         });
         GpuEngine {
             device,
@@ -134,28 +141,24 @@ impl GpuEngine {
         self.timestamps.as_ref()
     }
 
-    fn check_fault(&self) -> anyhow::Result<()> {
+    fn check_fault(&self) -> Result<()> {
         match self.fault.lock().unwrap().as_ref() {
-            Some(msg) => Err(anyhow!("{msg}")),
+            Some((fault, msg)) => Err(Error::device(*fault, msg)),
             None => Ok(()),
         }
     }
 
-    fn scoped<T>(&self, what: &str, f: impl FnOnce(&Self) -> T) -> anyhow::Result<T> {
+    fn scoped<T>(&self, what: &str, f: impl FnOnce(&Self) -> T) -> Result<T> {
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let out = f(self);
         if let Some(e) = pollster::block_on(scope.pop()) {
-            bail!("{what}: {e}");
+            return Err(Error::device(DeviceFault::Failed, format!("{what}: {e}")));
         }
         self.check_fault()?;
         Ok(out)
     }
 
-    fn layout(
-        &mut self,
-        kernel: Kernel,
-        dims: &ShaderDims,
-    ) -> anyhow::Result<wgpu::BindGroupLayout> {
+    fn layout(&mut self, kernel: Kernel, dims: &ShaderDims) -> Result<wgpu::BindGroupLayout> {
         let key = layout_key(kernel, dims);
         if let Some(l) = self.layouts.get(&key) {
             return Ok(l.clone());
@@ -192,11 +195,7 @@ impl GpuEngine {
         Ok(layout)
     }
 
-    fn pipeline(
-        &mut self,
-        kernel: Kernel,
-        dims: &ShaderDims,
-    ) -> anyhow::Result<wgpu::ComputePipeline> {
+    fn pipeline(&mut self, kernel: Kernel, dims: &ShaderDims) -> Result<wgpu::ComputePipeline> {
         if let Some(p) = self.pipelines.get(&(kernel, *dims)) {
             return Ok(p.clone());
         }
@@ -259,11 +258,11 @@ impl GpuEngine {
             })
     }
 
-    fn buffer(&self, id: BufferId) -> anyhow::Result<&wgpu::Buffer> {
+    fn buffer(&self, id: BufferId) -> Result<&wgpu::Buffer> {
         self.buffers
             .get(id.0)
             .and_then(Option::as_ref)
-            .ok_or_else(|| anyhow!("buffer {} was released", id.0))
+            .ok_or_else(|| Error::input(format!("buffer {} was released", id.0)))
     }
 
     fn bind_group(
@@ -271,7 +270,7 @@ impl GpuEngine {
         kernel: Kernel,
         dims: &ShaderDims,
         bindings: &[BufferId],
-    ) -> anyhow::Result<wgpu::BindGroup> {
+    ) -> Result<wgpu::BindGroup> {
         let key = (
             layout_key(kernel, dims),
             bindings.iter().map(|b| b.0).collect::<Vec<_>>(),
@@ -300,12 +299,7 @@ impl GpuEngine {
 }
 
 impl Engine for GpuEngine {
-    fn create_buffer(
-        &mut self,
-        label: &str,
-        bytes: u64,
-        kind: BufferKind,
-    ) -> anyhow::Result<BufferId> {
+    fn create_buffer(&mut self, label: &str, bytes: u64, kind: BufferKind) -> Result<BufferId> {
         let size = bytes.div_ceil(16).max(1) * 16;
         let limits = self.device.limits();
         let max = match kind {
@@ -313,7 +307,10 @@ impl Engine for GpuEngine {
             BufferKind::Storage => limits.max_storage_buffer_binding_size,
         };
         if size > max {
-            bail!("buffer '{label}' needs {size} bytes, more than the {max} this adapter can bind");
+            return Err(Error::device(
+                DeviceFault::Limit,
+                format!("buffer '{label}' needs {size} bytes, more than the {max} this adapter can bind"),
+            ));
         }
         let usage = match kind {
             BufferKind::Uniform => wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
@@ -356,7 +353,7 @@ impl Engine for GpuEngine {
         self.staging.retain(|(id, _), _| *id != buffer.0);
     }
 
-    fn run(&mut self, rec: &Recording) -> anyhow::Result<Downloads> {
+    fn run(&mut self, rec: &Recording) -> Result<Downloads> {
         self.check_fault()?;
         self.check_params_uniform(rec)?;
         // Nothing runs unless every step keeps its contract and every
@@ -369,7 +366,10 @@ impl Engine for GpuEngine {
         let result = self.run_steps(rec, prepared);
         let scope_error = pollster::block_on(scope.pop());
         if let Some(e) = scope_error {
-            bail!("wgpu validation error: {e}");
+            return Err(Error::device(
+                DeviceFault::Failed,
+                format!("wgpu validation error: {e}"),
+            ));
         }
         self.check_fault()?;
         result
@@ -408,7 +408,7 @@ impl Engine for GpuEngine {
 impl GpuEngine {
     /// Parameters bound as a uniform must sit in a buffer made to be one
     /// (storage buffers up to the adapter's uniform size are).
-    fn check_params_uniform(&self, rec: &Recording) -> anyhow::Result<()> {
+    fn check_params_uniform(&self, rec: &Recording) -> Result<()> {
         for step in &rec.steps {
             let Step::Dispatch {
                 kernel,
@@ -428,7 +428,8 @@ impl GpuEngine {
                 }
                 if let Some(buf) = self.buffers.get(id.0).and_then(Option::as_ref) {
                     if !buf.usage().contains(wgpu::BufferUsages::UNIFORM) {
-                        bail!(
+                        crate::bail!(
+                            Input,
                             "{} binding {i} (params): a buffer of {} bytes cannot be bound as the uniform these kernel sizes read it from",
                             kernel.name(),
                             buf.size()
@@ -444,7 +445,7 @@ impl GpuEngine {
     fn prepare(
         &mut self,
         rec: &Recording,
-    ) -> anyhow::Result<Vec<(wgpu::ComputePipeline, wgpu::BindGroup)>> {
+    ) -> Result<Vec<(wgpu::ComputePipeline, wgpu::BindGroup)>> {
         let mut out = Vec::new();
         for step in &rec.steps {
             if let Step::Dispatch {
@@ -465,7 +466,7 @@ impl GpuEngine {
         &mut self,
         rec: &Recording,
         prepared: Vec<(wgpu::ComputePipeline, wgpu::BindGroup)>,
-    ) -> anyhow::Result<Downloads> {
+    ) -> Result<Downloads> {
         let mut prepared = prepared.into_iter();
         let new_encoder = |d: &wgpu::Device| {
             d.create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -509,9 +510,9 @@ impl GpuEngine {
                 Step::Dispatch {
                     kernel, workgroups, ..
                 } => {
-                    let (pipeline, bg) = prepared
-                        .next()
-                        .context("a dispatch prepared for every one recorded")?;
+                    let (pipeline, bg) = prepared.next().ok_or_else(|| {
+                        Error::failed("a dispatch prepared for every one recorded")
+                    })?;
                     let (x, y) = split_workgroups(*workgroups);
                     let i = timed.len() as u32;
                     let timestamp_writes = timer.as_ref().filter(|t| i < t.3).map(|t| {
@@ -568,23 +569,24 @@ impl GpuEngine {
         }
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| anyhow!("waiting for the GPU: {e}"))?;
+            .map_err(|e| Error::device(DeviceFault::Lost, format!("waiting for the GPU: {e}")))?;
         let mut out = Vec::with_capacity(staged.len());
         for (b, (id, _)) in staged.iter().zip(&downloads) {
             let bytes = b
                 .slice(..)
                 .get_mapped_range()
-                .map_err(|e| anyhow!("reading back a buffer: {e}"))?
+                .map_err(|e| {
+                    Error::device(DeviceFault::Failed, format!("reading back a buffer: {e}"))
+                })?
                 .to_vec();
             b.unmap();
             out.push((BufferId(*id), bytes));
         }
         if let Some(readback) = times {
             let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(
-                &readback
-                    .slice(..)
-                    .get_mapped_range()
-                    .map_err(|e| anyhow!("reading back timestamps: {e}"))?[..timed.len() * 16],
+                &readback.slice(..).get_mapped_range().map_err(|e| {
+                    Error::device(DeviceFault::Failed, format!("reading back timestamps: {e}"))
+                })?[..timed.len() * 16],
             );
             readback.unmap();
             let period = self.queue.get_timestamp_period() as f64 * 1e-9;
