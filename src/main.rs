@@ -3,7 +3,7 @@
 mod cli;
 
 use clap::{Parser, Subcommand};
-use cli::{ConfigArgs, DeviceArgs, Failure, Output};
+use cli::{ConfigArgs, DeviceArgs, Output};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -143,17 +143,13 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(Failure::Input(e)) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(2)
-        }
-        Err(Failure::Run(e)) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(1)
-        }
-        Err(Failure::Interrupted(msg)) => {
-            eprintln!("{msg}");
-            ExitCode::from(130)
+        Err(e) => {
+            // An interruption's message is its own line; others are errors.
+            match e {
+                gridnav::Error::Interrupted(ref msg) => eprintln!("{msg}"),
+                _ => eprintln!("error: {e}"),
+            }
+            ExitCode::from(e.exit_code() as u8)
         }
     }
 }

@@ -9,7 +9,8 @@ use gridnav::device::{self, Opened};
 use gridnav::gpu::adapter::{AdapterRequest, BackendChoice};
 use gridnav::learn::checkpoint::Checkpoint;
 use gridnav::run::dir::RunDir;
-use gridnav::run::{Plan, Run, RunError, RunSummary, Status};
+use gridnav::run::{Plan, Run, RunSummary, Status};
+use gridnav::Error;
 use std::path::Path;
 use std::sync::atomic::Ordering;
 
@@ -88,7 +89,7 @@ fn a_library_run_stopped_and_resumed_writes_what_gridnav_train_writes() {
         assert_eq!(step.checkpoint.is_some(), u >= 2, "update {u}");
     }
     assert!(run.is_finished());
-    assert!(matches!(run.step(), Err(RunError::Input(_))));
+    assert!(matches!(run.step(), Err(Error::Input(_))));
     let stopped = run.finish().unwrap();
     assert_eq!(stopped.status, Status::Interrupted);
     assert_eq!(stopped.updates, 3);
@@ -147,12 +148,12 @@ fn a_run_that_cannot_start_leaves_no_directory() {
     cfg.train.num_envs = 0;
     assert!(matches!(
         Plan::new(cfg, "smoke", Some(dir.clone())),
-        Err(RunError::Input(_))
+        Err(Error::Input(_))
     ));
     // A resume of nothing is the caller's input too.
     assert!(matches!(
         Plan::resume(&dir, None, None),
-        Err(RunError::Input(_))
+        Err(Error::Input(_))
     ));
     assert!(!dir.exists());
 }
@@ -214,7 +215,7 @@ fn a_forced_checkpoint_between_cadence_updates_resumes_bit_for_bit() {
         cpu(),
     )
     .unwrap();
-    assert!(matches!(run.checkpoint_now(), Err(RunError::Input(_))));
+    assert!(matches!(run.checkpoint_now(), Err(Error::Input(_))));
     for _ in 0..3 {
         run.step().unwrap();
     }
@@ -369,7 +370,7 @@ fn a_resume_changes_only_the_learning_settings() {
             .unwrap()
             .with_changes(&sets)
         {
-            Err(RunError::Input(e)) => assert!(format!("{e:#}").contains(needle), "{e:#}"),
+            Err(Error::Input(e)) => assert!(format!("{e:#}").contains(needle), "{e:#}"),
             Err(e) => panic!("{e} is not the caller's input"),
             Ok(_) => panic!("{sets:?} was taken"),
         }
@@ -378,5 +379,5 @@ fn a_resume_changes_only_the_learning_settings() {
     refused(&["train.num_envs=32"], "only train.lr, train.ent_coef");
     refused(&["train.lr=-1"], "train.lr");
     let new_run = Plan::new(cfg, "smoke", None).unwrap().with_changes(&sets);
-    assert!(matches!(new_run, Err(RunError::Input(_))));
+    assert!(matches!(new_run, Err(Error::Input(_))));
 }

@@ -10,6 +10,7 @@ use gridnav::cpu::engine::CpuEngine;
 use gridnav::engine::recording::Engine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
+use gridnav::Error;
 
 #[derive(clap::Args, Clone)]
 pub struct BenchArgs {
@@ -100,7 +101,7 @@ fn largest_fitting(cfg: &gridnav::config::Config, engine: &dyn Engine, max: u32)
 /// The config measured: the flags' config at `--rollout-len`, one agent.
 fn bench_config(a: &BenchArgs) -> Result<gridnav::config::Config, Failure> {
     if a.reps == 0 || a.min_envs == 0 || a.max_envs < a.min_envs {
-        return Err(Failure::Input(anyhow::anyhow!(
+        return Err(Error::Input(format!(
             "--reps must be >= 1 and 1 <= --min-envs <= --max-envs"
         )));
     }
@@ -110,7 +111,7 @@ fn bench_config(a: &BenchArgs) -> Result<gridnav::config::Config, Failure> {
             .and_then(|c| c.with_overrides(&[format!("train.rollout_len={}", a.rollout_len)])),
     )?;
     if cfg.population != gridnav::config::PopulationConfig::default() {
-        return Err(Failure::Input(anyhow::anyhow!(
+        return Err(Error::Input(format!(
             "bench measures one agent, or populations with --agents K: drop population.* from the config"
         )));
     }
@@ -154,7 +155,7 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         warmup: a.warmup,
         max_train_envs: a.max_train_envs,
     };
-    input(gridnav::env::map_file::load(&cfg))?;
+    gridnav::env::map_file::load(&cfg)?;
     if let Some(k) = a.agents {
         return bench_population(a, &cfg, &opts, targets, k, out);
     }

@@ -6,6 +6,7 @@ use gridnav::bench::learning::{
     budget_name, population_config, read_run, to_json, write_png, Report, DEFAULT_BUDGETS,
 };
 use gridnav::run::{Plan, Run, Status};
+use gridnav::Error;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Clone, Default)]
@@ -74,7 +75,7 @@ pub fn bench_learning(
         Some(dir)
     } else {
         if a.out.as_ref().is_some_and(|o| a.from.contains(o)) {
-            return Err(Failure::Input(anyhow::anyhow!(
+            return Err(Error::Input(format!(
                 "--out must not be one of the --from directories"
             )));
         }
@@ -130,7 +131,7 @@ fn train(
     pb.finish_and_clear();
     let summary = r.finish()?;
     if summary.status == Status::Interrupted {
-        return Err(Failure::Interrupted(format!(
+        return Err(Error::Interrupted(format!(
             "interrupted after update {}: the run so far is in {}",
             summary.updates,
             dir.display()

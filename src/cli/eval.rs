@@ -6,11 +6,12 @@ use anyhow::bail;
 use gridnav::env::evaluate::{summarise, Trace};
 use gridnav::out::render::{render_ascii, render_gif, render_png, EpisodeTrace};
 use gridnav::run::Trained;
+use gridnav::Error;
 use std::path::{Path, PathBuf};
 
 /// The checkpoint's agent the flags name, under the flags' env changes.
 fn trained(ck: &CheckpointArgs) -> Result<Trained, Failure> {
-    input(Trained::load(&ck.checkpoint, ck.agent, &ck.sets))
+    Trained::load(&ck.checkpoint, ck.agent, &ck.sets)
 }
 
 pub fn eval(
@@ -21,12 +22,12 @@ pub fn eval(
 ) -> Result<(), Failure> {
     let t = trained(ck)?;
     let (checkpoint, path, cfg) = (&t.checkpoint, &t.path, &t.cfg);
-    let opts = input(t.options(cfg, episodes, ck.greedy, ck.seed, 0))?;
+    let opts = t.options(cfg, episodes, ck.greedy, ck.seed, 0)?;
     let mut opened = open_device(device, out)?;
     let pb = out.progress(episodes as u64, "episodes");
-    let (eps, _) = run(t.run_episodes(cfg, &mut *opened.engine, &opts, |done, _| {
+    let (eps, _) = t.run_episodes(cfg, &mut *opened.engine, &opts, |done, _| {
         pb.set_position(done as u64)
-    }))?;
+    })?;
     pb.finish_and_clear();
     let s = summarise(&eps);
     if out.json {
@@ -80,9 +81,9 @@ pub fn generalization(
     let table = t.generalization(episodes, ck.greedy, ck.seed, &mut *opened.engine, |done| {
         pb.set_position(done as u64)
     });
-    let table = run(table)?;
+    let table = table?;
     pb.finish_and_clear();
-    run(t.record_generalization(&table))?;
+    t.record_generalization(&table)?;
     if out.json {
         println!(
             "{}",
@@ -155,7 +156,7 @@ fn render_target(file: &Option<PathBuf>, ascii: bool) -> Result<Option<&'static 
     match file {
         Some(f) => Ok(Some(input(image_kind(f))?)),
         None if ascii => Ok(None),
-        None => Err(Failure::Input(anyhow::anyhow!(
+        None => Err(Error::Input(format!(
             "give --out FILE.png or FILE.gif, or --ascii"
         ))),
     }
@@ -171,20 +172,18 @@ pub fn render(
     out: Output,
 ) -> Result<(), Failure> {
     if episodes == 0 || episodes > 16 {
-        return Err(Failure::Input(anyhow::anyhow!(
+        return Err(Error::Input(format!(
             "--episodes {episodes}: draw 1..=16 episodes"
         )));
     }
     if steps == Some(0) {
-        return Err(Failure::Input(anyhow::anyhow!(
-            "--steps must be at least 1"
-        )));
+        return Err(Error::Input(format!("--steps must be at least 1")));
     }
     let kind = render_target(&file, ascii)?;
     let t = trained(ck)?;
-    let opts = input(t.options(&t.cfg, episodes, ck.greedy, ck.seed, episodes))?;
+    let opts = t.options(&t.cfg, episodes, ck.greedy, ck.seed, episodes)?;
     let mut opened = open_device(device, out)?;
-    let (_, traces) = run(t.run_episodes(&t.cfg, &mut *opened.engine, &opts, |_, _| {}))?;
+    let (_, traces) = t.run_episodes(&t.cfg, &mut *opened.engine, &opts, |_, _| {})?;
     let steps = steps.unwrap_or(t.cfg.env.max_steps) as usize;
     let pictures: Vec<EpisodeTrace> = traces
         .iter()

@@ -12,6 +12,7 @@ use anyhow::Context;
 use gridnav::config::Config;
 use gridnav::device::{self, Opened};
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
+use gridnav::Error;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -118,28 +119,18 @@ pub struct CheckpointArgs {
     pub sets: Vec<String>,
 }
 
-/// Bad input (exit 2), a failure while running (exit 1), or Ctrl-C (exit 130).
-pub enum Failure {
-    Input(anyhow::Error),
-    Run(anyhow::Error),
-    Interrupted(String),
-}
+/// What a subcommand fails with: gridnav's one error, whose class gives the
+/// exit code (2 input, 1 failure, 130 interrupted; [`Error::exit_code`]).
+pub type Failure = Error;
 
-impl From<gridnav::run::RunError> for Failure {
-    fn from(e: gridnav::run::RunError) -> Self {
-        match e {
-            gridnav::run::RunError::Input(e) => Failure::Input(e),
-            gridnav::run::RunError::Failed(e) => Failure::Run(e),
-        }
-    }
-}
-
+/// An untyped error as the caller's input (unless it wraps a typed one).
 pub fn input<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(Failure::Input)
+    r.map_err(|e| Error::from_anyhow(e, Error::Input))
 }
 
+/// An untyped error as a failure while running (unless it wraps a typed one).
 pub fn run<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(Failure::Run)
+    r.map_err(|e| Error::from_anyhow(e, Error::Failed))
 }
 
 /// How results reach the user.

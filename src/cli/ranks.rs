@@ -9,9 +9,10 @@ use gridnav::dist::mpi::Mpi;
 use gridnav::dist::Transport;
 use gridnav::gpu::adapter::Pick;
 use gridnav::run::{follow, Run};
+use gridnav::Error;
 
 pub fn train(a: TrainArgs) -> Result<(), Failure> {
-    let mpi = Mpi::init().map_err(Failure::Run)?;
+    let mpi = Mpi::init().map_err(|e| Error::from_anyhow(e, Error::Failed))?;
     let (rank, ranks) = (mpi.rank(), mpi.ranks());
     let result = rank_main(&a, &mpi, rank);
     if let (Err(e), true) = (&result, ranks > 1) {
@@ -25,7 +26,7 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
             Failure::Input(e) if rank == 0 => (format!("error: {e:#}"), 2),
             Failure::Input(e) => (format!("error: MPI rank {rank} of {ranks}: {e:#}"), 2),
             Failure::Run(e) => (format!("error: MPI rank {rank} of {ranks}: {e:#}"), 1),
-            Failure::Interrupted(m) => (m.clone(), 130),
+            Error::Interrupted(m) => (m.clone(), 130),
         };
         if rank != 0 && code == 2 {
             std::thread::sleep(std::time::Duration::from_secs(3));

@@ -4,6 +4,7 @@
 use super::{compact, input, open_device, run, ConfigArgs, DeviceArgs, Failure, Output};
 use anyhow::Context;
 use gridnav::run::{Plan, Run, RunSummary, Status, StepReport};
+use gridnav::Error;
 use indicatif::ProgressBar;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -33,7 +34,7 @@ pub fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
             || a.agents.is_some()
             || !a.sweeps.is_empty()
         {
-            return Err(Failure::Input(anyhow::anyhow!(
+            return Err(Error::Input(format!(
                 "--resume continues the checkpoint's own config: drop --preset/--config/--set/--seed/--agents/--sweep (--updates N sets a new total)"
             )));
         }
@@ -102,7 +103,7 @@ pub fn drive(mut r: Run, out: Output, ctrl_c: bool) -> Result<(), Failure> {
     }
     if summary.status == Status::Interrupted {
         pb.abandon();
-        return Err(Failure::Interrupted(format!(
+        return Err(Error::Interrupted(format!(
             "interrupted after update {}: checkpoint {}; continue with `gridnav train --resume {}`",
             summary.updates,
             summary.checkpoint.as_deref().unwrap_or("none"),

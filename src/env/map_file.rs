@@ -4,30 +4,33 @@
 //! naming the file, the line and the fix. A file's map cannot be redrawn into
 //! another shape, so `env.min_reachable` is checked here, at load, instead.
 
+use crate::bail;
 use crate::config::{Config, MapKind};
-use anyhow::{bail, Context};
+use crate::error::{Classify, Result};
 use std::path::Path;
 
 /// The maps of `cfg.env.map_file` as free-cell bitmasks, `MAP_WORDS` words
 /// each (rows of `row_words` words, bit x & 31), back to back; empty unless
 /// `env.map = "file"`.
-pub fn load(cfg: &Config) -> anyhow::Result<Vec<u32>> {
+pub fn load(cfg: &Config) -> Result<Vec<u32>> {
     if cfg.env.map != MapKind::File {
         return Ok(Vec::new());
     }
     let path = Path::new(&cfg.env.map_file);
     if cfg.env.map_file.is_empty() {
-        bail!("env.map = \"file\" needs env.map_file = \"PATH\" naming an ASCII map file");
+        bail!(
+            Input,
+            "env.map = \"file\" needs env.map_file = \"PATH\" naming an ASCII map file"
+        );
     }
     let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read env.map_file {}", path.display()))?;
-    parse(&text, cfg.env.width, cfg.env.height, cfg.env.min_reachable)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+        .or_input(format_args!("cannot read env.map_file {}", path.display()))?;
+    parse(&text, cfg.env.width, cfg.env.height, cfg.env.min_reachable).or_input(path.display())
 }
 
 /// Parses maps of `w` x `h` cells whose start region holds at least
 /// `min_reachable` of their free cells; errors start with "line N".
-pub fn parse(text: &str, w: u32, h: u32, min_reachable: f32) -> anyhow::Result<Vec<u32>> {
+pub fn parse(text: &str, w: u32, h: u32, min_reachable: f32) -> Result<Vec<u32>> {
     let row_words = w.div_ceil(32) as usize;
     let mut bank = Vec::new();
     let mut maps = 0;
@@ -48,16 +51,21 @@ pub fn parse(text: &str, w: u32, h: u32, min_reachable: f32) -> anyhow::Result<V
             .iter()
             .find_map(|(n, row)| row.chars().find(|c| *c != '.' && *c != '#').map(|c| (n, c)))
         {
-            bail!("line {number}: '{c}' in map {maps}: use '#' for blocked and '.' for free cells");
+            bail!(
+                Input,
+                "line {number}: '{c}' in map {maps}: use '#' for blocked and '.' for free cells"
+            );
         }
         if rows.len() != h as usize {
             bail!(
+                Input,
                 "line {first}: map {maps} has {} rows but env.height is {h} (or set env.height to match)",
                 rows.len()
             );
         }
         if let Some((number, row)) = rows.iter().find(|r| r.1.chars().count() != w as usize) {
             bail!(
+                Input,
                 "line {number}: a row of {} cells in map {maps} but env.width is {w} (or set env.width to match)",
                 row.chars().count()
             );
@@ -72,16 +80,20 @@ pub fn parse(text: &str, w: u32, h: u32, min_reachable: f32) -> anyhow::Result<V
             }
         }
         if words[0] & 1 == 0 {
-            bail!("line {}: map {maps} blocks the start cell (0,0), the first character of its last row", rows[rows.len() - 1].0);
+            bail!(Input, "line {}: map {maps} blocks the start cell (0,0), the first character of its last row", rows[rows.len() - 1].0);
         }
         let reach = reachable(&words, w, h, row_words);
         if reach < 2 {
-            bail!("line {first}: in map {maps} no free cell is reachable from the start (0,0)");
+            bail!(
+                Input,
+                "line {first}: in map {maps} no free cell is reachable from the start (0,0)"
+            );
         }
         let free: u32 = words.iter().map(|w| w.count_ones()).sum();
         let units = crate::config::min_reach_units(min_reachable);
         if !crate::cpu::env::map_accepted((reach as u32, free), units) {
             bail!(
+                Input,
                 "line {first}: in map {maps} the start (0,0) reaches {reach} of its {free} free cells, under env.min_reachable = {min_reachable}: open the walls around it, block the cells it cannot reach, or lower env.min_reachable"
             );
         }
@@ -89,7 +101,10 @@ pub fn parse(text: &str, w: u32, h: u32, min_reachable: f32) -> anyhow::Result<V
         rows.clear();
     }
     if maps == 0 {
-        bail!("no maps: write rows of '#' and '.', maps separated by blank lines");
+        bail!(
+            Input,
+            "no maps: write rows of '#' and '.', maps separated by blank lines"
+        );
     }
     Ok(bank)
 }

@@ -20,14 +20,16 @@
 //! the observation *before* the step, on a copy of the states whose own
 //! step is thrown away.
 
+use crate::bail;
 use crate::config::Config;
 use crate::cpu::env::Env;
 use crate::engine::bindings::{EnvResetBindings, EnvStepBindings};
 use crate::engine::consts::ENV_THREADS;
+use crate::engine::env_buffers::{bank_words, EnvBuffers, EnvBytes};
 use crate::engine::layout::*;
 use crate::engine::recording::{BufferId, BufferKind, Engine, Recording};
 use crate::engine::shaders::ShaderDims;
-use anyhow::{bail, Context};
+use crate::error::{Context, DeviceFault, Error, Result};
 
 /// One episode that ended at a step.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -57,43 +59,57 @@ pub struct StepOut {
     pub episodes: Vec<EpisodeEnd>,
 }
 
+/// The env set and what a one-step dispatch adds: the actions, one step
+/// of observations and transitions, and a second state and transition
+/// buffer for observing states the host set.
 struct Buffers {
-    envp: BufferId,
-    agents: BufferId,
-    state: BufferId,
-    /// The states after a step, stepped once more to observe them.
+    env: EnvBuffers,
     state_obs: BufferId,
-    maps: BufferId,
-    ep_stats: BufferId,
     actions: BufferId,
     obs: BufferId,
     transitions: BufferId,
-    /// What the observing dispatch's own step writes, thrown away.
     transitions_obs: BufferId,
-    /// One step, observed after it (what `step` runs).
     range_after: BufferId,
-    /// One step, observed before it (what `observe` runs).
     range_before: BufferId,
-    bank: BufferId,
 }
 
 impl Buffers {
-    fn all(&self) -> [BufferId; 13] {
-        [
-            self.envp,
-            self.agents,
-            self.state,
+    fn create<E: Engine + ?Sized>(
+        e: &mut E,
+        dims: &ShaderDims,
+        n: u32,
+        bank: usize,
+    ) -> Result<Self> {
+        let mut make = |label: &str, bytes: u64, kind| e.create_buffer(label, bytes, kind);
+        let env = EnvBuffers::create(&mut make, dims, n, 1, bank)?;
+        let bytes = EnvBytes::of(dims, n);
+        let (n, od) = (n as u64, dims.obs_dim() as u64);
+        let transitions = n * std::mem::size_of::<Transition>() as u64;
+        let range = std::mem::size_of::<StepRange>() as u64;
+        Ok(Buffers {
+            env,
+            state_obs: make("env_state_obs", bytes.env_state, BufferKind::Storage)?,
+            actions: make("actions", n * 4, BufferKind::Storage)?,
+            obs: make("obs", n * od * 4, BufferKind::Storage)?,
+            transitions: make("transitions", transitions, BufferKind::Storage)?,
+            transitions_obs: make("transitions_obs", transitions, BufferKind::Storage)?,
+            range_after: make("range_after", range, BufferKind::Uniform)?,
+            range_before: make("range_before", range, BufferKind::Uniform)?,
+        })
+    }
+
+    fn all(&self) -> Vec<BufferId> {
+        let mut ids = self.env.ids().to_vec();
+        ids.extend([
             self.state_obs,
-            self.maps,
-            self.ep_stats,
             self.actions,
             self.obs,
             self.transitions,
             self.transitions_obs,
             self.range_after,
             self.range_before,
-            self.bank,
-        ]
+        ]);
+        ids
     }
 }
 
@@ -125,9 +141,9 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     /// `num_envs` envs of `cfg`'s env section (its population and training
     /// settings do not apply) on `engine`, made for one agent's kernels.
     /// They start at the first [`VecEnv::reset`].
-    pub fn new(cfg: &Config, num_envs: u32, mut engine: Box<E>) -> anyhow::Result<Self> {
+    pub fn new(cfg: &Config, num_envs: u32, mut engine: Box<E>) -> Result<Self> {
         if num_envs == 0 {
-            bail!("num_envs must be at least 1");
+            bail!(Input, "num_envs must be at least 1");
         }
         let mut dims = cfg.shader_dims();
         dims.agents = 1;
@@ -146,52 +162,18 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         ];
         for (what, bytes) in sizes {
             if bytes > engine.max_storage_bytes() {
-                bail!(
-                    "{} cannot bind the {bytes}-byte {what} buffer of {num_envs} envs",
-                    engine.describe()
-                );
+                return Err(Error::device(
+                    DeviceFault::Limit,
+                    format!(
+                        "{} cannot bind the {bytes}-byte {what} buffer of {num_envs} envs",
+                        engine.describe()
+                    ),
+                ));
             }
         }
-        let e = &mut *engine;
-        let storage =
-            |e: &mut E, label: &str, bytes: u64| e.create_buffer(label, bytes, BufferKind::Storage);
-        let uniform = |e: &mut E, label: &str, bytes: usize| {
-            e.create_buffer(label, bytes as u64, BufferKind::Uniform)
-        };
-        let state_bytes = n * std::mem::size_of::<EnvState>() as u64;
-        let b = Buffers {
-            envp: uniform(e, "envp", std::mem::size_of::<EnvParams>())?,
-            agents: uniform(e, "agents", std::mem::size_of::<AgentParams>())?,
-            state: storage(e, "env_state", state_bytes)?,
-            state_obs: storage(e, "env_state_obs", state_bytes)?,
-            maps: storage(e, "maps", n * mw * 4)?,
-            ep_stats: storage(
-                e,
-                "ep_stats",
-                n * std::mem::size_of::<EpisodeStats>() as u64,
-            )?,
-            actions: storage(e, "actions", n * 4)?,
-            obs: storage(e, "obs", n * od * 4)?,
-            transitions: storage(
-                e,
-                "transitions",
-                n * std::mem::size_of::<Transition>() as u64,
-            )?,
-            transitions_obs: storage(
-                e,
-                "transitions_obs",
-                n * std::mem::size_of::<Transition>() as u64,
-            )?,
-            range_after: uniform(e, "range_after", std::mem::size_of::<StepRange>())?,
-            range_before: uniform(e, "range_before", std::mem::size_of::<StepRange>())?,
-            bank: storage(
-                e,
-                "map_bank",
-                crate::engine::kernels::bank_words(&bank).len() as u64 * 4,
-            )?,
-        };
+        let b = Buffers::create(&mut *engine, &dims, num_envs, bank_words(&bank).len())?;
         let mut rec = Recording::default();
-        rec.upload(b.envp, &[envp]);
+        rec.upload(b.env.envp, &[envp]);
         for (range, obs_after) in [(b.range_after, 1), (b.range_before, 0)] {
             let one = StepRange {
                 t_begin: 0,
@@ -201,7 +183,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             };
             rec.upload(range, &[one]);
         }
-        rec.upload(b.bank, crate::engine::kernels::bank_words(&bank));
+        rec.upload(b.env.map_bank, bank_words(&bank));
         engine.run(&rec).context("setting up the envs")?;
         Ok(VecEnv {
             engine,
@@ -242,7 +224,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     }
 
     /// The env states, read back from the engine if a step left them there.
-    pub fn states(&mut self) -> anyhow::Result<&[EnvState]> {
+    pub fn states(&mut self) -> Result<&[EnvState]> {
         self.sync()?;
         Ok(&self.states)
     }
@@ -260,22 +242,25 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     /// Starts every env's first episode from `seed` (as
     /// [`crate::engine::kernels::env_reset`] does, but at step 0 and counted) and
     /// returns the first observations.
-    pub fn reset(&mut self, seed: u32) -> anyhow::Result<Vec<f32>> {
+    pub fn reset(&mut self, seed: u32) -> Result<Vec<f32>> {
         self.agent.seed = seed;
         let mut rec = Recording::default();
-        rec.upload(self.b.agents, &[self.agent]);
+        rec.upload(self.b.env.agents, &[self.agent]);
         rec.dispatch(
             &self.dims,
             self.workgroups(),
             EnvResetBindings {
-                envp: self.b.envp,
-                env_state: self.b.state,
-                maps: self.b.maps,
-                map_bank: self.b.bank,
-                agents: self.b.agents,
+                envp: self.b.env.envp,
+                env_state: self.b.env.env_state,
+                maps: self.b.env.maps,
+                map_bank: self.b.env.map_bank,
+                agents: self.b.env.agents,
             },
         );
-        let (state, maps) = (rec.download(self.b.state), rec.download(self.b.maps));
+        let (state, maps) = (
+            rec.download(self.b.env.env_state),
+            rec.download(self.b.env.maps),
+        );
         let mut out = self.engine.run(&rec).context("resetting the envs")?;
         let mut states: Vec<EnvState> = out.take(state, self.n)?;
         // Whole episodes from step 0, each one counted: the kernel's random
@@ -298,9 +283,9 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     /// (`seeds[0]`, i) from an episode number set by how far `seeds[i]` is
     /// from `seeds[0] + i`, so `[s, s + 1, ...]` is [`VecEnv::reset`]`(s)`
     /// and other seeds start far apart in the env's episodes.
-    pub fn reset_seeds(&mut self, seeds: &[u32]) -> anyhow::Result<Vec<f32>> {
+    pub fn reset_seeds(&mut self, seeds: &[u32]) -> Result<Vec<f32>> {
         if seeds.len() != self.n {
-            bail!("{} seeds for {} envs", seeds.len(), self.n);
+            bail!(Input, "{} seeds for {} envs", seeds.len(), self.n);
         }
         let first = self.reset(seeds[0])?;
         let offset = |i: usize| {
@@ -325,7 +310,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
 
     /// Starts the next episode of every env where `mask` is set, as the
     /// kernel's auto-reset would, and returns every env's observation.
-    pub fn reset_envs(&mut self, mask: &[bool]) -> anyhow::Result<Vec<f32>> {
+    pub fn reset_envs(&mut self, mask: &[bool]) -> Result<Vec<f32>> {
         self.check_started()?;
         self.check_mask(mask)?;
         self.sync()?;
@@ -337,10 +322,10 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     /// [`VecEnv::n_actions`]); then the envs where `reset` is set start
     /// their next episode (their action is thrown away, their observation
     /// is their new episode's first).
-    pub fn step(&mut self, actions: &[u32], reset: Option<&[bool]>) -> anyhow::Result<StepOut> {
+    pub fn step(&mut self, actions: &[u32], reset: Option<&[bool]>) -> Result<StepOut> {
         self.check_started()?;
         if actions.len() != self.n {
-            bail!("{} actions for {} envs", actions.len(), self.n);
+            bail!(Input, "{} actions for {} envs", actions.len(), self.n);
         }
         if let Some((i, a)) = actions
             .iter()
@@ -348,6 +333,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             .find(|(_, &a)| a >= self.dims.n_actions)
         {
             bail!(
+                Input,
                 "action {a} of env {i} is out of range: the env has {} actions (0..={})",
                 self.dims.n_actions,
                 self.dims.n_actions - 1
@@ -367,14 +353,14 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         rec.upload(self.b.actions, actions);
         self.dispatch_step(
             &mut rec,
-            self.b.state,
+            self.b.env.env_state,
             self.b.transitions,
             self.b.range_after,
         );
         let trans = rec.download(self.b.transitions);
         // With an env to reset, the observation waits for the host's resets.
         let obs = resetting.is_none().then(|| rec.download(self.b.obs));
-        let state = (ends || resetting.is_some()).then(|| rec.download(self.b.state));
+        let state = (ends || resetting.is_some()).then(|| rec.download(self.b.env.env_state));
         let mut out = self.engine.run(&rec).context("stepping the envs")?;
         let trans: Vec<Transition> = out.take(trans, self.n)?;
         let rewards = trans.iter().map(|t| t.reward).collect();
@@ -424,28 +410,33 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     }
 
     /// Reads the states back if a step left them on the engine.
-    fn sync(&mut self) -> anyhow::Result<()> {
+    fn sync(&mut self) -> Result<()> {
         if self.synced {
             return Ok(());
         }
         let mut rec = Recording::default();
-        let state = rec.download(self.b.state);
+        let state = rec.download(self.b.env.env_state);
         let mut out = self.engine.run(&rec).context("reading the env states")?;
         self.states = out.take(state, self.n)?;
         self.synced = true;
         Ok(())
     }
 
-    fn check_started(&self) -> anyhow::Result<()> {
+    fn check_started(&self) -> Result<()> {
         if !self.started {
-            bail!("the envs have not been reset yet: call reset first");
+            bail!(Input, "the envs have not been reset yet: call reset first");
         }
         Ok(())
     }
 
-    fn check_mask(&self, mask: &[bool]) -> anyhow::Result<()> {
+    fn check_mask(&self, mask: &[bool]) -> Result<()> {
         if mask.len() != self.n {
-            bail!("a reset mask of {} entries for {} envs", mask.len(), self.n);
+            bail!(
+                Input,
+                "a reset mask of {} entries for {} envs",
+                mask.len(),
+                self.n
+            );
         }
         Ok(())
     }
@@ -492,29 +483,29 @@ impl<E: Engine + ?Sized> VecEnv<E> {
             &self.dims,
             self.workgroups(),
             EnvStepBindings {
-                envp: self.b.envp,
+                envp: self.b.env.envp,
                 env_state: state,
-                maps: self.b.maps,
-                ep_stats: self.b.ep_stats,
+                maps: self.b.env.maps,
+                ep_stats: self.b.env.ep_stats,
                 actions: self.b.actions,
                 obs_buf: self.b.obs,
                 transitions,
                 range,
-                map_bank: self.b.bank,
-                agents: self.b.agents,
+                map_bank: self.b.env.map_bank,
+                agents: self.b.env.agents,
             },
         );
     }
 
     /// Every env's observation of its host-side state, after writing the
     /// host's states (`states`) and maps (`maps`) back to the engine.
-    fn observe(&mut self, states: bool, maps: bool) -> anyhow::Result<Vec<f32>> {
+    fn observe(&mut self, states: bool, maps: bool) -> Result<Vec<f32>> {
         let mut rec = Recording::default();
         if states {
-            rec.upload(self.b.state, &self.states);
+            rec.upload(self.b.env.env_state, &self.states);
         }
         if maps {
-            rec.upload(self.b.maps, &self.maps);
+            rec.upload(self.b.env.maps, &self.maps);
         }
         rec.upload(self.b.state_obs, &self.states);
         // Its step lands in the scratch states; with no step limit it never
@@ -527,7 +518,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
         );
         let obs = rec.download(self.b.obs);
         let mut out = self.engine.run(&rec).context("observing the envs")?;
-        Ok(out.take(obs, self.n * self.obs_dim())?)
+        out.take(obs, self.n * self.obs_dim())
     }
 
     /// Gives the engine back with the envs' buffers released.

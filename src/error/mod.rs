@@ -30,12 +30,12 @@ pub enum DeviceFault {
 /// Everything that can go wrong, in classes a caller acts on.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// The caller's input: a config value, a flag, an adapter name or
-    /// index, a size the engine cannot hold, a shape that does not match.
+    /// The caller's input: a config value or a file it names (a map file),
+    /// a flag, an adapter name or index, a shape that does not match.
     #[error("{0}")]
     Input(String),
-    /// A checkpoint, map file or run directory: missing, unreadable,
-    /// corrupt, or from another config.
+    /// A checkpoint or run directory: missing, unreadable, corrupt, or from
+    /// another config.
     #[error("{0}")]
     Checkpoint(String),
     /// The device: unavailable, lost, out of memory, over a limit.
@@ -163,17 +163,39 @@ pub trait Classify<T> {
     {
         self.classify(Error::Failed, &context)
     }
+    /// [`Classify::or_input`] with the context made only on failure.
+    fn or_input_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T>;
+    fn or_checkpoint_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T>;
+    fn or_failed_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T>;
 }
 
 impl<T, E: std::fmt::Display> Classify<T> for std::result::Result<T, E> {
     fn classify(self, kind: fn(String) -> Error, context: &dyn std::fmt::Display) -> Result<T> {
         self.map_err(|e| kind(format!("{context}: {e}")))
     }
+    fn or_input_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T> {
+        self.map_err(|e| Error::Input(format!("{}: {e}", f())))
+    }
+    fn or_checkpoint_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T> {
+        self.map_err(|e| Error::Checkpoint(format!("{}: {e}", f())))
+    }
+    fn or_failed_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T> {
+        self.map_err(|e| Error::Failed(format!("{}: {e}", f())))
+    }
 }
 
 impl<T> Classify<T> for Option<T> {
     fn classify(self, kind: fn(String) -> Error, context: &dyn std::fmt::Display) -> Result<T> {
         self.ok_or_else(|| kind(context.to_string()))
+    }
+    fn or_input_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T> {
+        self.ok_or_else(|| Error::Input(f().to_string()))
+    }
+    fn or_checkpoint_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T> {
+        self.ok_or_else(|| Error::Checkpoint(f().to_string()))
+    }
+    fn or_failed_with<C: std::fmt::Display>(self, f: impl FnOnce() -> C) -> Result<T> {
+        self.ok_or_else(|| Error::Failed(f().to_string()))
     }
 }
 
@@ -195,10 +217,37 @@ macro_rules! ensure {
     };
 }
 
-/// While modules move from `anyhow` to [`Error`]: an untyped error is a
-/// failure. Removed with the last `anyhow` use.
+impl Error {
+    /// An error of this class with another message.
+    pub fn with_message(&self, message: String) -> Self {
+        match self {
+            Error::Input(_) => Error::Input(message),
+            Error::Checkpoint(_) => Error::Checkpoint(message),
+            Error::Device { fault, .. } => Error::Device {
+                fault: *fault,
+                message,
+            },
+            Error::Interrupted(_) => Error::Interrupted(message),
+            Error::Failed(_) => Error::Failed(message),
+        }
+    }
+
+    /// An untyped error: of the class of the typed error it wraps, if any,
+    /// else `default`; its message is the whole chain.
+    pub fn from_anyhow(e: anyhow::Error, default: fn(String) -> Error) -> Self {
+        let message = format!("{e:#}");
+        match e.chain().find_map(|c| c.downcast_ref::<Error>()) {
+            Some(typed) => typed.with_message(message),
+            None => default(message),
+        }
+    }
+}
+
+/// While modules move from `anyhow` to [`Error`]: an untyped error keeps
+/// the class of a typed one it wraps, else is a failure. Removed with the
+/// last `anyhow` use.
 impl From<anyhow::Error> for Error {
     fn from(e: anyhow::Error) -> Self {
-        Error::Failed(format!("{e:#}"))
+        Error::from_anyhow(e, Error::Failed)
     }
 }

@@ -5,7 +5,7 @@ use crate::out::plot::{curve_png, CurvePoint, Series};
 use crate::run::dir::RunDir;
 
 /// The curve points of a run directory's `metrics.jsonl`.
-pub fn curve_points(dir: &RunDir) -> anyhow::Result<Vec<CurvePoint>> {
+pub fn curve_points(dir: &RunDir) -> crate::Result<Vec<CurvePoint>> {
     let mut episodes = 0.0;
     let mut points = Vec::new();
     for row in dir.read_metrics()? {
@@ -22,12 +22,16 @@ pub fn curve_points(dir: &RunDir) -> anyhow::Result<Vec<CurvePoint>> {
 }
 
 /// `curve.png` from every row of `metrics.jsonl`.
-pub fn write_curve(dir: &RunDir, cfg: &Config) -> anyhow::Result<()> {
+pub fn write_curve(dir: &RunDir, cfg: &Config) -> crate::Result<()> {
     let series = [Series {
         label: "mean episode return".into(),
         points: curve_points(dir)?,
     }];
-    curve_png(&dir.path.join("curve.png"), &curve_title(cfg), &series)
+    Ok(curve_png(
+        &dir.path.join("curve.png"),
+        &curve_title(cfg),
+        &series,
+    )?)
 }
 
 /// A curve's title: loss, dynamics, envs, map and seed.

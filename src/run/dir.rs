@@ -6,10 +6,11 @@
 //! (metrics are the mean over its agents) and one such directory per agent in
 //! `agents/agent-NNNN`, holding that agent's config, metrics and checkpoints.
 
+use crate::bail;
 use crate::config::Config;
+use crate::error::{Classify, Error, Result};
 use crate::out::metrics::Metrics;
 use crate::run::summary::RunSummary;
-use anyhow::{bail, Context};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -19,18 +20,19 @@ pub struct RunDir {
 
 impl RunDir {
     /// Makes a new run directory; one that already holds a run is refused.
-    pub fn create(path: &Path) -> anyhow::Result<Self> {
+    pub fn create(path: &Path) -> Result<Self> {
         if path.join("config.toml").exists() {
             bail!(
+                Input,
                 "{} already holds a run: continue it with --resume {0}, or pick another --out",
                 path.display()
             );
         }
         std::fs::create_dir_all(path.join("checkpoints"))
-            .with_context(|| format!("cannot create the run directory {}", path.display()))?;
+            .or_input_with(|| format!("cannot create the run directory {}", path.display()))?;
         let probe = path.join(".write-test");
         std::fs::write(&probe, b"")
-            .with_context(|| format!("the run directory {} is not writable", path.display()))?;
+            .or_input_with(|| format!("the run directory {} is not writable", path.display()))?;
         let _ = std::fs::remove_file(probe);
         Ok(RunDir {
             path: path.to_path_buf(),
@@ -38,12 +40,12 @@ impl RunDir {
     }
 
     /// An existing run directory, for a resume.
-    pub fn open(path: &Path) -> anyhow::Result<Self> {
+    pub fn open(path: &Path) -> Result<Self> {
         if !path.is_dir() {
-            bail!("{} is not a run directory", path.display());
+            bail!(Input, "{} is not a run directory", path.display());
         }
         std::fs::create_dir_all(path.join("checkpoints"))
-            .with_context(|| format!("{} is not writable", path.display()))?;
+            .or_input_with(|| format!("{} is not writable", path.display()))?;
         Ok(RunDir {
             path: path.to_path_buf(),
         })
@@ -62,8 +64,11 @@ impl RunDir {
         path
     }
 
-    pub fn write_config(&self, cfg: &Config) -> anyhow::Result<()> {
-        crate::out::atomic::write_bytes(&self.path.join("config.toml"), cfg.to_toml().as_bytes())
+    pub fn write_config(&self, cfg: &Config) -> Result<()> {
+        Ok(crate::out::atomic::write_bytes(
+            &self.path.join("config.toml"),
+            cfg.to_toml().as_bytes(),
+        )?)
     }
 
     pub fn checkpoint_path(&self, update: u32) -> PathBuf {
@@ -146,11 +151,11 @@ impl RunDir {
 
     /// Copies another run's metrics files here (a resume into a new directory;
     /// `metrics_log` then drops the rows past the checkpoint).
-    pub fn copy_metrics_from(&self, src: &Path) -> anyhow::Result<()> {
+    pub fn copy_metrics_from(&self, src: &Path) -> Result<()> {
         for name in ["metrics.csv", "metrics.jsonl", "summary.json"] {
             let from = src.join(name);
             if from.exists() {
-                std::fs::copy(&from, self.path.join(name)).with_context(|| {
+                std::fs::copy(&from, self.path.join(name)).or_checkpoint_with(|| {
                     format!(
                         "cannot copy {} into {}",
                         from.display(),
@@ -173,7 +178,7 @@ impl RunDir {
 
     /// Opens the metrics files for appending, after dropping any row past
     /// `keep_through` (rows a crashed run wrote after its last checkpoint).
-    pub fn metrics_log(&self, keep_through: u32) -> anyhow::Result<MetricsLog> {
+    pub fn metrics_log(&self, keep_through: u32) -> Result<MetricsLog> {
         let csv = self.path.join("metrics.csv");
         let jsonl = self.path.join("metrics.jsonl");
         let header = Metrics::NAMES.join(",");
@@ -204,7 +209,7 @@ impl RunDir {
             std::fs::OpenOptions::new()
                 .append(true)
                 .open(p)
-                .with_context(|| format!("cannot append to {}", p.display()))
+                .or_failed_with(|| format!("cannot append to {}", p.display()))
         };
         Ok(MetricsLog {
             csv: open(&csv)?,
@@ -214,19 +219,19 @@ impl RunDir {
     }
 
     /// The rows of `metrics.jsonl`.
-    pub fn read_metrics(&self) -> anyhow::Result<Vec<serde_json::Value>> {
+    pub fn read_metrics(&self) -> Result<Vec<serde_json::Value>> {
         let path = self.path.join("metrics.jsonl");
         let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+            .or_checkpoint_with(|| format!("cannot read {}", path.display()))?;
         text.lines()
             .map(|l| {
                 serde_json::from_str(l)
-                    .with_context(|| format!("{} has a bad line", path.display()))
+                    .or_checkpoint_with(|| format!("{} has a bad line", path.display()))
             })
             .collect()
     }
 
-    pub fn write_summary(&self, summary: &RunSummary) -> anyhow::Result<()> {
+    pub fn write_summary(&self, summary: &RunSummary) -> Result<()> {
         summary.write(&self.path.join("summary.json"))
     }
 }
@@ -239,8 +244,8 @@ pub struct MetricsLog {
 }
 
 impl MetricsLog {
-    pub fn append(&mut self, m: &Metrics) -> anyhow::Result<()> {
-        let json = serde_json::to_value(m)?;
+    pub fn append(&mut self, m: &Metrics) -> Result<()> {
+        let json = serde_json::to_value(m).map_err(Error::failed)?;
         let row: Vec<String> = Metrics::NAMES
             .iter()
             .map(|k| match &json[*k] {
@@ -250,7 +255,7 @@ impl MetricsLog {
             .collect();
         writeln!(self.csv, "{}", row.join(","))
             .and_then(|_| writeln!(self.jsonl, "{json}"))
-            .with_context(|| format!("cannot write the metrics in {}", self.dir.display()))
+            .or_failed_with(|| format!("cannot write the metrics in {}", self.dir.display()))
     }
 }
 

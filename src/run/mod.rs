@@ -16,7 +16,7 @@
 //! }
 //! let summary = run.finish()?;
 //! println!("{:?}", summary.status);
-//! # Ok::<(), anyhow::Error>(())
+//! # Ok::<(), gridnav::Error>(())
 //! ```
 
 mod curve;
@@ -36,6 +36,7 @@ pub use trained::{held_out_maps, Trained, EVAL_SEED_OFFSET};
 use crate::config::{value_name, Config};
 use crate::device::Opened;
 use crate::dist::Transport;
+use crate::error::{Error, Result};
 use crate::learn::checkpoint::Checkpoint;
 use crate::learn::trainer::{check_fits, Trainer};
 use crate::out::metrics::Metrics;
@@ -48,31 +49,21 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// Why a run could not start or go on.
-#[derive(Debug)]
-pub enum RunError {
-    /// The caller's input: a config, path, checkpoint or size the engine cannot hold.
-    Input(anyhow::Error),
-    /// The run itself failed: the engine, a non-finite gradient, I/O while running.
-    Failed(anyhow::Error),
+/// An error from a layer still on `anyhow`, as the caller's input (unless
+/// it wraps a typed error, whose class it keeps).
+fn input<T>(r: anyhow::Result<T>) -> Result<T> {
+    r.map_err(|e| Error::from_anyhow(e, Error::Input))
 }
 
-impl std::fmt::Display for RunError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            RunError::Input(e) | RunError::Failed(e) => write!(f, "{e:#}"),
-        }
-    }
+/// Anything that fails before a run's first update is the caller's input:
+/// the directory, the files a start writes.
+fn as_input<T>(r: Result<T>) -> Result<T> {
+    r.map_err(|e| e.into_kind(Error::Input))
 }
 
-impl std::error::Error for RunError {}
-
-fn input<T>(r: anyhow::Result<T>) -> Result<T, RunError> {
-    r.map_err(RunError::Input)
-}
-
-fn failed<T>(r: anyhow::Result<T>) -> Result<T, RunError> {
-    r.map_err(RunError::Failed)
+/// An error from a layer still on `anyhow`, as a failure of the run.
+fn failed<T>(r: anyhow::Result<T>) -> Result<T> {
+    r.map_err(|e| Error::from_anyhow(e, Error::Failed))
 }
 
 /// A run resolved and checked before any engine starts: its config, and
@@ -91,10 +82,10 @@ impl Plan {
     /// A new run of `cfg`, named `name` (the preset or config file), into
     /// `out` (default `runs/<name>-<UTC timestamp>`). A bad config or map
     /// file is refused here, before any engine starts.
-    pub fn new(cfg: Config, name: &str, out: Option<PathBuf>) -> Result<Plan, RunError> {
+    pub fn new(cfg: Config, name: &str, out: Option<PathBuf>) -> Result<Plan> {
         input(cfg.validate())?;
         input(cfg.agent_configs())?;
-        let bank = input(crate::env::map_file::load(&cfg))?;
+        let bank = crate::env::map_file::load(&cfg)?;
         Ok(Plan {
             cfg,
             name: name.to_string(),
@@ -108,12 +99,8 @@ impl Plan {
     /// population's newest update all agents have) or of checkpoint file
     /// `from`; `out` writes the continued run into a new directory (with the
     /// metrics so far), `updates` sets a new total.
-    pub fn resume(
-        from: &Path,
-        out: Option<PathBuf>,
-        updates: Option<u32>,
-    ) -> Result<Plan, RunError> {
-        let r = input(Resume::resolve(from, out.as_deref(), updates))?;
+    pub fn resume(from: &Path, out: Option<PathBuf>, updates: Option<u32>) -> Result<Plan> {
+        let r = Resume::resolve(from, out.as_deref(), updates)?;
         Ok(Plan {
             cfg: r.cfg.clone(),
             name: "resumed".into(),
@@ -128,9 +115,9 @@ impl Plan {
     /// Population Based Training trial that loads another trial's checkpoint
     /// and keeps its own learning rate. Every other key stays the
     /// checkpoint's; a key a population sweeps is refused (each agent has its own).
-    pub fn with_changes(mut self, sets: &[String]) -> Result<Plan, RunError> {
+    pub fn with_changes(mut self, sets: &[String]) -> Result<Plan> {
         let Some(r) = self.resume.as_mut() else {
-            return Err(RunError::Input(anyhow::anyhow!(
+            return Err(Error::Input(format!(
                 "only a resume takes changes to its checkpoint's config: a new run takes them in its config"
             )));
         };
@@ -141,13 +128,13 @@ impl Plan {
         for set in sets {
             let key = set.split_once('=').map_or(set.as_str(), |(k, _)| k).trim();
             if !RESUME_CHANGEABLE.contains(&key) {
-                return Err(RunError::Input(anyhow::anyhow!(
+                return Err(Error::Input(format!(
                     "'{key}' cannot change on a resume (the checkpoint's state depends on it): only {} can",
                     RESUME_CHANGEABLE.join(", ")
                 )));
             }
             if swept.iter().any(|k| k == key) {
-                return Err(RunError::Input(anyhow::anyhow!(
+                return Err(Error::Input(format!(
                     "'{key}' is swept over the population's agents: it cannot change for all of them on a resume"
                 )));
             }
@@ -174,7 +161,7 @@ impl Plan {
         engine: Box<dyn crate::engine::recording::Engine>,
         mut transport: Option<Box<dyn Transport>>,
         notes: &mut Vec<String>,
-    ) -> Result<Trainer, RunError> {
+    ) -> Result<Trainer> {
         input(check_fits(&self.cfg, &*engine))?;
         if let Some(t) = transport.as_mut() {
             input(crate::dist::check_job(&self.cfg, &mut **t))?;
@@ -295,7 +282,7 @@ impl Run {
     /// Starts `plan` on `device`: builds the trainer (or restores it from the
     /// checkpoints), then makes or opens the run directory, so a run that
     /// cannot start leaves no directory behind.
-    pub fn start(plan: Plan, device: Opened) -> Result<Run, RunError> {
+    pub fn start(plan: Plan, device: Opened) -> Result<Run> {
         Self::start_on(plan, device, None)
     }
 
@@ -306,13 +293,13 @@ impl Run {
         plan: Plan,
         device: Opened,
         transport: Option<Box<dyn Transport>>,
-    ) -> Result<Run, RunError> {
+    ) -> Result<Run> {
         let engine_name = device.engine.describe();
         let mut notes = Vec::new();
         let trainer = plan.trainer(device.engine, transport, &mut notes)?;
         let dir = match &plan.resume {
-            Some(r) => input(r.open_dir())?,
-            None => input(RunDir::create(
+            Some(r) => as_input(r.open_dir())?,
+            None => as_input(RunDir::create(
                 &plan.out.unwrap_or_else(|| RunDir::default_path(&plan.name)),
             ))?,
         };
@@ -322,15 +309,15 @@ impl Run {
             Some(_) => dir.read_summary().map_or(plan.name, |s| s.preset),
         };
         let start_update = trainer.updates_done();
-        input(dir.write_config(&plan.cfg))?;
-        let log = input(dir.metrics_log(start_update))?;
+        as_input(dir.write_config(&plan.cfg))?;
+        let log = as_input(dir.metrics_log(start_update))?;
         let tb = plan.cfg.run.tensorboard;
         let tb = input(
             tb.then(|| TensorBoardLog::open(&dir.path, start_update))
                 .transpose(),
         )?;
         let pop = match trainer.agent_count() > 1 {
-            true => Some(input(Population::open(&dir, &trainer, start_update))?),
+            true => Some(as_input(Population::open(&dir, &trainer, start_update))?),
             false => None,
         };
         let last_ck = plan
@@ -444,9 +431,9 @@ impl Run {
     /// Runs one update: appends its metrics, checkpoints when the cadence,
     /// the last update or a stop asks for it. A failed update writes a
     /// `failed` summary and names the last good checkpoint.
-    pub fn step(&mut self) -> Result<StepReport, RunError> {
+    pub fn step(&mut self) -> Result<StepReport> {
         if self.is_finished() {
-            return Err(RunError::Input(anyhow::anyhow!(
+            return Err(Error::Input(format!(
                 "the run in {} is finished: resume it with a new total of updates",
                 self.dir.path.display()
             )));
@@ -459,19 +446,19 @@ impl Run {
                 .map_or("no checkpoint was written yet".into(), |p| {
                     format!("the last good checkpoint is {p}")
                 });
-            return Err(RunError::Failed(anyhow::anyhow!("{e}; {kept}")));
+            return Err(Error::Failed(format!("{e}; {kept}")));
         }
         report
     }
 
-    fn step_inner(&mut self) -> Result<StepReport, RunError> {
+    fn step_inner(&mut self) -> Result<StepReport> {
         let m = failed(self.trainer.update())?;
-        failed(self.log.append(&m))?;
+        self.log.append(&m)?;
         if let Some(tb) = &mut self.tb {
             failed(tb.append(&m))?;
         }
         let mut warnings = match &mut self.pop {
-            Some(p) => failed(p.record(&self.trainer))?,
+            Some(p) => p.record(&self.trainer)?,
             None => Vec::new(),
         };
         let done = self.trainer.updates_done();
@@ -498,7 +485,7 @@ impl Run {
     /// goes on bit for bit as this run does. When this update has one in
     /// this run's directory already, that one is returned; before the first
     /// update there is nothing to save.
-    pub fn checkpoint_now(&mut self) -> Result<String, RunError> {
+    pub fn checkpoint_now(&mut self) -> Result<String> {
         let done = self.updates_done();
         // A run resumed into a new directory names its source's file until it writes its own.
         let have = self
@@ -507,7 +494,7 @@ impl Run {
             .is_some_and(|(u, p)| *u == done && p.starts_with(&self.dir.path));
         if !have {
             if done == 0 {
-                return Err(RunError::Input(anyhow::anyhow!(
+                return Err(Error::Input(format!(
                     "no update has run yet: there is nothing to checkpoint"
                 )));
             }
@@ -577,7 +564,7 @@ impl Run {
 
     /// Ends the run: `completed` when every update ran, else `interrupted`
     /// (checkpointing first when the last update has none). Writes and returns the summary.
-    pub fn finish(mut self) -> Result<RunSummary, RunError> {
+    pub fn finish(mut self) -> Result<RunSummary> {
         let done = self.updates_done();
         let status = match done >= self.total_updates() {
             true => Status::Completed,

@@ -6,23 +6,25 @@
 use super::curve::{curve_points, curve_title};
 use super::summary::{AgentRow, PopulationInfo, Status};
 use super::Header;
+use crate::bail;
 use crate::config::Config;
+use crate::error::{Classify, Result};
 use crate::learn::checkpoint::Checkpoint;
 use crate::learn::trainer::Trainer;
 use crate::out::metrics::Metrics;
 use crate::out::plot::{population_curve_png, AgentCurve};
 use crate::out::tensorboard::TensorBoardLog;
 use crate::run::dir::{MetricsLog, RunDir};
-use anyhow::Context;
 use serde_json::{Map, Value};
 use std::path::PathBuf;
 
 /// A population's config and its agents' newest checkpoints of one update.
-pub fn checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, PathBuf)>)> {
+pub fn checkpoints(dir: &RunDir) -> Result<(Config, Vec<(Checkpoint, PathBuf)>)> {
     let path = dir.path.join("config.toml");
     let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let cfg = Config::from_saved_toml(&text).with_context(|| format!("{}", path.display()))?;
+        .or_checkpoint_with(|| format!("cannot read {}", path.display()))?;
+    let cfg =
+        Config::from_saved_toml(&text).or_checkpoint_with(|| format!("{}", path.display()))?;
     let agent_dirs: Vec<RunDir> = (0..cfg.population.agents as usize)
         .map(|k| RunDir {
             path: dir.agent_path(k),
@@ -35,7 +37,11 @@ pub fn checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, Pat
         .min()
         .unwrap_or(0);
     if update == 0 {
-        anyhow::bail!("{} has no checkpoints to resume from", dir.path.display());
+        bail!(
+            Input,
+            "{} has no checkpoints to resume from",
+            dir.path.display()
+        );
     }
     let cks = agent_dirs
         .iter()
@@ -43,7 +49,7 @@ pub fn checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, Pat
             let p = d.checkpoint_path(update);
             Ok((Checkpoint::load(&p)?, p))
         })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()?;
     Ok((cfg, cks))
 }
 
@@ -80,7 +86,7 @@ pub(super) struct Population {
 impl Population {
     /// Opens (or makes) every agent's directory under `dir` and its metrics
     /// files from `start_update` on, and writes each agent's own config.
-    pub fn open(dir: &RunDir, trainer: &Trainer, start_update: u32) -> anyhow::Result<Self> {
+    pub fn open(dir: &RunDir, trainer: &Trainer, start_update: u32) -> Result<Self> {
         // Checkpoints live in the agents' directories.
         let _ = std::fs::remove_dir(dir.path.join("checkpoints"));
         let (mut dirs, mut logs, mut tb) = (Vec::new(), Vec::new(), Vec::new());
@@ -119,7 +125,7 @@ impl Population {
 
     /// Appends each learning agent's metrics of the update just run; returns
     /// a warning line for each agent that stopped in it.
-    pub fn record(&mut self, trainer: &Trainer) -> anyhow::Result<Vec<String>> {
+    pub fn record(&mut self, trainer: &Trainer) -> Result<Vec<String>> {
         let mut warnings = Vec::new();
         for k in 0..self.dirs.len() {
             if let Some(m) = &trainer.agent_metrics()[k] {
@@ -194,7 +200,7 @@ impl Population {
         header: &Header,
         status: Status,
         ck_update: Option<u32>,
-    ) -> anyhow::Result<()> {
+    ) -> Result<()> {
         for (k, d) in self.dirs.iter().enumerate() {
             let ac = trainer.agent_config(k);
             let why = trainer.agent_stopped(k);
@@ -220,7 +226,7 @@ impl Population {
 
     /// `curve.png`: each agent's curve from its own `metrics.jsonl`,
     /// coloured by sweep combination, under the mean and a band.
-    pub fn write_curve(&self, trainer: &Trainer) -> anyhow::Result<()> {
+    pub fn write_curve(&self, trainer: &Trainer) -> Result<()> {
         let combos = self.cfg.combinations()?;
         let groups: Vec<String> = (0..combos)
             .map(|c| {
@@ -244,6 +250,11 @@ impl Population {
             self.dirs.len(),
             curve_title(trainer.agent_config(0))
         );
-        population_curve_png(&self.root.join("curve.png"), &title, &agents, &groups)
+        Ok(population_curve_png(
+            &self.root.join("curve.png"),
+            &title,
+            &agents,
+            &groups,
+        )?)
     }
 }

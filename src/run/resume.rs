@@ -3,10 +3,11 @@
 //! and the run directory it goes on writing.
 
 use super::population;
+use crate::bail;
 use crate::config::Config;
+use crate::error::{Classify, Error, Result};
 use crate::learn::checkpoint::Checkpoint;
 use crate::run::dir::RunDir;
-use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 
 /// A resume, resolved and checked, before any engine starts.
@@ -26,7 +27,7 @@ pub(super) struct Resume {
 impl Resume {
     /// Resolves `from` (a run directory or a checkpoint file); `out` writes
     /// the resumed run elsewhere, `updates` sets a new total.
-    pub fn resolve(from: &Path, out: Option<&Path>, updates: Option<u32>) -> anyhow::Result<Self> {
+    pub fn resolve(from: &Path, out: Option<&Path>, updates: Option<u32>) -> Result<Self> {
         let population = from.is_dir()
             && RunDir {
                 path: from.to_path_buf(),
@@ -51,6 +52,7 @@ impl Resume {
         let (ck0, ck0_path) = &cks[0];
         if ck0.update >= cfg.train.updates {
             bail!(
+                Input,
                 "{} is at update {} of {}: nothing left to run (--updates N sets a new total)",
                 ck0_path.display(),
                 ck0.update,
@@ -75,7 +77,7 @@ impl Resume {
     /// Opens the run directory the resumed run writes: the one it continues,
     /// or a new one carrying the metrics so far. Checkpoints past the one
     /// resumed belong to the run being replaced, and go.
-    pub fn open_dir(&self) -> anyhow::Result<RunDir> {
+    pub fn open_dir(&self) -> Result<RunDir> {
         let agents = self.cfg.population.agents as usize;
         let population = agents > 1;
         let dir = if self.new_dir {
@@ -107,13 +109,13 @@ impl Resume {
 }
 
 /// The checkpoint a one-agent resume starts from, and the directory it writes.
-fn single_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, PathBuf)> {
+fn single_source(from: &Path, out: Option<&Path>) -> Result<(PathBuf, PathBuf)> {
     let agent_of = |what: &str, pop: &Path, k: usize| {
-        anyhow::anyhow!(
+        Error::input(format!(
             "{} is agent {k}'s {what} in the population {}: resume the population with --resume {1}, or continue this agent alone with --out NEW_DIR",
             from.display(),
             pop.display()
-        )
+        ))
     };
     if from.is_dir() {
         if let (None, Some((pop, k))) = (out, RunDir::population_of(from)) {
@@ -121,11 +123,17 @@ fn single_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, Pa
         }
         let ck = RunDir::open(from)?
             .latest_checkpoint()
-            .with_context(|| format!("{} has no checkpoints to resume from", from.display()))?;
+            .or_checkpoint_with(|| {
+                format!("{} has no checkpoints to resume from", from.display())
+            })?;
         return Ok((ck, out.unwrap_or(from).to_path_buf()));
     }
     if !from.exists() {
-        bail!("--resume {}: no such file or directory", from.display());
+        bail!(
+            Input,
+            "--resume {}: no such file or directory",
+            from.display()
+        );
     }
     let run = RunDir::of_checkpoint(from);
     if let (None, Some((pop, k))) = (out, run.as_deref().and_then(RunDir::population_of)) {
@@ -135,6 +143,7 @@ fn single_source(from: &Path, out: Option<&Path>) -> anyhow::Result<(PathBuf, Pa
         (Some(o), _) => Ok((from.to_path_buf(), o.to_path_buf())),
         (None, Some(run)) => Ok((from.to_path_buf(), run)),
         (None, None) => bail!(
+            Input,
             "--resume {}: the checkpoint is not inside a run directory; give --out DIR for the resumed run",
             from.display()
         ),

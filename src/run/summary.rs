@@ -24,9 +24,10 @@
 //! | `population_dir`, `agent`, `values`, `stopped` | an agent's | its population, index, swept values, why it stopped |
 //! | `generalization` | after `eval --generalization` | the held-out map table ([`Generalization`]) |
 
+use crate::bail;
 use crate::env::evaluate::Summary as EvalSummary;
+use crate::error::{Classify, Error, Result};
 use crate::out::metrics::Metrics;
-use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -150,29 +151,31 @@ pub struct RunSummary {
 
 impl RunSummary {
     /// Reads `path`; a summary of another schema version is refused.
-    pub fn read(path: &Path) -> anyhow::Result<Self> {
+    pub fn read(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+            .or_checkpoint_with(|| format!("cannot read {}", path.display()))?;
         let raw: serde_json::Value = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not JSON", path.display()))?;
+            .or_checkpoint_with(|| format!("{} is not JSON", path.display()))?;
         match raw["schema_version"].as_u64() {
             Some(v) if v == SCHEMA_VERSION as u64 => {}
-            Some(v) => anyhow::bail!(
+            Some(v) => bail!(
+                Input,
                 "{} has summary schema {v}; this gridnav reads schema {SCHEMA_VERSION}",
                 path.display()
             ),
-            None => anyhow::bail!(
+            None => bail!(
+                Input,
                 "{} has no schema_version: it was written by gridnav before 0.2",
                 path.display()
             ),
         }
-        serde_json::from_value(raw).with_context(|| format!("{}", path.display()))
+        serde_json::from_value(raw).or_checkpoint_with(|| format!("{}", path.display()))
     }
 
     /// Writes `path` atomically (a crash leaves the old summary or the new one).
-    pub fn write(&self, path: &Path) -> anyhow::Result<()> {
-        let text = serde_json::to_string_pretty(self)? + "\n";
-        crate::out::atomic::write_bytes(path, text.as_bytes())
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(Error::failed)? + "\n";
+        Ok(crate::out::atomic::write_bytes(path, text.as_bytes())?)
     }
 
     /// The best agent of a population's summary: `"best agent: k (values), seed s, return r; ..."`.

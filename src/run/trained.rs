@@ -3,12 +3,13 @@
 //! config to evaluate it under and the maps it trained on.
 
 use super::summary::{Generalization, MapResult};
+use crate::bail;
 use crate::config::{value_name, Config, MapKind};
 use crate::engine::recording::Engine;
 use crate::env::evaluate::{run_episodes, summarise, Episode, EvalOptions, Trace};
+use crate::error::{Classify, Result};
 use crate::learn::checkpoint::Checkpoint;
 use crate::run::dir::RunDir;
-use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 
 /// Default evaluation seed offset from the training seed: the training envs
@@ -31,14 +32,15 @@ impl Trained {
     /// The agent in `from`: a checkpoint file, or a run directory's newest
     /// checkpoint (a population's directory needs `agent`). `sets` change the
     /// env for evaluation; the network must stay the one trained.
-    pub fn load(from: &Path, agent: Option<u32>, sets: &[String]) -> anyhow::Result<Trained> {
+    pub fn load(from: &Path, agent: Option<u32>, sets: &[String]) -> Result<Trained> {
         let path = if from.is_dir() {
             let dir = agent_dir(from, agent)?;
             dir.latest_checkpoint()
-                .with_context(|| format!("{} has no checkpoints", dir.path.display()))?
+                .or_checkpoint_with(|| format!("{} has no checkpoints", dir.path.display()))?
         } else {
             if let Some(k) = agent {
                 bail!(
+                    Input,
                     "--agent {k} picks an agent of a population's run directory, not of the checkpoint file {}",
                     from.display()
                 );
@@ -49,13 +51,16 @@ impl Trained {
             .iter()
             .find(|s| s.trim_start().starts_with("population."))
         {
-            bail!("--set {set}: evaluation runs one agent (pick a population's with --agent K)");
+            bail!(
+                Input,
+                "--set {set}: evaluation runs one agent (pick a population's with --agent K)"
+            );
         }
         let checkpoint = Checkpoint::load(&path)?;
-        let cfg = checkpoint.config.with_overrides(sets).context("--set")?;
+        let cfg = checkpoint.config.with_overrides(sets).or_input("--set")?;
         checkpoint
             .check_network(&cfg)
-            .with_context(|| format!("checkpoint {}", path.display()))?;
+            .or_checkpoint_with(|| format!("checkpoint {}", path.display()))?;
         Ok(Trained {
             checkpoint,
             path,
@@ -67,7 +72,7 @@ impl Trained {
     /// checkpoint carries when `cfg` keeps its map file and size (the file
     /// may have moved or changed since), else `cfg`'s file read now (empty
     /// for other generators).
-    pub fn map_bank(&self, cfg: &Config) -> anyhow::Result<Vec<u32>> {
+    pub fn map_bank(&self, cfg: &Config) -> Result<Vec<u32>> {
         let (a, b) = (&self.checkpoint.config.env, &cfg.env);
         let own = b.map == MapKind::File
             && a.map == MapKind::File
@@ -89,9 +94,9 @@ impl Trained {
         greedy: bool,
         seed: Option<u32>,
         traced: u32,
-    ) -> anyhow::Result<EvalOptions> {
+    ) -> Result<EvalOptions> {
         if !(1..=MAX_EPISODES).contains(&episodes) {
-            bail!("--episodes {episodes}: use 1..={MAX_EPISODES}");
+            bail!(Input, "--episodes {episodes}: use 1..={MAX_EPISODES}");
         }
         Ok(EvalOptions {
             bank: Some(self.map_bank(cfg)?),
@@ -109,8 +114,14 @@ impl Trained {
         engine: &mut dyn Engine,
         opts: &EvalOptions,
         progress: impl FnMut(u32, u32),
-    ) -> anyhow::Result<(Vec<Episode>, Vec<Trace>)> {
-        run_episodes(cfg, &self.checkpoint.params, engine, opts, progress)
+    ) -> Result<(Vec<Episode>, Vec<Trace>)> {
+        Ok(run_episodes(
+            cfg,
+            &self.checkpoint.params,
+            engine,
+            opts,
+            progress,
+        )?)
     }
 
     /// Evaluates on every held-out map ([`held_out_maps`]) on `engine`,
@@ -122,7 +133,7 @@ impl Trained {
         seed: Option<u32>,
         engine: &mut dyn Engine,
         mut progress: impl FnMut(usize),
-    ) -> anyhow::Result<Generalization> {
+    ) -> Result<Generalization> {
         let mut maps = Vec::new();
         for (i, (name, sets)) in held_out_maps(&self.cfg).into_iter().enumerate() {
             let cfg = self.cfg.with_overrides(&sets)?;
@@ -145,7 +156,7 @@ impl Trained {
 
     /// Puts the table into the summary of the run directory the checkpoint
     /// sits in, when it sits in one that has a summary.
-    pub fn record_generalization(&self, table: &Generalization) -> anyhow::Result<()> {
+    pub fn record_generalization(&self, table: &Generalization) -> Result<()> {
         let Some(dir) = RunDir::of_checkpoint(&self.path) else {
             return Ok(());
         };
@@ -160,11 +171,12 @@ impl Trained {
 
 /// The run directory `dir` with `agent` names: agent K's own directory in a
 /// population, else `dir` itself.
-fn agent_dir(dir: &Path, agent: Option<u32>) -> anyhow::Result<RunDir> {
+fn agent_dir(dir: &Path, agent: Option<u32>) -> Result<RunDir> {
     let run = RunDir::open(dir)?;
     if !run.is_population() {
         if let Some(k) = agent {
             bail!(
+                Input,
                 "--agent {k}: {} is not a population's run directory",
                 dir.display()
             );
@@ -176,7 +188,7 @@ fn agent_dir(dir: &Path, agent: Option<u32>) -> anyhow::Result<RunDir> {
         .ok()
         .and_then(|t| Config::from_toml(&t).ok())
         .map(|c| c.population.agents as usize)
-        .with_context(|| format!("cannot read the population's {}", config.display()))?;
+        .or_checkpoint_with(|| format!("cannot read the population's {}", config.display()))?;
     let best = run
         .read_summary()
         .and_then(|s| Some(s.agents?.first()?.agent))
@@ -186,10 +198,12 @@ fn agent_dir(dir: &Path, agent: Option<u32>) -> anyhow::Result<RunDir> {
     let last = agents.saturating_sub(1);
     match agent {
         None => bail!(
+            Input,
             "{} holds a population of {agents} agents: pick one with --agent K (0..={last}){best}",
             dir.display()
         ),
         Some(k) if k as usize >= agents => bail!(
+            Input,
             "--agent {k} is out of range: the population in {} has {agents} agents (0..={last})",
             dir.display()
         ),
