@@ -6,11 +6,13 @@
 use crate::config::Config;
 use crate::engine::bindings::{EnvResetBindings, RolloutBindings};
 use crate::engine::consts::ENV_THREADS;
+use crate::engine::env_buffers::{bank_words, EnvBuffers};
 use crate::engine::kernels::Scratch;
 use crate::engine::layout::*;
 use crate::engine::recording::{BufferId, BufferKind, Engine};
 use crate::engine::shaders::{step_ranges, ShaderDims};
-use anyhow::{bail, Context};
+use crate::ensure;
+use crate::error::{Context, DeviceFault, Error, Result};
 
 /// Episodes run side by side. Fixed, so that episode i gets the same seed
 /// (and the same result) on every adapter whatever its memory.
@@ -88,7 +90,9 @@ pub fn summarise(eps: &[Episode]) -> Summary {
     }
 }
 
-/// Runs `opts.episodes` episodes of the agent `params` under `cfg`'s env;
+/// Runs `opts.episodes` whole episodes of the actor in `params` (one
+/// agent's parameters for `cfg`'s network) on `engine`, in batches of up to
+/// [`EVAL_BATCH`] envs; the first batch traces `opts.traced` of them.
 /// `progress(done, total)` is called after each batch.
 pub fn run_episodes(
     cfg: &Config,
@@ -96,228 +100,332 @@ pub fn run_episodes(
     engine: &mut dyn Engine,
     opts: &EvalOptions,
     mut progress: impl FnMut(u32, u32),
-) -> anyhow::Result<(Vec<Episode>, Vec<Trace>)> {
-    // Evaluation runs one agent, whatever population the config came from.
-    let dims = ShaderDims {
-        agents: 1,
-        ..cfg.shader_dims()
-    };
-    crate::engine::contract::check_dims(&dims)?;
-    if params.len() != dims.agent_params() as usize {
-        bail!(
-            "{} parameters for the network of the config, which has {}",
-            params.len(),
-            dims.agent_params()
-        );
-    }
-    if opts.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let batch = opts.episodes.min(EVAL_BATCH);
-    let max_steps = cfg.env.max_steps;
-    if max_steps == 0 {
-        bail!("env.max_steps must be at least 1");
-    }
-    let chunk = max_steps.min(TIME_CHUNK);
-    let (nb, tc) = (batch as u64, chunk as u64);
-    let obs_bytes = tc * nb * dims.obs_dim() as u64 * 4;
-    if obs_bytes > engine.max_storage_bytes() {
-        bail!(
-            "{} cannot bind the {obs_bytes}-byte observation buffer of {batch} episodes",
-            engine.describe()
-        );
-    }
-    let bank = match &opts.bank {
-        Some(b) => b.clone(),
-        None => crate::env::map_file::load(cfg)?,
-    };
-    if bank.len() % dims.map_words() as usize != 0 {
-        bail!(
-            "a map bank of {} words does not hold whole maps of {} words",
-            bank.len(),
-            dims.map_words()
-        );
-    }
-    let mw = 2 * dims.map_words() as usize;
-    // Every buffer goes back to the engine when `bufs` drops, failures included.
-    let mut bufs = Scratch::new(engine);
-    let uniform = |bufs: &mut Scratch, label: &str, bytes: usize| {
-        bufs.made(label, bytes as u64, BufferKind::Uniform)
-    };
-    let storage =
-        |bufs: &mut Scratch, label: &str, bytes: u64| bufs.made(label, bytes, BufferKind::Storage);
-    let envp = uniform(&mut bufs, "envp", std::mem::size_of::<EnvParams>())?;
-    let pbuf = bufs.buffer("params", BufferKind::Storage, params)?;
-    let agents = uniform(&mut bufs, "agents", std::mem::size_of::<AgentParams>())?;
-    let state = storage(
-        &mut bufs,
-        "env_state",
-        nb * std::mem::size_of::<EnvState>() as u64,
-    )?;
-    let maps = storage(&mut bufs, "maps", nb * mw as u64 * 4)?;
-    let stats = storage(
-        &mut bufs,
-        "ep_stats",
-        nb * std::mem::size_of::<EpisodeStats>() as u64,
-    )?;
-    let obs = storage(&mut bufs, "obs", obs_bytes)?;
-    let trans = storage(
-        &mut bufs,
-        "transitions",
-        tc * nb * std::mem::size_of::<Transition>() as u64,
-    )?;
-    let last_value = storage(&mut bufs, "last_value", nb * 4)?;
-    let step_chunk = dims.rollout_chunk(&cfg.env_params(1, 1));
-    let mut ranges: Vec<BufferId> = Vec::new();
-    for _ in 0..chunk.div_ceil(step_chunk) {
-        ranges.push(uniform(
-            &mut bufs,
-            "range",
-            std::mem::size_of::<StepRange>(),
-        )?);
-    }
-    let bank_buf = bufs.buffer(
-        "map_bank",
-        BufferKind::Storage,
-        crate::engine::kernels::bank_words(&bank),
-    )?;
+) -> Result<(Vec<Episode>, Vec<Trace>)> {
+    let plan = EvalPlan::new(cfg, params, &*engine, opts)?;
+    // Every buffer goes back to the engine when `scratch` drops, failures included.
+    let mut scratch = Scratch::new(engine);
+    let bufs = EvalBuffers::create(&mut scratch, &plan, params)?;
     let mut episodes = Vec::with_capacity(opts.episodes as usize);
     let mut traces = Vec::new();
     let mut b = 0u32;
     while (episodes.len() as u32) < opts.episodes {
-        let n = (opts.episodes - episodes.len() as u32).min(batch);
-        let mut p = cfg.env_params(n, n);
-        // Each batch its own seed, as each agent of a population has.
-        let agent = AgentParams {
-            seed: opts.seed.wrapping_add(b.wrapping_mul(0x9E37_79B9)),
-            ..cfg.agent_params()
-        };
-        bufs.rec.upload(agents, &[agent]);
-        p.file_maps = bank.len() as u32 / dims.map_words();
-        p.rollout_len = chunk;
-        bufs.rec.upload(envp, &[p]);
-        bufs.rec.dispatch(
-            &dims,
-            n.div_ceil(ENV_THREADS),
-            EnvResetBindings {
-                envp,
-                env_state: state,
-                maps,
-                map_bank: bank_buf,
-                agents,
-            },
-        );
-        let (state_id, maps_id) = (bufs.rec.download(state), bufs.rec.download(maps));
-        let mut out = bufs.flush().context("starting the evaluation episodes")?;
-        let mut states: Vec<EnvState> = out.take(state_id, n as usize)?;
-        // Whole episodes from step 0, each one counted.
-        for s in &mut states {
-            s.step = 0;
-            s.counted = 1;
-        }
-        bufs.rec.upload(state, &states);
-        let map_words: Vec<u32> = out.take(maps_id, n as usize * mw)?;
+        let n = (opts.episodes - episodes.len() as u32).min(plan.batch);
         let tracing = if b == 0 {
             opts.traced.min(n) as usize
         } else {
             0
         };
-        // Each traced path starts at the episode's first state.
-        let mut paths: Vec<(Vec<Cell>, Vec<Cell>)> = states[..tracing]
-            .iter()
-            .map(|s| (vec![(s.x, s.y)], vec![(s.tx, s.ty)]))
-            .collect();
-        let mut sums = vec![EpisodeStats::default(); n as usize];
-        let mut done = 0;
-        while done < max_steps {
-            let len = (max_steps - done).min(chunk);
-            p.rollout_len = len;
-            bufs.rec.upload(envp, &[p]);
-            // Traced episodes run a step per dispatch and read the env state
-            // back after each: the robot's cell and target, whatever the
-            // dynamics make of the observation.
-            let per_dispatch = if tracing > 0 { 1 } else { step_chunk };
-            let all = step_ranges(len, per_dispatch);
-            for (i, mut r) in all.into_iter().enumerate() {
-                let id = ranges[i % ranges.len()];
-                r.greedy = opts.greedy as u32;
-                bufs.rec.upload(id, &[r]);
-                bufs.rec.dispatch(
-                    &dims,
-                    n.div_ceil(ENV_THREADS),
-                    RolloutBindings {
-                        envp,
-                        params: pbuf,
-                        env_state: state,
-                        maps,
-                        ep_stats: stats,
-                        obs_buf: obs,
-                        transitions: trans,
-                        last_value,
-                        range: id,
-                        map_bank: bank_buf,
-                        agents,
-                    },
-                );
-                if tracing > 0 {
-                    let after_id = bufs.rec.download(state);
-                    let mut o = bufs.flush().context("running the evaluation episodes")?;
-                    let after: Vec<EnvState> = o.take(after_id, tracing)?;
-                    // The state after the episode's last step is the next episode's start.
-                    if done + r.t_end < max_steps {
-                        for ((path, targets), s) in paths.iter_mut().zip(&after) {
-                            path.push((s.x, s.y));
-                            targets.push((s.tx, s.ty));
-                        }
-                    }
-                }
-            }
-            let stats_id = bufs.rec.download(stats);
-            let mut out = bufs.flush().context("running the evaluation episodes")?;
-            let st: Vec<EpisodeStats> = out.take(stats_id, n as usize)?;
-            for (sum, s) in sums.iter_mut().zip(&st) {
-                if s.steps != len {
-                    bail!(
-                        "{} stopped the rollout after {} of {len} steps (a driver loop limit?)",
-                        bufs.engine.describe(),
-                        s.steps
-                    );
-                }
-                sum.episodes += s.episodes;
-                sum.ret += s.ret;
-                sum.targets += s.targets;
-                sum.collisions += s.collisions;
-            }
-            done += len;
-        }
-        for (env, s) in sums.iter().enumerate() {
-            if s.episodes != 1 {
-                bail!(
-                    "evaluation env {env} finished {} episodes in {max_steps} steps, expected 1",
-                    s.episodes
-                );
-            }
-            episodes.push(Episode {
-                ret: s.ret as f64,
-                targets: s.targets,
-                collisions: s.collisions,
-            });
-        }
-        for (env, (path, targets)) in paths.into_iter().enumerate() {
-            let words = &map_words[env * mw..env * mw + mw / 2];
+        let mut batch = Batch::start(&mut scratch, &plan, &bufs, cfg, opts, b, n, tracing)?;
+        let sums = batch.run(&mut scratch, &plan, &bufs, opts.greedy)?;
+        let first = episodes.len();
+        episodes.extend(batch_episodes(&sums, plan.max_steps)?);
+        for (env, (path, targets)) in batch.paths.into_iter().enumerate() {
+            let mw = plan.map_words;
+            let words = &batch.map_words[env * mw..env * mw + mw / 2];
             traces.push(Trace {
                 width: cfg.env.width,
                 height: cfg.env.height,
-                free: free_cells(words, cfg.env.width, cfg.env.height, dims.row_words()),
+                free: free_cells(words, cfg.env.width, cfg.env.height, plan.dims.row_words()),
                 path,
                 targets,
-                episode: episodes[env],
+                episode: episodes[first + env],
             });
         }
         b += 1;
         progress(episodes.len() as u32, opts.episodes);
     }
     Ok((episodes, traces))
+}
+
+/// What an evaluation runs, checked before any buffer is made.
+struct EvalPlan {
+    /// One agent's kernels, whatever population the config came from.
+    dims: ShaderDims,
+    /// Envs per batch.
+    batch: u32,
+    max_steps: u32,
+    /// Steps per rollout dispatch group (the observation buffer's length).
+    chunk: u32,
+    /// Steps per dispatch, as training splits its rollout.
+    step_chunk: u32,
+    bank: Vec<u32>,
+    /// Words of both masks of one env's map.
+    map_words: usize,
+    env: EnvParams,
+    agent: AgentParams,
+}
+
+impl EvalPlan {
+    fn new(cfg: &Config, params: &[f32], engine: &dyn Engine, opts: &EvalOptions) -> Result<Self> {
+        let dims = ShaderDims {
+            agents: 1,
+            ..cfg.shader_dims()
+        };
+        crate::engine::contract::check_dims(&dims)?;
+        ensure!(
+            params.len() == dims.agent_params() as usize,
+            Input,
+            "{} parameters for the network of the config, which has {}",
+            params.len(),
+            dims.agent_params()
+        );
+        ensure!(opts.episodes != 0, Input, "--episodes must be at least 1");
+        let batch = opts.episodes.min(EVAL_BATCH);
+        let max_steps = cfg.env.max_steps;
+        ensure!(max_steps != 0, Input, "env.max_steps must be at least 1");
+        let chunk = max_steps.min(TIME_CHUNK);
+        let obs_bytes = chunk as u64 * batch as u64 * dims.obs_dim() as u64 * 4;
+        if obs_bytes > engine.max_storage_bytes() {
+            return Err(Error::device(
+                DeviceFault::Limit,
+                format!(
+                    "{} cannot bind the {obs_bytes}-byte observation buffer of {batch} episodes",
+                    engine.describe()
+                ),
+            ));
+        }
+        let bank = match &opts.bank {
+            Some(b) => b.clone(),
+            None => crate::env::map_file::load(cfg)?,
+        };
+        ensure!(
+            bank.len() % dims.map_words() as usize == 0,
+            Input,
+            "a map bank of {} words does not hold whole maps of {} words",
+            bank.len(),
+            dims.map_words()
+        );
+        let mut env = cfg.env_params(1, 1);
+        env.file_maps = bank.len() as u32 / dims.map_words();
+        Ok(EvalPlan {
+            step_chunk: dims.rollout_chunk(&cfg.env_params(1, 1)),
+            map_words: 2 * dims.map_words() as usize,
+            dims,
+            batch,
+            max_steps,
+            chunk,
+            bank,
+            env,
+            agent: cfg.agent_params(),
+        })
+    }
+}
+
+/// The env set and the rollout's buffers for one batch of envs.
+struct EvalBuffers {
+    env: EnvBuffers,
+    params: BufferId,
+    obs: BufferId,
+    transitions: BufferId,
+    last_value: BufferId,
+    /// Step-range uniforms, one per dispatch of a chunk.
+    ranges: Vec<BufferId>,
+}
+
+impl EvalBuffers {
+    fn create(s: &mut Scratch, plan: &EvalPlan, params: &[f32]) -> Result<Self> {
+        let (nb, tc) = (plan.batch as u64, plan.chunk as u64);
+        let d = &plan.dims;
+        let env = s.env_buffers(d, plan.batch, 1, bank_words(&plan.bank).len())?;
+        s.rec.upload(env.map_bank, bank_words(&plan.bank));
+        let obs = s.made("obs", tc * nb * d.obs_dim() as u64 * 4, BufferKind::Storage)?;
+        let transitions = s.made(
+            "transitions",
+            tc * nb * std::mem::size_of::<Transition>() as u64,
+            BufferKind::Storage,
+        )?;
+        let mut ranges = Vec::new();
+        for _ in 0..plan.chunk.div_ceil(plan.step_chunk) {
+            ranges.push(s.made(
+                "range",
+                std::mem::size_of::<StepRange>() as u64,
+                BufferKind::Uniform,
+            )?);
+        }
+        Ok(EvalBuffers {
+            env,
+            params: s.buffer("params", BufferKind::Storage, params)?,
+            obs,
+            transitions,
+            last_value: s.made("last_value", nb * 4, BufferKind::Storage)?,
+            ranges,
+        })
+    }
+
+    fn rollout(&self, range: BufferId) -> RolloutBindings {
+        RolloutBindings {
+            envp: self.env.envp,
+            params: self.params,
+            env_state: self.env.env_state,
+            maps: self.env.maps,
+            ep_stats: self.env.ep_stats,
+            obs_buf: self.obs,
+            transitions: self.transitions,
+            last_value: self.last_value,
+            range,
+            map_bank: self.env.map_bank,
+            agents: self.env.agents,
+        }
+    }
+}
+
+/// One batch of `n` envs, started: their maps and the traced envs' paths.
+struct Batch {
+    n: u32,
+    env: EnvParams,
+    map_words: Vec<u32>,
+    /// The traced envs' cells and targets, from the episode's first state.
+    paths: Vec<(Vec<Cell>, Vec<Cell>)>,
+}
+
+impl Batch {
+    /// Resets batch `b`'s `n` envs (its own seed, as each agent of a
+    /// population has) and sets each at step 0 of a counted episode.
+    #[allow(clippy::too_many_arguments)]
+    fn start(
+        s: &mut Scratch,
+        plan: &EvalPlan,
+        bufs: &EvalBuffers,
+        cfg: &Config,
+        opts: &EvalOptions,
+        b: u32,
+        n: u32,
+        tracing: usize,
+    ) -> Result<Self> {
+        let agent = AgentParams {
+            seed: opts.seed.wrapping_add(b.wrapping_mul(0x9E37_79B9)),
+            ..plan.agent
+        };
+        let mut env = cfg.env_params(n, n);
+        env.file_maps = plan.env.file_maps;
+        env.rollout_len = plan.chunk;
+        let e = &bufs.env;
+        s.rec.upload(e.agents, &[agent]);
+        s.rec.upload(e.envp, &[env]);
+        let reset = EnvResetBindings {
+            envp: e.envp,
+            env_state: e.env_state,
+            maps: e.maps,
+            map_bank: e.map_bank,
+            agents: e.agents,
+        };
+        s.rec.dispatch(&plan.dims, n.div_ceil(ENV_THREADS), reset);
+        let (state_id, maps_id) = (s.rec.download(e.env_state), s.rec.download(e.maps));
+        let mut out = s.flush().context("starting the evaluation episodes")?;
+        let mut states: Vec<EnvState> = out.take(state_id, n as usize)?;
+        // Whole episodes from step 0, each one counted.
+        for st in &mut states {
+            st.step = 0;
+            st.counted = 1;
+        }
+        s.rec.upload(e.env_state, &states);
+        let paths = states[..tracing]
+            .iter()
+            .map(|st| (vec![(st.x, st.y)], vec![(st.tx, st.ty)]))
+            .collect();
+        Ok(Batch {
+            n,
+            env,
+            map_words: out.take(maps_id, n as usize * plan.map_words)?,
+            paths,
+        })
+    }
+
+    /// Runs the batch's `max_steps` steps in chunks; returns each env's sums.
+    fn run(
+        &mut self,
+        s: &mut Scratch,
+        plan: &EvalPlan,
+        bufs: &EvalBuffers,
+        greedy: bool,
+    ) -> Result<Vec<EpisodeStats>> {
+        let mut sums = vec![EpisodeStats::default(); self.n as usize];
+        let mut done = 0;
+        while done < plan.max_steps {
+            let len = (plan.max_steps - done).min(plan.chunk);
+            self.env.rollout_len = len;
+            s.rec.upload(bufs.env.envp, &[self.env]);
+            self.run_chunk(s, plan, bufs, greedy, done, len)?;
+            let stats_id = s.rec.download(bufs.env.ep_stats);
+            let mut out = s.flush().context("running the evaluation episodes")?;
+            let st: Vec<EpisodeStats> = out.take(stats_id, self.n as usize)?;
+            for (sum, x) in sums.iter_mut().zip(&st) {
+                if x.steps != len {
+                    return Err(Error::device(
+                        DeviceFault::Limit,
+                        format!(
+                            "{} stopped the rollout after {} of {len} steps (a driver loop limit?)",
+                            s.engine.describe(),
+                            x.steps
+                        ),
+                    ));
+                }
+                sum.episodes += x.episodes;
+                sum.ret += x.ret;
+                sum.targets += x.targets;
+                sum.collisions += x.collisions;
+            }
+            done += len;
+        }
+        Ok(sums)
+    }
+
+    /// The dispatches of one chunk of `len` steps from step `done`.
+    /// Traced episodes run a step per dispatch and read the env state back
+    /// after each: the robot's cell and target, whatever the dynamics make
+    /// of the observation.
+    fn run_chunk(
+        &mut self,
+        s: &mut Scratch,
+        plan: &EvalPlan,
+        bufs: &EvalBuffers,
+        greedy: bool,
+        done: u32,
+        len: u32,
+    ) -> Result<()> {
+        let tracing = self.paths.len();
+        let per_dispatch = if tracing > 0 { 1 } else { plan.step_chunk };
+        for (i, mut r) in step_ranges(len, per_dispatch).into_iter().enumerate() {
+            let id = bufs.ranges[i % bufs.ranges.len()];
+            r.greedy = greedy as u32;
+            s.rec.upload(id, &[r]);
+            s.rec
+                .dispatch(&plan.dims, self.n.div_ceil(ENV_THREADS), bufs.rollout(id));
+            if tracing > 0 {
+                let after_id = s.rec.download(bufs.env.env_state);
+                let mut o = s.flush().context("running the evaluation episodes")?;
+                let after: Vec<EnvState> = o.take(after_id, tracing)?;
+                // The state after the episode's last step is the next episode's start.
+                if done + r.t_end < plan.max_steps {
+                    for ((path, targets), st) in self.paths.iter_mut().zip(&after) {
+                        path.push((st.x, st.y));
+                        targets.push((st.tx, st.ty));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One episode per env, or an error if an env ran more or fewer.
+fn batch_episodes(sums: &[EpisodeStats], max_steps: u32) -> Result<Vec<Episode>> {
+    sums.iter()
+        .enumerate()
+        .map(|(env, s)| {
+            ensure!(
+                s.episodes == 1,
+                Failed,
+                "evaluation env {env} finished {} episodes in {max_steps} steps, expected 1",
+                s.episodes
+            );
+            Ok(Episode {
+                ret: s.ret as f64,
+                targets: s.targets,
+                collisions: s.collisions,
+            })
+        })
+        .collect()
 }
 
 /// Unpacks a map's free-cell bitmask (rows of `row_words` words, bit x & 31).
