@@ -20,7 +20,7 @@ struct Cli {
     /// Print no progress, only the final result
     #[arg(long, global = true)]
     quiet: bool,
-    /// Machine-readable output: one JSON object per update (train), one per result (eval, render, bench)
+    /// Machine-readable output: one JSON object per update (train), one per result (eval, render, bench), one per adapter (adapters)
     #[arg(long, global = true)]
     json: bool,
     #[command(subcommand)]
@@ -85,7 +85,7 @@ enum Command {
         #[command(flatten)]
         args: cli::bench::BenchArgs,
     },
-    /// List every adapter wgpu can see, with backend, type and driver
+    /// List every adapter wgpu can see, numbered as --adapter-index takes them, with backend, type and driver (--json: one object per adapter)
     Adapters,
     /// Print the fully resolved config as TOML (accepted back by --config)
     Config {
@@ -136,7 +136,7 @@ fn main() -> ExitCode {
         } => cli::eval::render(&ck, &cli.device, file, episodes, steps, ascii, out),
         Command::Bench { args } => cli::bench::bench(&args, &cli.device, out),
         Command::Adapters => {
-            cli::list_adapters();
+            cli::list_adapters(out);
             Ok(())
         }
         Command::Config { cfg } => cli::input(cfg.load()).map(|c| print!("{}", c.to_toml())),

@@ -15,9 +15,9 @@ use naga::back::{glsl, hlsl, msl, spv};
 use naga::proc::{BoundsCheckPolicies, BoundsCheckPolicy};
 use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
 use naga::{ResourceBinding, ShaderStage};
-use std::cell::Cell;
 use std::collections::{BTreeMap, HashMap};
-use std::rc::Rc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 
 /// Every size set: the configs' cross product, the presets, and the odd sizes of tests/shaders.rs.
 fn all_sizes() -> Vec<(String, ShaderDims)> {
@@ -406,7 +406,7 @@ struct WebGpuDefaults {
     buffers: HashMap<BufferId, u64>,
     limits: wgpu::Limits,
     /// Dispatches checked so far, shared with the test.
-    dispatches: Rc<Cell<usize>>,
+    dispatches: Arc<AtomicUsize>,
 }
 
 impl WebGpuDefaults {
@@ -415,7 +415,7 @@ impl WebGpuDefaults {
             inner: CpuEngine::new(),
             buffers: HashMap::new(),
             limits: wgpu::Limits::default(),
-            dispatches: Rc::default(),
+            dispatches: Arc::default(),
         }
     }
 }
@@ -447,7 +447,7 @@ impl Engine for WebGpuDefaults {
             else {
                 continue;
             };
-            self.dispatches.set(self.dispatches.get() + 1);
+            self.dispatches.fetch_add(1, Ordering::Relaxed);
             let (x, y) = split_workgroups(*workgroups);
             assert!(
                 x <= l.max_compute_workgroups_per_dimension
@@ -531,7 +531,10 @@ fn preset_updates_stay_within_webgpu_default_limits() {
         let mut trainer = gridnav::learn::trainer::Trainer::new(cfg, Box::new(engine))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         trainer.update().unwrap_or_else(|e| panic!("{name}: {e}"));
-        assert!(dispatches.get() > 0, "{name}: no dispatch was checked");
+        assert!(
+            dispatches.load(Ordering::Relaxed) > 0,
+            "{name}: no dispatch was checked"
+        );
     }
 }
 
@@ -568,11 +571,12 @@ fn invalid_spirv_is_reported_by_the_validation_layer() {
     );
     let req = gridnav::gpu::adapter::AdapterRequest {
         backend: gridnav::gpu::adapter::BackendChoice::Vulkan,
-        name: None,
+        ..Default::default()
     };
     let adapter = gridnav::gpu::adapter::select(&req)
         .unwrap()
-        .expect("a Vulkan adapter");
+        .expect("a Vulkan adapter")
+        .adapter;
     assert!(
         adapter
             .features()

@@ -16,7 +16,7 @@ use std::sync::atomic::Ordering;
 fn cpu() -> Opened {
     let req = AdapterRequest {
         backend: BackendChoice::Cpu,
-        name: None,
+        ..Default::default()
     };
     device::open(&req).expect("the CPU backend")
 }

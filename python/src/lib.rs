@@ -3,25 +3,25 @@
 //! on these classes; every engine call releases the GIL, and results come
 //! back as numpy arrays that own the Rust vectors (no copy).
 
+use errors::{py_anyhow, py_err};
 use gridnav::config::Config;
 use gridnav::cpu::engine::CpuEngine;
+use gridnav::device::{self, AdapterRequest};
 use gridnav::engine::recording::Engine;
 use gridnav::env::vec_env::VecEnv;
-use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
-use gridnav::gpu::GpuEngine;
+use gridnav::Error;
 use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
 use std::sync::Mutex;
 
+mod errors;
 mod policy;
 mod run;
 
-pub(crate) type SendEngine = dyn Engine + Send;
-
-pub(crate) fn value_error(e: anyhow::Error) -> PyErr {
-    PyValueError::new_err(format!("{e:#}"))
+/// A `ConfigError` (the caller's input) with `msg`.
+pub(crate) fn config_error(msg: impl std::fmt::Display) -> PyErr {
+    py_err(Error::input(msg))
 }
 
 /// A Python value as a TOML value for `section.key=value`.
@@ -69,9 +69,10 @@ pub(crate) fn resolve_config(
     set: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<Config> {
     let text = match config {
-        Some(path) => Some(std::fs::read_to_string(path).map_err(|e| {
-            PyValueError::new_err(format!("cannot read the config file {path}: {e}"))
-        })?),
+        Some(path) => Some(
+            std::fs::read_to_string(path)
+                .map_err(|e| config_error(format!("cannot read the config file {path}: {e}")))?,
+        ),
         None => None,
     };
     let mut sets = Vec::new();
@@ -92,43 +93,56 @@ pub(crate) fn resolve_config(
     if let Some(set) = set {
         sets.extend(set_overrides(set)?);
     }
-    Config::resolve(preset, text.as_deref(), &sets).map_err(value_error)
+    Config::resolve(preset, text.as_deref(), &sets).map_err(py_anyhow(Error::Input))
 }
 
-/// The engine `backend` and `adapter` ask for, as the CLI's `--backend` and
-/// `--adapter` choose it (a software rasterizer only when asked for by name
-/// or backend). `device::open` chooses the same way but gives an engine
-/// that is not `Send`, which a Python object holding it must be.
+/// The engine `backend`, `adapter` (a name) and `adapter_index` (an index
+/// of `gridnav.adapters()`) ask for, opened by `gridnav::device::open` as
+/// the CLI's `--backend`, `--adapter` and `--adapter-index` open it.
 pub(crate) fn open_engine(
     backend: &str,
-    adapter_name: Option<String>,
-) -> anyhow::Result<Box<SendEngine>> {
-    let choice = run::backend_choice(backend)?;
-    let req = AdapterRequest {
-        backend: choice,
-        name: adapter_name,
-    };
-    let found = adapter::select(&req)?;
-    let software = found.as_ref().is_some_and(|a| {
-        choice == BackendChoice::Auto
-            && req.name.is_none()
-            && a.get_info().device_type == wgpu::DeviceType::Cpu
-    });
-    match found {
-        Some(a) if !software => {
-            let info = a.get_info();
-            let (device, queue) = adapter::open_device(&a)?;
-            let label = format!("{} ({:?})", info.name, info.backend);
-            Ok(Box::new(GpuEngine::new(device, queue, label)))
-        }
-        _ => Ok(Box::new(CpuEngine::new())),
-    }
+    adapter: Option<String>,
+    adapter_index: Option<usize>,
+) -> gridnav::Result<Box<dyn Engine>> {
+    let req = AdapterRequest::new(backend, adapter, adapter_index)?;
+    Ok(device::open(&req)?.engine)
+}
+
+/// Every adapter, numbered as `adapter_index` takes them
+/// (`gridnav::gpu::adapter::list`), each as `gridnav adapters --json` prints
+/// it: a JSON array of `{"index", "name", "backend", "type", "pci_bus_id", "driver"}`.
+#[pyfunction]
+fn adapters_json(py: Python<'_>) -> String {
+    py.detach(|| {
+        let list: Vec<serde_json::Value> = gridnav::gpu::adapter::list()
+            .iter()
+            .map(|a| a.json())
+            .collect();
+        serde_json::Value::Array(list).to_string()
+    })
+}
+
+/// The index of `gridnav.adapters()` that a process of local rank `rank`
+/// takes (an MPI rank, a Ray trial's GPU id): the `rank`-th adapter of the
+/// best kind, as `gridnav::gpu::adapter::index_for_local_rank` counts,
+/// among those `backend` and `adapter` admit; None for the CPU backend.
+#[pyfunction]
+#[pyo3(signature = (rank, backend="auto", adapter=None))]
+fn adapter_index_for_local_rank(
+    py: Python<'_>,
+    rank: usize,
+    backend: &str,
+    adapter: Option<String>,
+) -> PyResult<Option<usize>> {
+    let req = AdapterRequest::new(backend, adapter, None).map_err(py_err)?;
+    py.detach(|| gridnav::gpu::adapter::index_for_local_rank(&req, rank))
+        .map_err(py_err)
 }
 
 /// `num_envs` envs on an engine (see `gridnav::env::vec_env::VecEnv`).
 #[pyclass(module = "gridnav._core", name = "VecEnv")]
 struct PyVecEnv {
-    inner: Mutex<Option<VecEnv<SendEngine>>>,
+    inner: Mutex<Option<VecEnv>>,
     config_toml: String,
     num_envs: usize,
     obs_dim: usize,
@@ -141,16 +155,20 @@ impl PyVecEnv {
     fn with<T: Send>(
         &self,
         py: Python<'_>,
-        f: impl FnOnce(&mut VecEnv<SendEngine>) -> anyhow::Result<T> + Send,
+        f: impl FnOnce(&mut VecEnv) -> anyhow::Result<T> + Send,
     ) -> PyResult<T> {
         py.detach(|| {
             let mut guard = self.inner.lock().map_err(|_| {
-                PyValueError::new_err("the env is unusable: an earlier call panicked")
+                py_err(Error::failed(
+                    "the env is unusable: an earlier call panicked",
+                ))
             })?;
             let env = guard
                 .as_mut()
-                .ok_or_else(|| PyValueError::new_err("the env is closed"))?;
-            f(env).map_err(value_error)
+                .ok_or_else(|| config_error("the env is closed"))?;
+            // Until the env layer is typed: its untyped errors are the
+            // caller's (a count of actions, seeds or a mask; no reset yet).
+            f(env).map_err(py_anyhow(Error::Input))
         })
     }
 
@@ -165,7 +183,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (num_envs, preset=None, config=None, sections=None, set=None, backend="auto", adapter=None))]
+    #[pyo3(signature = (num_envs, preset=None, config=None, sections=None, set=None, backend="auto", adapter=None, adapter_index=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -176,15 +194,18 @@ impl PyVecEnv {
         set: Option<&Bound<'_, PyDict>>,
         backend: &str,
         adapter: Option<String>,
+        adapter_index: Option<usize>,
     ) -> PyResult<Self> {
         let cfg = resolve_config(preset, config, sections, set)?;
         let backend = backend.to_string();
         let env = py
             .detach(move || {
-                let engine = open_engine(&backend, adapter)?;
-                VecEnv::new(&cfg, num_envs, engine).map(|e| (e, cfg))
+                let engine = open_engine(&backend, adapter, adapter_index)?;
+                VecEnv::new(&cfg, num_envs, engine)
+                    .map(|e| (e, cfg))
+                    .map_err(|e| errors::classify(e, Error::Input))
             })
-            .map_err(value_error)?;
+            .map_err(py_err)?;
         let (env, cfg) = env;
         Ok(PyVecEnv {
             config_toml: cfg.to_toml(),
@@ -354,7 +375,7 @@ impl PyVecEnv {
             .collect()
     }
 
-    /// Frees the engine and its buffers; later calls raise ValueError.
+    /// Frees the engine and its buffers; later calls raise ConfigError (a ValueError).
     fn close(&self, py: Python<'_>) {
         py.detach(|| {
             if let Ok(mut g) = self.inner.lock() {
@@ -382,7 +403,7 @@ fn kernel_env_step<'py>(
     let actions = actions.as_slice()?;
     let n = num_envs as usize;
     if n == 0 || actions.len() % n != 0 {
-        return Err(PyValueError::new_err(format!(
+        return Err(config_error(format!(
             "{} actions are not whole steps of {n} envs",
             actions.len()
         )));
@@ -412,7 +433,7 @@ fn kernel_env_step<'py>(
             let rewards: Vec<f32> = out.transitions.iter().map(|tr| tr.reward).collect();
             anyhow::Ok((out.obs, rewards, d.obs_dim() as usize))
         })
-        .map_err(value_error)?;
+        .map_err(py_anyhow(Error::Input))?;
     let obs = obs.into_pyarray(py).reshape([t, n, od])?;
     let rewards = rewards.into_pyarray(py).reshape([t, n])?;
     Ok((obs, rewards).into_pyobject(py)?.into_any())
@@ -424,7 +445,7 @@ fn kernel_env_step<'py>(
 /// (kernel steps per second, wall-clock steps per second of the whole call,
 /// the engine's description), medians of `reps` after one warm-up.
 #[pyfunction]
-#[pyo3(signature = (num_envs, steps, reps, preset=None, sections=None, backend="auto", adapter=None))]
+#[pyo3(signature = (num_envs, steps, reps, preset=None, sections=None, backend="auto", adapter=None, adapter_index=None))]
 #[allow(clippy::too_many_arguments)]
 fn raw_env_rate(
     py: Python<'_>,
@@ -435,13 +456,16 @@ fn raw_env_rate(
     sections: Option<&Bound<'_, PyDict>>,
     backend: &str,
     adapter: Option<String>,
+    adapter_index: Option<usize>,
 ) -> PyResult<(f64, f64, String)> {
     let cfg = resolve_config(preset, None, sections, None)?;
     let backend = backend.to_string();
+    let mut engine = py
+        .detach(|| open_engine(&backend, adapter, adapter_index))
+        .map_err(py_err)?;
     py.detach(move || {
         let mut d = cfg.shader_dims();
         d.agents = 1;
-        let mut engine = open_engine(&backend, adapter)?;
         let mut p = cfg.env_params(num_envs, num_envs);
         p.rollout_len = steps;
         let bank = gridnav::env::map_file::load(&cfg)?;
@@ -470,11 +494,14 @@ fn raw_env_rate(
         };
         anyhow::Ok((median(kernel), median(wall), engine.describe()))
     })
-    .map_err(value_error)
+    .map_err(py_anyhow(Error::Input))
 }
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    errors::register(m)?;
+    m.add_function(wrap_pyfunction!(adapters_json, m)?)?;
+    m.add_function(wrap_pyfunction!(adapter_index_for_local_rank, m)?)?;
     m.add_class::<PyVecEnv>()?;
     m.add_function(wrap_pyfunction!(kernel_env_step, m)?)?;
     m.add_function(wrap_pyfunction!(raw_env_rate, m)?)?;

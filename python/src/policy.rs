@@ -2,12 +2,13 @@
 //! observations on an engine (`gridnav::learn::act`), with its sampling uniforms
 //! drawn on the host so that every engine samples the same actions.
 
-use crate::{open_engine, value_error, SendEngine};
+use crate::errors::{classify, py_anyhow, py_err};
+use crate::{config_error, open_engine};
 use gridnav::learn::act::{act_on_host, Actor};
 use gridnav::learn::model::HostRng;
 use gridnav::run::Trained;
+use gridnav::Error;
 use numpy::{IntoPyArray, PyReadonlyArray2, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::path::PathBuf;
 use std::sync::Mutex;
@@ -15,7 +16,7 @@ use std::sync::Mutex;
 /// A trained actor from a checkpoint, acting on batches of observations.
 #[pyclass(module = "gridnav._core", name = "Policy")]
 pub struct PyPolicy {
-    actor: Mutex<Actor<SendEngine>>,
+    actor: Mutex<Actor>,
     params: Vec<f32>,
     rng: Mutex<HostRng>,
     path: String,
@@ -27,13 +28,13 @@ impl PyPolicy {
     fn batch<'a>(&self, obs: &'a PyReadonlyArray2<'_, f32>) -> PyResult<&'a [f32]> {
         let od = self.dims().obs_dim() as usize;
         if obs.shape()[1] != od {
-            return Err(PyValueError::new_err(format!(
+            return Err(config_error(format!(
                 "observations of {} features for a policy of {od}",
                 obs.shape()[1]
             )));
         }
         obs.as_slice()
-            .map_err(|_| PyValueError::new_err("observations must be a C-contiguous float32 array"))
+            .map_err(|_| config_error("observations must be a C-contiguous float32 array"))
     }
 
     fn dims(&self) -> gridnav::engine::shaders::ShaderDims {
@@ -50,22 +51,25 @@ impl PyPolicy {
 #[pymethods]
 impl PyPolicy {
     #[new]
-    #[pyo3(signature = (path, seed=0, backend="auto", adapter=None))]
+    #[pyo3(signature = (path, seed=0, backend="auto", adapter=None, adapter_index=None))]
     fn new(
         py: Python<'_>,
         path: PathBuf,
         seed: u64,
         backend: &str,
         adapter: Option<String>,
+        adapter_index: Option<usize>,
     ) -> PyResult<Self> {
-        let t = Trained::load(&path, None, &[]).map_err(value_error)?;
+        let t = Trained::load(&path, None, &[]).map_err(py_anyhow(Error::Checkpoint))?;
         let mut dims = t.checkpoint.config.shader_dims();
         dims.agents = 1;
         let params = t.checkpoint.params.clone();
-        let backend = backend.to_string();
         let actor = py
-            .detach(|| Actor::new(dims, &params, open_engine(&backend, adapter)?))
-            .map_err(value_error)?;
+            .detach(|| {
+                let engine = open_engine(backend, adapter, adapter_index)?;
+                Actor::new(dims, &params, engine).map_err(|e| classify(e, Error::Input))
+            })
+            .map_err(py_err)?;
         Ok(PyPolicy {
             engine: actor.describe(),
             actor: Mutex::new(actor),
@@ -111,7 +115,7 @@ impl PyPolicy {
                 })?;
                 actor.act(obs, &uniforms, greedy)
             })
-            .map_err(value_error)?;
+            .map_err(py_anyhow(Error::Input))?;
         let result = (out.actions.into_pyarray(py), out.logps.into_pyarray(py));
         Ok(result.into_pyobject(py)?.into_any())
     }
@@ -129,7 +133,7 @@ impl PyPolicy {
         let uniforms = self.uniforms(obs.len() / d.obs_dim() as usize);
         let out = py
             .detach(|| act_on_host(&d, &self.params, obs, &uniforms, greedy))
-            .map_err(value_error)?;
+            .map_err(py_anyhow(Error::Input))?;
         let result = (out.actions.into_pyarray(py), out.logps.into_pyarray(py));
         Ok(result.into_pyobject(py)?.into_any())
     }

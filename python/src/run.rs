@@ -1,149 +1,53 @@
 //! `gridnav._core.Run` and `load_checkpoint`: the library's run and its
 //! checkpoints for Python (`Policy` is in `policy.rs`).
 
-use crate::{resolve_config, value_error};
-use gridnav::device;
-use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
-use gridnav::gpu::GpuEngine;
+use crate::errors::{py_anyhow, py_err, run_error};
+use crate::{config_error, resolve_config};
+use gridnav::device::{self, AdapterRequest};
 use gridnav::run::{Plan, Run, Trained};
+use gridnav::Error;
 use numpy::{IntoPyArray, PyArrayMethods};
-use pyo3::exceptions::{PyStopIteration, PyValueError};
+use pyo3::exceptions::PyStopIteration;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
 
-pub(crate) fn backend_choice(backend: &str) -> anyhow::Result<BackendChoice> {
-    Ok(match backend.to_ascii_lowercase().as_str() {
-        "auto" => BackendChoice::Auto,
-        "vulkan" => BackendChoice::Vulkan,
-        "metal" => BackendChoice::Metal,
-        "dx12" => BackendChoice::Dx12,
-        "gl" => BackendChoice::Gl,
-        "cpu" => BackendChoice::Cpu,
-        other => anyhow::bail!(
-            "unknown backend '{other}': use one of auto, vulkan, metal, dx12, gl, cpu"
-        ),
-    })
-}
-
-/// Lets a value that is not `Send` cross `py.detach`, whose closure runs on
-/// this same thread: the Python objects that hold these values are
-/// `unsendable`, so no other thread ever reaches them.
-struct SameThread<T>(T);
-// SAFETY: see the type's doc: the value never leaves the thread that made it.
-unsafe impl<T> Send for SameThread<T> {}
-
 /// A training run (see `gridnav::run::Run`); the Python `gridnav.Run` wraps it.
-#[pyclass(module = "gridnav._core", name = "Run", unsendable)]
+#[pyclass(module = "gridnav._core", name = "Run")]
 pub struct PyRun {
-    run: Option<Run>,
+    /// Behind a lock only so that the class is `Sync`: every method that
+    /// reaches the run takes `&mut self`.
+    run: std::sync::Mutex<Option<Run>>,
     summary: Option<String>,
     dir: PathBuf,
 }
 
-/// Where a run goes: the engine `backend` and `adapter` name ask for, as
-/// the CLI's flags choose it, or the adapter at `index` of [`numbered`].
-struct Place {
-    backend: String,
-    adapter: Option<String>,
-    index: Option<usize>,
-}
-
-fn start(plan: Plan, place: &Place) -> anyhow::Result<Run> {
-    let choice = backend_choice(&place.backend)?;
-    let opened = match place.index {
-        Some(i) => open_numbered(choice, i, place.adapter.as_deref())?,
-        None => device::open(&AdapterRequest {
-            backend: choice,
-            name: place.adapter.clone(),
-        })?,
-    };
-    Ok(Run::start(plan, opened)?)
-}
-
-/// A backend's adapters numbered as a cluster numbers its GPUs: hardware
-/// adapters first, in PCI bus order where wgpu reports the bus (NVML's and
-/// nvidia-smi's order, and CUDA's under `CUDA_DEVICE_ORDER=PCI_BUS_ID`),
-/// else in the driver's order; software rasterizers after them. `auto` is
-/// the backend of the best adapter, so one GPU is not counted once per API.
-fn numbered(choice: BackendChoice) -> anyhow::Result<Vec<wgpu::Adapter>> {
-    let all = adapter::enumerate(&adapter::instance(), wgpu::Backends::all());
-    let backend = match choice {
-        BackendChoice::Cpu => anyhow::bail!("the CPU backend has no adapters to number"),
-        BackendChoice::Auto => match all.first() {
-            Some(a) => a.get_info().backend,
-            None => return Ok(Vec::new()),
-        },
-        BackendChoice::Vulkan => wgpu::Backend::Vulkan,
-        BackendChoice::Metal => wgpu::Backend::Metal,
-        BackendChoice::Dx12 => wgpu::Backend::Dx12,
-        BackendChoice::Gl => wgpu::Backend::Gl,
-    };
-    let mut list: Vec<wgpu::Adapter> = all
-        .into_iter()
-        .filter(|a| a.get_info().backend == backend)
-        .collect();
-    list.sort_by_key(|a| {
-        let i = a.get_info();
-        let software = i.device_type == wgpu::DeviceType::Cpu;
-        (
-            software,
-            i.device_pci_bus_id.is_empty(),
-            i.device_pci_bus_id,
-        )
-    });
-    Ok(list)
-}
-
-/// The engine of adapter `index` of [`numbered`]; `name`, when given, must match it.
-fn open_numbered(
-    choice: BackendChoice,
-    index: usize,
-    name: Option<&str>,
-) -> anyhow::Result<device::Opened> {
-    let list = numbered(choice)?;
-    let Some(a) = list.get(index) else {
-        let seen: Vec<String> = list.iter().map(|a| a.get_info().name).collect();
-        anyhow::bail!(
-            "adapter index {index} is out of range: backend {} has {} adapters ({})",
-            format!("{choice:?}").to_lowercase(),
-            list.len(),
-            if seen.is_empty() {
-                "none".into()
-            } else {
-                seen.join(", ")
-            }
-        );
-    };
-    let info = a.get_info();
-    if let Some(name) = name.filter(|n| !info.name.to_lowercase().contains(&n.to_lowercase())) {
-        anyhow::bail!(
-            "adapter {index} is {}, which does not match '{name}'",
-            info.name
-        );
-    }
-    let (device, queue) = adapter::open_device(a)?;
-    let label = format!("{} ({:?})", info.name, info.backend);
-    Ok(device::Opened {
-        engine: Box::new(GpuEngine::new(device, queue, label)),
-        fallback_note: None,
-        adapter: info.name.clone(),
-        backend: format!("{:?}", info.backend),
-    })
+/// A `RunError` of starting or stepping a run: its input is the caller's config.
+fn input_error(e: gridnav::run::RunError) -> PyErr {
+    py_err(run_error(e, Error::Input))
 }
 
 impl PyRun {
-    /// Starts `plan` on the engine `backend` and `adapter` name, with the GIL released.
-    fn started(py: Python<'_>, plan: Plan, place: Place) -> PyResult<Self> {
+    /// Starts `plan` on the engine `req` asks for, with the GIL released.
+    fn started(py: Python<'_>, plan: Plan, req: AdapterRequest) -> PyResult<Self> {
+        let opened = py.detach(|| device::open(&req)).map_err(py_err)?;
         let run = py
-            .detach(|| SameThread(start(plan, &place)))
-            .0
-            .map_err(value_error)?;
+            .detach(|| Run::start(plan, opened))
+            .map_err(input_error)?;
         Ok(PyRun {
             dir: run.dir().to_path_buf(),
-            run: Some(run),
+            run: std::sync::Mutex::new(Some(run)),
             summary: None,
         })
+    }
+
+    /// The run, while it goes on.
+    fn running(&mut self) -> PyResult<&mut Run> {
+        self.run
+            .get_mut()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_mut()
+            .ok_or_else(|| config_error("the run has finished"))
     }
 }
 
@@ -173,13 +77,9 @@ impl PyRun {
             (None, Some(p)) => p.to_string(),
             (None, None) => "default".into(),
         };
-        let plan = Plan::new(cfg, &name, out).map_err(|e| value_error(e.into()))?;
-        let place = Place {
-            backend: backend.into(),
-            adapter,
-            index: adapter_index,
-        };
-        PyRun::started(py, plan, place)
+        let req = AdapterRequest::new(backend, adapter, adapter_index).map_err(py_err)?;
+        let plan = Plan::new(cfg, &name, out).map_err(input_error)?;
+        PyRun::started(py, plan, req)
     }
 
     /// Goes on from a run directory (its newest checkpoint) or a checkpoint
@@ -198,43 +98,16 @@ impl PyRun {
         set: Option<&Bound<'_, PyDict>>,
         adapter_index: Option<usize>,
     ) -> PyResult<Self> {
-        let mut plan = Plan::resume(&path, out, updates).map_err(|e| value_error(e.into()))?;
+        let req = AdapterRequest::new(backend, adapter, adapter_index).map_err(py_err)?;
+        // What a resume cannot start from is its checkpoint (or run directory).
+        let mut plan = Plan::resume(&path, out, updates)
+            .map_err(|e| py_err(run_error(e, Error::Checkpoint)))?;
         if let Some(set) = set {
             plan = plan
                 .with_changes(&crate::set_overrides(set)?)
-                .map_err(|e| value_error(e.into()))?;
+                .map_err(input_error)?;
         }
-        let place = Place {
-            backend: backend.into(),
-            adapter,
-            index: adapter_index,
-        };
-        PyRun::started(py, plan, place)
-    }
-
-    /// The adapters `adapter_index` numbers for `backend`, in that order:
-    /// `[{"index", "name", "backend", "device_type", "pci_bus_id"}]`.
-    #[staticmethod]
-    #[pyo3(signature = (backend="auto"))]
-    fn adapters<'py>(py: Python<'py>, backend: &str) -> PyResult<Vec<Bound<'py, PyDict>>> {
-        let choice = backend_choice(backend).map_err(value_error)?;
-        let list = py
-            .detach(|| SameThread(numbered(choice)))
-            .0
-            .map_err(value_error)?;
-        list.iter()
-            .enumerate()
-            .map(|(i, a)| {
-                let info = a.get_info();
-                let d = PyDict::new(py);
-                d.set_item("index", i)?;
-                d.set_item("name", &info.name)?;
-                d.set_item("backend", format!("{:?}", info.backend).to_lowercase())?;
-                d.set_item("device_type", format!("{:?}", info.device_type))?;
-                d.set_item("pci_bus_id", &info.device_pci_bus_id)?;
-                Ok(d)
-            })
-            .collect()
+        PyRun::started(py, plan, req)
     }
 
     /// The config `preset`, the TOML file `config` and `set` resolve to, as
@@ -247,7 +120,7 @@ impl PyRun {
         set: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<String> {
         let cfg = resolve_config(preset, config, None, set)?;
-        serde_json::to_string(&cfg).map_err(|e| value_error(e.into()))
+        serde_json::to_string(&cfg).map_err(|e| py_err(Error::failed(e)))
     }
 
     /// The keys `resume(set=...)` may change (`gridnav::run::RESUME_CHANGEABLE`).
@@ -265,14 +138,14 @@ impl PyRun {
 
     /// The first line `gridnav train` prints.
     #[getter]
-    fn start_line(&self) -> PyResult<String> {
+    fn start_line(&mut self) -> PyResult<String> {
         Ok(self.running()?.start_line())
     }
 
     /// The resolved config, as JSON.
     #[getter]
-    fn config_json(&self) -> PyResult<String> {
-        serde_json::to_string(self.running()?.config()).map_err(|e| value_error(e.into()))
+    fn config_json(&mut self) -> PyResult<String> {
+        serde_json::to_string(self.running()?.config()).map_err(|e| py_err(Error::failed(e)))
     }
 
     /// Runs one update and returns its metrics as JSON; StopIteration once
@@ -282,48 +155,30 @@ impl PyRun {
             self.finish(py)?;
             return Err(PyStopIteration::new_err(()));
         }
-        let run = SameThread(self.run.as_mut().expect("running"));
-        let report = py
-            .detach(|| {
-                let run = run;
-                SameThread(run.0.step())
-            })
-            .0
-            .map_err(|e| value_error(e.into()))?;
-        serde_json::to_string(&report.metrics).map_err(|e| value_error(e.into()))
+        let run = self.running()?;
+        let report = py.detach(|| run.step()).map_err(input_error)?;
+        serde_json::to_string(&report.metrics).map_err(|e| py_err(Error::failed(e)))
     }
 
     /// Writes a checkpoint of the run now (`Run::checkpoint_now`) and
     /// returns its path (a population: a glob over its agents' files).
     fn checkpoint(&mut self, py: Python<'_>) -> PyResult<String> {
-        self.running()?;
-        let run = SameThread(self.run.as_mut().expect("running"));
-        py.detach(|| {
-            let run = run;
-            SameThread(run.0.checkpoint_now())
-        })
-        .0
-        .map_err(|e| value_error(e.into()))
+        let run = self.running()?;
+        py.detach(|| run.checkpoint_now()).map_err(input_error)
     }
 
     /// The newest checkpoint's path, None before the first.
-    fn last_checkpoint(&self) -> PyResult<Option<String>> {
+    fn last_checkpoint(&mut self) -> PyResult<Option<String>> {
         Ok(self.running()?.checkpoint_name())
     }
 
     /// Ends the run (checkpointing an unsaved last update) and returns
     /// `summary.json`'s text; a run that ended already gives its summary again.
     fn finish(&mut self, py: Python<'_>) -> PyResult<String> {
-        if let Some(run) = self.run.take() {
-            let run = SameThread(run);
-            let s = py
-                .detach(|| {
-                    let run = run;
-                    SameThread(run.0.finish())
-                })
-                .0
-                .map_err(|e| value_error(e.into()))?;
-            self.summary = Some(serde_json::to_string(&s).map_err(|e| value_error(e.into()))?);
+        let taken = self.run.get_mut().unwrap_or_else(|p| p.into_inner()).take();
+        if let Some(run) = taken {
+            let s = py.detach(|| run.finish()).map_err(input_error)?;
+            self.summary = Some(serde_json::to_string(&s).map_err(|e| py_err(Error::failed(e)))?);
         }
         Ok(self.summary.clone().unwrap_or_default())
     }
@@ -331,16 +186,8 @@ impl PyRun {
     /// The summary's JSON once the run ended.
     fn summary_json(&self) -> PyResult<String> {
         self.summary.clone().ok_or_else(|| {
-            PyValueError::new_err("the run is still going: iterate it to the end or call finish()")
+            config_error("the run is still going: iterate it to the end or call finish()")
         })
-    }
-}
-
-impl PyRun {
-    fn running(&self) -> PyResult<&Run> {
-        self.run
-            .as_ref()
-            .ok_or_else(|| PyValueError::new_err("the run has finished"))
     }
 }
 
@@ -348,7 +195,7 @@ impl PyRun {
 /// float32 arrays in PyTorch's shapes, the config as JSON, metadata dict).
 #[pyfunction]
 pub fn load_checkpoint<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {
-    let t = Trained::load(&path, None, &[]).map_err(value_error)?;
+    let t = Trained::load(&path, None, &[]).map_err(py_anyhow(Error::Checkpoint))?;
     let ck = &t.checkpoint;
     let mut d = ck.config.shader_dims();
     d.agents = 1;
@@ -366,6 +213,6 @@ pub fn load_checkpoint<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'p
     meta.set_item("env_steps", ck.env_steps)?;
     meta.set_item("episodes", ck.episodes)?;
     meta.set_item("engine", &ck.engine)?;
-    let config = serde_json::to_string(&ck.config).map_err(|e| value_error(e.into()))?;
+    let config = serde_json::to_string(&ck.config).map_err(|e| py_err(Error::failed(e)))?;
     Ok((tensors, config, meta).into_pyobject(py)?.into_any())
 }

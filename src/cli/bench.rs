@@ -1,15 +1,14 @@
 //! `gridnav bench`: throughput over a sweep of env counts on the chosen
 //! adapter and, in the same run, the CPU backend.
 
-use super::{compact, input, run, ConfigArgs, DeviceArgs, Failure, Output};
+use super::{classified, compact, input, run, ConfigArgs, DeviceArgs, Failure, Output};
 use gridnav::bench::{
     agent_counts, env_counts, measure, measure_population, BenchOptions, Point, PopulationPoint,
     Spread,
 };
 use gridnav::cpu::engine::CpuEngine;
 use gridnav::engine::recording::Engine;
-use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
-use gridnav::gpu::GpuEngine;
+use gridnav::gpu::adapter::BackendChoice;
 
 #[derive(clap::Args, Clone)]
 pub struct BenchArgs {
@@ -54,20 +53,16 @@ struct Target {
     driver: String,
 }
 
-fn targets(req: &AdapterRequest, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
+fn targets(device: &DeviceArgs, no_cpu: bool) -> Result<Vec<Target>, Failure> {
+    let req = device.request()?;
     let mut out = Vec::new();
     // Unlike `train`, a software rasterizer is measured too: that is the point.
-    if let Some(a) = adapter::select(req)? {
-        let info = a.get_info();
-        let label = format!("{} ({:?})", info.name, info.backend);
-        let (device, queue) = adapter::open_device(&a)?;
+    if let Some(o) = classified(gridnav::device::open_adapter(&req))? {
         out.push(Target {
-            engine: Box::new(GpuEngine::new(device, queue, label)),
-            adapter: info.name.clone(),
-            backend: format!("{:?}", info.backend),
-            driver: format!("{} {}", info.driver, info.driver_info)
-                .trim()
-                .to_string(),
+            engine: o.engine,
+            adapter: o.adapter,
+            backend: o.backend,
+            driver: o.driver,
         });
     }
     if req.backend == BackendChoice::Cpu || !no_cpu || out.is_empty() {
@@ -143,11 +138,7 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         );
     }
     let cfg = bench_config(a)?;
-    let req = input(AdapterRequest::from_flags_and_env(
-        device.backend,
-        device.adapter.clone(),
-    ))?;
-    let targets = run(targets(&req, a.no_cpu))?;
+    let targets = targets(device, a.no_cpu)?;
     let opts = BenchOptions {
         cfg: cfg.clone(),
         reps: a.reps,

@@ -34,25 +34,19 @@ pub struct DeviceArgs {
     /// Adapter whose name contains NAME, case-insensitive [also WGPU_ADAPTER_NAME]
     #[arg(long, value_name = "NAME", global = true)]
     pub adapter: Option<String>,
-    /// The I-th adapter of the best kind, e.g. one GPU per MPI rank [default: the best; under MPI: the rank's local rank; also GRIDNAV_ADAPTER_INDEX]
+    /// Adapter I of `gridnav adapters` (it must match --backend and --adapter when given) [default: the best; under MPI: the rank's local rank-th adapter of the best kind; also GRIDNAV_ADAPTER_INDEX]
     #[arg(long, value_name = "I", global = true)]
     pub adapter_index: Option<usize>,
 }
 
 impl DeviceArgs {
-    /// `--adapter-index`, else `GRIDNAV_ADAPTER_INDEX`, else `fallback`.
-    pub fn pick(&self, fallback: adapter::Pick) -> anyhow::Result<adapter::Pick> {
-        if let Some(i) = self.adapter_index {
-            return Ok(adapter::Pick::Index(i));
-        }
-        match std::env::var("GRIDNAV_ADAPTER_INDEX") {
-            Ok(v) if !v.trim().is_empty() => {
-                v.trim().parse().map(adapter::Pick::Index).map_err(|_| {
-                    anyhow::anyhow!("GRIDNAV_ADAPTER_INDEX={v} is not an adapter index (0, 1, ...)")
-                })
-            }
-            _ => Ok(fallback),
-        }
+    /// The request of the flags and their variables.
+    pub fn request(&self) -> Result<AdapterRequest, Failure> {
+        classified(AdapterRequest::from_flags_and_env(
+            self.backend,
+            self.adapter.clone(),
+            self.adapter_index,
+        ))
     }
 }
 
@@ -134,6 +128,16 @@ impl From<gridnav::run::RunError> for Failure {
     }
 }
 
+/// A gridnav error as the CLI's failure, by its class: the input and files
+/// exit 2, an interruption 130, the device and the rest 1.
+pub fn classified<T>(r: gridnav::Result<T>) -> Result<T, Failure> {
+    r.map_err(|e| match e.kind() {
+        gridnav::ErrorKind::Input | gridnav::ErrorKind::Checkpoint => Failure::Input(e.into()),
+        gridnav::ErrorKind::Interrupted => Failure::Interrupted(e.to_string()),
+        gridnav::ErrorKind::Device(_) | gridnav::ErrorKind::Failed => Failure::Run(e.into()),
+    })
+}
+
 pub fn input<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
     r.map_err(Failure::Input)
 }
@@ -179,22 +183,22 @@ impl Output {
 
 /// The engine on the requested adapter (for kernels of any size), saying so on stderr.
 pub fn open_device(device: &DeviceArgs, out: Output) -> Result<Opened, Failure> {
-    open_device_at(device, out, adapter::Pick::Best)
+    open_device_at(device, out, None)
 }
 
-/// [`open_device`], with `fallback` the adapter choice when neither
-/// `--adapter-index` nor `GRIDNAV_ADAPTER_INDEX` is given.
+/// [`open_device`] for a process of `local_rank` on its node (an MPI
+/// rank): the adapter it takes unless `--adapter-index` or
+/// `GRIDNAV_ADAPTER_INDEX` names one ([`AdapterRequest::local_rank`]).
 pub fn open_device_at(
     device: &DeviceArgs,
     out: Output,
-    fallback: adapter::Pick,
+    local_rank: Option<usize>,
 ) -> Result<Opened, Failure> {
-    let req = input(AdapterRequest::from_flags_and_env(
-        device.backend,
-        device.adapter.clone(),
-    ))?;
-    let pick = input(device.pick(fallback))?;
-    let opened = input(device::open_at(&req, pick))?;
+    let req = AdapterRequest {
+        local_rank,
+        ..device.request()?
+    };
+    let opened = classified(device::open(&req))?;
     if let Some(note) = &opened.fallback_note {
         if !out.quiet {
             eprintln!("{note}");
@@ -203,14 +207,21 @@ pub fn open_device_at(
     Ok(opened)
 }
 
-pub fn list_adapters() {
-    let instance = adapter::instance();
-    let adapters = adapter::enumerate(&instance, wgpu::Backends::all());
+/// `gridnav adapters`: [`adapter::list`], numbered as `--adapter-index`
+/// takes them, and the CPU backend; with `--json` one object per adapter.
+pub fn list_adapters(out: Output) {
+    let adapters = adapter::list();
+    if out.json {
+        for a in &adapters {
+            println!("{}", a.json());
+        }
+        return;
+    }
     if adapters.is_empty() {
         println!("no GPU adapters (train runs on the CPU backend)");
     }
-    for (i, a) in adapters.iter().enumerate() {
-        println!("{i}: {}", adapter::describe(&a.get_info()));
+    for a in &adapters {
+        println!("{}: {}", a.index, adapter::describe(&a.info));
     }
     println!(
         "cpu: gridnav CPU backend ({} threads), --backend cpu",

@@ -1,13 +1,13 @@
 //! `gridnav train` as one rank of an MPI job (feature `mpi`, started by
 //! mpirun/srun): rank 0 runs the [`Run`] and writes the run directory; the
 //! other ranks [`follow`] it, quietly. Each rank picks its adapter by its
-//! local rank unless told (`--adapter-index`, `GRIDNAV_ADAPTER_INDEX`).
+//! local rank unless told (`--adapter-index`, `GRIDNAV_ADAPTER_INDEX`): the
+//! local rank-th of the best kind, counted in `gridnav adapters`' order.
 
 use super::train::{drive, plan, TrainArgs};
 use super::{open_device_at, Failure, Output};
 use gridnav::dist::mpi::Mpi;
 use gridnav::dist::Transport;
-use gridnav::gpu::adapter::Pick;
 use gridnav::run::{follow, Run};
 
 pub fn train(a: TrainArgs) -> Result<(), Failure> {
@@ -49,7 +49,7 @@ fn rank_main(a: &TrainArgs, mpi: &Mpi, rank: usize) -> Result<(), Failure> {
         _ => Output::new(true, false),
     };
     let plan = plan(a)?;
-    let opened = open_device_at(&a.device, out, Pick::LocalRank(mpi.local_rank()))?;
+    let opened = open_device_at(&a.device, out, Some(mpi.local_rank()))?;
     let transport: Box<dyn Transport> = Box::new(mpi.transport());
     if rank == 0 {
         let r = Run::start_on(plan, opened, Some(transport))?;

@@ -144,7 +144,7 @@ impl Recording {
 /// are built on first use and kept per (kernel, dims). `run` checks every
 /// step against [`crate::engine::contract`] before any runs, and fails rather than
 /// run a dispatch outside its buffers.
-pub trait Engine {
+pub trait Engine: Send {
     /// A zeroed buffer of `bytes` bytes (rounded up to a multiple of 16).
     fn create_buffer(
         &mut self,

@@ -8,7 +8,7 @@
 //! ```no_run
 //! use gridnav::{device, config::Config, gpu::adapter::AdapterRequest, run::{Plan, Run}};
 //! let cfg = Config::preset("smoke")?;
-//! let device = device::open(&AdapterRequest::from_flags_and_env(None, None)?)?;
+//! let device = device::open(&AdapterRequest::from_flags_and_env(None, None, None)?)?;
 //! let mut run = Run::start(Plan::new(cfg, "smoke", Some("runs/smoke".into()))?, device)?;
 //! while !run.is_finished() {
 //!     let step = run.step()?;

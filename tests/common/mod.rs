@@ -20,7 +20,7 @@ pub fn gpu() -> Box<dyn Engine> {
 }
 
 pub fn gpu_engine() -> GpuEngine {
-    let req = AdapterRequest::from_flags_and_env(None, None).expect("adapter request");
+    let req = AdapterRequest::from_flags_and_env(None, None, None).expect("adapter request");
     let req = if req.backend == BackendChoice::Cpu {
         AdapterRequest {
             backend: BackendChoice::Auto,
@@ -32,9 +32,8 @@ pub fn gpu_engine() -> GpuEngine {
     let a = adapter::select(&req)
         .expect("adapter selection")
         .expect("GPU tests need a wgpu adapter: install Mesa's lavapipe (apt-get install mesa-vulkan-drivers libvulkan1)");
-    let info = a.get_info();
-    let (device, queue) = adapter::open_device(&a).expect("device");
-    GpuEngine::new(device, queue, info.name)
+    let (device, queue) = adapter::open_device(&a.adapter).expect("device");
+    GpuEngine::new(device, queue, a.info.name)
 }
 
 /// The default config with the paper's 8-8 networks, then `base` and then
