@@ -6,6 +6,11 @@ wgpu, or the CPU backend), as Gymnasium and Stable-Baselines3 vector envs.
 - ``gridnav.sb3.GridNavVecEnv``: a Stable-Baselines3 ``VecEnv``.
 - :class:`Run`, :func:`load_checkpoint`, :class:`Policy`: training runs and
   trained agents; ``gridnav.torch.actor_critic`` builds PyTorch's networks.
+- :func:`adapters`: every adapter, numbered as ``adapter_index`` takes them.
+- :class:`GridNavError` and its subclasses :class:`ConfigError` (also a
+  ``ValueError``), :class:`CheckpointError` (also a ``ValueError``),
+  :class:`DeviceError` (also a ``RuntimeError``) and :class:`Interrupted`:
+  what gridnav raises, by what the caller does about it.
 
 ``gym.make_vec("gridnav/GridNav-v0", num_envs=4096)`` and
 ``gym.make("gridnav/GridNav-v0")`` work once ``gridnav`` is imported.
@@ -13,13 +18,34 @@ wgpu, or the CPU backend), as Gymnasium and Stable-Baselines3 vector envs.
 
 import gymnasium as gym
 
-from gridnav._core import __version__
+from gridnav._core import (
+    CheckpointError,
+    ConfigError,
+    DeviceError,
+    GridNavError,
+    Interrupted,
+    __version__,
+)
 from gridnav.env import GridNavEnv
 from gridnav.policy import Policy
-from gridnav.run import Run, load_checkpoint
+from gridnav.run import Run, adapter_index_for_local_rank, adapters, load_checkpoint
 from gridnav.vector import GridNavVectorEnv
 
-__all__ = ["GridNavEnv", "GridNavVectorEnv", "Policy", "Run", "load_checkpoint", "__version__"]
+__all__ = [
+    "CheckpointError",
+    "ConfigError",
+    "DeviceError",
+    "GridNavEnv",
+    "GridNavError",
+    "GridNavVectorEnv",
+    "Interrupted",
+    "Policy",
+    "Run",
+    "adapter_index_for_local_rank",
+    "adapters",
+    "load_checkpoint",
+    "__version__",
+]
 
 ENV_ID = "gridnav/GridNav-v0"
 

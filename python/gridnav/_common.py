@@ -25,6 +25,7 @@ def open_envs(
     set: dict[str, Any] | None,
     backend: str,
     adapter: str | None,
+    adapter_index: int | None = None,
 ) -> _core.VecEnv:
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
         raise TypeError(f"num_envs must be an int, got {type(num_envs).__name__}")
@@ -44,7 +45,19 @@ def open_envs(
         set=set,
         backend=backend,
         adapter=adapter,
+        adapter_index=check_adapter_index(adapter_index),
     )
+
+
+def check_adapter_index(index: Any) -> int | None:
+    """`index` as an index of :func:`gridnav.adapters`, or None."""
+    if index is None:
+        return None
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+        raise TypeError(f"adapter_index must be an int, got {type(index).__name__}")
+    if index < 0:
+        raise _core.ConfigError(f"adapter_index must be 0 or more (see gridnav.adapters()), got {index}")
+    return int(index)
 
 
 def before_wgpu(backend: str) -> None:

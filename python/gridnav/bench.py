@@ -84,7 +84,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--rounds", type=int, default=3, help="rounds of the gridnav measurements (medians)")
     p.add_argument("--preset", default="default", help="gridnav's env (the default: 16x16 random map, 8 rays)")
     p.add_argument("--backend", default="cpu", help="gridnav's backend: cpu, vulkan, auto, ...")
-    p.add_argument("--adapter", default=None)
+    p.add_argument("--adapter", default=None, help="an adapter's name (a substring), as gridnav's --adapter")
+    p.add_argument("--adapter-index", type=int, default=None,
+                   help="adapter I of gridnav.adapters() (`gridnav adapters`), as gridnav's --adapter-index")
     p.add_argument("--minigrid-steps", type=int, default=5, help="steps timed for the MiniGrid baselines")
     p.add_argument("--async-envs", type=int, default=None,
                    help="AsyncVectorEnv's env count (one process each; default --num-envs)")
@@ -94,11 +96,12 @@ def main(argv: list[str] | None = None) -> dict:
     n = a.num_envs
     out: dict = {"num_envs": n, "preset": a.preset, "backend": a.backend}
 
-    env = gridnav.GridNavVectorEnv(n, preset=a.preset, backend=a.backend, adapter=a.adapter)
+    where = {"backend": a.backend, "adapter": a.adapter, "adapter_index": a.adapter_index}
+    env = gridnav.GridNavVectorEnv(n, preset=a.preset, **where)
     rounds: dict[str, list[float]] = {"kernel": [], "wall": [], "kernel_1": [], "vector": [], "vector_median": []}
     for r in range(max(a.rounds, 1)):
-        kernel, wall, engine = _core.raw_env_rate(n, 128, 3, preset=a.preset, backend=a.backend, adapter=a.adapter)
-        kernel_1, _, _ = _core.raw_env_rate(n, 1, 31, preset=a.preset, backend=a.backend, adapter=a.adapter)
+        kernel, wall, engine = _core.raw_env_rate(n, 128, 3, preset=a.preset, **where)
+        kernel_1, _, _ = _core.raw_env_rate(n, 1, 31, preset=a.preset, **where)
         rounds["kernel"].append(kernel)
         rounds["wall"].append(wall)
         rounds["kernel_1"].append(kernel_1)

@@ -27,11 +27,12 @@ class GridNavEnv(gym.Env):
         set: dict[str, Any] | None = None,
         backend: str = "auto",
         adapter: str | None = None,
+        adapter_index: int | None = None,
         render_mode: str | None = None,
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}: use None or 'rgb_array'")
-        self._core = _common.open_envs(1, preset, config, env, set, backend, adapter)
+        self._core = _common.open_envs(1, preset, config, env, set, backend, adapter, adapter_index)
         self.observation_space, self.action_space = _common.single_spaces(self._core)
         self.render_mode = render_mode
         self._started = False

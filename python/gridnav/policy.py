@@ -25,13 +25,16 @@ class Policy:
         *,
         backend: str = "auto",
         adapter: str | None = None,
+        adapter_index: int | None = None,
     ) -> "Policy":
         """The actor of a checkpoint file or a run directory's newest, on the
-        engine ``backend`` and ``adapter`` choose (as the envs' do);
-        ``seed`` seeds sampling."""
+        engine ``backend``, ``adapter`` and ``adapter_index`` choose (as the
+        envs' do); ``seed`` seeds sampling. A checkpoint that is missing or
+        does not load is a :class:`gridnav.CheckpointError`."""
         seed = _common.check_seed(seed)
+        index = _common.check_adapter_index(adapter_index)
         _common.before_wgpu(backend)
-        return cls(_core.Policy(os.fspath(path), seed, backend=backend, adapter=adapter))
+        return cls(_core.Policy(os.fspath(path), seed, backend=backend, adapter=adapter, adapter_index=index))
 
     @property
     def obs_dim(self) -> int:

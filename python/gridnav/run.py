@@ -24,9 +24,15 @@ class Run:
         set: ``{"section.key": value}`` overrides, as ``--set``.
         out: the run directory (default ``runs/<name>-<timestamp>``).
         backend, adapter: as the CLI's ``--backend`` and ``--adapter``.
-        adapter_index: the adapter at this index of :func:`adapters` (for
-            ``backend``), e.g. the GPU a cluster scheduler assigned; ``adapter``,
-            when given too, must match its name.
+        adapter_index: the adapter at this index of :func:`gridnav.adapters`, as
+            ``--adapter-index`` (e.g. the GPU a cluster scheduler assigned, see
+            :func:`adapter_index_for_local_rank`); ``backend`` and ``adapter``,
+            when given too, must match it.
+
+    Errors are :class:`gridnav.GridNavError`\ s: a bad config key or value is a
+    :class:`gridnav.ConfigError` (a ``ValueError``), and so is an adapter
+    index out of range; a backend with no adapter here is a
+    :class:`gridnav.DeviceError` (see docs/python.md).
     """
 
     def __init__(
@@ -54,7 +60,7 @@ class Run:
             out=None if out is None else os.fspath(out),
             backend=backend,
             adapter=adapter,
-            adapter_index=adapter_index,
+            adapter_index=_common.check_adapter_index(adapter_index),
         )
 
     @classmethod
@@ -73,7 +79,9 @@ class Run:
         ``set`` gives new values to keys of :attr:`RESUME_CHANGEABLE` (learning
         settings the checkpoint's state does not depend on: ``train.lr``,
         ``train.ent_coef``, ``train.clip_coef``, ...); any other key is a
-        ValueError, since the checkpoint's config is the run's.
+        :class:`gridnav.ConfigError` (a ValueError), since the checkpoint's
+        config is the run's. A ``path`` with no checkpoint that loads is a
+        :class:`gridnav.CheckpointError`.
         """
         if set is not None and not isinstance(set, dict):
             raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
@@ -85,7 +93,7 @@ class Run:
             backend,
             adapter,
             set,
-            adapter_index,
+            _common.check_adapter_index(adapter_index),
         )
         return cls(_core_run=core)
 
@@ -132,16 +140,36 @@ class Run:
         return json.loads(self._run.summary_json())
 
 
-def adapters(backend: str = "auto") -> list[dict[str, Any]]:
-    """The adapters ``adapter_index`` numbers for ``backend``, in that order:
-    ``[{"index", "name", "backend", "device_type", "pci_bus_id"}]``.
+def adapters(backend: str | None = None) -> list[dict[str, Any]]:
+    """Every adapter wgpu sees, numbered as ``adapter_index`` (and the CLI's
+    ``--adapter-index``) takes them: what ``gridnav adapters --json`` prints,
+    one dict per adapter, ``{"index", "name", "backend", "type",
+    "pci_bus_id", "driver"}``.
 
-    Hardware adapters come first, ordered by PCI bus id where the driver
-    reports one (the order of ``nvidia-smi`` and NVML, and CUDA's under
-    ``CUDA_DEVICE_ORDER=PCI_BUS_ID``), else in the driver's order; software
-    rasterizers (lavapipe) come after them. ``auto`` numbers the adapters of
-    the best adapter's backend, so one GPU is not counted once per API."""
-    return _core.Run.adapters(backend)
+    The order is stable on one machine: adapters whose driver gives a PCI bus
+    id first, by bus id (the order of ``nvidia-smi`` and NVML, and CUDA's
+    under ``CUDA_DEVICE_ORDER=PCI_BUS_ID``), then by backend (vulkan, metal,
+    dx12, gl), then by name. ``backend`` keeps only that backend's entries
+    (their indices unchanged)."""
+    _common.before_wgpu("auto")
+    listed = json.loads(_core.adapters_json())
+    if backend is None:
+        return listed
+    return [a for a in listed if a["backend"] == backend.lower()]
+
+
+def adapter_index_for_local_rank(rank: int, backend: str = "auto", adapter: str | None = None) -> int | None:
+    """The index of :func:`adapters` that a process of local rank ``rank``
+    on its node takes, as an MPI rank of ``gridnav train`` does: the
+    ``rank``-th adapter of the best one's kind (device type and backend,
+    among those ``backend`` and ``adapter`` admit), counted in the order of
+    :func:`adapters`, wrapping round past the last. None where there is no
+    adapter (the CPU backend). :mod:`gridnav.tune` maps a trial's Ray GPU id
+    through it."""
+    if isinstance(rank, bool) or not isinstance(rank, int) or rank < 0:
+        raise _core.ConfigError(f"a local rank is an int of 0 or more, got {rank!r}")
+    _common.before_wgpu(backend)
+    return _core.adapter_index_for_local_rank(rank, backend, adapter)
 
 
 def resolve_config(
@@ -150,7 +178,8 @@ def resolve_config(
     set: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The config ``Run(preset, config, set)`` would run, resolved and
-    checked (ValueError naming a bad key or value), without starting anything."""
+    checked (:class:`gridnav.ConfigError`, a ValueError, naming a bad key or
+    value), without starting anything."""
     if set is not None and not isinstance(set, dict):
         raise TypeError(f"set must be a dict of 'section.key': value, got {type(set).__name__}")
     text = _core.Run.resolve_config_json(preset, None if config is None else os.fspath(config), set)
@@ -161,6 +190,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """A checkpoint file, or a run directory's newest checkpoint, as
     ``{"tensors": {name: float32 array}, "config": dict, "update": int, ...}``;
     tensors are named and shaped as PyTorch's ``nn.Sequential``
-    (``actor.0.weight`` ``[out, in]``, ...)."""
+    (``actor.0.weight`` ``[out, in]``, ...). A file that is missing or not a
+    gridnav checkpoint is a :class:`gridnav.CheckpointError`."""
     tensors, config, meta = _core.load_checkpoint(os.fspath(path))
     return {"tensors": tensors, "config": json.loads(config), **meta}

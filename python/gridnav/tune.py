@@ -72,9 +72,12 @@ see :func:`trial_resources`) runs on that GPU's wgpu adapter, chosen by
 index, and a trial without one runs on the CPU backend. Vulkan does not read
 ``CUDA_VISIBLE_DEVICES`` (which Ray sets), so the index has to be explicit:
 Ray's GPU id ``i`` is the ``i``-th GPU of the node as CUDA numbers them, and
-gridnav takes adapter ``i`` of :func:`gridnav.run.adapters` (hardware adapters
-in PCI bus order). The two agree where CUDA numbers by bus too: start the
-nodes with ``CUDA_DEVICE_ORDER=PCI_BUS_ID`` (the order of ``nvidia-smi``).
+gridnav maps it as it maps an MPI rank's local rank,
+:func:`gridnav.adapter_index_for_local_rank`: the ``i``-th adapter of the best
+kind (discrete Vulkan GPUs, say) in the order of :func:`gridnav.adapters`,
+which puts adapters with a PCI bus id first, by bus id. The two agree where
+CUDA numbers by bus too: start the nodes with ``CUDA_DEVICE_ORDER=PCI_BUS_ID``
+(the order of ``nvidia-smi``).
 ``adapter_index`` (an index) or ``adapter`` (a name) in the trial's config
 overrides the choice.
 """
@@ -94,7 +97,8 @@ from typing import Any
 import ray
 from ray import tune
 
-from gridnav.run import Run, resolve_config
+from gridnav._core import DeviceError
+from gridnav.run import Run, adapter_index_for_local_rank, resolve_config
 
 #: The trainable's own keys (no dot) and their defaults.
 OPTIONS: dict[str, Any] = {
@@ -186,12 +190,17 @@ def place(options: dict[str, Any]) -> dict[str, Any]:
         gpus = ray.get_gpu_ids() if ray.is_initialized() else []
         if gpus and adapter is None and index is None:
             try:
-                index = int(gpus[0])
+                gpu = int(gpus[0])
             except ValueError:
                 raise ValueError(
                     f"Ray names this trial's GPU '{gpus[0]}', not by index: set "
                     "'adapter_index' or 'adapter' in the trial's config"
                 ) from None
+            index = adapter_index_for_local_rank(gpu)
+            if index is None:
+                raise DeviceError(
+                    f"Ray gave this trial GPU {gpu}, but wgpu sees no adapter (see gridnav.adapters())"
+                )
         backend = "auto" if gpus or adapter is not None or index is not None else "cpu"
     return {"backend": backend, "adapter": adapter, "adapter_index": index}
 

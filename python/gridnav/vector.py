@@ -22,6 +22,8 @@ class GridNavVectorEnv(VectorEnv):
         set: ``{"section.key": value}`` overrides, as ``--set``.
         backend: "auto" (the best GPU, else the CPU backend), "cpu", "vulkan", "metal", "dx12" or "gl".
         adapter: a substring of the adapter's name, as ``--adapter``.
+        adapter_index: the adapter at this index of :func:`gridnav.adapters`, as
+            ``--adapter-index`` (``backend`` and ``adapter``, when given, must match it).
         seed: the seed of the first ``reset()`` that names none.
         autoreset_mode: an ``AutoresetMode`` (or its value): NEXT_STEP (the default), SAME_STEP or DISABLED.
         render_mode: None or "rgb_array".
@@ -45,6 +47,7 @@ class GridNavVectorEnv(VectorEnv):
         set: dict[str, Any] | None = None,
         backend: str = "auto",
         adapter: str | None = None,
+        adapter_index: int | None = None,
         seed: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
@@ -58,7 +61,7 @@ class GridNavVectorEnv(VectorEnv):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}: use None or 'rgb_array'")
         self._seed = None if seed is None else _common.check_seed(seed)
-        self._core = _common.open_envs(num_envs, preset, config, env, set, backend, adapter)
+        self._core = _common.open_envs(num_envs, preset, config, env, set, backend, adapter, adapter_index)
         self.num_envs = self._core.num_envs
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
