@@ -4,12 +4,12 @@
 
 mod common;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::engine::shaders::ShaderDims;
 use gridnav::learn::act::{act_on_host, Actor};
 
 fn setup(extra: &[&str]) -> (ShaderDims, Vec<f32>) {
-    let cfg: Config = config_with(&[], extra);
+    let cfg: Checked = config_with(&[], extra);
     let mut d = cfg.shader_dims();
     d.agents = 1;
     let mut rng = TestRng::new(3);

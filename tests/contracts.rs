@@ -6,7 +6,7 @@
 mod common;
 use common::*;
 use gridnav::bench::{measure, measure_population, BenchOptions};
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::engine::consts::{LOSS_A2C, LOSS_PPO};
 use gridnav::engine::kernels::{self, GradBatch};
 use gridnav::engine::layout::*;
@@ -16,7 +16,7 @@ use gridnav::env::evaluate::{run_episodes, EvalOptions};
 use gridnav::learn::model::init_params;
 use gridnav::learn::trainer::Trainer;
 
-fn small(extra: &[&str]) -> Config {
+fn small(extra: &[&str]) -> Checked {
     config_with(
         &[
             "env.width=8",

@@ -3,13 +3,13 @@
 
 mod common;
 use common::*;
-use gridnav::config::{Config, MapKind};
+use gridnav::config::{Checked, Config, MapKind};
 use gridnav::engine::consts::FLAG_TRUNCATED;
 use gridnav::engine::kernels::{self, Envs};
 use gridnav::engine::layout::*;
 use gridnav::engine::shaders::ShaderDims;
 
-fn config(w: u32, h: u32, rays: u32, ray_range: u32, max_steps: u32, t: u32) -> Config {
+fn config(w: u32, h: u32, rays: u32, ray_range: u32, max_steps: u32, t: u32) -> Checked {
     let s = [
         format!("env.width={w}"),
         format!("env.height={h}"),
@@ -214,8 +214,9 @@ fn walls_obstacles_and_target_redraw() {
 #[test]
 fn truncation_counts_the_episode_and_resets() {
     for counted in [1, 0] {
-        let mut cfg = config(4, 4, 0, 4, 3, 4);
+        let mut cfg = config(4, 4, 0, 4, 3, 4).into_config();
         cfg.env.map = MapKind::Open;
+        let cfg = cfg.check().unwrap();
         let d = cfg.shader_dims();
         let p = cfg.env_params(1, 1);
         let s = EnvState {
@@ -297,11 +298,12 @@ fn rays_measure_distance_to_obstacles_and_borders() {
 
 #[test]
 fn random_maps_have_the_density_a_free_start_and_reachable_targets() {
-    let mut cfg = config(16, 16, 0, 4, 1000, 1);
+    let mut cfg = config(16, 16, 0, 4, 1000, 1).into_config();
     cfg.env.density = 0.3;
     // Redraws for a small start region would bias the density down.
     cfg.env.min_reachable = 0.0;
     cfg.train.num_envs = 512;
+    let cfg = cfg.check().unwrap();
     let d = cfg.shader_dims();
     let p = cfg.env_params(512, 512);
     let envs = kernels::env_reset(&mut *cpu(), &d, &p, &[cfg.agent_params()], &[]).unwrap();
@@ -355,8 +357,9 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
         (33, 5, 3, 130, 0.2),
         (4, 4, 0, 1, 0.0),
     ] {
-        let mut cfg = config(w, h, rays, 3, 37, 101);
+        let mut cfg = config(w, h, rays, 3, 37, 101).into_config();
         cfg.env.density = density;
+        let cfg = cfg.check().unwrap();
         let d = cfg.shader_dims();
         let p = cfg.env_params(n, n);
         let mut g = gpu();
@@ -555,7 +558,7 @@ fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
     }
 }
 
-fn turtlebot(w: u32, h: u32, sets: &[&str]) -> Config {
+fn turtlebot(w: u32, h: u32, sets: &[&str]) -> Checked {
     let mut all = vec![
         "env.dynamics=\"turtlebot\"".to_string(),
         "env.map=\"open\"".into(),
@@ -580,7 +583,7 @@ fn robot(x: f64, y: f64, heading: u32, target: (i32, i32)) -> EnvState {
     }
 }
 
-fn one_step(cfg: &Config, picture: &[&str], s: EnvState, actions: &[u32]) -> kernels::Rollout {
+fn one_step(cfg: &Checked, picture: &[&str], s: EnvState, actions: &[u32]) -> kernels::Rollout {
     let d = cfg.shader_dims();
     let mut p = cfg.env_params(1, 1);
     p.rollout_len = actions.len() as u32;
@@ -695,7 +698,7 @@ fn turtlebot_bumps_draw_uniform_headings() {
     assert!(headings.iter().all(|&h| h < 3600));
 }
 
-fn file_config(w: u32, h: u32, extra: &[&str]) -> Config {
+fn file_config(w: u32, h: u32, extra: &[&str]) -> Checked {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
     let mut sets = vec![
         "env.map=\"file\"".to_string(),

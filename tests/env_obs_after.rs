@@ -7,7 +7,7 @@
 
 mod common;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::engine::bindings::EnvStepBindings;
 use gridnav::engine::consts::ENV_THREADS;
 use gridnav::engine::kernels::{self, bank_words, Envs};
@@ -27,7 +27,7 @@ struct Stepped {
 
 fn run(
     engine: &mut dyn Engine,
-    cfg: &Config,
+    cfg: &Checked,
     envs: &Envs,
     actions: &[u32],
     obs_after: u32,
@@ -113,7 +113,7 @@ fn run(
     })
 }
 
-fn configs() -> Vec<Config> {
+fn configs() -> Vec<Checked> {
     let base = ["train.num_envs=1", "train.minibatches=1"];
     [
         &["env.rays=8", "env.max_steps=23"][..],

@@ -3,12 +3,12 @@
 
 mod common;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::env::evaluate::{run_episodes, EvalOptions};
 use gridnav::learn::model::{init_params, tensors};
 
 /// The default config with 8-8 networks (cheap on lavapipe), then `sets`.
-fn cfg(sets: &[&str]) -> Config {
+fn cfg(sets: &[&str]) -> Checked {
     common::config_with(sets, &[])
 }
 

@@ -5,7 +5,7 @@
 
 mod common;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::cpu::engine::CpuEngine;
 use gridnav::cpu::lanes::width::Width;
 use gridnav::engine::kernels::{self, Envs, Rollout};
@@ -16,7 +16,7 @@ use gridnav::env::evaluate::{run_episodes, EvalOptions};
 use gridnav::learn::model::init_params;
 
 struct Case {
-    cfg: Config,
+    cfg: Checked,
     d: ShaderDims,
     p: EnvParams,
     agents: Vec<AgentParams>,
@@ -385,7 +385,7 @@ fn gradient_kernel_equals_the_twins_for_odd_blocks() {
         (32, 32, 1),
         (64, 64, 2),
     ] {
-        let cfg = Config::default();
+        let cfg = Config::default().check().unwrap();
         let d = ShaderDims {
             h1,
             h2,

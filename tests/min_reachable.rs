@@ -6,14 +6,14 @@
 mod common;
 use common::bin::*;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::engine::kernels::{self, Envs};
 use gridnav::engine::layout::EnvParams;
 use gridnav::engine::shaders::{ShaderDims, LOOP_LIMIT};
 
 const MAP_FILE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
 
-fn config(map: &str, w: u32, h: u32, sets: &[&str]) -> Config {
+fn config(map: &str, w: u32, h: u32, sets: &[&str]) -> Checked {
     let mut all = vec![
         format!("env.map=\"{map}\""),
         format!("env.map_file=\"{MAP_FILE}\""),
@@ -27,13 +27,13 @@ fn config(map: &str, w: u32, h: u32, sets: &[&str]) -> Config {
 }
 
 /// The uniform for `n` envs, with the map file's maps counted when there are any.
-fn params(cfg: &Config, n: u32, bank: &[u32]) -> EnvParams {
+fn params(cfg: &Checked, n: u32, bank: &[u32]) -> EnvParams {
     let mut p = cfg.env_params(n, n);
     p.file_maps = bank.len() as u32 / cfg.shader_dims().map_words();
     p
 }
 
-fn reset(cfg: &Config, n: u32) -> (ShaderDims, Envs) {
+fn reset(cfg: &Checked, n: u32) -> (ShaderDims, Envs) {
     let d = cfg.shader_dims();
     let bank = gridnav::env::map_file::load(cfg).unwrap();
     let p = params(cfg, n, &bank);

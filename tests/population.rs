@@ -4,12 +4,12 @@
 
 mod common;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::learn::checkpoint::Checkpoint;
 use gridnav::learn::trainer::Trainer;
 use gridnav::out::metrics::Metrics;
 
-fn config(sets: &[&str]) -> Config {
+fn config(sets: &[&str]) -> Checked {
     config_with(
         &[
             "env.width=8",
@@ -26,7 +26,7 @@ fn config(sets: &[&str]) -> Config {
     )
 }
 
-fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {
+fn trainer(cfg: &Checked, on_gpu: bool) -> Trainer {
     Trainer::new(cfg.clone(), if on_gpu { gpu() } else { cpu() }).unwrap()
 }
 
@@ -41,7 +41,7 @@ fn no_clock(m: &Metrics) -> Metrics {
 /// Runs the population and every agent's own single run for the config's
 /// updates; each agent's metrics, parameters, Adam state and envs must match
 /// its single run exactly.
-fn check_agents_match_single_runs(pop_cfg: &Config, on_gpu: bool) {
+fn check_agents_match_single_runs(pop_cfg: &Checked, on_gpu: bool) {
     let mut pop = trainer(pop_cfg, on_gpu);
     let k_agents = pop.agent_count();
     let mut singles: Vec<Trainer> = (0..k_agents)
@@ -201,7 +201,7 @@ fn sweeps_assign_the_cross_product_to_agents_in_turn() {
         "train.seed=7",
         "population.sweep=[\"lr=3e-4,1e-3\", \"train.ent_coef=0,0.01\"]",
     ]);
-    let agents = cfg.agent_configs().unwrap();
+    let agents = cfg.agents();
     assert_eq!(agents.len(), 8);
     for (k, a) in agents.iter().enumerate() {
         // Combination k mod 4, the first sweep slowest; seed train.seed + k.
@@ -222,12 +222,7 @@ fn sweeps_assign_the_cross_product_to_agents_in_turn() {
         "train.minibatches=1",
         "population.sweep=[\"train.seed=10,20\"]",
     ]);
-    let got: Vec<u32> = seeds
-        .agent_configs()
-        .unwrap()
-        .iter()
-        .map(|a| a.train.seed)
-        .collect();
+    let got: Vec<u32> = seeds.agents().iter().map(|a| a.train.seed).collect();
     assert_eq!(got, [10, 20, 1000013, 1000023]);
 }
 

@@ -501,7 +501,7 @@ impl Engine for WebGpuDefaults {
 /// workgroups within WebGPU's defaults: one update of each, on the CPU twins.
 #[test]
 fn preset_updates_stay_within_webgpu_default_limits() {
-    let mut cfgs: Vec<(String, gridnav::config::Config)> = gridnav::config::PRESETS
+    let mut cfgs: Vec<(String, gridnav::config::Checked)> = gridnav::config::PRESETS
         .iter()
         .map(|(name, _, _)| {
             (
@@ -521,9 +521,9 @@ fn preset_updates_stay_within_webgpu_default_limits() {
             &[],
         ),
     ));
-    for (name, mut cfg) in cfgs {
+    for (name, cfg) in cfgs {
         // One update is enough: every update records the same dispatches.
-        cfg.train.updates = 1;
+        let cfg = cfg.with_overrides(&["train.updates=1".into()]).unwrap();
         let engine = WebGpuDefaults::new();
         let dispatches = engine.dispatches.clone();
         gridnav::learn::trainer::check_fits(&cfg, &engine)

@@ -143,8 +143,21 @@ fn a_library_run_stopped_and_resumed_writes_what_gridnav_train_writes() {
 #[test]
 fn a_run_that_cannot_start_leaves_no_directory() {
     let dir = tmp("run-lib-bad");
-    let mut cfg = Config::preset("smoke").unwrap();
-    cfg.train.num_envs = 0;
+    // A bad config does not become a checked one, so it never reaches a plan.
+    let mut bad = Config::preset("smoke").unwrap().into_config();
+    bad.train.num_envs = 0;
+    assert_eq!(bad.check().unwrap_err().kind(), gridnav::ErrorKind::Input);
+    // A map file that is not there is refused before the directory is made.
+    let cfg = Config::preset("smoke")
+        .unwrap()
+        .with_overrides(&[
+            "env.map=\"file\"".into(),
+            format!(
+                "env.map_file=\"{}\"",
+                dir.join("no-such-maps.txt").display()
+            ),
+        ])
+        .unwrap();
     assert!(matches!(
         Plan::new(cfg, "smoke", Some(dir.clone())),
         Err(RunError::Input(_))

@@ -3,7 +3,7 @@
 //! in-process transport (standing in for MPI ranks) give its bits for every
 //! R dividing S; and its sums reproduce the unsharded run's gradient.
 
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::cpu::engine::CpuEngine;
 use gridnav::dist::Transport;
 use gridnav::learn::trainer::Trainer;
@@ -11,7 +11,7 @@ use gridnav::out::metrics::Metrics;
 use std::sync::{Arc, Barrier, Mutex};
 
 /// 15 envs in 3 shards of 5 (odd), 8 steps: 40 samples a shard, 4 slices of 10.
-fn config(shards: u32) -> Config {
+fn config(shards: u32) -> Checked {
     Config::from_toml(&format!(
         "[env]\nwidth = 7\nheight = 9\nmap = \"random\"\nmax_steps = 12\n\
          [train]\nnum_envs = 15\nrollout_len = 8\nupdates = 4\nepochs = 2\nminibatches = 4\nshards = {shards}\n"
@@ -78,7 +78,7 @@ impl Transport for Threads {
 
 /// Every rank's final parameters and metrics, `from` a checkpoint or new.
 fn ranks_run(
-    cfg: &Config,
+    cfg: &Checked,
     ranks: usize,
     from: Option<&gridnav::learn::checkpoint::Checkpoint>,
     updates: u32,

@@ -3,10 +3,10 @@
 
 mod common;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::learn::trainer::Trainer;
 
-fn small(sets: &[&str]) -> Config {
+fn small(sets: &[&str]) -> Checked {
     config_with(
         &[
             "env.width=8",
@@ -22,7 +22,7 @@ fn small(sets: &[&str]) -> Config {
     )
 }
 
-fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {
+fn trainer(cfg: &Checked, on_gpu: bool) -> Trainer {
     Trainer::new(cfg.clone(), if on_gpu { gpu() } else { cpu() }).unwrap()
 }
 

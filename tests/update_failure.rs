@@ -4,13 +4,13 @@
 
 mod common;
 use common::*;
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::engine::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording};
 use gridnav::learn::trainer::Trainer;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 
-fn small(extra: &[&str]) -> Config {
+fn small(extra: &[&str]) -> Checked {
     config_with(
         &[
             "env.width=8",

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{config_with, cpu, gpu, TestRng};
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::engine::kernels;
 use gridnav::engine::recording::Engine;
 use gridnav::env::vec_env::VecEnv;
@@ -14,7 +14,7 @@ const N: usize = 70;
 const T: usize = 45;
 const MAX_STEPS: u32 = 20;
 
-fn cfg(extra: &[&str]) -> Config {
+fn cfg(extra: &[&str]) -> Checked {
     let max = format!("env.max_steps={MAX_STEPS}");
     config_with(
         &[
@@ -31,7 +31,7 @@ fn cfg(extra: &[&str]) -> Config {
 /// `kernels::env_step` over T + 1 steps from the envs `env_reset` starts,
 /// moved to step 0 of a counted episode as the vector env starts them.
 fn kernel_path(
-    cfg: &Config,
+    cfg: &Checked,
     max_steps: u32,
     seed: u32,
     actions: &[u32],
@@ -53,7 +53,7 @@ fn kernel_path(
     kernels::env_step(engine, &d, &p, &[agent], &envs, actions).unwrap()
 }
 
-fn parity(cfg: &Config, make: &dyn Fn() -> Box<dyn Engine>) {
+fn parity(cfg: &Checked, make: &dyn Fn() -> Box<dyn Engine>) {
     let d = cfg.shader_dims();
     let od = d.obs_dim() as usize;
     let mut rng = TestRng::new(5);

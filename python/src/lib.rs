@@ -3,7 +3,7 @@
 //! on these classes; every engine call releases the GIL, and results come
 //! back as numpy arrays that own the Rust vectors (no copy).
 
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::cpu::engine::CpuEngine;
 use gridnav::engine::recording::Engine;
 use gridnav::env::vec_env::VecEnv;
@@ -67,7 +67,7 @@ pub(crate) fn resolve_config(
     config: Option<&str>,
     sections: Option<&Bound<'_, PyDict>>,
     set: Option<&Bound<'_, PyDict>>,
-) -> PyResult<Config> {
+) -> PyResult<Checked> {
     let text = match config {
         Some(path) => Some(std::fs::read_to_string(path).map_err(|e| {
             PyValueError::new_err(format!("cannot read the config file {path}: {e}"))
@@ -92,7 +92,7 @@ pub(crate) fn resolve_config(
     if let Some(set) = set {
         sets.extend(set_overrides(set)?);
     }
-    Config::resolve(preset, text.as_deref(), &sets).map_err(value_error)
+    Config::resolve(preset, text.as_deref(), &sets).map_err(|e| value_error(e.into()))
 }
 
 /// The engine `backend` and `adapter` ask for, as the CLI's `--backend` and

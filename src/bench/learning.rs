@@ -11,12 +11,13 @@
 //! is deterministic on one backend, so the figures are too: a change in
 //! defaults or in the learning code shows as a change in them.
 
-use crate::config::Config;
+use crate::config::{Checked, Config};
+use crate::error::Classify;
 use crate::out::metrics::Metrics;
 use crate::out::plot::{quartile_bands_png, QuartileBand};
 use crate::run::dir::RunDir;
 use crate::run::sweep_values;
-use anyhow::{bail, Context};
+use crate::{bail, Error, Result};
 use serde::Serialize;
 use std::path::Path;
 
@@ -247,33 +248,45 @@ pub fn population_config(
     envs_per_agent: u32,
     rollout_len: u32,
     max_budget: u64,
-) -> anyhow::Result<Config> {
+) -> Result<Checked> {
     if seeds.is_empty() || envs_per_agent == 0 || rollout_len == 0 || max_budget == 0 {
-        bail!("--seeds, --learning-envs, --rollout-len and every budget must be >= 1");
+        bail!(
+            Input,
+            "--seeds, --learning-envs, --rollout-len and every budget must be >= 1"
+        );
     }
     if base.population != crate::config::PopulationConfig::default() {
-        bail!("bench --learning sweeps the seeds itself: drop population.* from the config");
+        bail!(
+            Input,
+            "bench --learning sweeps the seeds itself: drop population.* from the config"
+        );
     }
     let per_update = envs_per_agent as u64 * rollout_len as u64;
     let updates = max_budget.div_ceil(per_update);
     if updates > 1 << 30 {
-        bail!("the largest budget needs {updates} updates: use fewer env steps");
+        bail!(
+            Input,
+            "the largest budget needs {updates} updates: use fewer env steps"
+        );
     }
     let num_envs = (seeds.len() as u64) * envs_per_agent as u64;
     if num_envs > u32::MAX as u64 {
         bail!(
+            Input,
             "{} seeds x {envs_per_agent} envs is too many envs",
             seeds.len()
         );
     }
     let list: Vec<String> = seeds.iter().map(u32::to_string).collect();
-    let mut cfg = base.with_overrides(&[
-        format!("train.num_envs={num_envs}"),
-        format!("train.rollout_len={rollout_len}"),
-        format!("train.updates={updates}"),
-        "run.tensorboard=false".into(),
-        "run.checkpoint_every=0".into(),
-    ])?;
+    let mut cfg = base
+        .with_overrides(&[
+            format!("train.num_envs={num_envs}"),
+            format!("train.rollout_len={rollout_len}"),
+            format!("train.updates={updates}"),
+            "run.tensorboard=false".into(),
+            "run.checkpoint_every=0".into(),
+        ])?
+        .into_config();
     cfg.population.agents = 1;
     cfg.population.sweep = vec![format!("train.seed={}", list.join(","))];
     // population.agents = 1 with a sweep resolves to one agent per seed.
@@ -284,26 +297,32 @@ pub fn population_config(
 /// their swept values other than the seed (one group per combination), or a
 /// single run as one configuration of one seed. Labels start with `name`
 /// and add the swept values when the population has any besides the seed.
-pub fn read_run(dir: &Path, name: &str) -> anyhow::Result<Vec<Configuration>> {
+pub fn read_run(dir: &Path, name: &str) -> Result<Vec<Configuration>> {
     if !dir.is_dir() {
-        bail!("{} is not a run directory", dir.display());
+        bail!(Checkpoint, "{} is not a run directory", dir.display());
     }
     let run = RunDir {
         path: dir.to_path_buf(),
     };
-    let read = |d: &RunDir| -> anyhow::Result<(Config, SeedCurve)> {
+    // A run directory that cannot be read is the directory's problem, like a checkpoint's.
+    let read = |d: &RunDir| -> Result<(Config, SeedCurve)> {
         let path = d.path.join("config.toml");
         let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let cfg = Config::from_saved_toml(&text).with_context(|| path.display().to_string())?;
+            .or_checkpoint(format_args!("cannot read {}", path.display()))?;
+        let cfg = Config::from_saved_toml(&text)
+            .map_err(|e| e.context(path.display()).into_kind(Error::Checkpoint))?;
         let points = d
-            .read_metrics()?
+            .read_metrics()
+            .map_err(|e| Error::checkpoint(format!("{e:#}")))?
             .into_iter()
             .map(|v| serde_json::from_value::<Metrics>(v).map(|m| UpdatePoint::of(&m)))
             .collect::<Result<Vec<_>, _>>()
-            .with_context(|| format!("{}: a metrics row does not parse", d.path.display()))?;
+            .or_checkpoint(format_args!(
+                "{}: a metrics row does not parse",
+                d.path.display()
+            ))?;
         let seed = cfg.train.seed;
-        Ok((cfg, SeedCurve { seed, points }))
+        Ok((cfg.into_config(), SeedCurve { seed, points }))
     };
     if !run.is_population() {
         let (config, curve) = read(&run)?;
@@ -360,7 +379,7 @@ pub fn to_json(reports: &[Report], budgets: &[u64]) -> serde_json::Value {
 }
 
 /// The curves as a PNG: per configuration its median over an interquartile band.
-pub fn write_png(path: &Path, title: &str, reports: &[Report]) -> anyhow::Result<()> {
+pub fn write_png(path: &Path, title: &str, reports: &[Report]) -> Result<()> {
     let bands: Vec<QuartileBand> = reports
         .iter()
         .map(|r| QuartileBand {
@@ -372,7 +391,7 @@ pub fn write_png(path: &Path, title: &str, reports: &[Report]) -> anyhow::Result
                 .collect(),
         })
         .collect();
-    quartile_bands_png(path, title, &bands)
+    quartile_bands_png(path, title, &bands).map_err(Error::from)
 }
 
 /// "1M", "2.5M", "500k": a budget as the table's header names it.

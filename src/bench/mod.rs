@@ -9,7 +9,7 @@
 
 pub mod learning;
 
-use crate::config::Config;
+use crate::config::Checked;
 use crate::engine::kernels;
 use crate::engine::recording::{Engine, Profile};
 use crate::engine::shaders::Kernel;
@@ -45,7 +45,7 @@ impl Spread {
 #[derive(Clone, Debug)]
 pub struct BenchOptions {
     /// Env and network settings (num_envs and the loss are set per measurement).
-    pub cfg: Config,
+    pub cfg: Checked,
     /// Measured repetitions after the warm-up.
     pub reps: u32,
     /// Unmeasured repetitions first (shader compilation, caches).
@@ -186,8 +186,10 @@ pub fn measure(
     o: &BenchOptions,
     n: u32,
 ) -> anyhow::Result<(Point, Box<dyn Engine>)> {
-    let mut cfg = o.cfg.with_overrides(&[format!("train.num_envs={n}")])?;
-    cfg.train.updates = 1_000_000;
+    let cfg = o.cfg.with_overrides(&[
+        format!("train.num_envs={n}"),
+        "train.updates=1000000".into(),
+    ])?;
     let d = cfg.shader_dims();
     let t = cfg.train.rollout_len;
     let p = cfg.env_params(n, n);

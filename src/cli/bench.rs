@@ -82,7 +82,7 @@ fn targets(req: &AdapterRequest, no_cpu: bool) -> anyhow::Result<Vec<Target>> {
 }
 
 /// The largest power-of-two N <= max whose buffers `engine` can bind.
-fn largest_fitting(cfg: &gridnav::config::Config, engine: &dyn Engine, max: u32) -> u32 {
+fn largest_fitting(cfg: &gridnav::config::Checked, engine: &dyn Engine, max: u32) -> u32 {
     let mut n = max;
     while n > 1 {
         let fits = cfg
@@ -98,17 +98,16 @@ fn largest_fitting(cfg: &gridnav::config::Config, engine: &dyn Engine, max: u32)
 }
 
 /// The config measured: the flags' config at `--rollout-len`, one agent.
-fn bench_config(a: &BenchArgs) -> Result<gridnav::config::Config, Failure> {
+fn bench_config(a: &BenchArgs) -> Result<gridnav::config::Checked, Failure> {
     if a.reps == 0 || a.min_envs == 0 || a.max_envs < a.min_envs {
         return Err(Failure::Input(anyhow::anyhow!(
             "--reps must be >= 1 and 1 <= --min-envs <= --max-envs"
         )));
     }
-    let cfg = input(
-        a.cfg
-            .load()
-            .and_then(|c| c.with_overrides(&[format!("train.rollout_len={}", a.rollout_len)])),
-    )?;
+    let cfg =
+        input(a.cfg.load().and_then(|c| {
+            Ok(c.with_overrides(&[format!("train.rollout_len={}", a.rollout_len)])?)
+        }))?;
     if cfg.population != gridnav::config::PopulationConfig::default() {
         return Err(Failure::Input(anyhow::anyhow!(
             "bench measures one agent, or populations with --agents K: drop population.* from the config"
@@ -120,7 +119,7 @@ fn bench_config(a: &BenchArgs) -> Result<gridnav::config::Config, Failure> {
 /// The env counts to measure on `engine`: up to the largest that fits, each a valid config.
 fn sweep_counts(
     a: &BenchArgs,
-    cfg: &gridnav::config::Config,
+    cfg: &gridnav::config::Checked,
     engine: &dyn Engine,
 ) -> Result<Vec<u32>, Failure> {
     let max = largest_fitting(cfg, engine, a.max_envs);
@@ -230,7 +229,7 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
 /// `bench --agents K`: the population sweep on every target.
 fn bench_population(
     a: &BenchArgs,
-    cfg: &gridnav::config::Config,
+    cfg: &gridnav::config::Checked,
     opts: &BenchOptions,
     targets: Vec<Target>,
     max_agents: u32,

@@ -107,7 +107,7 @@ pub fn bench_learning(
 
 /// Trains the seeds' population into `dir`, showing progress on a bar.
 fn train(
-    cfg: gridnav::config::Config,
+    cfg: gridnav::config::Checked,
     dir: &Path,
     device: &DeviceArgs,
     out: Output,
@@ -147,7 +147,8 @@ fn write_outputs(dir: &Path, json: &serde_json::Value, reports: &[Report]) -> an
         &dir.join("learning.png"),
         "mean episode return over seeds: median, interquartile band",
         reports,
-    )
+    )?;
+    Ok(())
 }
 
 /// One row per configuration: median [q1, q3] at each budget, then the AUC.

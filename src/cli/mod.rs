@@ -9,7 +9,7 @@ pub mod ranks;
 pub mod train;
 
 use anyhow::Context;
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::device::{self, Opened};
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -71,7 +71,7 @@ pub struct ConfigArgs {
 
 impl ConfigArgs {
     /// Default, then preset, then file, then the `--set`s.
-    pub fn load(&self) -> anyhow::Result<Config> {
+    pub fn load(&self) -> anyhow::Result<Checked> {
         let text = match &self.config {
             Some(path) => Some(
                 std::fs::read_to_string(path)
@@ -134,12 +134,12 @@ impl From<gridnav::run::RunError> for Failure {
     }
 }
 
-pub fn input<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(Failure::Input)
+pub fn input<T, E: Into<anyhow::Error>>(r: Result<T, E>) -> Result<T, Failure> {
+    r.map_err(|e| Failure::Input(e.into()))
 }
 
-pub fn run<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(Failure::Run)
+pub fn run<T, E: Into<anyhow::Error>>(r: Result<T, E>) -> Result<T, Failure> {
+    r.map_err(|e| Failure::Run(e.into()))
 }
 
 /// How results reach the user.

@@ -1,12 +1,15 @@
 //! The one config struct (TOML, `deny_unknown_fields`), its embedded default
 //! (`configs/default.toml`), `--set section.key=value` overrides and validation.
 
+mod checked;
 pub mod sweep;
+mod validate;
 
-use crate::engine::consts::{GEN_FILE, GEN_MAZE, GEN_OPEN, GEN_RANDOM, GEN_ROOMS, HEADINGS};
-use anyhow::{bail, Context};
+use crate::error::{Classify, Context};
+use crate::{bail, Error, Result};
 use serde::{Deserialize, Serialize};
 
+pub use crate::config::checked::{BufferSizes, Checked, Sizes};
 pub use crate::config::sweep::{PopulationConfig, Sweep, SWEEPABLE};
 
 /// The embedded default config, as shipped in `configs/default.toml`.
@@ -240,17 +243,6 @@ fn is_one(v: &u32) -> bool {
     *v == 1
 }
 
-/// Sizes derived once from a valid config.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Sizes {
-    /// Samples per update, N * T.
-    pub batch: u32,
-    /// Samples per minibatch.
-    pub minibatch: u32,
-    /// Minibatches per epoch.
-    pub minibatches: u32,
-}
-
 impl Default for Config {
     fn default() -> Self {
         toml::from_str(DEFAULT_TOML).expect("configs/default.toml is valid")
@@ -259,7 +251,7 @@ impl Default for Config {
 
 impl Config {
     /// Parses TOML over the default: keys not given keep their default value.
-    pub fn from_toml(text: &str) -> anyhow::Result<Self> {
+    pub fn from_toml(text: &str) -> Result<Checked> {
         Self::resolve(None, Some(text), &[])
     }
 
@@ -267,7 +259,7 @@ impl Config {
     /// `config.toml`): [`Config::from_toml`], except that one saved before
     /// `env.min_reachable` existed keeps drawing the maps it was trained on
     /// (`min_reachable = 0`), so its resume continues the run bit for bit.
-    pub fn from_saved_toml(text: &str) -> anyhow::Result<Self> {
+    pub fn from_saved_toml(text: &str) -> Result<Checked> {
         let saved = parse_table(text)?;
         let has_key = saved
             .get("env")
@@ -282,29 +274,23 @@ impl Config {
     }
 
     /// The preset `name` (see [`PRESETS`]).
-    pub fn preset(name: &str) -> anyhow::Result<Self> {
+    pub fn preset(name: &str) -> Result<Checked> {
         Self::resolve(Some(name), None, &[])
     }
 
     /// The embedded default, then the preset, then the TOML file's text, then
     /// each `section.key=value`, each layer replacing the keys it names.
-    pub fn resolve(
-        preset: Option<&str>,
-        file: Option<&str>,
-        sets: &[String],
-    ) -> anyhow::Result<Self> {
+    pub fn resolve(preset: Option<&str>, file: Option<&str>, sets: &[String]) -> Result<Checked> {
         let mut table = parse_table(DEFAULT_TOML).expect("configs/default.toml is valid");
         if let Some(name) = preset {
             let text = PRESETS
                 .iter()
                 .find(|p| p.0 == name)
                 .map(|p| p.1)
-                .with_context(|| {
-                    format!(
-                        "unknown preset '{name}': use one of {}",
-                        PRESETS.map(|p| p.0).join(", ")
-                    )
-                })?;
+                .or_input(format_args!(
+                    "unknown preset '{name}': use one of {}",
+                    PRESETS.map(|p| p.0).join(", ")
+                ))?;
             merge(
                 &mut table,
                 parse_table(text).expect("embedded presets are valid"),
@@ -320,242 +306,43 @@ impl Config {
     }
 
     /// Applies `section.key=value` overrides; the value is read as TOML, or as a string if that fails.
-    pub fn with_overrides(&self, sets: &[String]) -> anyhow::Result<Self> {
-        let mut table = toml::Table::try_from(self).context("serialising the config")?;
+    pub fn with_overrides(&self, sets: &[String]) -> Result<Checked> {
+        let mut table = toml::Table::try_from(self).or_failed("serialising the config")?;
         apply_sets(&mut table, sets)?;
         Self::from_table(table)
     }
 
-    fn from_table(table: toml::Table) -> anyhow::Result<Self> {
+    fn from_table(table: toml::Table) -> Result<Checked> {
         let mut cfg: Config = toml::Value::Table(table)
             .try_into()
-            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))?;
+            .map_err(|e: toml::de::Error| Error::input(one_line(&e.to_string())))?;
         // A sweep with population.agents = 1: one agent per combination.
         if cfg.population.agents == 1 {
             if let Ok(c) = cfg.combinations() {
                 cfg.population.agents = c.min(u32::MAX as usize) as u32;
             }
         }
-        cfg.validate()?;
-        Ok(cfg)
+        cfg.check()
     }
 
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config always serialises")
     }
-
-    /// Checks every range; the sizes it derives are in [`Config::sizes`].
-    pub fn validate(&self) -> anyhow::Result<()> {
-        let e = &self.env;
-        let t = &self.train;
-        range("env.width", e.width, 4, 64)?;
-        range("env.height", e.height, 4, 64)?;
-        range("env.rays", e.rays, 0, 16)?;
-        range("env.ray_range", e.ray_range, 1, 64)?;
-        range("env.max_steps", e.max_steps, 1, 1 << 30)?;
-        if !(0.01..=std::f32::consts::PI).contains(&e.turn) {
-            bail!(
-                "env.turn = {} is out of range: use 0.01..=3.14159 (radians)",
-                e.turn
-            );
-        }
-        if !(0.01..=1.0).contains(&e.speed) {
-            bail!(
-                "env.speed = {} is out of range: use 0.01..=1 (cells per step)",
-                e.speed
-            );
-        }
-        if !(0.1..=2.0).contains(&e.goal_radius) {
-            bail!(
-                "env.goal_radius = {} is out of range: use 0.1..=2 (cells)",
-                e.goal_radius
-            );
-        }
-        if e.map == MapKind::File && e.map_file.is_empty() {
-            bail!("env.map = \"file\" needs env.map_file = \"PATH\" naming an ASCII map file");
-        }
-        if !(0.0..=0.9).contains(&e.density) {
-            bail!("env.density = {} is out of range: use 0..=0.9", e.density);
-        }
-        if !(0.0..=1.0).contains(&e.min_reachable) {
-            bail!(
-                "env.min_reachable = {} is out of range: use 0..=1 (a fraction of the map's free cells; 0 keeps every map with a reachable target)",
-                e.min_reachable
-            );
-        }
-        for (name, v) in [
-            ("env.progress", e.progress),
-            ("env.step_cost", e.step_cost),
-            ("env.collision", e.collision),
-            ("env.goal", e.goal),
-        ] {
-            if !v.is_finite() {
-                bail!("{name} = {v} must be a finite number");
-            }
-        }
-        if self.agent.hidden.len() != 2 {
-            bail!(
-                "agent.hidden = {:?}: give exactly two hidden layer sizes, e.g. [8, 8]",
-                self.agent.hidden
-            );
-        }
-        for &h in &self.agent.hidden {
-            range("agent.hidden[i]", h, 1, 64)?;
-        }
-        range("train.num_envs", t.num_envs, 1, 1 << 24)?;
-        range("train.rollout_len", t.rollout_len, 1, 1 << 16)?;
-        range("train.epochs", t.epochs, 1, 1000)?;
-        range("train.updates", t.updates, 1, 1 << 30)?;
-        if (t.num_envs as u64) * (t.rollout_len as u64) > (1u64 << 31) {
-            bail!(
-                "train.num_envs * train.rollout_len = {} samples is too many: keep it under 2^31",
-                t.num_envs as u64 * t.rollout_len as u64
-            );
-        }
-        if !(t.lr > 0.0 && t.lr.is_finite()) {
-            bail!("train.lr = {} must be a positive number", t.lr);
-        }
-        for (name, v) in [("train.gamma", t.gamma), ("train.gae_lambda", t.gae_lambda)] {
-            if !(0.0..=1.0).contains(&v) {
-                bail!("{name} = {v} is out of range: use 0..=1");
-            }
-        }
-        for (name, v) in [
-            ("train.clip_coef", t.clip_coef),
-            ("train.vf_coef", t.vf_coef),
-            ("train.ent_coef", t.ent_coef),
-            ("train.max_grad_norm", t.max_grad_norm),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                bail!("{name} = {v} must be a number >= 0");
-            }
-        }
-        for (name, v) in [
-            ("train.adam_beta1", t.adam_beta1),
-            ("train.adam_beta2", t.adam_beta2),
-        ] {
-            if !(0.0..1.0).contains(&v) {
-                bail!("{name} = {v} is out of range: use 0..1");
-            }
-        }
-        if t.adam_eps.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
-            bail!("train.adam_eps = {} must be > 0", t.adam_eps);
-        }
-        range("run.keep_checkpoints", self.run.keep_checkpoints, 1, 1000)?;
-        let pop = &self.population;
-        range(
-            "population.agents",
-            pop.agents,
-            1,
-            crate::engine::shaders::MAX_AGENTS,
-        )?;
-        if t.num_envs % pop.agents != 0 {
-            bail!(
-                "train.num_envs = {} does not split evenly over population.agents = {}: each agent needs the same number of envs, e.g. --set train.num_envs={}",
-                t.num_envs,
-                pop.agents,
-                pop.agents * (t.num_envs / pop.agents).max(1)
-            );
-        }
-        if t.shards != 1 {
-            self.check_shards()?;
-        }
-        if pop.agents == 1 && pop.sweep.is_empty() {
-            return self.sizes_checked().map(|_| ());
-        }
-        // Every agent's own config must be valid too (sweep values, sizes per agent).
-        self.agent_configs().map(|_| ())
-    }
-
-    /// The values this config gives the kernels' per-agent settings.
-    pub fn agent_params(&self) -> crate::engine::layout::AgentParams {
-        let (e, t) = (&self.env, &self.train);
-        crate::engine::layout::AgentParams {
-            seed: t.seed,
-            gamma: t.gamma,
-            lambda: t.gae_lambda,
-            clip_coef: t.clip_coef,
-            vf_coef: t.vf_coef,
-            ent_coef: t.ent_coef,
-            progress: e.progress,
-            step_cost: e.step_cost,
-            collision: e.collision,
-            goal: e.goal,
-            _pad0: 0,
-            _pad1: 0,
-        }
-    }
-
-    fn sizes_checked(&self) -> anyhow::Result<Sizes> {
-        let t = &self.train;
-        let batch = t.num_envs * t.rollout_len;
-        let (minibatch, minibatches) = match t.minibatch_size {
-            Some(mb) => {
-                if mb == 0 || batch % mb != 0 {
-                    bail!("train.minibatch_size = {mb} does not divide the batch num_envs * rollout_len = {batch}");
-                }
-                (mb, batch / mb)
-            }
-            None => {
-                if t.minibatches == 0 || batch % t.minibatches != 0 {
-                    bail!("train.minibatches = {} does not divide the batch num_envs * rollout_len = {batch}", t.minibatches);
-                }
-                (batch / t.minibatches, t.minibatches)
-            }
-        };
-        Ok(Sizes {
-            batch,
-            minibatch,
-            minibatches,
-        })
-    }
-
-    /// `train.shards`: S shards of equal size, each giving every minibatch
-    /// the same number of samples.
-    fn check_shards(&self) -> anyhow::Result<()> {
-        let (t, s) = (&self.train, self.train.shards);
-        range("train.shards", s, 1, t.num_envs)?;
-        if self.population.agents != 1 || !self.population.sweep.is_empty() {
-            bail!("train.shards = {s} shards one agent's envs: it does not combine with a population (population.agents, population.sweep)");
-        }
-        if t.num_envs % s != 0 {
-            bail!(
-                "train.num_envs = {} does not split into train.shards = {s} equal shards: use a multiple of {s}, e.g. --set train.num_envs={}",
-                t.num_envs,
-                s * (t.num_envs / s).max(1)
-            );
-        }
-        let sizes = self.sizes_checked()?;
-        let per_shard = t.num_envs / s * t.rollout_len;
-        if per_shard % sizes.minibatches != 0 {
-            bail!(
-                "a shard's {per_shard} samples (num_envs / shards * rollout_len) do not split into {} minibatch slices: every minibatch takes the same number from each of the train.shards = {s} shards",
-                sizes.minibatches
-            );
-        }
-        Ok(())
-    }
-
-    /// Batch and minibatch sizes of a validated config.
-    pub fn sizes(&self) -> Sizes {
-        self.sizes_checked().expect("validated config")
-    }
 }
 
-fn parse_table(text: &str) -> anyhow::Result<toml::Table> {
+fn parse_table(text: &str) -> Result<toml::Table> {
     text.parse()
-        .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", one_line(&e.to_string())))
+        .map_err(|e: toml::de::Error| Error::input(one_line(&e.to_string())))
 }
 
-fn apply_sets(table: &mut toml::Table, sets: &[String]) -> anyhow::Result<()> {
+fn apply_sets(table: &mut toml::Table, sets: &[String]) -> Result<()> {
     for set in sets {
-        let (key, value) = set.split_once('=').with_context(|| {
-            format!("--set {set}: expected section.key=value, e.g. train.lr=3e-4")
-        })?;
-        let (section, field) = key
-            .trim()
-            .split_once('.')
-            .with_context(|| format!("--set {set}: the key must be section.key, e.g. train.lr"))?;
+        let (key, value) = set.split_once('=').or_input(format_args!(
+            "--set {set}: expected section.key=value, e.g. train.lr=3e-4"
+        ))?;
+        let (section, field) = key.trim().split_once('.').or_input(format_args!(
+            "--set {set}: the key must be section.key, e.g. train.lr"
+        ))?;
         let (section, field) = (section.trim(), field.trim());
         check_key(section, field).with_context(|| format!("--set {set}"))?;
         let value = value.trim();
@@ -590,7 +377,7 @@ pub(crate) fn known_keys() -> Vec<(String, String)> {
 }
 
 /// Rejects a key the schema does not have, naming the closest one it does.
-pub(crate) fn check_key(section: &str, key: &str) -> anyhow::Result<()> {
+pub(crate) fn check_key(section: &str, key: &str) -> Result<()> {
     let known = known_keys();
     if known.iter().any(|(s, k)| s == section && k == key) {
         return Ok(());
@@ -613,20 +400,25 @@ pub(crate) fn check_key(section: &str, key: &str) -> anyhow::Result<()> {
     let sections = ["env", "agent", "train", "run", "population"];
     if !sections.contains(&section) && nearest.0 > 0 {
         bail!(
+            Input,
             "unknown section '{section}': the sections are {}",
             sections.join(", ")
         );
     }
     if nearest.0 <= 4 {
         bail!(
+            Input,
             "unknown config key '{wanted}': did you mean '{}'?",
             nearest.1
         );
     }
-    bail!("unknown config key '{wanted}' (`gridnav config` lists every key)");
+    bail!(
+        Input,
+        "unknown config key '{wanted}' (`gridnav config` lists every key)"
+    );
 }
 
-fn check_keys(user: &toml::Table) -> anyhow::Result<()> {
+fn check_keys(user: &toml::Table) -> Result<()> {
     for (section, v) in user {
         match v.as_table() {
             Some(t) => {
@@ -635,7 +427,10 @@ fn check_keys(user: &toml::Table) -> anyhow::Result<()> {
                 }
             }
             None => {
-                bail!("'{section}' must be a [section] table (env, agent, train, run, population)")
+                bail!(
+                    Input,
+                    "'{section}' must be a [section] table (env, agent, train, run, population)"
+                )
             }
         }
     }
@@ -654,91 +449,15 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
-fn range(name: &str, v: u32, lo: u32, hi: u32) -> anyhow::Result<()> {
+pub(crate) fn range(name: &str, v: u32, lo: u32, hi: u32) -> Result<()> {
     if v < lo || v > hi {
-        bail!("{name} = {v} is out of range: use {lo}..={hi}");
+        bail!(Input, "{name} = {v} is out of range: use {lo}..={hi}");
     }
     Ok(())
 }
 
-fn one_line(s: &str) -> String {
+pub(crate) fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
-}
-
-impl Config {
-    /// The sizes compiled into the kernels for this config.
-    pub fn shader_dims(&self) -> crate::engine::shaders::ShaderDims {
-        crate::engine::shaders::ShaderDims {
-            rays: self.env.rays,
-            h1: self.agent.hidden[0],
-            h2: self.agent.hidden[1],
-            n_actions: match self.env.dynamics {
-                Dynamics::Grid => 4,
-                Dynamics::Turtlebot => 2,
-            },
-            map_w: self.env.width,
-            map_h: self.env.height,
-            maze: self.env.map == MapKind::Maze,
-            turtlebot: self.env.dynamics == Dynamics::Turtlebot,
-            agents: self.population.agents,
-        }
-    }
-
-    /// The env kernels' uniform for `n_envs` envs in blocks of `envs_per_agent`.
-    pub fn env_params(&self, n_envs: u32, envs_per_agent: u32) -> crate::engine::layout::EnvParams {
-        let e = &self.env;
-        let mut ray_dir = [[0i32; 4]; 16];
-        for (r, d) in ray_dir.iter_mut().enumerate().take(e.rays as usize) {
-            let theta = std::f64::consts::TAU * r as f64 / e.rays as f64;
-            // A half-cell step in 16.16 fixed point.
-            *d = [
-                (theta.cos() * 32768.0).round() as i32,
-                (theta.sin() * 32768.0).round() as i32,
-                0,
-                0,
-            ];
-        }
-        crate::engine::layout::EnvParams {
-            n_envs,
-            envs_per_agent,
-            rollout_len: self.train.rollout_len,
-            generator: match e.map {
-                MapKind::Open => GEN_OPEN,
-                MapKind::Random => GEN_RANDOM,
-                MapKind::Rooms => GEN_ROOMS,
-                MapKind::Maze => GEN_MAZE,
-                MapKind::File => GEN_FILE,
-            },
-            max_steps: e.max_steps,
-            density: e.density,
-            inv_w1: 1.0 / (e.width - 1) as f32,
-            inv_h1: 1.0 / (e.height - 1) as f32,
-            inv_ray: 1.0 / (2 * e.ray_range) as f32,
-            ray_steps: 2 * e.ray_range,
-            turn_units: ((e.turn as f64 / std::f64::consts::TAU * HEADINGS as f64).round() as u32)
-                .max(1),
-            speed_q: (e.speed as f64 * 4096.0).round() as i32,
-            goal_r2: (e.goal_radius as f64 * 256.0).powi(2).round() as i32,
-            inv_wfx: (1.0 / (65536.0 * e.width as f64)) as f32,
-            inv_hfx: (1.0 / (65536.0 * e.height as f64)) as f32,
-            file_maps: 0,
-            min_reach: e.min_reach_units(),
-            env_offset: 0,
-            _pad2: 0,
-            _pad3: 0,
-            ray_dir,
-        }
-    }
-
-    /// The GAE kernels' uniform.
-    pub fn gae_params(&self) -> crate::engine::layout::GaeParams {
-        crate::engine::layout::GaeParams {
-            n_envs: self.train.num_envs,
-            rollout_len: self.train.rollout_len,
-            envs_per_agent: self.train.num_envs / self.population.agents,
-            bootstrap_truncation: self.env.bootstrap_truncation as u32,
-        }
-    }
 }
 
 /// The name a setting's value has in the TOML ("ppo", "random", ...).

@@ -2,8 +2,9 @@
 //! section, `--sweep` parsing, and the config of each agent, which is the
 //! single-agent run that agent reproduces bit for bit.
 
-use crate::config::{check_key, known_keys, Config};
-use anyhow::{bail, Context};
+use crate::config::{check_key, known_keys, Checked, Config};
+use crate::error::{Classify, Context};
+use crate::{bail, Result};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -69,10 +70,10 @@ pub struct Sweep {
 
 impl Sweep {
     /// Reads "key=v1,v2,..."; `key` may leave out its section when that is unambiguous.
-    pub fn parse(text: &str) -> anyhow::Result<Sweep> {
-        let (key, values) = text.split_once('=').with_context(|| {
-            format!("sweep '{text}': expected key=v1,v2,..., e.g. train.lr=3e-4,1e-3")
-        })?;
+    pub fn parse(text: &str) -> Result<Sweep> {
+        let (key, values) = text.split_once('=').or_input(format_args!(
+            "sweep '{text}': expected key=v1,v2,..., e.g. train.lr=3e-4,1e-3"
+        ))?;
         let key = key.trim();
         let full = if key.contains('.') {
             key.to_string()
@@ -84,8 +85,9 @@ impl Sweep {
                 .collect();
             match found.as_slice() {
                 [one] => one.clone(),
-                [] => bail!("sweep '{text}': no config key is called '{key}'"),
+                [] => bail!(Input, "sweep '{text}': no config key is called '{key}'"),
                 many => bail!(
+                    Input,
                     "sweep '{text}': '{key}' is ambiguous: use one of {}",
                     many.join(", ")
                 ),
@@ -101,6 +103,7 @@ impl Sweep {
                 "every agent of a population shares it"
             };
             bail!(
+                Input,
                 "cannot sweep '{full}': {why}; sweepable keys: {}",
                 SWEEPABLE.join(", ")
             );
@@ -111,7 +114,7 @@ impl Sweep {
             .filter(|v| !v.is_empty())
             .collect();
         if values.is_empty() {
-            bail!("sweep '{text}': give at least one value after '='");
+            bail!(Input, "sweep '{text}': give at least one value after '='");
         }
         Ok(Sweep { key: full, values })
     }
@@ -119,39 +122,22 @@ impl Sweep {
 
 impl Config {
     /// The number of value combinations of the sweeps (1 without any).
-    pub fn combinations(&self) -> anyhow::Result<usize> {
+    pub fn combinations(&self) -> Result<usize> {
         Ok(self.sweeps()?.iter().map(|s| s.values.len()).product())
     }
 
-    /// This config with `sweeps` (each `KEY=V1,V2,...`) appended to
-    /// `population.sweep`. Unless `agents_given` (the caller fixed
-    /// `population.agents`), a population sized to the old sweep gets one
-    /// agent per combination of the new one.
-    pub fn with_sweeps(&self, sweeps: &[String], agents_given: bool) -> anyhow::Result<Config> {
-        if sweeps.is_empty() {
-            return Ok(self.clone());
-        }
-        let mut cfg = self.clone();
-        let combos_before = cfg.combinations().unwrap_or(1);
-        cfg.population.sweep.extend(sweeps.iter().cloned());
-        if !agents_given && cfg.population.agents as usize == combos_before {
-            // population.agents = 1 resolves to the combinations.
-            cfg.population.agents = 1;
-        }
-        cfg.with_overrides(&[]).context("--sweep")
-    }
-
     /// The sweeps of `population.sweep`, parsed.
-    pub fn sweeps(&self) -> anyhow::Result<Vec<Sweep>> {
+    pub fn sweeps(&self) -> Result<Vec<Sweep>> {
         let sweeps: Vec<Sweep> = self
             .population
             .sweep
             .iter()
             .map(|s| Sweep::parse(s))
-            .collect::<anyhow::Result<_>>()?;
+            .collect::<Result<_>>()?;
         for (i, s) in sweeps.iter().enumerate() {
             if sweeps[..i].iter().any(|o| o.key == s.key) {
                 bail!(
+                    Input,
                     "'{}' is swept twice: give all its values in one sweep, {}=V1,V2,...",
                     s.key,
                     s.key
@@ -160,58 +146,24 @@ impl Config {
         }
         Ok(sweeps)
     }
+}
 
-    /// Each agent's own config: the single-agent run that agent k of this
-    /// population reproduces bit for bit. It has train.num_envs / agents envs,
-    /// the sweep's values of combination k mod C (the cross product's size C,
-    /// first sweep slowest), and seed train.seed + k, or when the seed is
-    /// swept the swept seed + 1000003 * (k / C).
-    pub fn agent_configs(&self) -> anyhow::Result<Vec<Config>> {
-        let sweeps = self.sweeps()?;
-        let combos = self.combinations()?;
-        let k_agents = self.population.agents as usize;
-        if k_agents % combos != 0 {
-            bail!(
-                "population.agents = {k_agents} is not a multiple of the sweep's {combos} combinations: use --agents {} (or a multiple)",
-                combos
-            );
+impl Checked {
+    /// This config with `sweeps` (each `KEY=V1,V2,...`) appended to
+    /// `population.sweep`. Unless `agents_given` (the caller fixed
+    /// `population.agents`), a population sized to the old sweep gets one
+    /// agent per combination of the new one.
+    pub fn with_sweeps(&self, sweeps: &[String], agents_given: bool) -> Result<Checked> {
+        if sweeps.is_empty() {
+            return Ok(self.clone());
         }
-        let mut base = self.clone();
-        base.population = PopulationConfig::default();
-        base.train.num_envs = self.train.num_envs / self.population.agents;
-        if k_agents > 1 {
-            base.validate().map_err(|e| {
-                anyhow::anyhow!(
-                    "each of the {k_agents} agents has train.num_envs / agents = {} envs: {e}",
-                    base.train.num_envs
-                )
-            })?;
+        let mut cfg = self.config().clone();
+        let combos_before = cfg.combinations().unwrap_or(1);
+        cfg.population.sweep.extend(sweeps.iter().cloned());
+        if !agents_given && cfg.population.agents as usize == combos_before {
+            // population.agents = 1 resolves to the combinations.
+            cfg.population.agents = 1;
         }
-        (0..k_agents)
-            .map(|k| {
-                let mut sets = Vec::new();
-                let mut rest = k % combos;
-                let mut seed_swept = false;
-                for (i, s) in sweeps.iter().enumerate() {
-                    let inner: usize = sweeps[i + 1..].iter().map(|s| s.values.len()).product();
-                    let v = &s.values[rest / inner];
-                    rest %= inner;
-                    seed_swept |= s.key == "train.seed";
-                    sets.push(format!("{}={v}", s.key));
-                }
-                let mut cfg = base.with_overrides(&sets).map_err(|e| {
-                    anyhow::anyhow!("agent {k} of the population ({}): {e}", sets.join(", "))
-                })?;
-                let replicate = (k / combos) as u32;
-                cfg.train.seed = if seed_swept {
-                    cfg.train
-                        .seed
-                        .wrapping_add(replicate.wrapping_mul(1_000_003))
-                } else {
-                    self.train.seed.wrapping_add(k as u32)
-                };
-                Ok(cfg)
-            })
-            .collect()
+        cfg.with_overrides(&[]).context("--sweep")
     }
 }

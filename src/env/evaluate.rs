@@ -3,7 +3,7 @@
 //! offset), runs `max_steps` steps through the same rollout kernel as
 //! training, and reports that one episode.
 
-use crate::config::Config;
+use crate::config::Checked;
 use crate::engine::bindings::{EnvResetBindings, RolloutBindings};
 use crate::engine::consts::ENV_THREADS;
 use crate::engine::kernels::Scratch;
@@ -91,7 +91,7 @@ pub fn summarise(eps: &[Episode]) -> Summary {
 /// Runs `opts.episodes` episodes of the agent `params` under `cfg`'s env;
 /// `progress(done, total)` is called after each batch.
 pub fn run_episodes(
-    cfg: &Config,
+    cfg: &Checked,
     params: &[f32],
     engine: &mut dyn Engine,
     opts: &EvalOptions,

@@ -20,7 +20,7 @@
 //! the observation *before* the step, on a copy of the states whose own
 //! step is thrown away.
 
-use crate::config::Config;
+use crate::config::Checked;
 use crate::cpu::env::Env;
 use crate::engine::bindings::{EnvResetBindings, EnvStepBindings};
 use crate::engine::consts::ENV_THREADS;
@@ -125,7 +125,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     /// `num_envs` envs of `cfg`'s env section (its population and training
     /// settings do not apply) on `engine`, made for one agent's kernels.
     /// They start at the first [`VecEnv::reset`].
-    pub fn new(cfg: &Config, num_envs: u32, mut engine: Box<E>) -> anyhow::Result<Self> {
+    pub fn new(cfg: &Checked, num_envs: u32, mut engine: Box<E>) -> anyhow::Result<Self> {
         if num_envs == 0 {
             bail!("num_envs must be at least 1");
         }

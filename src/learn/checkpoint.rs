@@ -7,11 +7,12 @@
 //! the resolved config, the update index, Adam's step and the episode
 //! statistics carried between updates.
 
-use crate::config::Config;
+use crate::config::{Checked, Config};
 use crate::engine::layout::EnvState;
+use crate::error::{Classify, Context};
 use crate::learn::adam::Adam;
 use crate::learn::model::tensors;
-use anyhow::{bail, Context};
+use crate::{bail, Error, Result};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::HashMap;
 use std::path::Path;
@@ -23,7 +24,7 @@ pub const FORMAT: &str = "gridnav-checkpoint-1";
 #[derive(Clone, Debug, PartialEq)]
 pub struct Checkpoint {
     /// The resolved config of the run.
-    pub config: Config,
+    pub config: Checked,
     /// Updates done.
     pub update: u32,
     /// Env steps done, all envs together.
@@ -52,7 +53,7 @@ pub struct Checkpoint {
 
 impl Checkpoint {
     /// The safetensors bytes of this checkpoint.
-    pub fn to_bytes(&self) -> anyhow::Result<Vec<u8>> {
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let dims = self.config.shader_dims();
         let f32s = |v: &[f32]| bytemuck::cast_slice::<f32, u8>(v).to_vec();
         let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
@@ -104,7 +105,8 @@ impl Checkpoint {
             .map(|(name, dtype, shape, data)| {
                 Ok((name.clone(), TensorView::new(*dtype, shape.clone(), data)?))
             })
-            .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()?;
+            .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
+            .or_failed("writing the checkpoint's tensors")?;
         let meta: HashMap<String, String> = [
             ("format", FORMAT.to_string()),
             ("gridnav_version", env!("CARGO_PKG_VERSION").to_string()),
@@ -115,7 +117,8 @@ impl Checkpoint {
             ("adam_step", self.adam.step.to_string()),
             (
                 "last_episode_stats",
-                serde_json::to_string(&self.last_episode_stats)?,
+                serde_json::to_string(&self.last_episode_stats)
+                    .or_failed("writing the checkpoint's episode statistics")?,
             ),
             ("engine", self.engine.clone()),
         ]
@@ -123,36 +126,43 @@ impl Checkpoint {
         .chain(self.stopped.clone().map(|why| ("stopped", why)))
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        Ok(safetensors::serialize(views, Some(meta))?)
+        safetensors::serialize(views, Some(meta)).or_failed("writing the checkpoint")
     }
 
     /// Reads a checkpoint; every problem is one line naming the file.
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
+    pub fn load(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path)
-            .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
+            .or_checkpoint(format_args!("cannot read checkpoint {}", path.display()))?;
         Self::from_bytes(&bytes).with_context(|| format!("checkpoint {}", path.display()))
     }
 
-    pub fn from_bytes(bytes: &[u8]) -> anyhow::Result<Self> {
+    /// Reads a checkpoint's bytes; every problem is an [`Error::Checkpoint`].
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
         let st = SafeTensors::deserialize(bytes).map_err(|e| {
-            anyhow::anyhow!("not a readable safetensors file ({e}); truncated or not a checkpoint?")
+            Error::checkpoint(format!(
+                "not a readable safetensors file ({e}); truncated or not a checkpoint?"
+            ))
         })?;
-        let (_, header) = SafeTensors::read_metadata(bytes)?;
+        let (_, header) =
+            SafeTensors::read_metadata(bytes).map_err(|e| Error::checkpoint(e.to_string()))?;
         let meta = header.metadata().clone().unwrap_or_default();
         let get = |k: &str| {
-            meta.get(k)
-                .map(String::as_str)
-                .with_context(|| format!("metadata has no '{k}': not a gridnav checkpoint"))
+            meta.get(k).map(String::as_str).or_checkpoint(format_args!(
+                "metadata has no '{k}': not a gridnav checkpoint"
+            ))
         };
         let format = get("format")?;
         if format != FORMAT {
-            bail!("format '{format}' is not {FORMAT}");
+            bail!(Checkpoint, "format '{format}' is not {FORMAT}");
         }
-        let config = Config::from_saved_toml(get("config")?).context("its config")?;
-        let num = |k: &str| -> anyhow::Result<u64> {
+        // A config the checkpoint holds is the file's problem, not the caller's input.
+        let config = Config::from_saved_toml(get("config")?)
+            .context("its config")
+            .map_err(|e| e.into_kind(Error::Checkpoint))?;
+        let num = |k: &str| -> Result<u64> {
             get(k)?
-                .parse()
-                .with_context(|| format!("metadata '{k}' is not a number"))
+                .parse::<u64>()
+                .or_checkpoint(format_args!("metadata '{k}' is not a number"))
         };
         let dims = config.shader_dims();
         let p = dims.agent_params() as usize;
@@ -174,6 +184,7 @@ impl Checkpoint {
                 .position(|p| !p.is_finite())
             {
                 bail!(
+                    Checkpoint,
                     "tensor '{}' holds a non-finite value at index {i}: the run had diverged",
                     t.name
                 );
@@ -200,9 +211,12 @@ impl Checkpoint {
             {
                 bytemuck::pod_collect_to_vec(t.data())
             }
-            Ok(_) => bail!("tensor 'env.map_bank' does not hold maps of this config's size"),
+            Ok(_) => bail!(
+                Checkpoint,
+                "tensor 'env.map_bank' does not hold maps of this config's size"
+            ),
             Err(_) if config.env.map == crate::config::MapKind::File => {
-                bail!("tensor 'env.map_bank' is missing: a map-file run's checkpoint carries its maps")
+                bail!(Checkpoint, "tensor 'env.map_bank' is missing: a map-file run's checkpoint carries its maps")
             }
             Err(_) => Vec::new(),
         };
@@ -216,7 +230,7 @@ impl Checkpoint {
         adam.v = v;
         adam.step = num("adam_step")?;
         let last_episode_stats = serde_json::from_str(get("last_episode_stats")?)
-            .context("metadata 'last_episode_stats'")?;
+            .or_checkpoint("metadata 'last_episode_stats'")?;
         Ok(Checkpoint {
             update: num("update")? as u32,
             env_steps: num("env_steps")?,
@@ -234,15 +248,16 @@ impl Checkpoint {
     }
 
     /// Writes the checkpoint atomically: the old file stays whole if this fails.
-    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        crate::out::atomic::write_bytes(path, &self.to_bytes()?)
+    pub fn save(&self, path: &Path) -> Result<()> {
+        crate::out::atomic::write_bytes(path, &self.to_bytes()?).map_err(Error::from)
     }
 
     /// Fails unless the checkpoint's network is the one `cfg` describes.
-    pub fn check_network(&self, cfg: &Config) -> anyhow::Result<()> {
+    pub fn check_network(&self, cfg: &Checked) -> Result<()> {
         let (a, b) = (self.config.shader_dims(), cfg.shader_dims());
         if (a.obs_dim(), a.h1, a.h2, a.n_actions) != (b.obs_dim(), b.h1, b.h2, b.n_actions) {
             bail!(
+                Input,
                 "its network (obs {}, hidden [{}, {}], {} actions) does not match the config's (obs {}, hidden [{}, {}], {} actions): keep agent.hidden and env.rays as trained",
                 a.obs_dim(), a.h1, a.h2, a.n_actions, b.obs_dim(), b.h1, b.h2, b.n_actions
             );
@@ -251,17 +266,14 @@ impl Checkpoint {
     }
 }
 
-fn tensor<'a>(
-    st: &SafeTensors<'a>,
-    name: &str,
-    dtype: Dtype,
-    shape: &[usize],
-) -> anyhow::Result<&'a [u8]> {
+fn tensor<'a>(st: &SafeTensors<'a>, name: &str, dtype: Dtype, shape: &[usize]) -> Result<&'a [u8]> {
     let t = st
         .tensor(name)
-        .map_err(|_| anyhow::anyhow!("tensor '{name}' is missing"))?;
+        .ok()
+        .or_checkpoint(format_args!("tensor '{name}' is missing"))?;
     if t.dtype() != dtype || t.shape() != shape {
         bail!(
+            Checkpoint,
             "tensor '{name}' is {:?} {:?}, expected {:?} {:?}: the checkpoint does not match its config",
             t.dtype(),
             t.shape(),

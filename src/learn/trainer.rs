@@ -4,7 +4,7 @@
 //! run on either engine. An update works on a copy of what it changes and
 //! keeps it only when it succeeds.
 
-use crate::config::{Algo, Config, GaeKernel, Sizes};
+use crate::config::{Algo, Checked, GaeKernel, Sizes};
 use crate::cpu::shuffle::epoch_key;
 use crate::dist::{shard_stream, Local, Shards, Transport};
 use crate::engine::bindings::*;
@@ -176,7 +176,7 @@ impl Buffers {
 /// (its own config) and what it carries between updates.
 #[derive(Clone, Debug)]
 struct Agent {
-    cfg: Config,
+    cfg: Checked,
     state: AgentState,
 }
 
@@ -195,7 +195,7 @@ struct AgentState {
 /// rollout, one GAE and one gradient dispatch per minibatch serve them all,
 /// and the host runs K Adam steps.
 pub struct Trainer {
-    cfg: Config,
+    cfg: Checked,
     dims: ShaderDims,
     /// Per agent (a sharded run: per shard): every agent has the same sizes.
     sizes: Sizes,
@@ -232,7 +232,7 @@ pub struct UpdateTiming {
 
 impl Trainer {
     /// Sets up buffers, initial parameters and every env on `engine`.
-    pub fn new(cfg: Config, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
+    pub fn new(cfg: Checked, engine: Box<dyn Engine>) -> anyhow::Result<Self> {
         let bank = crate::env::map_file::load(&cfg)?;
         Self::with_map_bank(cfg, engine, bank)
     }
@@ -240,7 +240,7 @@ impl Trainer {
     /// [`Trainer::new`] with the map file's maps already read
     /// ([`crate::env::map_file::load`]; empty unless `env.map = "file"`).
     pub fn with_map_bank(
-        cfg: Config,
+        cfg: Checked,
         engine: Box<dyn Engine>,
         bank: Vec<u32>,
     ) -> anyhow::Result<Self> {
@@ -251,7 +251,7 @@ impl Trainer {
     /// (`train.shards`): `transport` reaches the other processes (`None`:
     /// this one holds every shard).
     pub fn with_map_bank_on(
-        cfg: Config,
+        cfg: Checked,
         engine: Box<dyn Engine>,
         bank: Vec<u32>,
         transport: Option<Box<dyn Transport>>,
@@ -277,7 +277,7 @@ impl Trainer {
     /// Continues a population from its agents' checkpoints (one per agent, in
     /// agent order, all of the same update); `cfg` is the population's config.
     pub fn from_checkpoints(
-        cfg: Config,
+        cfg: Checked,
         cks: &[Checkpoint],
         engine: Box<dyn Engine>,
     ) -> anyhow::Result<Self> {
@@ -287,7 +287,7 @@ impl Trainer {
     /// [`Trainer::from_checkpoints`] as one process of a sharded run: the
     /// checkpoint holds every shard's envs, this process takes its own.
     pub fn from_checkpoints_on(
-        cfg: Config,
+        cfg: Checked,
         cks: &[Checkpoint],
         engine: Box<dyn Engine>,
         transport: Option<Box<dyn Transport>>,
@@ -308,7 +308,7 @@ impl Trainer {
         let mut maps = Vec::new();
         for (k, ck) in cks.iter().enumerate() {
             // The run's total may have changed since (--updates on a resume).
-            let mut own = trainer.agents[k].cfg.clone();
+            let mut own = trainer.agents[k].cfg.config().clone();
             own.train.updates = ck.config.train.updates;
             if ck.update != cks[0].update || ck.config != own {
                 bail!(
@@ -410,13 +410,12 @@ impl Trainer {
 
     /// Buffers, uniforms and initial parameters; the envs are not started.
     fn with_buffers(
-        cfg: Config,
+        cfg: Checked,
         mut engine: Box<dyn Engine>,
         bank: Vec<u32>,
         transport: Option<Box<dyn Transport>>,
     ) -> anyhow::Result<Self> {
-        cfg.validate()?;
-        let agent_cfgs = cfg.agent_configs()?;
+        let agent_cfgs = cfg.agents().to_vec();
         let ranks = transport.as_ref().map_or(1, |t| t.ranks());
         let shards = match cfg.train.shards > 1 || ranks > 1 {
             true => Some(Shards::new(
@@ -440,7 +439,7 @@ impl Trainer {
                 cfg.env.map
             );
         }
-        let mut sizes = agent_cfgs[0].sizes();
+        let mut sizes = cfg.agent_sizes();
         let t = &cfg.train;
         if let Some(s) = &shards {
             // Minibatch m takes the m-th slice of every shard's samples.
@@ -587,7 +586,7 @@ impl Trainer {
         })
     }
 
-    pub fn config(&self) -> &Config {
+    pub fn config(&self) -> &Checked {
         &self.cfg
     }
 
@@ -603,7 +602,7 @@ impl Trainer {
     }
 
     /// Agent `k`'s own config: the single-agent run it reproduces.
-    pub fn agent_config(&self, k: usize) -> &Config {
+    pub fn agent_config(&self, k: usize) -> &Checked {
         &self.agents[k].cfg
     }
 
@@ -1118,11 +1117,10 @@ struct UpdateDone {
 
 /// Fails, naming the largest `train.num_envs` that would fit, when a
 /// buffer of `cfg` exceeds what `engine` can bind.
-pub fn check_fits(cfg: &Config, engine: &dyn Engine) -> anyhow::Result<()> {
-    cfg.validate()?;
+pub fn check_fits(cfg: &Checked, engine: &dyn Engine) -> anyhow::Result<()> {
     let dims = cfg.shader_dims();
     // Every agent has the sizes of its own single run.
-    let sizes = cfg.agent_configs()?[0].sizes();
+    let sizes = cfg.agent_sizes();
     let t = &cfg.train;
     let (n, tl) = (t.num_envs as u64, t.rollout_len as u64);
     let row = dims.agent_params() as u64 + N_STATS as u64;

@@ -33,7 +33,7 @@ pub use population::sweep_values;
 pub use summary::{RunSummary, Status, SCHEMA_VERSION};
 pub use trained::{held_out_maps, Trained, EVAL_SEED_OFFSET};
 
-use crate::config::{value_name, Config};
+use crate::config::{value_name, Checked};
 use crate::device::Opened;
 use crate::dist::Transport;
 use crate::learn::checkpoint::Checkpoint;
@@ -67,18 +67,18 @@ impl std::fmt::Display for RunError {
 
 impl std::error::Error for RunError {}
 
-fn input<T>(r: anyhow::Result<T>) -> Result<T, RunError> {
-    r.map_err(RunError::Input)
+fn input<T, E: Into<anyhow::Error>>(r: Result<T, E>) -> Result<T, RunError> {
+    r.map_err(|e| RunError::Input(e.into()))
 }
 
-fn failed<T>(r: anyhow::Result<T>) -> Result<T, RunError> {
-    r.map_err(RunError::Failed)
+fn failed<T, E: Into<anyhow::Error>>(r: Result<T, E>) -> Result<T, RunError> {
+    r.map_err(|e| RunError::Failed(e.into()))
 }
 
 /// A run resolved and checked before any engine starts: its config, and
 /// where it starts from and writes to.
 pub struct Plan {
-    cfg: Config,
+    cfg: Checked,
     /// The run's name (default paths, `preset` in the summary).
     name: String,
     out: Option<PathBuf>,
@@ -91,9 +91,7 @@ impl Plan {
     /// A new run of `cfg`, named `name` (the preset or config file), into
     /// `out` (default `runs/<name>-<UTC timestamp>`). A bad config or map
     /// file is refused here, before any engine starts.
-    pub fn new(cfg: Config, name: &str, out: Option<PathBuf>) -> Result<Plan, RunError> {
-        input(cfg.validate())?;
-        input(cfg.agent_configs())?;
+    pub fn new(cfg: Checked, name: &str, out: Option<PathBuf>) -> Result<Plan, RunError> {
         let bank = input(crate::env::map_file::load(&cfg))?;
         Ok(Plan {
             cfg,
@@ -163,7 +161,7 @@ impl Plan {
     }
 
     /// The run's config.
-    pub fn config(&self) -> &Config {
+    pub fn config(&self) -> &Checked {
         &self.cfg
     }
 
@@ -370,7 +368,7 @@ impl Run {
         &self.dir.path
     }
 
-    pub fn config(&self) -> &Config {
+    pub fn config(&self) -> &Checked {
         self.trainer.config()
     }
 

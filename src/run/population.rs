@@ -6,7 +6,7 @@
 use super::curve::{curve_points, curve_title};
 use super::summary::{AgentRow, PopulationInfo, Status};
 use super::Header;
-use crate::config::Config;
+use crate::config::{Checked, Config};
 use crate::learn::checkpoint::Checkpoint;
 use crate::learn::trainer::Trainer;
 use crate::out::metrics::Metrics;
@@ -18,7 +18,7 @@ use serde_json::{Map, Value};
 use std::path::PathBuf;
 
 /// A population's config and its agents' newest checkpoints of one update.
-pub fn checkpoints(dir: &RunDir) -> anyhow::Result<(Config, Vec<(Checkpoint, PathBuf)>)> {
+pub fn checkpoints(dir: &RunDir) -> anyhow::Result<(Checked, Vec<(Checkpoint, PathBuf)>)> {
     let path = dir.path.join("config.toml");
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
@@ -67,7 +67,7 @@ pub fn sweep_values(cfg: &Config, agent: &Config) -> Map<String, Value> {
 
 /// The agents' directories, metrics files and last metrics during a run.
 pub(super) struct Population {
-    cfg: Config,
+    cfg: Checked,
     root: PathBuf,
     dirs: Vec<RunDir>,
     logs: Vec<MetricsLog>,

@@ -3,7 +3,7 @@
 //! and the run directory it goes on writing.
 
 use super::population;
-use crate::config::Config;
+use crate::config::Checked;
 use crate::learn::checkpoint::Checkpoint;
 use crate::run::dir::RunDir;
 use anyhow::{bail, Context};
@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 /// A resume, resolved and checked, before any engine starts.
 pub(super) struct Resume {
     /// The run's config (with the new total of updates, when one was given).
-    pub cfg: Config,
+    pub cfg: Checked,
     /// One checkpoint per agent, all of the same update, with their files.
     pub cks: Vec<(Checkpoint, PathBuf)>,
     /// The run directory the checkpoints sit in, when they sit in one.

@@ -3,7 +3,7 @@
 //! config to evaluate it under and the maps it trained on.
 
 use super::summary::{Generalization, MapResult};
-use crate::config::{value_name, Config, MapKind};
+use crate::config::{value_name, Checked, Config, MapKind};
 use crate::engine::recording::Engine;
 use crate::env::evaluate::{run_episodes, summarise, Episode, EvalOptions, Trace};
 use crate::learn::checkpoint::Checkpoint;
@@ -24,7 +24,7 @@ pub struct Trained {
     /// The checkpoint file.
     pub path: PathBuf,
     /// The checkpoint's config with the caller's env changes.
-    pub cfg: Config,
+    pub cfg: Checked,
 }
 
 impl Trained {
@@ -84,7 +84,7 @@ impl Trained {
     /// the run did not train on), the first `traced` of them traced.
     pub fn options(
         &self,
-        cfg: &Config,
+        cfg: &Checked,
         episodes: u32,
         greedy: bool,
         seed: Option<u32>,
@@ -105,7 +105,7 @@ impl Trained {
     /// Runs the episodes `opts` asks for under `cfg` on `engine`.
     pub fn run_episodes(
         &self,
-        cfg: &Config,
+        cfg: &Checked,
         engine: &mut dyn Engine,
         opts: &EvalOptions,
         progress: impl FnMut(u32, u32),

@@ -42,7 +42,7 @@ pub fn gpu_engine() -> GpuEngine {
 /// 8-8: the default's 32-32 networks cost lavapipe about 10x per update and
 /// test nothing these tests are about (tests/learning_quality.rs trains the
 /// default itself, tests/portability.rs builds it for every backend).
-pub fn config_with(base: &[&str], extra: &[&str]) -> gridnav::config::Config {
+pub fn config_with(base: &[&str], extra: &[&str]) -> gridnav::config::Checked {
     let all: Vec<String> = ["agent.hidden=[8, 8]"]
         .iter()
         .chain(base)
