@@ -40,7 +40,7 @@ fn on_both(f: impl Fn(Box<dyn Engine>, &str)) {
 }
 
 #[track_caller]
-fn err_of<T>(r: anyhow::Result<T>, what: &str) -> String {
+fn err_of<T, E: std::fmt::Display>(r: Result<T, E>, what: &str) -> String {
     match r {
         Ok(_) => panic!("{what}: expected an error"),
         Err(e) => format!("{e:#}"),
@@ -48,7 +48,7 @@ fn err_of<T>(r: anyhow::Result<T>, what: &str) -> String {
 }
 
 #[track_caller]
-fn must_fail<T>(r: anyhow::Result<T>, what: &str, needle: &str) {
+fn must_fail<T, E: std::fmt::Display>(r: Result<T, E>, what: &str, needle: &str) {
     match r {
         Ok(_) => panic!("{what}: expected an error"),
         Err(e) => {
@@ -72,7 +72,7 @@ fn one_engine_trains_networks_of_different_sizes() {
         let engine = t.into_engine();
         let mut t = Trainer::new(small(&["agent.hidden=[3, 5]", "env.rays=0"]), engine).unwrap();
         let want = t.config().shader_dims().agent_params() as usize;
-        assert_eq!(t.agent_params(0).len(), want, "{name}");
+        assert_eq!(t.agent_params(0).unwrap().len(), want, "{name}");
         t.update().unwrap();
         let engine = t.into_engine();
         let mut t = Trainer::new(small(&["population.agents=2"]), engine).unwrap();

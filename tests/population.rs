@@ -45,7 +45,7 @@ fn check_agents_match_single_runs(pop_cfg: &Checked, on_gpu: bool) {
     let mut pop = trainer(pop_cfg, on_gpu);
     let k_agents = pop.agent_count();
     let mut singles: Vec<Trainer> = (0..k_agents)
-        .map(|k| trainer(pop.agent_config(k), on_gpu))
+        .map(|k| trainer(pop.agent_config(k).unwrap(), on_gpu))
         .collect();
     for u in 0..pop_cfg.train.updates {
         pop.update().unwrap();
@@ -65,7 +65,7 @@ fn check_agents_match_single_runs(pop_cfg: &Checked, on_gpu: bool) {
     let cks = pop.agent_checkpoints().unwrap();
     for (k, single) in singles.iter_mut().enumerate() {
         assert_eq!(
-            pop.agent_params(k),
+            pop.agent_params(k).unwrap(),
             single.params(),
             "gpu {on_gpu}: agent {k} parameters"
         );
@@ -76,7 +76,7 @@ fn check_agents_match_single_runs(pop_cfg: &Checked, on_gpu: bool) {
         );
     }
     // The agents really differ from one another.
-    assert_ne!(pop.agent_params(0), pop.agent_params(1));
+    assert_ne!(pop.agent_params(0).unwrap(), pop.agent_params(1).unwrap());
 }
 
 #[test]
@@ -121,14 +121,14 @@ fn population_agents_are_bit_identical_to_their_single_runs() {
         let mut pop = trainer(&many, on_gpu);
         pop.update().unwrap();
         for k in [0, 1023] {
-            let mut single = trainer(pop.agent_config(k), on_gpu);
+            let mut single = trainer(pop.agent_config(k).unwrap(), on_gpu);
             let m = single.update().unwrap();
             assert_eq!(
                 no_clock(pop.agent_metrics()[k].as_ref().unwrap()),
                 no_clock(&m)
             );
             assert_eq!(
-                pop.agent_params(k),
+                pop.agent_params(k).unwrap(),
                 single.params(),
                 "gpu {on_gpu}: agent {k} of 1024"
             );
@@ -151,7 +151,7 @@ fn a_diverging_agent_stops_alone() {
         "population.sweep=[\"train.lr=0.003,1e38\"]",
     ]);
     let mut pop = trainer(&cfg, false);
-    let mut alone = trainer(pop.agent_config(0), false);
+    let mut alone = trainer(pop.agent_config(0).unwrap(), false);
     for _ in 0..cfg.train.updates {
         let m = pop.update().expect("the population goes on");
         let a = alone.update().unwrap();
@@ -163,19 +163,19 @@ fn a_diverging_agent_stops_alone() {
         assert_eq!(m.mean_return, a.mean_return);
         assert!(pop.agent_metrics()[1].is_none());
     }
-    let why = pop.agent_stopped(1).expect("agent 1 stopped");
+    let why = pop.agent_stopped(1).unwrap().expect("agent 1 stopped");
     assert!(why.starts_with("update 1, epoch "), "{why}");
     assert!(
         why.contains("non-finite") || why.contains("not finite"),
         "{why}"
     );
-    assert!(pop.agent_stopped(0).is_none());
+    assert!(pop.agent_stopped(0).unwrap().is_none());
     assert!(
-        pop.agent_params(1).iter().all(|p| p.is_finite()),
+        pop.agent_params(1).unwrap().iter().all(|p| p.is_finite()),
         "agent 1 keeps its last finite parameters"
     );
     assert_eq!(
-        pop.agent_params(0),
+        pop.agent_params(0).unwrap(),
         alone.params(),
         "agent 0 is untouched by agent 1"
     );

@@ -98,10 +98,10 @@ fn a_diverging_update_leaves_the_trainer_as_it_was() {
         assert_eq!(t.env_steps_done(), 0);
         assert_eq!(t.episodes_done(), 0);
         assert_eq!(bits(t.params()), params);
-        assert_eq!(t.agent_adam(0), &before.adam);
-        assert_eq!(t.agent_adam(0).step, 0);
+        assert_eq!(t.agent_adam(0).unwrap(), &before.adam);
+        assert_eq!(t.agent_adam(0).unwrap().step, 0);
         assert_eq!(t.agent_metrics(), &[None]);
-        assert_eq!(t.agent_stopped(0), None);
+        assert_eq!(t.agent_stopped(0).unwrap(), None);
         // The envs on the engine too: the rollout's steps were put back.
         assert!(
             t.checkpoint().unwrap() == before,

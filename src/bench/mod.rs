@@ -11,10 +11,13 @@ pub mod learning;
 
 use crate::config::Checked;
 use crate::engine::kernels;
+use crate::engine::layout::{AgentParams, EnvParams};
 use crate::engine::recording::{Engine, Profile};
-use crate::engine::shaders::Kernel;
+use crate::engine::shaders::{Kernel, ShaderDims};
+use crate::error::DeviceFault;
 use crate::learn::model::{init_params, HostRng};
-use crate::learn::trainer::Trainer;
+use crate::learn::trainer::{check_fits, EngineBack, Trainer, UpdateTiming};
+use crate::{Error, Result};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -110,8 +113,8 @@ pub struct OneThread {
 }
 
 /// env_step and rollout rates of the CPU backend on one thread at N = `n`.
-pub fn measure_one_thread(o: &BenchOptions, n: u32) -> anyhow::Result<OneThread> {
-    let mut engine = crate::cpu::engine::CpuEngine::with_threads(1)?;
+pub fn measure_one_thread(o: &BenchOptions, n: u32) -> Result<OneThread> {
+    let mut engine = crate::cpu::engine::CpuEngine::with_threads(1).map_err(device)?;
     let (env, rollout) = kernel_rates(&mut engine, o, n)?;
     Ok(OneThread {
         env_steps_per_s: env,
@@ -119,32 +122,89 @@ pub fn measure_one_thread(o: &BenchOptions, n: u32) -> anyhow::Result<OneThread>
     })
 }
 
+/// An engine's failure as a device error, its message kept.
+fn device(e: anyhow::Error) -> Error {
+    Error::device(DeviceFault::Failed, format!("{e:#}"))
+}
+
+/// The env kernels' inputs at N = `n`: seeded random actions and initial
+/// parameters, the uniform and the agent, and the envs reset on `engine`.
+struct EnvInputs {
+    cfg: Checked,
+    d: ShaderDims,
+    p: EnvParams,
+    agents: [AgentParams; 1],
+    actions: Vec<u32>,
+    params: Vec<f32>,
+    envs: kernels::Envs,
+    /// Env steps of one rollout, N * T.
+    work: f64,
+}
+
+impl EnvInputs {
+    fn new(engine: &mut dyn Engine, o: &BenchOptions, sets: &[String]) -> Result<EnvInputs> {
+        let cfg = o.cfg.with_overrides(sets)?;
+        let n = cfg.train.num_envs;
+        let d = cfg.shader_dims();
+        let work = n as f64 * cfg.train.rollout_len as f64;
+        let mut rng = HostRng::new(7, 0xBE7C);
+        let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
+        let params = init_params(&d, cfg.agent.init, 1);
+        let bank =
+            crate::env::map_file::load(&cfg).map_err(|e| Error::checkpoint(format!("{e:#}")))?;
+        let mut p = cfg.env_params(n, n);
+        p.file_maps = bank.len() as u32 / d.map_words();
+        let agents = [cfg.agent_params()];
+        let envs = kernels::env_reset(engine, &d, &p, &agents, &bank).map_err(device)?;
+        Ok(EnvInputs {
+            cfg,
+            d,
+            p,
+            agents,
+            actions,
+            params,
+            envs,
+            work,
+        })
+    }
+
+    /// The env_step kernel's measured repetitions.
+    fn env_runs(&self, engine: &mut dyn Engine, o: &BenchOptions) -> Result<Vec<(Profile, f64)>> {
+        let (d, p, agents) = (&self.d, &self.p, &self.agents);
+        repeat(engine, o, |e| {
+            kernels::env_step(e, d, p, agents, &self.envs, &self.actions).map(|_| ())
+        })
+    }
+
+    /// The rollout kernel's measured repetitions and the last rollout.
+    fn rollout_runs(
+        &self,
+        engine: &mut dyn Engine,
+        o: &BenchOptions,
+    ) -> Result<(Vec<(Profile, f64)>, kernels::Rollout)> {
+        let (d, p, agents) = (&self.d, &self.p, &self.agents);
+        let mut last = None;
+        let runs = repeat(engine, o, |e| {
+            last = Some(kernels::rollout(e, d, p, agents, &self.params, &self.envs)?);
+            Ok(())
+        })?;
+        let last = last.ok_or_else(|| Error::input("bench needs at least one repetition"))?;
+        Ok((runs, last))
+    }
+}
+
 /// env_step and rollout kernel rates at N = `n`.
 fn kernel_rates(
     engine: &mut dyn Engine,
     o: &BenchOptions,
     n: u32,
-) -> anyhow::Result<(Option<Spread>, Option<Spread>)> {
-    let cfg = o.cfg.with_overrides(&[format!("train.num_envs={n}")])?;
-    let d = cfg.shader_dims();
-    let work = n as f64 * cfg.train.rollout_len as f64;
-    let mut rng = HostRng::new(7, 0xBE7C);
-    let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
-    let params = init_params(&d, cfg.agent.init, 1);
-    let bank = crate::env::map_file::load(&cfg)?;
-    let mut p = cfg.env_params(n, n);
-    p.file_maps = bank.len() as u32 / d.map_words();
-    let agents = [cfg.agent_params()];
-    let envs = kernels::env_reset(engine, &d, &p, &agents, &bank)?;
-    let env_runs = repeat(engine, o, |e| {
-        kernels::env_step(e, &d, &p, &agents, &envs, &actions).map(|_| ())
-    })?;
-    let rollout_runs = repeat(engine, o, |e| {
-        kernels::rollout(e, &d, &p, &agents, &params, &envs).map(|_| ())
-    })?;
+) -> Result<(Option<Spread>, Option<Spread>)> {
+    let inputs = EnvInputs::new(engine, o, &[format!("train.num_envs={n}")])?;
+    let env_runs = inputs.env_runs(engine, o)?;
+    let (rollout_runs, _) = inputs.rollout_runs(engine, o)?;
     Ok((
-        kernel_rate(&env_runs, &[Kernel::EnvStep], work),
-        kernel_rate(&rollout_runs, &[Kernel::Rollout], work),
+        kernel_rate(&env_runs, &[Kernel::EnvStep], inputs.work),
+        kernel_rate(&rollout_runs, &[Kernel::Rollout], inputs.work),
     ))
 }
 
@@ -153,12 +213,12 @@ fn repeat(
     engine: &mut dyn Engine,
     o: &BenchOptions,
     mut f: impl FnMut(&mut dyn Engine) -> anyhow::Result<()>,
-) -> anyhow::Result<Vec<(Profile, f64)>> {
+) -> Result<Vec<(Profile, f64)>> {
     let mut out = Vec::new();
     for rep in 0..o.warmup + o.reps {
         engine.set_profiling(true);
         let start = Instant::now();
-        f(engine)?;
+        f(engine).map_err(device)?;
         let wall = start.elapsed().as_secs_f64();
         let p = engine.take_profile();
         engine.set_profiling(false);
@@ -180,53 +240,73 @@ fn kernel_rate(runs: &[(Profile, f64)], kernels: &[Kernel], work: f64) -> Option
 }
 
 /// Every figure for N = `n` on `engine`, which the trainers of the whole
-/// updates take in turn and give back.
+/// updates take in turn and give back, as does a failure.
 pub fn measure(
     mut engine: Box<dyn Engine>,
     o: &BenchOptions,
     n: u32,
-) -> anyhow::Result<(Point, Box<dyn Engine>)> {
-    let cfg = o.cfg.with_overrides(&[
+) -> Result<(Point, Box<dyn Engine>), EngineBack> {
+    let (cfg, mut point) = match measure_kernels(&mut *engine, o, n) {
+        Ok(measured) => measured,
+        Err(error) => return Err(EngineBack { error, engine }),
+    };
+    if n > o.max_train_envs || check_fits(&cfg, &*engine).is_err() {
+        return Ok((point, engine));
+    }
+    // Whole updates, each loss on a fresh trainer, at the config's epochs
+    // and minibatches: what `train` runs with the same config.
+    let losses = ["train.algo=\"ppo\"", "train.algo=\"a2c\""]
+        .map(|set| cfg.with_overrides(&[set.to_string()]));
+    let [ppo, a2c] = match losses {
+        [Ok(ppo), Ok(a2c)] => [ppo, a2c],
+        [Err(error), _] | [_, Err(error)] => return Err(EngineBack { error, engine }),
+    };
+    let trainer = Trainer::new(ppo.clone(), engine)?;
+    let (ppo_figures, engine) = on_trainer(trainer, |t| ppo_updates(t, o, &ppo))?;
+    point.bytes_per_env = Some(ppo_figures.buffer_bytes as f64 / n as f64);
+    point.ppo_sps = Spread::of(ppo_figures.sps);
+    point.grad_samples_per_s = Spread::of(ppo_figures.grad);
+    point.ppo_split = median_split(ppo_figures.splits);
+    let trainer = Trainer::new(a2c, engine)?;
+    let (sps, engine) = on_trainer(trainer, |t| Ok(update_rates(t, o, false)?.0))?;
+    point.a2c_sps = Spread::of(sps);
+    let flops = Flops::of(&cfg.shader_dims());
+    point.rollout_gflops = point
+        .rollout_steps_per_s
+        .map(|s| s.median * flops.rollout_per_step / 1e9);
+    point.grad_gflops = point
+        .grad_samples_per_s
+        .map(|s| s.median * flops.grad_per_sample / 1e9);
+    Ok((point, engine))
+}
+
+/// The kernels' figures at N = `n` (env step, rollout, both GAE kernels)
+/// and the config measured.
+fn measure_kernels(engine: &mut dyn Engine, o: &BenchOptions, n: u32) -> Result<(Checked, Point)> {
+    let sets = [
         format!("train.num_envs={n}"),
         "train.updates=1000000".into(),
-    ])?;
-    let d = cfg.shader_dims();
-    let t = cfg.train.rollout_len;
-    let p = cfg.env_params(n, n);
-    let work = n as f64 * t as f64;
-    let mut rng = HostRng::new(7, 0xBE7C);
-    let actions: Vec<u32> = (0..work as usize).map(|_| rng.below(d.n_actions)).collect();
-    let params = init_params(&d, cfg.agent.init, 1);
-    let bank = crate::env::map_file::load(&cfg)?;
-    let mut p = p;
-    p.file_maps = bank.len() as u32 / d.map_words();
-    let agents = [cfg.agent_params()];
-    let envs = kernels::env_reset(&mut *engine, &d, &p, &agents, &bank)?;
-
-    let env_runs = repeat(&mut *engine, o, |e| {
-        kernels::env_step(e, &d, &p, &agents, &envs, &actions).map(|_| ())
-    })?;
-    let mut last = None;
-    let rollout_runs = repeat(&mut *engine, o, |e| {
-        last = Some(kernels::rollout(e, &d, &p, &agents, &params, &envs)?);
-        Ok(())
-    })?;
-    let r = last.expect("at least one rollout");
+    ];
+    let inputs = EnvInputs::new(engine, o, &sets)?;
+    let env_runs = inputs.env_runs(engine, o)?;
+    let (rollout_runs, r) = inputs.rollout_runs(engine, o)?;
+    let (d, agents) = (&inputs.d, &inputs.agents);
     let gp = crate::engine::layout::GaeParams {
         n_envs: n,
         envs_per_agent: n,
-        ..cfg.gae_params()
+        ..inputs.cfg.gae_params()
     };
-    let loop_runs = repeat(&mut *engine, o, |e| {
-        kernels::gae(e, &d, false, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
-    })?;
-    let scan_runs = repeat(&mut *engine, o, |e| {
-        kernels::gae(e, &d, true, &gp, &agents, &r.transitions, &r.last_value).map(|_| ())
-    })?;
-
-    let mut point = Point {
+    let gae_runs = |engine: &mut dyn Engine, scan: bool| {
+        repeat(engine, o, |e| {
+            kernels::gae(e, d, scan, &gp, agents, &r.transitions, &r.last_value).map(|_| ())
+        })
+    };
+    let loop_runs = gae_runs(engine, false)?;
+    let scan_runs = gae_runs(engine, true)?;
+    let work = inputs.work;
+    let point = Point {
         num_envs: n,
-        rollout_len: t,
+        rollout_len: inputs.cfg.train.rollout_len,
         env_steps_per_s: kernel_rate(&env_runs, &[Kernel::EnvStep], work),
         rollout_steps_per_s: kernel_rate(&rollout_runs, &[Kernel::Rollout], work),
         gae_loop_per_s: kernel_rate(&loop_runs, &[Kernel::GaeLoop], work),
@@ -240,68 +320,84 @@ pub fn measure(
         bytes_per_env: None,
         one_thread: None,
     };
-    if n > o.max_train_envs || crate::learn::trainer::check_fits(&cfg, &*engine).is_err() {
-        return Ok((point, engine));
-    }
+    Ok((inputs.cfg, point))
+}
 
-    // Whole updates, each loss on a fresh trainer, at the config's epochs
-    // and minibatches: what `train` runs with the same config.
-    let ppo = cfg.with_overrides(&["train.algo=\"ppo\"".into()])?;
-    let mut trainer = Trainer::new(ppo.clone(), engine)?;
-    let mut sps = Vec::new();
-    let mut grad = Vec::new();
-    let mut splits = Vec::new();
-    let learn = [Kernel::AdvStats, Kernel::Grad, Kernel::GradReduce];
-    for rep in 0..o.warmup + o.reps {
-        trainer.engine_mut().set_profiling(true);
-        let m = trainer.update()?;
-        let prof = trainer.engine_mut().take_profile();
-        trainer.engine_mut().set_profiling(false);
-        if rep < o.warmup {
-            continue;
-        }
-        let timing = trainer.last_timing();
-        sps.push(m.sps);
-        let samples = ppo.train.epochs as f64 * work;
-        if !prof.kernels.is_empty() {
-            let learn_s: f64 = learn.iter().map(|k| prof.seconds(*k)).sum();
-            grad.push(samples / learn_s);
-            splits.push(UpdateSplit {
-                total_s: timing.total_s,
-                rollout_s: prof.seconds(Kernel::Rollout),
-                advantage_s: prof.seconds(Kernel::GaeLoop)
-                    + prof.seconds(Kernel::GaeScan)
-                    + prof.seconds(Kernel::EvPartials),
-                learn_s,
-                engine_other_s: (timing.engine_s - prof.total()).max(0.0),
-                host_s: timing.total_s - timing.engine_s,
-            });
-        }
-    }
-    point.bytes_per_env = Some(trainer.buffer_bytes() as f64 / n as f64);
+/// Runs `f` on `trainer`, then hands its engine back (its buffers
+/// released) with what `f` measured, or with `f`'s error.
+fn on_trainer<T>(
+    mut trainer: Trainer,
+    f: impl FnOnce(&mut Trainer) -> Result<T>,
+) -> Result<(T, Box<dyn Engine>), EngineBack> {
+    let measured = f(&mut trainer);
     let engine = trainer.into_engine();
-    point.ppo_sps = Spread::of(sps);
-    point.grad_samples_per_s = Spread::of(grad);
-    point.ppo_split = median_split(splits);
+    match measured {
+        Ok(v) => Ok((v, engine)),
+        Err(error) => Err(EngineBack { error, engine }),
+    }
+}
 
-    let a2c = cfg.with_overrides(&["train.algo=\"a2c\"".into()])?;
-    let mut trainer = Trainer::new(a2c, engine)?;
-    let mut sps = Vec::new();
+/// What the `ppo` updates measured.
+struct PpoFigures {
+    sps: Vec<f64>,
+    grad: Vec<f64>,
+    splits: Vec<UpdateSplit>,
+    buffer_bytes: u64,
+}
+
+/// The `ppo` updates' rates and where their time went, from the kernel
+/// profiles (none without timestamps).
+fn ppo_updates(trainer: &mut Trainer, o: &BenchOptions, ppo: &Checked) -> Result<PpoFigures> {
+    let (sps, runs) = update_rates(trainer, o, true)?;
+    let learn = [Kernel::AdvStats, Kernel::Grad, Kernel::GradReduce];
+    let t = &ppo.train;
+    let samples = t.epochs as f64 * t.num_envs as f64 * t.rollout_len as f64;
+    let (mut grad, mut splits) = (Vec::new(), Vec::new());
+    for (prof, timing) in runs.iter().filter(|(p, _)| !p.kernels.is_empty()) {
+        let learn_s: f64 = learn.iter().map(|k| prof.seconds(*k)).sum();
+        grad.push(samples / learn_s);
+        splits.push(UpdateSplit {
+            total_s: timing.total_s,
+            rollout_s: prof.seconds(Kernel::Rollout),
+            advantage_s: prof.seconds(Kernel::GaeLoop)
+                + prof.seconds(Kernel::GaeScan)
+                + prof.seconds(Kernel::EvPartials),
+            learn_s,
+            engine_other_s: (timing.engine_s - prof.total()).max(0.0),
+            host_s: timing.total_s - timing.engine_s,
+        });
+    }
+    Ok(PpoFigures {
+        sps,
+        grad,
+        splits,
+        buffer_bytes: trainer.buffer_bytes(),
+    })
+}
+
+/// Warm-up + reps updates on `trainer`: the measured ones' SPS, timings
+/// and, when `profile`, kernel profiles (profiling costs a little time).
+#[allow(clippy::type_complexity)]
+fn update_rates(
+    trainer: &mut Trainer,
+    o: &BenchOptions,
+    profile: bool,
+) -> Result<(Vec<f64>, Vec<(Profile, UpdateTiming)>)> {
+    let (mut sps, mut runs) = (Vec::new(), Vec::new());
     for rep in 0..o.warmup + o.reps {
+        trainer.engine_mut().set_profiling(profile);
         let m = trainer.update()?;
+        let prof = match profile {
+            true => trainer.engine_mut().take_profile(),
+            false => Profile::default(),
+        };
+        trainer.engine_mut().set_profiling(false);
         if rep >= o.warmup {
             sps.push(m.sps);
+            runs.push((prof, trainer.last_timing()));
         }
     }
-    point.a2c_sps = Spread::of(sps);
-    let flops = Flops::of(&d);
-    point.rollout_gflops = point
-        .rollout_steps_per_s
-        .map(|s| s.median * flops.rollout_per_step / 1e9);
-    point.grad_gflops = point
-        .grad_samples_per_s
-        .map(|s| s.median * flops.grad_per_sample / 1e9);
-    Ok((point, trainer.into_engine()))
+    Ok((sps, runs))
 }
 
 /// The arithmetic the kernels do, counted from the network's shape: a
@@ -433,36 +529,34 @@ pub struct PopulationPoint {
 }
 
 /// Whole `ppo` updates of a population of `agents` agents with `envs_per_agent`
-/// envs each on `engine`, which the population's trainer takes and gives back.
+/// envs each on `engine`, which the population's trainer takes and gives
+/// back, as does a failure.
 pub fn measure_population(
     engine: Box<dyn Engine>,
     o: &BenchOptions,
     agents: u32,
     envs_per_agent: u32,
-) -> anyhow::Result<(PopulationPoint, Box<dyn Engine>)> {
+) -> Result<(PopulationPoint, Box<dyn Engine>), EngineBack> {
     let cfg = o.cfg.with_overrides(&[
         "train.algo=\"ppo\"".into(),
         format!("train.num_envs={}", agents * envs_per_agent),
         format!("population.agents={agents}"),
         "train.updates=1000000".into(),
-    ])?;
-    let mut trainer = Trainer::new(cfg, engine)?;
-    let (mut sps, mut secs) = (Vec::new(), Vec::new());
-    for rep in 0..o.warmup + o.reps {
-        let m = trainer.update()?;
-        if rep >= o.warmup {
-            sps.push(m.sps);
-            secs.push(trainer.last_timing().total_s);
-        }
-    }
+    ]);
+    let cfg = match cfg {
+        Ok(cfg) => cfg,
+        Err(error) => return Err(EngineBack { error, engine }),
+    };
+    let trainer = Trainer::new(cfg, engine)?;
+    let ((sps, runs), engine) = on_trainer(trainer, |t| update_rates(t, o, false))?;
     let point = PopulationPoint {
         agents,
         envs_per_agent,
         ppo_sps: Spread::of(sps),
-        update_s: Spread::of(secs),
+        update_s: Spread::of(runs.iter().map(|r| r.1.total_s).collect()),
         gain_vs_single_runs: None,
     };
-    Ok((point, trainer.into_engine()))
+    Ok((point, engine))
 }
 
 /// 1, 2, 4, ... up to `max` (and `max` itself when it is not a power of two).

@@ -9,6 +9,7 @@
 
 use crate::config::{Checked, Config};
 use crate::engine::layout::EnvState;
+use crate::engine::shaders::ShaderDims;
 use crate::error::{Classify, Context};
 use crate::learn::adam::Adam;
 use crate::learn::model::tensors;
@@ -166,30 +167,7 @@ impl Checkpoint {
         };
         let dims = config.shader_dims();
         let p = dims.agent_params() as usize;
-        let (mut params, mut m, mut v) = (vec![0.0; p], vec![0.0; p], vec![0.0; p]);
-        for t in tensors(&dims) {
-            let range = t.offset..t.offset + t.len();
-            for (name, dst) in [
-                (t.name.clone(), &mut params),
-                (format!("optim.exp_avg.{}", t.name), &mut m),
-                (format!("optim.exp_avg_sq.{}", t.name), &mut v),
-            ] {
-                let data = tensor(&st, &name, Dtype::F32, &t.shape)?;
-                dst[range.clone()].copy_from_slice(&bytemuck::pod_collect_to_vec::<u8, f32>(data));
-            }
-        }
-        for t in tensors(&dims) {
-            if let Some(i) = params[t.offset..t.offset + t.len()]
-                .iter()
-                .position(|p| !p.is_finite())
-            {
-                bail!(
-                    Checkpoint,
-                    "tensor '{}' holds a non-finite value at index {i}: the run had diverged",
-                    t.name
-                );
-            }
-        }
+        let [params, m, v] = network(&st, &dims)?;
         let n = config.train.num_envs as usize;
         let state = tensor(
             &st,
@@ -203,23 +181,7 @@ impl Checkpoint {
             Dtype::U32,
             &[n, 2, dims.map_words() as usize],
         )?;
-        let bank = match st.tensor("env.map_bank") {
-            Ok(t)
-                if t.dtype() == Dtype::U32
-                    && t.shape().len() == 2
-                    && t.shape()[1] == dims.map_words() as usize =>
-            {
-                bytemuck::pod_collect_to_vec(t.data())
-            }
-            Ok(_) => bail!(
-                Checkpoint,
-                "tensor 'env.map_bank' does not hold maps of this config's size"
-            ),
-            Err(_) if config.env.map == crate::config::MapKind::File => {
-                bail!(Checkpoint, "tensor 'env.map_bank' is missing: a map-file run's checkpoint carries its maps")
-            }
-            Err(_) => Vec::new(),
-        };
+        let bank = map_bank(&st, &config, &dims)?;
         let mut adam = Adam::new(
             p,
             config.train.adam_beta1,
@@ -282,4 +244,60 @@ fn tensor<'a>(st: &SafeTensors<'a>, name: &str, dtype: Dtype, shape: &[usize]) -
         );
     }
     Ok(t.data())
+}
+
+/// The parameters and Adam's two moments, each `[agent_params]`; finite
+/// parameters only.
+fn network(st: &SafeTensors, dims: &ShaderDims) -> Result<[Vec<f32>; 3]> {
+    let p = dims.agent_params() as usize;
+    let (mut params, mut m, mut v) = (vec![0.0; p], vec![0.0; p], vec![0.0; p]);
+    for t in tensors(dims) {
+        let range = t.offset..t.offset + t.len();
+        for (name, dst) in [
+            (t.name.clone(), &mut params),
+            (format!("optim.exp_avg.{}", t.name), &mut m),
+            (format!("optim.exp_avg_sq.{}", t.name), &mut v),
+        ] {
+            let data = tensor(st, &name, Dtype::F32, &t.shape)?;
+            dst[range.clone()].copy_from_slice(&bytemuck::pod_collect_to_vec::<u8, f32>(data));
+        }
+    }
+    for t in tensors(dims) {
+        if let Some(i) = params[t.offset..t.offset + t.len()]
+            .iter()
+            .position(|p| !p.is_finite())
+        {
+            bail!(
+                Checkpoint,
+                "tensor '{}' holds a non-finite value at index {i}: the run had diverged",
+                t.name
+            );
+        }
+    }
+    Ok([params, m, v])
+}
+
+/// The map file's maps a file-map run's checkpoint carries (none for other maps).
+fn map_bank(st: &SafeTensors, config: &Config, dims: &ShaderDims) -> Result<Vec<u32>> {
+    let bank = match st.tensor("env.map_bank") {
+        Ok(t)
+            if t.dtype() == Dtype::U32
+                && t.shape().len() == 2
+                && t.shape()[1] == dims.map_words() as usize =>
+        {
+            bytemuck::pod_collect_to_vec(t.data())
+        }
+        Ok(_) => bail!(
+            Checkpoint,
+            "tensor 'env.map_bank' does not hold maps of this config's size"
+        ),
+        Err(_) if config.env.map == crate::config::MapKind::File => {
+            bail!(
+                Checkpoint,
+                "tensor 'env.map_bank' is missing: a map-file run's checkpoint carries its maps"
+            )
+        }
+        Err(_) => Vec::new(),
+    };
+    Ok(bank)
 }

@@ -91,7 +91,7 @@ impl Population {
             } else {
                 RunDir::create(&path)?
             };
-            d.write_config(trainer.agent_config(k))?;
+            d.write_config(trainer.agent_config(k)?)?;
             logs.push(d.metrics_log(start_update)?);
             if trainer.config().run.tensorboard {
                 tb.push(TensorBoardLog::open(&path, start_update)?);
@@ -104,7 +104,7 @@ impl Population {
             last: vec![None; dirs.len()],
             // Agents that stopped before a resume were reported then.
             reported: (0..dirs.len())
-                .map(|k| trainer.agent_stopped(k).is_some())
+                .map(|k| stopped_why(trainer, k).is_some())
                 .collect(),
             dirs,
             logs,
@@ -129,7 +129,7 @@ impl Population {
                 }
                 self.last[k] = Some(m.clone());
             }
-            if let (Some(why), false) = (trainer.agent_stopped(k), self.reported[k]) {
+            if let (Some(why), false) = (stopped_why(trainer, k), self.reported[k]) {
                 self.reported[k] = true;
                 warnings.push(format!(
                     "warning: agent {k} stopped learning at {why}; the other agents go on"
@@ -147,7 +147,7 @@ impl Population {
     ) -> (PopulationInfo, Vec<AgentRow>) {
         let k_agents = self.dirs.len();
         let stopped = (0..k_agents)
-            .filter(|&k| trainer.agent_stopped(k).is_some())
+            .filter(|&k| stopped_why(trainer, k).is_some())
             .count();
         let info = PopulationInfo {
             agents: k_agents as u32,
@@ -155,11 +155,10 @@ impl Population {
             sweep: self.cfg.population.sweep.clone(),
             stopped: stopped as u32,
         };
-        let mut rows: Vec<AgentRow> = (0..k_agents)
-            .map(|k| {
-                let ac = trainer.agent_config(k);
+        let mut rows: Vec<AgentRow> = (trainer.agent_configs().enumerate())
+            .map(|(k, ac)| {
                 let m = &self.last[k];
-                let why = trainer.agent_stopped(k);
+                let why = stopped_why(trainer, k);
                 AgentRow {
                     rank: 0,
                     agent: k as u32,
@@ -196,8 +195,8 @@ impl Population {
         ck_update: Option<u32>,
     ) -> anyhow::Result<()> {
         for (k, d) in self.dirs.iter().enumerate() {
-            let ac = trainer.agent_config(k);
-            let why = trainer.agent_stopped(k);
+            let ac = trainer.agent_config(k)?;
+            let why = trainer.agent_stopped(k)?;
             let mut s = header.summary(
                 if why.is_some() {
                     Status::Stopped
@@ -222,9 +221,9 @@ impl Population {
     /// coloured by sweep combination, under the mean and a band.
     pub fn write_curve(&self, trainer: &Trainer) -> anyhow::Result<()> {
         let combos = self.cfg.combinations()?;
-        let groups: Vec<String> = (0..combos)
-            .map(|c| {
-                let v = sweep_values(&self.cfg, trainer.agent_config(c));
+        let groups: Vec<String> = (trainer.agent_configs().take(combos))
+            .map(|ac| {
+                let v = sweep_values(&self.cfg, ac);
                 v.iter()
                     .map(|(k, v)| format!("{k}={v}"))
                     .collect::<Vec<_>>()
@@ -242,8 +241,13 @@ impl Population {
         let title = format!(
             "{} agents x {}",
             self.dirs.len(),
-            curve_title(trainer.agent_config(0))
+            curve_title(trainer.agent_config(0)?)
         );
         population_curve_png(&self.root.join("curve.png"), &title, &agents, &groups)
     }
+}
+
+/// Why agent `k` of `trainer` stopped, if it did (`k` is one of its agents).
+fn stopped_why(trainer: &Trainer, k: usize) -> Option<&str> {
+    trainer.agent_stopped(k).ok().flatten()
 }
