@@ -6,7 +6,7 @@
 mod common;
 use common::*;
 use gridnav::bench::{measure, measure_population, BenchOptions};
-use gridnav::config::Config;
+use gridnav::config::Checked;
 use gridnav::engine::consts::{LOSS_A2C, LOSS_PPO};
 use gridnav::engine::kernels::{self, GradBatch};
 use gridnav::engine::layout::*;
@@ -16,7 +16,7 @@ use gridnav::env::evaluate::{run_episodes, EvalOptions};
 use gridnav::learn::model::init_params;
 use gridnav::learn::trainer::Trainer;
 
-fn small(extra: &[&str]) -> Config {
+fn small(extra: &[&str]) -> Checked {
     config_with(
         &[
             "env.width=8",
@@ -72,7 +72,7 @@ fn one_engine_trains_networks_of_different_sizes() {
         let engine = t.into_engine();
         let mut t = Trainer::new(small(&["agent.hidden=[3, 5]", "env.rays=0"]), engine).unwrap();
         let want = t.config().shader_dims().agent_params() as usize;
-        assert_eq!(t.agent_params(0).len(), want, "{name}");
+        assert_eq!(t.agent_params(0).unwrap().len(), want, "{name}");
         t.update().unwrap();
         let engine = t.into_engine();
         let mut t = Trainer::new(small(&["population.agents=2"]), engine).unwrap();

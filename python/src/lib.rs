@@ -4,7 +4,7 @@
 //! back as numpy arrays that own the Rust vectors (no copy).
 
 use errors::{py_anyhow, py_err};
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::cpu::engine::CpuEngine;
 use gridnav::device::{self, AdapterRequest};
 use gridnav::engine::recording::Engine;
@@ -67,7 +67,7 @@ pub(crate) fn resolve_config(
     config: Option<&str>,
     sections: Option<&Bound<'_, PyDict>>,
     set: Option<&Bound<'_, PyDict>>,
-) -> PyResult<Config> {
+) -> PyResult<Checked> {
     let text = match config {
         Some(path) => Some(
             std::fs::read_to_string(path)
@@ -93,7 +93,7 @@ pub(crate) fn resolve_config(
     if let Some(set) = set {
         sets.extend(set_overrides(set)?);
     }
-    Config::resolve(preset, text.as_deref(), &sets).map_err(py_anyhow(Error::Input))
+    Config::resolve(preset, text.as_deref(), &sets).map_err(py_err)
 }
 
 /// The engine `backend`, `adapter` (a name) and `adapter_index` (an index

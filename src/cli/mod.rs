@@ -9,7 +9,7 @@ pub mod ranks;
 pub mod train;
 
 use anyhow::Context;
-use gridnav::config::Config;
+use gridnav::config::{Checked, Config};
 use gridnav::device::{self, Opened};
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::Error;
@@ -62,7 +62,7 @@ pub struct ConfigArgs {
 
 impl ConfigArgs {
     /// Default, then preset, then file, then the `--set`s.
-    pub fn load(&self) -> anyhow::Result<Config> {
+    pub fn load(&self) -> anyhow::Result<Checked> {
         let text = match &self.config {
             Some(path) => Some(
                 std::fs::read_to_string(path)
@@ -113,14 +113,17 @@ pub struct CheckpointArgs {
 /// exit code (2 input, 1 failure, 130 interrupted; [`Error::exit_code`]).
 pub type Failure = Error;
 
-/// An untyped error as the caller's input (unless it wraps a typed one).
-pub fn input<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(|e| Error::from_anyhow(e, Error::Input))
+/// The caller's input (exit 2), whatever its class below.
+pub fn input<T, E: Into<Error>>(r: Result<T, E>) -> Result<T, Failure> {
+    r.map_err(|e| e.into().into_kind(Error::Input))
 }
 
-/// An untyped error as a failure while running (unless it wraps a typed one).
-pub fn run<T>(r: anyhow::Result<T>) -> Result<T, Failure> {
-    r.map_err(|e| Error::from_anyhow(e, Error::Failed))
+/// A failure while running (exit 1): a device error keeps its class.
+pub fn run<T, E: Into<Error>>(r: Result<T, E>) -> Result<T, Failure> {
+    r.map_err(|e| match e.into() {
+        d @ Error::Device { .. } => d,
+        e => e.into_kind(Error::Failed),
+    })
 }
 
 /// How results reach the user.

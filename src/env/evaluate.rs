@@ -3,7 +3,7 @@
 //! offset), runs `max_steps` steps through the same rollout kernel as
 //! training, and reports that one episode.
 
-use crate::config::Config;
+use crate::config::Checked;
 use crate::engine::bindings::{EnvResetBindings, RolloutBindings};
 use crate::engine::consts::ENV_THREADS;
 use crate::engine::env_buffers::{bank_words, EnvBuffers};
@@ -95,7 +95,7 @@ pub fn summarise(eps: &[Episode]) -> Summary {
 /// [`EVAL_BATCH`] envs; the first batch traces `opts.traced` of them.
 /// `progress(done, total)` is called after each batch.
 pub fn run_episodes(
-    cfg: &Config,
+    cfg: &Checked,
     params: &[f32],
     engine: &mut dyn Engine,
     opts: &EvalOptions,
@@ -156,7 +156,7 @@ struct EvalPlan {
 }
 
 impl EvalPlan {
-    fn new(cfg: &Config, params: &[f32], engine: &dyn Engine, opts: &EvalOptions) -> Result<Self> {
+    fn new(cfg: &Checked, params: &[f32], engine: &dyn Engine, opts: &EvalOptions) -> Result<Self> {
         let dims = ShaderDims {
             agents: 1,
             ..cfg.shader_dims()
@@ -286,7 +286,7 @@ impl Batch {
         s: &mut Scratch,
         plan: &EvalPlan,
         bufs: &EvalBuffers,
-        cfg: &Config,
+        cfg: &Checked,
         opts: &EvalOptions,
         b: u32,
         n: u32,

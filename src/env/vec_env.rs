@@ -21,7 +21,7 @@
 //! step is thrown away.
 
 use crate::bail;
-use crate::config::Config;
+use crate::config::Checked;
 use crate::cpu::env::Env;
 use crate::engine::bindings::{EnvResetBindings, EnvStepBindings};
 use crate::engine::consts::ENV_THREADS;
@@ -141,7 +141,7 @@ impl<E: Engine + ?Sized> VecEnv<E> {
     /// `num_envs` envs of `cfg`'s env section (its population and training
     /// settings do not apply) on `engine`, made for one agent's kernels.
     /// They start at the first [`VecEnv::reset`].
-    pub fn new(cfg: &Config, num_envs: u32, mut engine: Box<E>) -> Result<Self> {
+    pub fn new(cfg: &Checked, num_envs: u32, mut engine: Box<E>) -> Result<Self> {
         if num_envs == 0 {
             bail!(Input, "num_envs must be at least 1");
         }

@@ -33,7 +33,7 @@ pub use population::sweep_values;
 pub use summary::{RunSummary, Status, SCHEMA_VERSION};
 pub use trained::{held_out_maps, Trained, EVAL_SEED_OFFSET};
 
-use crate::config::{value_name, Config};
+use crate::config::{value_name, Checked};
 use crate::device::Opened;
 use crate::dist::Transport;
 use crate::error::{Error, Result};
@@ -49,10 +49,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// An error from a layer still on `anyhow`, as the caller's input (unless
-/// it wraps a typed error, whose class it keeps).
-fn input<T>(r: anyhow::Result<T>) -> Result<T> {
-    r.map_err(|e| Error::from_anyhow(e, Error::Input))
+/// The caller's input: whatever fails before a run starts (a layer still on
+/// `anyhow` included), as the CLI's exit code 2 has always meant.
+fn input<T, E: Into<Error>>(r: std::result::Result<T, E>) -> Result<T> {
+    r.map_err(|e| e.into().into_kind(Error::Input))
 }
 
 /// Anything that fails before a run's first update is the caller's input:
@@ -61,15 +61,19 @@ fn as_input<T>(r: Result<T>) -> Result<T> {
     r.map_err(|e| e.into_kind(Error::Input))
 }
 
-/// An error from a layer still on `anyhow`, as a failure of the run.
-fn failed<T>(r: anyhow::Result<T>) -> Result<T> {
-    r.map_err(|e| Error::from_anyhow(e, Error::Failed))
+/// A failure of the run: a device error keeps its class, anything else
+/// (a layer still on `anyhow` included) is [`Error::Failed`].
+fn failed<T, E: Into<Error>>(r: std::result::Result<T, E>) -> Result<T> {
+    r.map_err(|e| match e.into() {
+        d @ Error::Device { .. } => d,
+        e => e.into_kind(Error::Failed),
+    })
 }
 
 /// A run resolved and checked before any engine starts: its config, and
 /// where it starts from and writes to.
 pub struct Plan {
-    cfg: Config,
+    cfg: Checked,
     /// The run's name (default paths, `preset` in the summary).
     name: String,
     out: Option<PathBuf>,
@@ -82,9 +86,7 @@ impl Plan {
     /// A new run of `cfg`, named `name` (the preset or config file), into
     /// `out` (default `runs/<name>-<UTC timestamp>`). A bad config or map
     /// file is refused here, before any engine starts.
-    pub fn new(cfg: Config, name: &str, out: Option<PathBuf>) -> Result<Plan> {
-        input(cfg.validate())?;
-        input(cfg.agent_configs())?;
+    pub fn new(cfg: Checked, name: &str, out: Option<PathBuf>) -> Result<Plan> {
         let bank = crate::env::map_file::load(&cfg)?;
         Ok(Plan {
             cfg,
@@ -150,7 +152,7 @@ impl Plan {
     }
 
     /// The run's config.
-    pub fn config(&self) -> &Config {
+    pub fn config(&self) -> &Checked {
         &self.cfg
     }
 
@@ -357,7 +359,7 @@ impl Run {
         &self.dir.path
     }
 
-    pub fn config(&self) -> &Config {
+    pub fn config(&self) -> &Checked {
         self.trainer.config()
     }
 

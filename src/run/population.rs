@@ -7,7 +7,7 @@ use super::curve::{curve_points, curve_title};
 use super::summary::{AgentRow, PopulationInfo, Status};
 use super::Header;
 use crate::bail;
-use crate::config::Config;
+use crate::config::{Checked, Config};
 use crate::error::{Classify, Result};
 use crate::learn::checkpoint::Checkpoint;
 use crate::learn::trainer::Trainer;
@@ -19,7 +19,7 @@ use serde_json::{Map, Value};
 use std::path::PathBuf;
 
 /// A population's config and its agents' newest checkpoints of one update.
-pub fn checkpoints(dir: &RunDir) -> Result<(Config, Vec<(Checkpoint, PathBuf)>)> {
+pub fn checkpoints(dir: &RunDir) -> Result<(Checked, Vec<(Checkpoint, PathBuf)>)> {
     let path = dir.path.join("config.toml");
     let text = std::fs::read_to_string(&path)
         .or_checkpoint_with(|| format!("cannot read {}", path.display()))?;
@@ -73,7 +73,7 @@ pub fn sweep_values(cfg: &Config, agent: &Config) -> Map<String, Value> {
 
 /// The agents' directories, metrics files and last metrics during a run.
 pub(super) struct Population {
-    cfg: Config,
+    cfg: Checked,
     root: PathBuf,
     dirs: Vec<RunDir>,
     logs: Vec<MetricsLog>,
@@ -97,7 +97,7 @@ impl Population {
             } else {
                 RunDir::create(&path)?
             };
-            d.write_config(trainer.agent_config(k))?;
+            d.write_config(trainer.agent_config(k)?)?;
             logs.push(d.metrics_log(start_update)?);
             if trainer.config().run.tensorboard {
                 tb.push(TensorBoardLog::open(&path, start_update)?);
@@ -110,7 +110,7 @@ impl Population {
             last: vec![None; dirs.len()],
             // Agents that stopped before a resume were reported then.
             reported: (0..dirs.len())
-                .map(|k| trainer.agent_stopped(k).is_some())
+                .map(|k| stopped_why(trainer, k).is_some())
                 .collect(),
             dirs,
             logs,
@@ -135,7 +135,7 @@ impl Population {
                 }
                 self.last[k] = Some(m.clone());
             }
-            if let (Some(why), false) = (trainer.agent_stopped(k), self.reported[k]) {
+            if let (Some(why), false) = (stopped_why(trainer, k), self.reported[k]) {
                 self.reported[k] = true;
                 warnings.push(format!(
                     "warning: agent {k} stopped learning at {why}; the other agents go on"
@@ -153,7 +153,7 @@ impl Population {
     ) -> (PopulationInfo, Vec<AgentRow>) {
         let k_agents = self.dirs.len();
         let stopped = (0..k_agents)
-            .filter(|&k| trainer.agent_stopped(k).is_some())
+            .filter(|&k| stopped_why(trainer, k).is_some())
             .count();
         let info = PopulationInfo {
             agents: k_agents as u32,
@@ -161,11 +161,10 @@ impl Population {
             sweep: self.cfg.population.sweep.clone(),
             stopped: stopped as u32,
         };
-        let mut rows: Vec<AgentRow> = (0..k_agents)
-            .map(|k| {
-                let ac = trainer.agent_config(k);
+        let mut rows: Vec<AgentRow> = (trainer.agent_configs().enumerate())
+            .map(|(k, ac)| {
                 let m = &self.last[k];
-                let why = trainer.agent_stopped(k);
+                let why = stopped_why(trainer, k);
                 AgentRow {
                     rank: 0,
                     agent: k as u32,
@@ -202,8 +201,8 @@ impl Population {
         ck_update: Option<u32>,
     ) -> Result<()> {
         for (k, d) in self.dirs.iter().enumerate() {
-            let ac = trainer.agent_config(k);
-            let why = trainer.agent_stopped(k);
+            let ac = trainer.agent_config(k)?;
+            let why = trainer.agent_stopped(k)?;
             let mut s = header.summary(
                 if why.is_some() {
                     Status::Stopped
@@ -228,9 +227,9 @@ impl Population {
     /// coloured by sweep combination, under the mean and a band.
     pub fn write_curve(&self, trainer: &Trainer) -> Result<()> {
         let combos = self.cfg.combinations()?;
-        let groups: Vec<String> = (0..combos)
-            .map(|c| {
-                let v = sweep_values(&self.cfg, trainer.agent_config(c));
+        let groups: Vec<String> = (trainer.agent_configs().take(combos))
+            .map(|ac| {
+                let v = sweep_values(&self.cfg, ac);
                 v.iter()
                     .map(|(k, v)| format!("{k}={v}"))
                     .collect::<Vec<_>>()
@@ -248,7 +247,7 @@ impl Population {
         let title = format!(
             "{} agents x {}",
             self.dirs.len(),
-            curve_title(trainer.agent_config(0))
+            curve_title(trainer.agent_config(0)?)
         );
         Ok(population_curve_png(
             &self.root.join("curve.png"),
@@ -257,4 +256,9 @@ impl Population {
             &groups,
         )?)
     }
+}
+
+/// Why agent `k` of `trainer` stopped, if it did (`k` is one of its agents).
+fn stopped_why(trainer: &Trainer, k: usize) -> Option<&str> {
+    trainer.agent_stopped(k).ok().flatten()
 }
