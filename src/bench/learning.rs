@@ -372,7 +372,7 @@ pub fn write_png(path: &Path, title: &str, reports: &[Report]) -> anyhow::Result
                 .collect(),
         })
         .collect();
-    quartile_bands_png(path, title, &bands)
+    Ok(quartile_bands_png(path, title, &bands)?)
 }
 
 /// "1M", "2.5M", "500k": a budget as the table's header names it.

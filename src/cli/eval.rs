@@ -245,5 +245,5 @@ fn draw(
     }
     // About 200 frames whatever the episode length.
     let stride = (steps as u32).div_ceil(200).max(1);
-    render_gif(file, pictures, 0, stride)
+    Ok(render_gif(file, pictures, 0, stride)?)
 }

@@ -235,7 +235,7 @@ impl Checkpoint {
 
     /// Writes the checkpoint atomically: the old file stays whole if this fails.
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        crate::out::atomic::write_bytes(path, &self.to_bytes()?)
+        Ok(crate::out::atomic::write_bytes(path, &self.to_bytes()?)?)
     }
 
     /// Fails unless the checkpoint's network is the one `cfg` describes.

@@ -7,16 +7,15 @@
 //! a previous good plot used to be. The DejaVu Sans font is embedded so the
 //! output looks the same on every machine, including headless ones.
 //!
-//! `ensure_font`, `write_atomic` and `write_png_rgb` are shared with `render`.
+//! `ensure_font` and `write_png_rgb` are shared with `render`. Errors are
+//! [`Error::Failed`]: a plot is written while a run goes.
 
-use std::fs::{self, File};
-use std::io::{BufWriter, Write};
 use std::ops::Range;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 use std::sync::OnceLock;
 
-use anyhow::{anyhow, bail, Context, Result};
+use crate::error::{Context, Error, Result};
+use crate::out::atomic;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -64,7 +63,10 @@ pub(crate) fn ensure_font() -> Result<()> {
     if ok {
         Ok(())
     } else {
-        bail!("embedded DejaVuSans.ttf could not be parsed as a font")
+        crate::bail!(
+            Failed,
+            "embedded DejaVuSans.ttf could not be parsed as a font"
+        )
     }
 }
 
@@ -77,9 +79,9 @@ pub fn curve_png(path: &Path, title: &str, series: &[Series]) -> Result<()> {
     write_png_rgb(path, WIDTH, HEIGHT, &rgb)
 }
 
-/// plotters' errors borrow the backend, so they cannot travel inside anyhow.
-fn plot_err(e: impl std::fmt::Display) -> anyhow::Error {
-    anyhow!("plotting failed: {e}")
+/// plotters' errors borrow the backend, so only their message travels.
+fn plot_err(e: impl std::fmt::Display) -> Error {
+    Error::failed(format!("plotting failed: {e}"))
 }
 
 fn draw_curves(rgb: &mut [u8], title: &str, series: &[Series]) -> Result<()> {
@@ -212,103 +214,177 @@ fn draw_population(
         .titled(title, (FONT, 24).into_font().color(&BLACK))
         .map_err(plot_err)?;
     let (left, right) = body.split_horizontally(WIDTH / 2);
-    // Each agent's points against its own env steps. Long runs of few envs
-    // are noisy per update (the paper's one env: one episode each), so each
-    // agent's curve is its moving average, as the single-run plot's trend.
-    let raw: Vec<Vec<(f64, f64)>> = agents
-        .iter()
-        .map(|a| {
-            a.points
-                .iter()
-                .map(|p| (p.env_steps, p.mean_return))
-                .filter(|(x, y)| x.is_finite() && y.is_finite())
-                .collect()
-        })
-        .collect();
-    let window = raw.iter().map(Vec::len).max().unwrap_or(0) / 40;
-    let curves: Vec<Vec<(f64, f64)>> = raw
-        .iter()
-        .map(|pts| {
-            if window >= 2 {
-                moving_average(pts, window)
-            } else {
-                pts.clone()
-            }
-        })
-        .collect();
-    let all = mean_band(curves.iter());
-    let by_group: Vec<Band> = (0..groups.len().max(1))
-        .map(|g| {
-            mean_band(
-                curves
-                    .iter()
-                    .zip(agents)
-                    .filter(move |(_, a)| a.group == g)
-                    .map(|(c, _)| c),
-            )
-        })
-        .collect();
-    let xs = || curves.iter().flatten().map(|p| p.0);
-    let ys = || {
-        curves.iter().flatten().map(|p| p.1).chain(
-            all.iter()
-                .chain(by_group.iter().flatten())
-                .flat_map(|b| [b.1 - b.2, b.1 + b.2]),
-        )
-    };
-    let x_range = x_axis_range(xs());
-    let y_range = y_axis_range(ys());
-    let mut mean_label = format!("mean of {} agents, ± 1 std", agents.len());
-    if window >= 2 {
-        mean_label += &format!(" (each averaged over {window} updates)");
-    }
+    let pop = Population::new(agents, groups);
+    let ranges = (pop.x_range(), pop.y_range());
     // Without sweep groups the right panel ranks the agents instead.
     if groups.len() <= 1 {
-        draw_agent_levels(&right, &raw, window.max(1))?;
+        draw_agent_levels(&right, &pop.raw, pop.window.max(1))?;
     }
-    for (panel, area) in [(0, &left), (1, &right)] {
-        if panel == 1 && groups.len() <= 1 {
-            continue;
-        }
-        let empty = curves.iter().all(Vec::is_empty);
-        let mut chart = axes(area, &x_range, &y_range, "env steps per agent", empty)?;
-        if empty {
-            continue;
-        }
-        let bands: Vec<(RGBColor, String, &Band)> = if panel == 0 {
-            for (a, pts) in agents.iter().zip(&curves) {
-                let colour = SERIES_COLOURS[a.group % SERIES_COLOURS.len()];
-                chart
-                    .draw_series(LineSeries::new(
-                        pts.iter().copied(),
-                        colour.mix(0.35).stroke_width(1),
-                    ))
-                    .map_err(plot_err)?;
-            }
-            vec![(BLACK, mean_label.clone(), &all)]
-        } else {
-            by_group
-                .iter()
-                .enumerate()
-                .map(|(g, b)| {
-                    let label = groups.get(g).cloned().unwrap_or_else(|| mean_label.clone());
-                    (SERIES_COLOURS[g % SERIES_COLOURS.len()], label, b)
-                })
-                .collect()
-        };
-        for (colour, label, band) in bands {
-            if band.is_empty() {
-                continue;
-            }
-            let spread: Vec<(f64, f64, f64, f64)> = band
-                .iter()
-                .map(|b| (b.0, b.1 - b.2, b.1, b.1 + b.2))
-                .collect();
-            draw_band(&mut chart, &spread, colour, label)?;
-        }
-        draw_legend(&mut chart)?;
+    draw_population_panel(&left, &pop, &ranges, PopulationPanel::Agents)?;
+    if groups.len() > 1 {
+        draw_population_panel(&right, &pop, &ranges, PopulationPanel::Groups)?;
     }
     root.present().map_err(plot_err)
+}
+
+/// A population's curves as drawn, and their bands.
+struct Population<'a> {
+    agents: &'a [AgentCurve],
+    groups: &'a [String],
+    /// Each agent's finite (env steps, return) points.
+    raw: Vec<Vec<(f64, f64)>>,
+    /// The moving average's window; below 2, none.
+    window: usize,
+    /// Each agent's curve: `raw` averaged over `window`.
+    curves: Vec<Vec<(f64, f64)>>,
+    /// The band over all agents.
+    all: Band,
+    /// The band over each group's agents.
+    by_group: Vec<Band>,
+}
+
+impl<'a> Population<'a> {
+    fn new(agents: &'a [AgentCurve], groups: &'a [String]) -> Self {
+        // Each agent's points against its own env steps. Long runs of few envs
+        // are noisy per update (the paper's one env: one episode each), so each
+        // agent's curve is its moving average, as the single-run plot's trend.
+        let raw: Vec<Vec<(f64, f64)>> = agents
+            .iter()
+            .map(|a| {
+                a.points
+                    .iter()
+                    .map(|p| (p.env_steps, p.mean_return))
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .collect()
+            })
+            .collect();
+        let window = raw.iter().map(Vec::len).max().unwrap_or(0) / 40;
+        let curves: Vec<Vec<(f64, f64)>> = raw
+            .iter()
+            .map(|pts| {
+                if window >= 2 {
+                    moving_average(pts, window)
+                } else {
+                    pts.clone()
+                }
+            })
+            .collect();
+        let all = mean_band(curves.iter());
+        let by_group: Vec<Band> = (0..groups.len().max(1))
+            .map(|g| {
+                mean_band(
+                    curves
+                        .iter()
+                        .zip(agents)
+                        .filter(move |(_, a)| a.group == g)
+                        .map(|(c, _)| c),
+                )
+            })
+            .collect();
+        Population {
+            agents,
+            groups,
+            raw,
+            window,
+            curves,
+            all,
+            by_group,
+        }
+    }
+
+    fn x_range(&self) -> Range<f64> {
+        x_axis_range(self.curves.iter().flatten().map(|p| p.0))
+    }
+
+    /// Wide enough for the curves and every band's mean ± std.
+    fn y_range(&self) -> Range<f64> {
+        let bands = self.all.iter().chain(self.by_group.iter().flatten());
+        y_axis_range(
+            self.curves
+                .iter()
+                .flatten()
+                .map(|p| p.1)
+                .chain(bands.flat_map(|b| [b.1 - b.2, b.1 + b.2])),
+        )
+    }
+
+    fn is_empty(&self) -> bool {
+        self.curves.iter().all(Vec::is_empty)
+    }
+
+    fn mean_label(&self) -> String {
+        let mut label = format!("mean of {} agents, ± 1 std", self.agents.len());
+        if self.window >= 2 {
+            label += &format!(" (each averaged over {} updates)", self.window);
+        }
+        label
+    }
+
+    /// Every agent's curve, thin, in its group's colour.
+    fn draw_agents<'c, 'd: 'c>(&self, chart: &mut Chart<'c, 'd>) -> Result<()> {
+        for (a, pts) in self.agents.iter().zip(&self.curves) {
+            let colour = SERIES_COLOURS[a.group % SERIES_COLOURS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    pts.iter().copied(),
+                    colour.mix(0.35).stroke_width(1),
+                ))
+                .map_err(plot_err)?;
+        }
+        Ok(())
+    }
+
+    /// Each group's band in its colour, labelled with its sweep values.
+    fn group_bands(&self) -> Vec<(RGBColor, String, &Band)> {
+        self.by_group
+            .iter()
+            .enumerate()
+            .map(|(g, b)| {
+                let label = (self.groups.get(g).cloned()).unwrap_or_else(|| self.mean_label());
+                (SERIES_COLOURS[g % SERIES_COLOURS.len()], label, b)
+            })
+            .collect()
+    }
+}
+
+/// What a panel of the population plot shows.
+#[derive(Clone, Copy, PartialEq)]
+enum PopulationPanel {
+    /// Every agent's curve under the population's band.
+    Agents,
+    /// Each sweep group's band.
+    Groups,
+}
+
+fn draw_population_panel(
+    area: &Area<'_>,
+    pop: &Population<'_>,
+    (x_range, y_range): &(Range<f64>, Range<f64>),
+    panel: PopulationPanel,
+) -> Result<()> {
+    let empty = pop.is_empty();
+    let mut chart = axes(area, x_range, y_range, "env steps per agent", empty)?;
+    if empty {
+        return Ok(());
+    }
+    let bands = match panel {
+        PopulationPanel::Agents => {
+            pop.draw_agents(&mut chart)?;
+            vec![(BLACK, pop.mean_label(), &pop.all)]
+        }
+        PopulationPanel::Groups => pop.group_bands(),
+    };
+    for (colour, label, band) in bands {
+        if band.is_empty() {
+            continue;
+        }
+        let spread: Vec<(f64, f64, f64, f64)> = band
+            .iter()
+            .map(|b| (b.0, b.1 - b.2, b.1, b.1 + b.2))
+            .collect();
+        draw_band(&mut chart, &spread, colour, label)?;
+    }
+    draw_legend(&mut chart)
 }
 
 /// One configuration's curve over its seeds: at each x (env steps per
@@ -373,7 +449,6 @@ fn draw_quartile_bands(rgb: &mut [u8], title: &str, bands: &[QuartileBand]) -> R
 type Chart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-/// A panel's axes and grid, "no data yet" on them when `empty`.
 /// A shaded band from `low` to `high` and its `centre` line with a legend
 /// entry, from points `(x, low, centre, high)`: the population's mean ± std
 /// and the learning benchmark's quartiles alike.
@@ -403,6 +478,7 @@ fn draw_band<'a, 'b: 'a>(
     Ok(())
 }
 
+/// A panel's axes and grid, "no data yet" on them when `empty`.
 fn axes<'a, 'b>(
     area: &'a Area<'b>,
     x_range: &Range<f64>,
@@ -607,56 +683,23 @@ pub(crate) fn compact(v: f64, step: f64) -> String {
 
 /// Encodes an 8-bit RGB buffer as PNG at `path`, atomically.
 pub(crate) fn write_png_rgb(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
-    write_atomic(path, |w| {
+    atomic::replace(path, |w| {
         let mut enc = png::Encoder::new(w, width, height);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let mut writer = enc.write_header()?;
-        writer.write_image_data(rgb)?;
-        writer.finish()?;
-        Ok(())
+        let mut writer = enc.write_header().map_err(Error::failed)?;
+        writer.write_image_data(rgb).map_err(Error::failed)?;
+        writer.finish().map_err(Error::failed)
     })
-}
-
-/// Writes through a sibling temp file and renames it over `path`, so readers
-/// see either the old file or the complete new one, never a partial write.
-pub(crate) fn write_atomic(
-    path: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> Result<()>,
-) -> Result<()> {
-    let tmp = temp_sibling(path).with_context(|| format!("writing {}", path.display()))?;
-    let result = (|| -> Result<()> {
-        let mut out = BufWriter::new(File::create(&tmp)?);
-        write(&mut out)?;
-        out.flush()?;
-        out.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        fs::rename(&tmp, path)?;
-        Ok(())
-    })();
-    if result.is_err() {
-        // Best effort: the temp file may not even exist.
-        let _ = fs::remove_file(&tmp);
-    }
-    result.with_context(|| format!("writing {}", path.display()))
-}
-
-fn temp_sibling(path: &Path) -> Result<PathBuf> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path
-        .file_name()
-        .ok_or_else(|| anyhow!("path has no file name"))?
-        .to_string_lossy();
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let tmp_name = format!(".{name}.{}.{n}.tmp", std::process::id());
-    Ok(match path.parent() {
-        Some(dir) if !dir.as_os_str().is_empty() => dir.join(tmp_name),
-        _ => PathBuf::from(tmp_name),
-    })
+    .with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use std::fs::{self, File};
+    use std::path::PathBuf;
+    use std::sync::atomic::{AtomicU64, Ordering};
 
     fn temp_path(tag: &str) -> PathBuf {
         static N: AtomicU64 = AtomicU64::new(0);
@@ -852,25 +895,20 @@ pub(crate) mod tests {
     #[test]
     fn failed_write_leaves_no_temp_file() {
         // A directory where the file should go makes the final rename fail.
-        let path = temp_path("isdir");
+        let dir = temp_path("isdir-parent");
+        let path = dir.join("curve.png");
         fs::create_dir_all(path.join("occupied")).expect("mkdir");
-        assert!(curve_png(&path, "t", &[]).is_err());
-        let dir = path.parent().expect("parent");
-        let stem = path
-            .file_name()
-            .expect("name")
-            .to_string_lossy()
-            .into_owned();
-        let leftovers = fs::read_dir(dir)
+        let err = curve_png(&path, "t", &[]).expect_err("must fail");
+        assert!(matches!(err, Error::Failed(_)), "{err:?}");
+        assert!(err
+            .to_string()
+            .starts_with(&format!("writing {}: ", path.display())));
+        let left: Vec<_> = fs::read_dir(&dir)
             .expect("read dir")
-            .filter_map(|e| e.ok())
-            .filter(|e| {
-                let n = e.file_name().to_string_lossy().into_owned();
-                n.starts_with(&format!(".{stem}")) && n.ends_with(".tmp")
-            })
-            .count();
-        assert_eq!(leftovers, 0);
-        fs::remove_dir_all(&path).ok();
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        assert_eq!(left, ["curve.png"], "temp file left behind");
+        fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -6,14 +6,21 @@
 //! quantisation, and consecutive frames can be diffed cheaply to encode only
 //! what changed. plotters is used only to rasterise caption and legend text,
 //! whose anti-aliasing is mapped onto a few palette grey levels.
+//!
+//! A trace that does not fit its map, or a picture too large to draw, is
+//! the caller's [`Error::Input`]; drawing text and writing the file fail as
+//! [`Error::Failed`].
 
 use std::borrow::Cow;
+use std::io::Write;
 use std::path::Path;
 
-use anyhow::{anyhow, bail, ensure, Context, Result};
 use plotters::prelude::*;
 
-use crate::out::plot::{ensure_font, write_atomic, write_png_rgb};
+use crate::error::{Classify, Context, Error, Result};
+use crate::out::atomic;
+use crate::out::plot::{ensure_font, write_png_rgb};
+use crate::{bail, ensure};
 
 /// One episode on one map, cell coordinates with (0,0) the lower-left cell, +y up.
 pub struct EpisodeTrace {
@@ -83,30 +90,22 @@ const LAST_FRAME_DELAY_CS: u16 = 150;
 pub fn render_png(path: &Path, traces: &[EpisodeTrace], cell_px: u32) -> Result<(u32, u32)> {
     let scene =
         Scene::new(traces, cell_px).with_context(|| format!("rendering {}", path.display()))?;
-    let mut canvas = scene.background()?;
-    for (i, t) in traces.iter().enumerate() {
-        scene.draw_trail(&mut canvas, i, t, 0, t.path.len() - 1);
-        scene.draw_markers(&mut canvas, i, t, t.path.len() - 1);
-    }
+    let canvas = scene.last_picture()?;
     let rgb = canvas.to_rgb(&palette());
     write_png_rgb(path, canvas.w, canvas.h, &rgb)?;
     Ok((canvas.w, canvas.h))
 }
 
-/// Animated GIF, one frame every `stride` steps (the final step always gets
-/// a frame), looping forever. Returns (width, height, frames).
 /// The picture [`render_png`] writes, as `(width, height, rgb)` with rows
 /// top first and three bytes a pixel (for frames handed to Python).
 pub fn render_rgb(traces: &[EpisodeTrace], cell_px: u32) -> Result<(u32, u32, Vec<u8>)> {
     let scene = Scene::new(traces, cell_px)?;
-    let mut canvas = scene.background()?;
-    for (i, t) in traces.iter().enumerate() {
-        scene.draw_trail(&mut canvas, i, t, 0, t.path.len() - 1);
-        scene.draw_markers(&mut canvas, i, t, t.path.len() - 1);
-    }
+    let canvas = scene.last_picture()?;
     Ok((canvas.w, canvas.h, canvas.to_rgb(&palette())))
 }
 
+/// Animated GIF, one frame every `stride` steps (the final step always gets
+/// a frame), looping forever. Returns (width, height, frames).
 pub fn render_gif(
     path: &Path,
     traces: &[EpisodeTrace],
@@ -114,43 +113,23 @@ pub fn render_gif(
     stride: u32,
 ) -> Result<(u32, u32, u32)> {
     let ctx = || format!("rendering {}", path.display());
-    ensure!(stride >= 1, "{}: stride must be at least 1", path.display());
+    ensure!(
+        stride >= 1,
+        Input,
+        "{}: stride must be at least 1",
+        path.display()
+    );
     let scene = Scene::new(traces, cell_px).with_context(ctx)?;
-    let longest = traces.iter().map(|t| t.path.len() - 1).max().unwrap_or(0);
-    let frames = u32::try_from(longest.div_ceil(stride as usize) + 1)
-        .map_err(|_| anyhow!("too many frames"))
+    let frames = u32::try_from(scene.longest().div_ceil(stride as usize) + 1)
+        .ok()
+        .or_input("too many frames")
         .with_context(ctx)?;
-    let (w, h) = (scene.layout.width, scene.layout.height);
-    let mut trail = scene.background()?;
-    let pal = palette();
-    write_atomic(path, |out| {
-        let mut enc = gif::Encoder::new(out, w as u16, h as u16, &pal)?;
-        enc.set_repeat(gif::Repeat::Infinite)?;
-        let mut prev: Vec<u8> = Vec::new();
-        let mut drawn_to = 0usize;
-        for k in 0..frames {
-            let target_step = (k as usize * stride as usize).min(longest);
-            for (i, t) in traces.iter().enumerate() {
-                let last = t.path.len() - 1;
-                scene.draw_trail(&mut trail, i, t, drawn_to.min(last), target_step.min(last));
-            }
-            drawn_to = target_step;
-            let mut frame = trail.clone();
-            for (i, t) in traces.iter().enumerate() {
-                scene.draw_markers(&mut frame, i, t, target_step.min(t.path.len() - 1));
-            }
-            let delay = if k + 1 == frames {
-                LAST_FRAME_DELAY_CS
-            } else {
-                FRAME_DELAY_CS
-            };
-            write_frame(&mut enc, &frame, &prev, delay)?;
-            prev = frame.px;
-        }
-        enc.into_inner()?;
-        Ok(())
-    })?;
-    Ok((w, h, frames))
+    let trail = scene.background()?;
+    atomic::replace(path, |out| {
+        scene.write_gif(out, trail, stride as usize, frames)
+    })
+    .with_context(|| format!("writing {}", path.display()))?;
+    Ok((scene.layout.width, scene.layout.height, frames))
 }
 
 /// Terminal picture: top row is y = height-1; `#` obstacle, `.` free, `S`
@@ -159,7 +138,7 @@ pub fn render_gif(
 /// a one-line explanation instead of a grid.
 pub fn render_ascii(trace: &EpisodeTrace) -> String {
     if let Err(e) = validate(trace) {
-        return format!("<invalid episode trace: {e:#}>\n{}", trace.caption);
+        return format!("<invalid episode trace: {e}>\n{}", trace.caption);
     }
     let (w, h) = (trace.width as usize, trace.height as usize);
     let mut grid: Vec<Vec<u8>> = (0..h)
@@ -188,23 +167,26 @@ pub fn render_ascii(trace: &EpisodeTrace) -> String {
 fn validate(t: &EpisodeTrace) -> Result<()> {
     ensure!(
         t.width > 0 && t.height > 0,
+        Input,
         "map is {}x{}",
         t.width,
         t.height
     );
     let cells = (t.width as usize)
         .checked_mul(t.height as usize)
-        .ok_or_else(|| anyhow!("map {}x{} is too large", t.width, t.height))?;
+        .or_input(format!("map {}x{} is too large", t.width, t.height))?;
     ensure!(
         t.free.len() == cells,
+        Input,
         "free has {} cells, map {}x{} needs {cells}",
         t.free.len(),
         t.width,
         t.height
     );
-    ensure!(!t.path.is_empty(), "path is empty");
+    ensure!(!t.path.is_empty(), Input, "path is empty");
     ensure!(
         t.targets.len() == t.path.len(),
+        Input,
         "targets has {} entries but path has {}",
         t.targets.len(),
         t.path.len()
@@ -213,6 +195,7 @@ fn validate(t: &EpisodeTrace) -> Result<()> {
         |&(x, y): &(i32, i32)| x >= 0 && y >= 0 && (x as u32) < t.width && (y as u32) < t.height;
     if let Some(i) = t.path.iter().position(|p| !in_map(p)) {
         bail!(
+            Input,
             "path[{i}] = {:?} is outside the {}x{} map",
             t.path[i],
             t.width,
@@ -221,6 +204,7 @@ fn validate(t: &EpisodeTrace) -> Result<()> {
     }
     if let Some(i) = t.targets.iter().position(|p| !in_map(p)) {
         bail!(
+            Input,
             "targets[{i}] = {:?} is outside the {}x{} map",
             t.targets[i],
             t.width,
@@ -354,8 +338,8 @@ fn text_style(size: u32) -> TextStyle<'static> {
     (FONT, size).into_font().color(&BLACK)
 }
 
-fn plot_err(e: impl std::fmt::Display) -> anyhow::Error {
-    anyhow!("text rendering failed: {e}")
+fn plot_err(e: impl std::fmt::Display) -> Error {
+    Error::failed(format!("text rendering failed: {e}"))
 }
 
 fn text_width(text: &str, size: u32) -> Result<u32> {
@@ -443,6 +427,7 @@ impl Layout {
         let legend_y = u64::from(PAD) + rows * (slot_h + u64::from(PAD));
         ensure!(
             width <= MAX_SIDE_PX && legend_y <= MAX_SIDE_PX,
+            Input,
             "image would be {width}x{legend_y}+ px at {cell} px per cell; pass a smaller cell_px"
         );
         let height = legend_y as u32 + legend_rows(width as u32) * LEGEND_ROW_H + PAD / 2;
@@ -523,7 +508,7 @@ struct Scene<'a> {
 
 impl<'a> Scene<'a> {
     fn new(traces: &'a [EpisodeTrace], cell_px: u32) -> Result<Self> {
-        ensure!(!traces.is_empty(), "no episode traces to render");
+        ensure!(!traces.is_empty(), Input, "no episode traces to render");
         for (i, t) in traces.iter().enumerate() {
             validate(t).with_context(|| format!("episode trace {i}"))?;
         }
@@ -568,6 +553,72 @@ impl<'a> Scene<'a> {
         }
         self.draw_legend(&mut canvas)?;
         Ok(canvas)
+    }
+
+    /// Every episode's whole trail and its markers at its last step.
+    fn last_picture(&self) -> Result<Canvas> {
+        let mut canvas = self.background()?;
+        for (i, t) in self.traces.iter().enumerate() {
+            self.draw_trail(&mut canvas, i, t, 0, t.path.len() - 1);
+            self.draw_markers(&mut canvas, i, t, t.path.len() - 1);
+        }
+        Ok(canvas)
+    }
+
+    /// The last step of the longest episode.
+    fn longest(&self) -> usize {
+        self.traces
+            .iter()
+            .map(|t| t.path.len() - 1)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Encodes `frames` frames to `out`, one every `stride` steps and the
+    /// last at the longest episode's end, drawing onto `trail` (the
+    /// background at first) as the episodes go.
+    fn write_gif(
+        &self,
+        out: &mut dyn Write,
+        mut trail: Canvas,
+        stride: usize,
+        frames: u32,
+    ) -> Result<()> {
+        let (w, h) = (self.layout.width, self.layout.height);
+        let pal = palette();
+        let mut enc = gif::Encoder::new(out, w as u16, h as u16, &pal).map_err(Error::failed)?;
+        enc.set_repeat(gif::Repeat::Infinite)
+            .map_err(Error::failed)?;
+        let mut prev: Vec<u8> = Vec::new();
+        let mut drawn_to = 0usize;
+        for k in 0..frames {
+            let step = (k as usize * stride).min(self.longest());
+            let frame = self.frame_at(&mut trail, drawn_to, step);
+            drawn_to = step;
+            let delay = if k + 1 == frames {
+                LAST_FRAME_DELAY_CS
+            } else {
+                FRAME_DELAY_CS
+            };
+            write_frame(&mut enc, &frame, &prev, delay)?;
+            prev = frame.px;
+        }
+        enc.into_inner().map_err(Error::failed)?;
+        Ok(())
+    }
+
+    /// Draws the trails on from step `from` to step `step` and returns them
+    /// with each episode's markers at `step` (its last, once it is over).
+    fn frame_at(&self, trail: &mut Canvas, from: usize, step: usize) -> Canvas {
+        for (i, t) in self.traces.iter().enumerate() {
+            let last = t.path.len() - 1;
+            self.draw_trail(trail, i, t, from.min(last), step.min(last));
+        }
+        let mut frame = trail.clone();
+        for (i, t) in self.traces.iter().enumerate() {
+            self.draw_markers(&mut frame, i, t, step.min(t.path.len() - 1));
+        }
+        frame
     }
 
     fn draw_map(&self, canvas: &mut Canvas, i: usize, t: &EpisodeTrace) {
@@ -678,46 +729,24 @@ fn draw_swatch(canvas: &mut Canvas, s: Swatch, x: f64, mid: f64) {
 
 /// Encodes only the bounding box of pixels that changed since `prev`, with
 /// unchanged pixels inside it transparent, which keeps long GIFs small.
-fn write_frame<W: std::io::Write>(
+fn write_frame<W: Write>(
     enc: &mut gif::Encoder<W>,
     cur: &Canvas,
     prev: &[u8],
     delay: u16,
 ) -> Result<()> {
-    let full = gif::Frame {
-        width: cur.w as u16,
-        height: cur.h as u16,
-        buffer: Cow::Borrowed(&cur.px),
-        delay,
-        ..gif::Frame::default()
-    };
     if prev.len() != cur.px.len() {
-        enc.write_frame(&full)?;
-        return Ok(());
+        let full = gif::Frame {
+            width: cur.w as u16,
+            height: cur.h as u16,
+            buffer: Cow::Borrowed(&cur.px),
+            delay,
+            ..gif::Frame::default()
+        };
+        return enc.write_frame(&full).map_err(Error::failed);
     }
+    let (left, top, right, bottom) = changed_box(cur, prev);
     let w = cur.w as usize;
-    let changed = |y: usize| cur.px[y * w..(y + 1) * w] != prev[y * w..(y + 1) * w];
-    let rows: Vec<usize> = (0..cur.h as usize).filter(|&y| changed(y)).collect();
-    let (top, bottom) = match (rows.first(), rows.last()) {
-        (Some(&a), Some(&b)) => (a, b + 1),
-        _ => (0, 1),
-    };
-    let (mut left, mut right) = (w, 0);
-    for y in top..bottom {
-        let row = y * w;
-        if let Some(x) = (0..w).find(|&x| cur.px[row + x] != prev[row + x]) {
-            left = left.min(x);
-            right = right.max(
-                (x..w)
-                    .rfind(|&x| cur.px[row + x] != prev[row + x])
-                    .unwrap_or(x)
-                    + 1,
-            );
-        }
-    }
-    if left >= right {
-        (left, right) = (0, 1);
-    }
     let mut buf = Vec::with_capacity((right - left) * (bottom - top));
     for y in top..bottom {
         let row = y * w;
@@ -741,8 +770,36 @@ fn write_frame<W: std::io::Write>(
         delay,
         ..gif::Frame::default()
     };
-    enc.write_frame(&frame)?;
-    Ok(())
+    enc.write_frame(&frame).map_err(Error::failed)
+}
+
+/// (left, top, right, bottom), right and bottom exclusive, of the pixels of
+/// `cur` that differ from `prev`; one pixel at the top left when none does.
+fn changed_box(cur: &Canvas, prev: &[u8]) -> (usize, usize, usize, usize) {
+    let w = cur.w as usize;
+    let changed = |y: usize| cur.px[y * w..(y + 1) * w] != prev[y * w..(y + 1) * w];
+    let rows: Vec<usize> = (0..cur.h as usize).filter(|&y| changed(y)).collect();
+    let (top, bottom) = match (rows.first(), rows.last()) {
+        (Some(&a), Some(&b)) => (a, b + 1),
+        _ => (0, 1),
+    };
+    let (mut left, mut right) = (w, 0);
+    for y in top..bottom {
+        let row = y * w;
+        if let Some(x) = (0..w).find(|&x| cur.px[row + x] != prev[row + x]) {
+            left = left.min(x);
+            right = right.max(
+                (x..w)
+                    .rfind(|&x| cur.px[row + x] != prev[row + x])
+                    .unwrap_or(x)
+                    + 1,
+            );
+        }
+    }
+    if left >= right {
+        (left, right) = (0, 1);
+    }
+    (left, top, right, bottom)
 }
 
 #[cfg(test)]

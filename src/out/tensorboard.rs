@@ -21,9 +21,14 @@
 //! old run's later points and the resumed run's would both be shown at the
 //! same steps: TensorBoard only drops such points on a `SessionLog.START`
 //! event, and not in every loader.
+//!
+//! Errors: an earlier file of the run directory that cannot be read is an
+//! [`Error::Checkpoint`] (the run to resume is unreadable); creating,
+//! writing, rewriting or copying files is an [`Error::Failed`].
 
+use crate::error::{Classify, Context, Error, Result};
+use crate::out::atomic;
 use crate::out::metrics::Metrics;
-use anyhow::{bail, Context};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -48,7 +53,7 @@ pub struct TensorBoardLog {
 impl TensorBoardLog {
     /// Drops the events of updates after `keep_through` from the directory's
     /// earlier event files, then starts a new one.
-    pub fn open(dir: &Path, keep_through: u32) -> anyhow::Result<Self> {
+    pub fn open(dir: &Path, keep_through: u32) -> Result<Self> {
         for old in event_files(dir)? {
             truncate_after(&old, keep_through)?;
         }
@@ -57,12 +62,12 @@ impl TensorBoardLog {
             .write(true)
             .create_new(true)
             .open(&path)
-            .with_context(|| format!("cannot create {}", path.display()))?;
+            .or_failed(format_args!("cannot create {}", path.display()))?;
         let mut first = Vec::new();
         field_double(&mut first, 1, now());
         field_bytes(&mut first, 3, FILE_VERSION.as_bytes());
         file.write_all(&record(&first))
-            .with_context(|| format!("cannot write {}", path.display()))?;
+            .or_failed(format_args!("cannot write {}", path.display()))?;
         Ok(TensorBoardLog { file, path })
     }
 
@@ -73,8 +78,8 @@ impl TensorBoardLog {
 
     /// One event with every metric of the update that has a value. A single
     /// unbuffered write, so a crash keeps every update logged before it.
-    pub fn append(&mut self, m: &Metrics) -> anyhow::Result<()> {
-        let json = serde_json::to_value(m)?;
+    pub fn append(&mut self, m: &Metrics) -> Result<()> {
+        let json = serde_json::to_value(m).map_err(Error::failed)?;
         let mut summary = Vec::new();
         for name in Metrics::NAMES {
             if let Some(v) = json[name].as_f64() {
@@ -93,27 +98,30 @@ impl TensorBoardLog {
         self.file
             .write_all(&record(&event))
             .and_then(|_| self.file.flush())
-            .with_context(|| format!("cannot write {}", self.path.display()))
+            .or_failed(format_args!("cannot write {}", self.path.display()))
     }
 }
 
 /// Copies a run's event files into another run directory (a resume with
 /// `--out NEW` starts with the metrics so far).
-pub fn copy_events(from: &Path, to: &Path) -> anyhow::Result<()> {
+pub fn copy_events(from: &Path, to: &Path) -> Result<()> {
     for src in event_files(from)? {
         let dst = to.join(src.file_name().expect("a file in a directory"));
-        std::fs::copy(&src, &dst)
-            .with_context(|| format!("cannot copy {} to {}", src.display(), dst.display()))?;
+        std::fs::copy(&src, &dst).or_failed(format_args!(
+            "cannot copy {} to {}",
+            src.display(),
+            dst.display()
+        ))?;
     }
     Ok(())
 }
 
 /// The event files of a directory, in the order TensorBoard reads them (by name).
-pub fn event_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+pub fn event_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("cannot read {}", dir.display())),
+        Err(e) => return Err(e).or_checkpoint(format_args!("cannot read {}", dir.display())),
     };
     let mut files: Vec<PathBuf> = entries
         .flatten()
@@ -130,7 +138,7 @@ pub fn event_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// `events.out.tfevents.SECONDS.HOST.gridnav`, TensorFlow's pattern. A file
 /// of the same second gets `.2`, `.3`, ... so that the name order stays the
 /// order in which the sessions wrote.
-fn new_file_path(dir: &Path) -> anyhow::Result<PathBuf> {
+fn new_file_path(dir: &Path) -> Result<PathBuf> {
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
@@ -142,7 +150,11 @@ fn new_file_path(dir: &Path) -> anyhow::Result<PathBuf> {
         }
         path = dir.join(format!("{base}.{i:03}"));
     }
-    bail!("{} has too many event files of this second", dir.display())
+    crate::bail!(
+        Failed,
+        "{} has too many event files of this second",
+        dir.display()
+    )
 }
 
 /// The host name in file-name-safe characters.
@@ -177,8 +189,9 @@ fn now() -> f64 {
 /// Rewrites an events file without the events of updates after
 /// `keep_through` (an update's event is known by its `charts/update` value).
 /// A record cut short by a crash ends the file there.
-fn truncate_after(path: &Path, keep_through: u32) -> anyhow::Result<()> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+fn truncate_after(path: &Path, keep_through: u32) -> Result<()> {
+    let bytes =
+        std::fs::read(path).or_checkpoint(format_args!("cannot read {}", path.display()))?;
     let mut kept = Vec::with_capacity(bytes.len());
     let mut changed = false;
     let mut rest = &bytes[..];
@@ -197,20 +210,11 @@ fn truncate_after(path: &Path, keep_through: u32) -> anyhow::Result<()> {
     if !changed {
         return Ok(());
     }
-    // The temp name has no "tfevents" in it, so a TensorBoard watching the
-    // directory does not load it as a run's file.
-    let tmp = path.with_file_name(format!(".tensorboard-rewrite.tmp{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&kept)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("cannot rewrite {}", path.display()));
-    }
-    Ok(())
+    // The temp file's name has no "tfevents" in it (atomic's never holds the
+    // target's name), so a TensorBoard watching the directory does not load
+    // it as a run's file.
+    atomic::replace(path, |w| w.write_all(&kept).map_err(Error::failed))
+        .with_context(|| format!("cannot rewrite {}", path.display()))
 }
 
 /// One TFRecord: its data and its whole length, or `None` when the bytes do
@@ -332,37 +336,11 @@ fn record(data: &[u8]) -> Vec<u8> {
     out
 }
 
-/// TFRecord's checksum: CRC32C, rotated and offset so that a CRC of bytes
-/// holding CRCs stays well mixed.
+/// TFRecord's checksum: CRC32C (Castagnoli), rotated and offset so that a
+/// CRC of bytes holding CRCs stays well mixed.
 fn masked_crc32c(bytes: &[u8]) -> u32 {
-    let crc = crc32c(bytes);
+    let crc = crc32c::crc32c(bytes);
     crc.rotate_right(15).wrapping_add(0xa282_ead8)
-}
-
-/// CRC-32C (Castagnoli, reflected polynomial 0x82F63B78), byte at a time.
-fn crc32c(bytes: &[u8]) -> u32 {
-    const TABLE: [u32; 256] = {
-        let mut table = [0u32; 256];
-        let mut i = 0;
-        while i < 256 {
-            let mut c = i as u32;
-            let mut k = 0;
-            while k < 8 {
-                c = if c & 1 != 0 {
-                    0x82f6_3b78 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-                k += 1;
-            }
-            table[i] = c;
-            i += 1;
-        }
-        table
-    };
-    !bytes.iter().fold(!0u32, |c, &b| {
-        TABLE[((c ^ b as u32) & 0xff) as usize] ^ (c >> 8)
-    })
 }
 
 #[cfg(test)]
@@ -372,9 +350,9 @@ mod tests {
     #[test]
     fn crc32c_matches_the_standard_check_values() {
         // The CRC catalogue's check value, and RFC 3720's 32 zero bytes.
-        assert_eq!(crc32c(b"123456789"), 0xe306_9283);
-        assert_eq!(crc32c(&[0u8; 32]), 0x8a91_36aa);
-        assert_eq!(crc32c(&[0xffu8; 32]), 0x62a8_ab43);
+        assert_eq!(crc32c::crc32c(b"123456789"), 0xe306_9283);
+        assert_eq!(crc32c::crc32c(&[0u8; 32]), 0x8a91_36aa);
+        assert_eq!(crc32c::crc32c(&[0xffu8; 32]), 0x62a8_ab43);
     }
 
     #[test]

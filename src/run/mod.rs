@@ -312,7 +312,7 @@ impl Run {
         as_input(dir.write_config(&plan.cfg))?;
         let log = as_input(dir.metrics_log(start_update))?;
         let tb = plan.cfg.run.tensorboard;
-        let tb = input(
+        let tb = as_input(
             tb.then(|| TensorBoardLog::open(&dir.path, start_update))
                 .transpose(),
         )?;
@@ -455,7 +455,7 @@ impl Run {
         let m = failed(self.trainer.update())?;
         self.log.append(&m)?;
         if let Some(tb) = &mut self.tb {
-            failed(tb.append(&m))?;
+            tb.append(&m)?;
         }
         let mut warnings = match &mut self.pop {
             Some(p) => p.record(&self.trainer)?,
