@@ -970,6 +970,7 @@ mod tests {
             msg.contains("outside") && msg.contains(&*path.to_string_lossy()),
             "{msg}"
         );
+        assert!(matches!(err, Error::Input(_)), "{err:?}");
         let mut t = sample();
         t.free.pop();
         assert!(render_gif(&path, &[t], 8, 1).is_err());
@@ -989,6 +990,7 @@ mod tests {
             .join("a.gif");
         let err = render_gif(&path, &[sample()], 8, 1).expect_err("must fail");
         assert!(format!("{err:#}").contains("gridnav-no-such-dir-render"));
+        assert!(matches!(err, Error::Failed(_)), "{err:?}");
     }
 
     #[test]

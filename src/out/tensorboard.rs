@@ -12,7 +12,8 @@
 //! names of `metrics.jsonl`; metrics that are null are left out.
 //!
 //! The few protobuf fields are written by hand: the crates that do this pull
-//! in protobuf code generation and image codecs. The test `tests/tensorboard.rs`
+//! in protobuf code generation and image codecs; the checksums are the
+//! `crc32c` crate's. The test `tests/tensorboard.rs`
 //! reads the files back with TensorBoard's own reader.
 //!
 //! A resume opens a new file (TensorBoard merges the files of a directory in
