@@ -27,11 +27,7 @@ pub fn write_curve(dir: &RunDir, cfg: &Config) -> crate::Result<()> {
         label: "mean episode return".into(),
         points: curve_points(dir)?,
     }];
-    Ok(curve_png(
-        &dir.path.join("curve.png"),
-        &curve_title(cfg),
-        &series,
-    )?)
+    curve_png(&dir.path.join("curve.png"), &curve_title(cfg), &series)
 }
 
 /// A curve's title: loss, dynamics, envs, map and seed.

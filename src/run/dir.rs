@@ -65,10 +65,7 @@ impl RunDir {
     }
 
     pub fn write_config(&self, cfg: &Config) -> Result<()> {
-        Ok(crate::out::atomic::write_bytes(
-            &self.path.join("config.toml"),
-            cfg.to_toml().as_bytes(),
-        )?)
+        crate::out::atomic::write_bytes(&self.path.join("config.toml"), cfg.to_toml().as_bytes())
     }
 
     pub fn checkpoint_path(&self, update: u32) -> PathBuf {

@@ -250,11 +250,6 @@ impl Population {
             self.dirs.len(),
             curve_title(trainer.agent_config(0))
         );
-        Ok(population_curve_png(
-            &self.root.join("curve.png"),
-            &title,
-            &agents,
-            &groups,
-        )?)
+        population_curve_png(&self.root.join("curve.png"), &title, &agents, &groups)
     }
 }

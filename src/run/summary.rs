@@ -175,7 +175,7 @@ impl RunSummary {
     /// Writes `path` atomically (a crash leaves the old summary or the new one).
     pub fn write(&self, path: &Path) -> Result<()> {
         let text = serde_json::to_string_pretty(self).map_err(Error::failed)? + "\n";
-        Ok(crate::out::atomic::write_bytes(path, text.as_bytes())?)
+        crate::out::atomic::write_bytes(path, text.as_bytes())
     }
 
     /// The best agent of a population's summary: `"best agent: k (values), seed s, return r; ..."`.
