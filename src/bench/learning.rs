@@ -391,7 +391,7 @@ pub fn write_png(path: &Path, title: &str, reports: &[Report]) -> Result<()> {
                 .collect(),
         })
         .collect();
-    quartile_bands_png(path, title, &bands).map_err(Error::from)
+    quartile_bands_png(path, title, &bands)
 }
 
 /// "1M", "2.5M", "500k": a budget as the table's header names it.

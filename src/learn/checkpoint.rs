@@ -211,7 +211,7 @@ impl Checkpoint {
 
     /// Writes the checkpoint atomically: the old file stays whole if this fails.
     pub fn save(&self, path: &Path) -> Result<()> {
-        crate::out::atomic::write_bytes(path, &self.to_bytes()?).map_err(Error::from)
+        crate::out::atomic::write_bytes(path, &self.to_bytes()?)
     }
 
     /// Fails unless the checkpoint's network is the one `cfg` describes.
