@@ -4,6 +4,7 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
+use gridnav::engine::recording::Engine;
 use gridnav::learn::trainer::Trainer;
 
 fn small(sets: &[&str]) -> Config {
@@ -26,15 +27,35 @@ fn trainer(cfg: &Config, on_gpu: bool) -> Trainer {
     Trainer::new(cfg.clone(), if on_gpu { gpu() } else { cpu() }).unwrap()
 }
 
+/// One engine per backend, handed from run to run (`Trainer::into_engine`
+/// releases each run's buffers): on lavapipe a fresh engine recompiles every
+/// pipeline, which costs more than the small runs these tests make, and
+/// configs of the same sizes share the compiled ones.
+struct Engines([Option<Box<dyn Engine>>; 2]);
+
+impl Engines {
+    fn new() -> Self {
+        Engines([Some(cpu()), Some(gpu())])
+    }
+    fn trainer(&mut self, cfg: &Config, on_gpu: bool) -> Trainer {
+        let engine = self.0[on_gpu as usize].take().expect("engine handed back");
+        Trainer::new(cfg.clone(), engine).unwrap()
+    }
+    fn give_back(&mut self, t: Trainer, on_gpu: bool) {
+        self.0[on_gpu as usize] = Some(t.into_engine());
+    }
+}
+
 #[test]
 fn gpu_update_matches_cpu_backend() {
+    let mut engines = Engines::new();
     for (algo, dynamics) in [("ppo", "grid"), ("a2c", "grid"), ("ppo", "turtlebot")] {
         let cfg = small(&[
             &format!("train.algo=\"{algo}\""),
             "env.map=\"random\"",
             &format!("env.dynamics=\"{dynamics}\""),
         ]);
-        let (mut g, mut c) = (trainer(&cfg, true), trainer(&cfg, false));
+        let (mut g, mut c) = (engines.trainer(&cfg, true), trainer(&cfg, false));
         assert_close("initial parameters", g.params(), c.params(), 0.0);
         let (mg, mc) = (g.update().unwrap(), c.update().unwrap());
         assert_close(
@@ -56,15 +77,19 @@ fn gpu_update_matches_cpu_backend() {
             .map(|(a, b)| (a - b).abs())
             .sum();
         assert!(moved > 1e-3, "{algo}: parameters did not move");
+        engines.give_back(g, true);
     }
 }
 
 #[test]
 fn one_seed_gives_bit_identical_runs() {
+    let mut engines = Engines::new();
     for on_gpu in [false, true] {
         let cfg = small(&["env.map=\"random\"", "env.max_steps=40"]);
-        let run = || {
-            let mut t = trainer(&cfg, on_gpu);
+        // The second run takes the engine the first gave back: whatever the
+        // first left on it must not reach the second.
+        let mut run = || {
+            let mut t = engines.trainer(&cfg, on_gpu);
             let metrics: Vec<_> = (0..3)
                 .map(|_| {
                     let mut m = t.update().unwrap();
@@ -72,7 +97,9 @@ fn one_seed_gives_bit_identical_runs() {
                     m
                 })
                 .collect();
-            (metrics, t.params().to_vec())
+            let params = t.params().to_vec();
+            engines.give_back(t, on_gpu);
+            (metrics, params)
         };
         let (a, b) = (run(), run());
         assert_eq!(a.0, b.0, "metrics differ (gpu = {on_gpu})");
@@ -87,6 +114,9 @@ fn one_seed_gives_bit_identical_runs() {
 
 #[test]
 fn odd_sizes_train_on_both_backends() {
+    // One GPU engine: the three configs have the same kernel sizes, so it
+    // compiles them once.
+    let mut engines = Engines::new();
     for sets in [
         &[
             "train.num_envs=1",
@@ -105,15 +135,25 @@ fn odd_sizes_train_on_both_backends() {
         ][..],
     ] {
         let cfg = small(sets);
-        let (mut g, mut c) = (trainer(&cfg, true), trainer(&cfg, false));
+        let (mut g, mut c) = (engines.trainer(&cfg, true), trainer(&cfg, false));
         for _ in 0..2 {
             let (mg, mc) = (g.update().unwrap(), c.update().unwrap());
             assert_eq!(mg.env_steps, mc.env_steps);
             assert!(mg.actor_loss.is_finite() && mg.critic_loss.is_finite());
         }
         assert_close(&format!("{sets:?}"), g.params(), c.params(), 1e-4);
+        engines.give_back(g, true);
     }
 }
+
+/// Updates of the learning tests. The first episodes end in update 4 (the
+/// envs start spread over 200-step episodes), so the early mean is updates
+/// 4-6 and the late one 8-10. On the CPU backend, seed 1, grid dynamics go
+/// from about 74 to 292 by update 10 and turtlebot from 52 to 152: far past
+/// the 20 the assertion asks for, and most of what 40 updates reach (about
+/// 515 and 205), so the 30 updates after the 10th, each 1.7 s on lavapipe,
+/// proved nothing more.
+const LEARN_UPDATES: u32 = 10;
 
 fn learns(on_gpu: bool, dynamics: &str) {
     // The small config: N = 256, T = 64, 8x8 open map (8-8 networks, config_with's).
@@ -125,19 +165,22 @@ fn learns(on_gpu: bool, dynamics: &str) {
             "env.max_steps=200",
             "train.num_envs=256",
             "train.rollout_len=64",
-            "train.updates=40",
         ],
-        &[&format!("env.dynamics=\"{dynamics}\"")],
+        &[
+            &format!("env.dynamics=\"{dynamics}\""),
+            &format!("train.updates={LEARN_UPDATES}"),
+        ],
     );
     let mut t = trainer(&cfg, on_gpu);
-    let returns: Vec<f64> = (0..40)
+    let returns: Vec<f64> = (0..LEARN_UPDATES)
         .filter_map(|_| t.update().unwrap().mean_return)
         .collect();
+    assert!(returns.len() >= 6, "{returns:?}");
     let early = returns[..3].iter().sum::<f64>() / 3.0;
     let late = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
     assert!(
         late > early + 20.0,
-        "gpu = {on_gpu}, {dynamics}: mean return went from {early:.1} to {late:.1} in 40 updates"
+        "gpu = {on_gpu}, {dynamics}: mean return went from {early:.1} to {late:.1} in {LEARN_UPDATES} updates"
     );
 }
 
@@ -191,6 +234,10 @@ fn a_run_restored_from_checkpoint_bytes_continues_bit_for_bit() {
 fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
     use gridnav::env::evaluate::{run_episodes, EvalOptions};
     let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
+    // One engine per backend for every run and evaluation: the generators
+    // other than the maze build the same kernels, so lavapipe compiles 4
+    // sets of pipelines rather than 20.
+    let mut engines = Engines::new();
     for dynamics in ["grid", "turtlebot"] {
         for map in ["open", "random", "rooms", "maze", "file"] {
             let cfg = config_with(
@@ -210,7 +257,7 @@ fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
             );
             let mut outcomes = Vec::new();
             for on_gpu in [false, true] {
-                let mut t = trainer(&cfg, on_gpu);
+                let mut t = engines.trainer(&cfg, on_gpu);
                 for _ in 0..2 {
                     let m = t.update().unwrap();
                     assert!(m.actor_loss.is_finite() && m.critic_loss.is_finite());
@@ -222,15 +269,18 @@ fn every_dynamics_and_generator_trains_and_evaluates_on_both_backends() {
                     traced: 1,
                     bank: None,
                 };
-                let mut engine = if on_gpu { gpu() } else { cpu() };
+                let (params, done) = (t.params().to_vec(), t.updates_done());
+                // Evaluation on the engine the run gave back, buffers released.
+                let mut engine = t.into_engine();
                 let (eps, traces) =
-                    run_episodes(&cfg, t.params(), &mut *engine, &opts, |_, _| {}).unwrap();
+                    run_episodes(&cfg, &params, &mut *engine, &opts, |_, _| {}).unwrap();
                 assert_eq!(
                     (eps.len(), traces[0].path.len()),
                     (3, 40),
                     "{dynamics} {map}"
                 );
-                outcomes.push(t.updates_done());
+                engines.0[on_gpu as usize] = Some(engine);
+                outcomes.push(done);
             }
             assert_eq!(outcomes, [2, 2]);
         }
