@@ -5,6 +5,7 @@
 mod common;
 use common::*;
 use gridnav::config::Config;
+use gridnav::engine::recording::Engine;
 use gridnav::learn::checkpoint::Checkpoint;
 use gridnav::learn::trainer::Trainer;
 use gridnav::out::metrics::Metrics;
@@ -38,22 +39,37 @@ fn no_clock(m: &Metrics) -> Metrics {
     }
 }
 
-/// Runs the population and every agent's own single run for the config's
-/// updates; each agent's metrics, parameters, Adam state and envs must match
-/// its single run exactly.
-fn check_agents_match_single_runs(pop_cfg: &Config, on_gpu: bool) {
-    let mut pop = trainer(pop_cfg, on_gpu);
+/// Runs the population for the config's updates, then every agent's own
+/// single run, one after another on the engine the population gave back
+/// (`Trainer::into_engine` releases a run's buffers; on lavapipe a fresh
+/// engine per run would compile every pipeline again, and the single runs
+/// all have the same sizes). Each agent's metrics after every update, its
+/// parameters, Adam state and envs must match its single run exactly.
+fn check_agents_match_single_runs(
+    pop_cfg: &Config,
+    engine: Box<dyn Engine>,
+    on_gpu: bool,
+) -> Box<dyn Engine> {
+    let mut pop = Trainer::new(pop_cfg.clone(), engine).unwrap();
     let k_agents = pop.agent_count();
-    let mut singles: Vec<Trainer> = (0..k_agents)
-        .map(|k| trainer(pop.agent_config(k), on_gpu))
-        .collect();
-    for u in 0..pop_cfg.train.updates {
+    let mut per_update = Vec::new();
+    for _ in 0..pop_cfg.train.updates {
         pop.update().unwrap();
-        for (k, single) in singles.iter_mut().enumerate() {
+        per_update.push(pop.agent_metrics().to_vec());
+    }
+    let cks = pop.agent_checkpoints().unwrap();
+    let params: Vec<Vec<f32>> = (0..k_agents)
+        .map(|k| pop.agent_params(k).to_vec())
+        .collect();
+    let configs: Vec<Config> = (0..k_agents).map(|k| pop.agent_config(k).clone()).collect();
+    // The agents really differ from one another.
+    assert_ne!(params[0], params[1]);
+    let mut engine = pop.into_engine();
+    for (k, cfg) in configs.into_iter().enumerate() {
+        let mut single = Trainer::new(cfg, engine).unwrap();
+        for (u, metrics) in per_update.iter().enumerate() {
             let m = single.update().unwrap();
-            let got = pop.agent_metrics()[k]
-                .as_ref()
-                .expect("agent still learning");
+            let got = metrics[k].as_ref().expect("agent still learning");
             assert_eq!(
                 no_clock(got),
                 no_clock(&m),
@@ -61,11 +77,8 @@ fn check_agents_match_single_runs(pop_cfg: &Config, on_gpu: bool) {
                 u + 1
             );
         }
-    }
-    let cks = pop.agent_checkpoints().unwrap();
-    for (k, single) in singles.iter_mut().enumerate() {
         assert_eq!(
-            pop.agent_params(k),
+            &params[k][..],
             single.params(),
             "gpu {on_gpu}: agent {k} parameters"
         );
@@ -74,9 +87,9 @@ fn check_agents_match_single_runs(pop_cfg: &Config, on_gpu: bool) {
             cks[k], want,
             "gpu {on_gpu}: agent {k} checkpoint (Adam, envs, counters)"
         );
+        engine = single.into_engine();
     }
-    // The agents really differ from one another.
-    assert_ne!(pop.agent_params(0), pop.agent_params(1));
+    engine
 }
 
 #[test]
@@ -98,12 +111,17 @@ fn population_agents_are_bit_identical_to_their_single_runs() {
         "train.num_envs=3",
         "population.sweep=[\"env.goal=5,10,20\"]",
     ]);
-    // Two agents of 64-64 networks: 78 KB of parameters, read from storage, not a uniform.
+    // Two agents of 64-64 networks: 78 KB of parameters, read from storage,
+    // not a uniform. Two updates: the second rollout and gradient read the
+    // parameters the first update's Adam step wrote back to storage (a third
+    // proves nothing more, and costs lavapipe 2 s for the population and as
+    // much again for the single runs).
     let big = config(&[
         "agent.hidden=[64, 64]",
         "population.agents=2",
         "train.num_envs=10",
         "train.minibatches=5",
+        "train.updates=2",
         "population.sweep=[\"train.clip_coef=0.1,0.3\"]",
     ]);
     assert!(!big.shader_dims().params_in_uniform());
@@ -118,26 +136,35 @@ fn population_agents_are_bit_identical_to_their_single_runs() {
         "train.updates=1",
     ]);
     for on_gpu in [false, true] {
+        // One engine for every run of this backend.
         let mut pop = trainer(&many, on_gpu);
         pop.update().unwrap();
-        for k in [0, 1023] {
-            let mut single = trainer(pop.agent_config(k), on_gpu);
+        let picked: Vec<(usize, Config, Option<Metrics>, Vec<f32>)> = [0, 1023]
+            .into_iter()
+            .map(|k| {
+                (
+                    k,
+                    pop.agent_config(k).clone(),
+                    pop.agent_metrics()[k].clone(),
+                    pop.agent_params(k).to_vec(),
+                )
+            })
+            .collect();
+        let mut engine = pop.into_engine();
+        for (k, cfg, metrics, params) in picked {
+            let mut single = Trainer::new(cfg, engine).unwrap();
             let m = single.update().unwrap();
+            assert_eq!(no_clock(metrics.as_ref().unwrap()), no_clock(&m));
             assert_eq!(
-                no_clock(pop.agent_metrics()[k].as_ref().unwrap()),
-                no_clock(&m)
-            );
-            assert_eq!(
-                pop.agent_params(k),
+                &params[..],
                 single.params(),
                 "gpu {on_gpu}: agent {k} of 1024"
             );
+            engine = single.into_engine();
         }
-    }
-    for on_gpu in [false, true] {
-        check_agents_match_single_runs(&ppo, on_gpu);
-        check_agents_match_single_runs(&a2c, on_gpu);
-        check_agents_match_single_runs(&big, on_gpu);
+        for cfg in [&ppo, &a2c, &big] {
+            engine = check_agents_match_single_runs(cfg, engine, on_gpu);
+        }
     }
 }
 
