@@ -3,7 +3,9 @@
 mod common;
 use common::bin::*;
 
-const SMALL: [&str; 8] = [
+/// Small runs, with the paper's 8-8 networks: these tests are about the
+/// output, and the default's 32-32 cost lavapipe about 4x per update.
+const SMALL: [&str; 10] = [
     "--set",
     "train.num_envs=64",
     "--set",
@@ -12,6 +14,8 @@ const SMALL: [&str; 8] = [
     "env.width=8",
     "--set",
     "env.height=8",
+    "--set",
+    "agent.hidden=[8, 8]",
 ];
 
 #[test]
@@ -311,6 +315,10 @@ fn bench_json_has_every_figure_for_both_engines() {
         "env.width=8",
         "--set",
         "env.height=8",
+        // 8-8 networks: the population figures do not depend on the
+        // network, and the default's 32-32 cost lavapipe 4x as long here.
+        "--set",
+        "agent.hidden=[8,8]",
     ]);
     let v = stdout_json(&o);
     assert_eq!(v["envs_per_agent"], 8);
