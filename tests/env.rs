@@ -7,6 +7,7 @@ use gridnav::config::{Config, MapKind};
 use gridnav::engine::consts::FLAG_TRUNCATED;
 use gridnav::engine::kernels::{self, Envs};
 use gridnav::engine::layout::*;
+use gridnav::engine::recording::Engine;
 use gridnav::engine::shaders::ShaderDims;
 
 fn config(w: u32, h: u32, rays: u32, ray_range: u32, max_steps: u32, t: u32) -> Config {
@@ -349,6 +350,10 @@ fn random_actions(n: usize, seed: u64) -> Vec<u32> {
 
 #[test]
 fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
+    // One GPU engine for every size below (and the parts after the loop):
+    // it keeps each size's pipelines apart, and a fresh lavapipe device per
+    // size costs more than most of these runs.
+    let mut g = gpu();
     for (w, h, rays, n, density) in [
         (16, 16, 8, 67, 0.25),
         (64, 64, 16, 5, 0.35),
@@ -359,7 +364,6 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
         cfg.env.density = density;
         let d = cfg.shader_dims();
         let p = cfg.env_params(n, n);
-        let mut g = gpu();
         let mut c = cpu();
         let start_c = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
         let start_g = kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap();
@@ -378,9 +382,9 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
             "episodes ended"
         );
     }
-    gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins();
-    gpu_turtlebot_is_bit_exact_with_cpu_twin();
-    gpu_file_maps_are_bit_exact_with_cpu_twin();
+    gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins(&mut *g);
+    gpu_turtlebot_is_bit_exact_with_cpu_twin(&mut *g);
+    gpu_file_maps_are_bit_exact_with_cpu_twin(&mut *g);
 }
 
 /// The free cells of env `e` as a grid, free[y][x].
@@ -489,7 +493,7 @@ fn mazes_are_perfect_on_their_lattice() {
 }
 
 /// Part of the bit-exact test below: turtlebot dynamics on every generator.
-fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
+fn gpu_turtlebot_is_bit_exact_with_cpu_twin(g: &mut dyn Engine) {
     for map in ["open", "random", "rooms", "maze"] {
         for (w, h, n) in [(16, 16, 67), (9, 13, 33), (64, 64, 5)] {
             let cfg = config(w, h, 8, 3, 23, 101)
@@ -501,10 +505,10 @@ fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
                 .unwrap();
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
-            let (mut g, mut c) = (gpu(), cpu());
+            let mut c = cpu();
             let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
             assert_eq!(
-                kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap(),
+                kernels::env_reset(g, &d, &p, &[cfg.agent_params()], &[]).unwrap(),
                 start
             );
             let actions: Vec<u32> = random_actions(101 * n as usize, w as u64 + 3)
@@ -513,8 +517,7 @@ fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
                 .collect();
             let oc = kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start, &actions)
                 .unwrap();
-            let og = kernels::env_step(&mut *g, &d, &p, &[cfg.agent_params()], &start, &actions)
-                .unwrap();
+            let og = kernels::env_step(g, &d, &p, &[cfg.agent_params()], &start, &actions).unwrap();
             assert_eq!(og.envs, oc.envs, "turtlebot {map} states {w}x{h}");
             assert_eq!(og.obs, oc.obs, "turtlebot {map} observations {w}x{h}");
             assert_eq!(
@@ -529,7 +532,7 @@ fn gpu_turtlebot_is_bit_exact_with_cpu_twin() {
 
 /// Part of the bit-exact test below (one GPU test per binary: lavapipe devices
 /// opened side by side by parallel tests slow each other down many times over).
-fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
+fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins(g: &mut dyn Engine) {
     for map in ["rooms", "maze"] {
         for (w, h, n) in [(16, 16, 67), (64, 64, 5), (9, 13, 33), (4, 4, 3)] {
             // Short episodes: several map redraws inside the 101 steps.
@@ -538,15 +541,15 @@ fn gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins() {
                 .unwrap();
             let d = cfg.shader_dims();
             let p = cfg.env_params(n, n);
-            let (mut g, mut c) = (gpu(), cpu());
+            let mut c = cpu();
             let start_c = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
-            let start_g = kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &[]).unwrap();
+            let start_g = kernels::env_reset(g, &d, &p, &[cfg.agent_params()], &[]).unwrap();
             assert_eq!(start_g, start_c, "{map} env_reset {w}x{h}");
             let actions = random_actions(101 * n as usize, w as u64 + 7);
             let oc = kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start_c, &actions)
                 .unwrap();
-            let og = kernels::env_step(&mut *g, &d, &p, &[cfg.agent_params()], &start_c, &actions)
-                .unwrap();
+            let og =
+                kernels::env_step(g, &d, &p, &[cfg.agent_params()], &start_c, &actions).unwrap();
             assert_eq!(og.envs, oc.envs, "{map} states and maps {w}x{h}");
             assert_eq!(og.obs, oc.obs, "{map} observations {w}x{h}");
             assert_eq!(og.transitions, oc.transitions, "{map} rewards {w}x{h}");
@@ -735,7 +738,7 @@ fn file_maps_are_drawn_per_episode_from_the_file() {
 }
 
 /// Part of the bit-exact test below: map files, both dynamics.
-fn gpu_file_maps_are_bit_exact_with_cpu_twin() {
+fn gpu_file_maps_are_bit_exact_with_cpu_twin(g: &mut dyn Engine) {
     for dynamics in ["grid", "turtlebot"] {
         let cfg = file_config(8, 8, &[&format!("env.dynamics=\"{dynamics}\"")]);
         let d = cfg.shader_dims();
@@ -743,10 +746,10 @@ fn gpu_file_maps_are_bit_exact_with_cpu_twin() {
         let n = 45;
         let mut p = cfg.env_params(n, n);
         p.file_maps = 2;
-        let (mut g, mut c) = (gpu(), cpu());
+        let mut c = cpu();
         let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &bank).unwrap();
         assert_eq!(
-            kernels::env_reset(&mut *g, &d, &p, &[cfg.agent_params()], &bank).unwrap(),
+            kernels::env_reset(g, &d, &p, &[cfg.agent_params()], &bank).unwrap(),
             start
         );
         let actions: Vec<u32> = random_actions(101 * n as usize, 5)
@@ -755,8 +758,7 @@ fn gpu_file_maps_are_bit_exact_with_cpu_twin() {
             .collect();
         let oc =
             kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start, &actions).unwrap();
-        let og =
-            kernels::env_step(&mut *g, &d, &p, &[cfg.agent_params()], &start, &actions).unwrap();
+        let og = kernels::env_step(g, &d, &p, &[cfg.agent_params()], &start, &actions).unwrap();
         assert_eq!(og.envs, oc.envs, "file {dynamics} states");
         assert_eq!(og.obs, oc.obs, "file {dynamics} observations");
         assert_eq!(og.transitions, oc.transitions, "file {dynamics} rewards");
