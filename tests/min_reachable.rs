@@ -9,6 +9,7 @@ use common::*;
 use gridnav::config::Config;
 use gridnav::engine::kernels::{self, Envs};
 use gridnav::engine::layout::EnvParams;
+use gridnav::engine::recording::Engine;
 use gridnav::engine::shaders::{ShaderDims, LOOP_LIMIT};
 
 const MAP_FILE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/two-maps.txt");
@@ -464,7 +465,7 @@ fn bad_min_reachable_and_pocketed_map_files_get_one_line() {
 
 /// Both dynamics, every generator, odd sizes and env counts, episodes of 4
 /// steps: GPU env_reset and env_step against the twins, bit for bit.
-fn gpu_every_generator_is_bit_exact_with_min_reachable() {
+fn gpu_every_generator_is_bit_exact_with_min_reachable(g: &mut dyn Engine) {
     for dynamics in ["grid", "turtlebot"] {
         for (map, w, h, n) in [
             ("random", 7, 7, 7),
@@ -491,19 +492,19 @@ fn gpu_every_generator_is_bit_exact_with_min_reachable() {
             let d = cfg.shader_dims();
             let bank = gridnav::env::map_file::load(&cfg).unwrap();
             let p = params(&cfg, n, &bank);
-            let (mut g, mut c) = (gpu(), cpu());
+            let mut c = cpu();
             let a = [cfg.agent_params()];
             let start = kernels::env_reset(&mut *c, &d, &p, &a, &bank).unwrap();
             let what = format!("{map} {dynamics} {w}x{h}");
             same_envs(
                 &what,
-                &kernels::env_reset(&mut *g, &d, &p, &a, &bank).unwrap(),
+                &kernels::env_reset(g, &d, &p, &a, &bank).unwrap(),
                 &start,
             );
             let mut rng = TestRng::new(w as u64 * 7 + h as u64);
             let actions: Vec<u32> = (0..41 * n).map(|_| rng.below(d.n_actions)).collect();
             let oc = kernels::env_step(&mut *c, &d, &p, &a, &start, &actions).unwrap();
-            let og = kernels::env_step(&mut *g, &d, &p, &a, &start, &actions).unwrap();
+            let og = kernels::env_step(g, &d, &p, &a, &start, &actions).unwrap();
             same_steps(&what, &og, &oc);
             assert!(oc.ep_stats.iter().all(|s| s.episodes >= 9));
         }
@@ -518,7 +519,7 @@ fn gpu_every_generator_is_bit_exact_with_min_reachable() {
 /// with the largest network and rays one step and its reset cost the most. A
 /// shader that llvmpipe cut short would leave steps undone and the states off
 /// the twin's.
-fn gpu_worst_case_resets_fit_llvmpipe_s_loop_budget() {
+fn gpu_worst_case_resets_fit_llvmpipe_s_loop_budget(g: &mut dyn Engine) {
     for (dynamics, network) in [
         ("grid", &["agent.hidden=[8, 8]"][..]),
         ("turtlebot", &["agent.hidden=[8, 8]"][..]),
@@ -546,16 +547,16 @@ fn gpu_worst_case_resets_fit_llvmpipe_s_loop_budget() {
         let p = params(&cfg, n, &[]);
         let a = [cfg.agent_params()];
         let weights = gridnav::learn::model::init_params(&d, cfg.agent.init, 9);
-        let (mut g, mut c) = (gpu(), cpu());
+        let mut c = cpu();
         let what = format!("{dynamics} {network:?}");
         let start = kernels::env_reset(&mut *c, &d, &p, &a, &[]).unwrap();
         same_envs(
             &what,
-            &kernels::env_reset(&mut *g, &d, &p, &a, &[]).unwrap(),
+            &kernels::env_reset(g, &d, &p, &a, &[]).unwrap(),
             &start,
         );
         let rc = kernels::rollout(&mut *c, &d, &p, &a, &weights, &start).unwrap();
-        let rg = kernels::rollout(&mut *g, &d, &p, &a, &weights, &start).unwrap();
+        let rg = kernels::rollout(g, &d, &p, &a, &weights, &start).unwrap();
         // Log-probs and values are floats within tolerance (tests/rollout.rs);
         // the rest of the trajectory is exact.
         same_steps(&format!("{what}: rollout"), &rg, &rc);
@@ -568,7 +569,7 @@ fn gpu_worst_case_resets_fit_llvmpipe_s_loop_budget() {
         // The same on the env kernel, which takes actions, with its own chunks.
         let actions: Vec<u32> = (0..16 * n).map(|i| i % d.n_actions).collect();
         let oc = kernels::env_step(&mut *c, &d, &p, &a, &start, &actions).unwrap();
-        let og = kernels::env_step(&mut *g, &d, &p, &a, &start, &actions).unwrap();
+        let og = kernels::env_step(g, &d, &p, &a, &start, &actions).unwrap();
         same_steps(&format!("{what}: env_step"), &og, &oc);
         // The first episode, cut by the start's offset, is not counted.
         assert!(og
@@ -578,9 +579,13 @@ fn gpu_worst_case_resets_fit_llvmpipe_s_loop_budget() {
     }
 }
 
-/// One GPU test per binary: lavapipe devices opened by parallel tests slow each other down.
+/// One GPU test per binary: lavapipe devices opened by parallel tests slow
+/// each other down. One engine for both parts and every size: it keeps each
+/// size's pipelines apart, and a fresh device per size costs more than most
+/// of these runs.
 #[test]
 fn gpu_min_reachable_is_bit_exact_with_the_twins() {
-    gpu_every_generator_is_bit_exact_with_min_reachable();
-    gpu_worst_case_resets_fit_llvmpipe_s_loop_budget();
+    let mut g = gpu();
+    gpu_every_generator_is_bit_exact_with_min_reachable(&mut *g);
+    gpu_worst_case_resets_fit_llvmpipe_s_loop_budget(&mut *g);
 }
