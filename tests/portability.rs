@@ -15,9 +15,11 @@ use naga::back::{glsl, hlsl, msl, spv};
 use naga::proc::{BoundsCheckPolicies, BoundsCheckPolicy};
 use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
 use naga::{ResourceBinding, ShaderStage};
+use rayon::prelude::*;
 use std::cell::Cell;
 use std::collections::{BTreeMap, HashMap};
 use std::rc::Rc;
+use std::sync::OnceLock;
 
 /// Every size set: the configs' cross product, the presets, and the odd sizes of tests/shaders.rs.
 fn all_sizes() -> Vec<(String, ShaderDims)> {
@@ -30,6 +32,83 @@ fn all_sizes() -> Vec<(String, ShaderDims)> {
         sizes.push((format!("odd size {i}"), d));
     }
     sizes
+}
+
+/// [`all_sizes`], made once for every test here (240 configs resolved).
+fn sizes() -> &'static [(String, ShaderDims)] {
+    static SIZES: OnceLock<Vec<(String, ShaderDims)>> = OnceLock::new();
+    SIZES.get_or_init(all_sizes)
+}
+
+/// What the limits test reads from one kernel's WGSL at one size.
+struct Figures {
+    /// Bytes of each uniform global.
+    uniform_bytes: Vec<u32>,
+    /// Bytes of the workgroup globals together.
+    workgroup_bytes: u32,
+    /// The `main` entry point's workgroup size, if there is one.
+    workgroup_size: Option<[u32; 3]>,
+}
+
+/// One kernel at one size (`size` indexes [`sizes`]): its translation by
+/// every back end under both bounds-check policies, and its [`Figures`]; or
+/// why it does not parse.
+struct Build {
+    kernel: Kernel,
+    size: usize,
+    translated: Result<(), String>,
+    figures: Result<Figures, String>,
+}
+
+/// Every kernel at every size, parsed and validated once for both tests
+/// that read them (translation and limits; the same WGSL gives the same
+/// module) and built on every core: the builds are independent, and they
+/// come back in order.
+fn builds() -> &'static [Build] {
+    static BUILDS: OnceLock<Vec<Build>> = OnceLock::new();
+    BUILDS.get_or_init(|| {
+        let jobs: Vec<(usize, Kernel)> = (0..sizes().len())
+            .flat_map(|i| Kernel::ALL.into_iter().map(move |k| (i, k)))
+            .collect();
+        jobs.par_iter()
+            .map(|&(size, kernel)| match parse(kernel, &sizes()[size].1) {
+                Err(e) => Build {
+                    kernel,
+                    size,
+                    translated: Err(e.clone()),
+                    figures: Err(e),
+                },
+                Ok((module, info)) => {
+                    let translated = [
+                        BoundsCheckPolicy::Unchecked,
+                        BoundsCheckPolicy::ReadZeroSkipWrite,
+                    ]
+                    .into_iter()
+                    .try_for_each(|policy| {
+                        translate(&module, &info, kernel, &engine_bindings(kernel), policy)
+                            .map_err(|e| format!("{e} (bounds checks {policy:?})"))
+                    });
+                    let figures = Figures {
+                        uniform_bytes: global_sizes(&module, naga::AddressSpace::Uniform),
+                        workgroup_bytes: global_sizes(&module, naga::AddressSpace::WorkGroup)
+                            .iter()
+                            .sum(),
+                        workgroup_size: module
+                            .entry_points
+                            .iter()
+                            .find(|e| e.name == "main")
+                            .map(|e| e.workgroup_size),
+                    };
+                    Build {
+                        kernel,
+                        size,
+                        translated,
+                        figures: Ok(figures),
+                    }
+                }
+            })
+            .collect()
+    })
 }
 
 fn parse(kernel: Kernel, d: &ShaderDims) -> Result<(naga::Module, ModuleInfo), String> {
@@ -196,7 +275,7 @@ fn translate(
 
 #[test]
 fn every_kernel_translates_to_every_backend() {
-    let sizes = all_sizes();
+    let sizes = sizes();
     // The size sets cover what they claim to.
     let covers = |what: &str, f: &dyn Fn(&ShaderDims) -> bool| {
         assert!(sizes.iter().any(|(_, d)| f(d)), "no size set with {what}");
@@ -215,22 +294,11 @@ fn every_kernel_translates_to_every_backend() {
 
     let mut failures = Vec::new();
     let mut written = 0;
-    for (name, d) in &sizes {
-        for kernel in Kernel::ALL {
-            let result = parse(kernel, d).and_then(|(module, info)| {
-                for policy in [
-                    BoundsCheckPolicy::Unchecked,
-                    BoundsCheckPolicy::ReadZeroSkipWrite,
-                ] {
-                    translate(&module, &info, kernel, &engine_bindings(kernel), policy)
-                        .map_err(|e| format!("{e} (bounds checks {policy:?})"))?;
-                }
-                Ok(())
-            });
-            match result {
-                Ok(()) => written += 1,
-                Err(e) => failures.push(format!("{} at {name} ({d:?}): {e}", kernel.name())),
-            }
+    for b in builds() {
+        let (name, d) = &sizes[b.size];
+        match &b.translated {
+            Ok(()) => written += 1,
+            Err(e) => failures.push(format!("{} at {name} ({d:?}): {e}", b.kernel.name())),
         }
     }
     assert!(
@@ -295,54 +363,48 @@ fn global_sizes(module: &naga::Module, space: naga::AddressSpace) -> Vec<u32> {
 fn kernels_stay_within_webgpu_default_limits() {
     let webgpu = wgpu::Limits::default();
     let (mut most_storage, mut most_uniform, mut most_wg, mut most_uniform_bytes) = (0, 0, 0, 0);
-    for (name, d) in all_sizes() {
-        for kernel in Kernel::ALL {
-            let (storage, uniform) = buffers_per_stage(kernel, &d);
-            most_storage = most_storage.max(storage);
-            most_uniform = most_uniform.max(uniform);
-            let what = format!("{} at {name}", kernel.name());
-            assert!(
-                storage <= webgpu.max_storage_buffers_per_shader_stage,
-                "{what}: {storage} storage buffers"
-            );
-            assert!(
-                uniform <= webgpu.max_uniform_buffers_per_shader_stage,
-                "{what}: {uniform} uniform buffers"
-            );
-            assert!(kernel.bindings().len() as u32 <= webgpu.max_bindings_per_bind_group);
+    let builds = builds();
+    assert_eq!(builds.len(), sizes().len() * Kernel::ALL.len());
+    for b in builds {
+        let ((name, d), kernel) = (&sizes()[b.size], b.kernel);
+        let (storage, uniform) = buffers_per_stage(kernel, d);
+        most_storage = most_storage.max(storage);
+        most_uniform = most_uniform.max(uniform);
+        let what = format!("{} at {name}", kernel.name());
+        assert!(
+            storage <= webgpu.max_storage_buffers_per_shader_stage,
+            "{what}: {storage} storage buffers"
+        );
+        assert!(
+            uniform <= webgpu.max_uniform_buffers_per_shader_stage,
+            "{what}: {uniform} uniform buffers"
+        );
+        assert!(kernel.bindings().len() as u32 <= webgpu.max_bindings_per_bind_group);
 
-            let (module, _) = parse(kernel, &d).unwrap_or_else(|e| panic!("{what}: {e}"));
-            // Every uniform, the parameters and the agents' settings included, as naga lays it out.
-            for bytes in global_sizes(&module, naga::AddressSpace::Uniform) {
-                most_uniform_bytes = most_uniform_bytes.max(bytes);
-                assert!(
-                    u64::from(bytes) <= webgpu.max_uniform_buffer_binding_size,
-                    "{what}: a {bytes}-byte uniform"
-                );
-            }
-            let wg: u32 = global_sizes(&module, naga::AddressSpace::WorkGroup)
-                .iter()
-                .sum();
-            most_wg = most_wg.max(wg);
+        let figures = b.figures.as_ref().unwrap_or_else(|e| panic!("{what}: {e}"));
+        // Every uniform, the parameters and the agents' settings included, as naga lays it out.
+        for &bytes in &figures.uniform_bytes {
+            most_uniform_bytes = most_uniform_bytes.max(bytes);
             assert!(
-                wg <= webgpu.max_compute_workgroup_storage_size,
-                "{what}: {wg} bytes of workgroup memory"
-            );
-
-            let ep = module
-                .entry_points
-                .iter()
-                .find(|e| e.name == "main")
-                .unwrap();
-            let [x, y, z] = ep.workgroup_size;
-            assert_eq!(x, kernel.workgroup_size(), "{what}");
-            assert!(x <= webgpu.max_compute_workgroup_size_x, "{what}: {x} wide");
-            assert!(
-                x * y * z <= webgpu.max_compute_invocations_per_workgroup,
-                "{what}: {} invocations",
-                x * y * z
+                u64::from(bytes) <= webgpu.max_uniform_buffer_binding_size,
+                "{what}: a {bytes}-byte uniform"
             );
         }
+        let wg = figures.workgroup_bytes;
+        most_wg = most_wg.max(wg);
+        assert!(
+            wg <= webgpu.max_compute_workgroup_storage_size,
+            "{what}: {wg} bytes of workgroup memory"
+        );
+
+        let [x, y, z] = figures.workgroup_size.unwrap();
+        assert_eq!(x, kernel.workgroup_size(), "{what}");
+        assert!(x <= webgpu.max_compute_workgroup_size_x, "{what}: {x} wide");
+        assert!(
+            x * y * z <= webgpu.max_compute_invocations_per_workgroup,
+            "{what}: {} invocations",
+            x * y * z
+        );
     }
     // grad's blocks fill the workgroup memory exactly when a sample takes
     // 256 bytes (rays 6, hidden 5-6): the most any size can use.
@@ -380,7 +442,7 @@ fn workgroup_counts_split_within_the_per_dimension_limit() {
     let per_dim = wgpu::Limits::default().max_compute_workgroups_per_dimension;
     // The largest single dispatch: grad_reduce's one workgroup per agent and
     // gradient element, for the largest population of the largest network.
-    let largest = all_sizes()
+    let largest = sizes()
         .iter()
         .map(|(_, d)| d.agents as u64 * d.grad_row() as u64)
         .max()
