@@ -146,14 +146,14 @@ fn odd_sizes_train_on_both_backends() {
     }
 }
 
-/// Updates of the learning tests. The first episodes end in update 4 (the
-/// envs start spread over 200-step episodes), so the early mean is updates
-/// 4-6 and the late one 8-10. On the CPU backend, seed 1, grid dynamics go
-/// from about 74 to 292 by update 10 and turtlebot from 52 to 152: far past
-/// the 20 the assertion asks for, and most of what 40 updates reach (about
-/// 515 and 205), so the 30 updates after the 10th, each 1.7 s on lavapipe,
-/// proved nothing more.
-const LEARN_UPDATES: u32 = 10;
+/// Updates of the learning tests: the fewest that give two windows of three
+/// returns apart. The first episodes end in update 4 (the envs start spread
+/// over 200-step episodes), so the early mean is updates 4-6 and the late
+/// one 7-9. On seed 1 grid dynamics go from 74 to 233 (CPU backend; 74 to
+/// 229 on lavapipe) and turtlebot from 52 to 132: far past the 20 the
+/// assertion asks for. The 40 updates these tests trained before reached
+/// about 515 and 205 and proved nothing more, at 1.7 s an update on lavapipe.
+const LEARN_UPDATES: u32 = 9;
 
 fn learns(on_gpu: bool, dynamics: &str) {
     // The small config: N = 256, T = 64, 8x8 open map (8-8 networks, config_with's).
