@@ -5,9 +5,23 @@ mod common;
 use common::bin::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::OnceLock;
 
 fn train_smoke(out: &Path, extra: &[&str]) {
     ok(&smoke_args(out, extra));
+}
+
+/// One run of the smoke preset as it is, trained once for the tests that
+/// only read it (or add files of their own beside it: render's images) and
+/// would otherwise each train the same run again. Tests that change a run's
+/// files (eval's table in summary.json, resumes) train their own.
+fn shared_smoke() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tmp("shared-smoke");
+        train_smoke(&dir, &[]);
+        dir
+    })
 }
 
 fn png_size(path: &Path) -> (u32, u32) {
@@ -25,8 +39,7 @@ fn ckpt(dir: &Path, update: u32) -> PathBuf {
 
 #[test]
 fn smoke_run_writes_every_artefact() {
-    let dir = tmp("artefacts");
-    train_smoke(&dir, &[]);
+    let dir = shared_smoke();
     let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert_eq!(
         gridnav::config::Config::from_toml(&cfg).unwrap(),
@@ -53,7 +66,7 @@ fn smoke_run_writes_every_artefact() {
     let kept: Vec<bool> = [2, 4, 6].iter().map(|&u| ckpt(&dir, u).exists()).collect();
     assert_eq!(kept, [true, true, true]);
     // A second run into the same directory is refused, and the first is untouched.
-    input_error(&smoke_args(&dir, &[]), "already holds a run");
+    input_error(&smoke_args(dir, &[]), "already holds a run");
     assert_eq!(
         std::fs::read_to_string(dir.join("metrics.csv")).unwrap(),
         csv
@@ -110,8 +123,7 @@ fn checkpoint_tensors_are_named_and_shaped_as_pytorch_sequential() {
 
 #[test]
 fn a_resumed_run_ends_bit_identical_to_an_uninterrupted_one() {
-    let whole = tmp("whole");
-    train_smoke(&whole, &[]);
+    let whole = shared_smoke();
     // The same run, resumed from its update-2 checkpoint: rows 3..6 are
     // dropped and written again, not duplicated.
     let resumed = tmp("resumed");
@@ -125,10 +137,10 @@ fn a_resumed_run_ends_bit_identical_to_an_uninterrupted_one() {
         "--resume",
         from.to_str().unwrap(),
     ]);
-    assert_eq!(metric_rows(&resumed), metric_rows(&whole));
+    assert_eq!(metric_rows(&resumed), metric_rows(whole));
     let final_params =
         |d: &Path| gridnav::learn::checkpoint::Checkpoint::load(&ckpt(d, 6)).unwrap();
-    let (a, b) = (final_params(&whole), final_params(&resumed));
+    let (a, b) = (final_params(whole), final_params(&resumed));
     assert_eq!(a.params, b.params);
     assert_eq!(a.adam, b.adam);
     assert_eq!(a.env_state, b.env_state);
@@ -357,8 +369,7 @@ fn eval_reports_full_episodes_on_fresh_seeds() {
 
 #[test]
 fn render_writes_png_gif_and_ascii() {
-    let dir = tmp("render");
-    train_smoke(&dir, &[]);
+    let dir = shared_smoke();
     let d = dir.to_str().unwrap();
     let png = dir.join("paths.png");
     ok(&[
@@ -571,11 +582,10 @@ fn map_files_train_and_bad_ones_name_the_line() {
 
 #[test]
 fn a_resume_into_a_new_directory_carries_the_metrics_and_leaves_the_source_alone() {
-    let src = tmp("resume-src");
-    train_smoke(&src, &[]);
+    let src = shared_smoke();
     let before = std::fs::read_to_string(src.join("metrics.csv")).unwrap();
     let new = tmp("resume-new");
-    let from = ckpt(&src, 4);
+    let from = ckpt(src, 4);
     ok(&[
         "train",
         "--backend",
@@ -592,7 +602,7 @@ fn a_resume_into_a_new_directory_carries_the_metrics_and_leaves_the_source_alone
     let rows = metric_rows(&new);
     let updates: Vec<u64> = rows.iter().map(|r| r["update"].as_u64().unwrap()).collect();
     assert_eq!(updates, (1..=8).collect::<Vec<u64>>());
-    assert_eq!(&rows[..4], &metric_rows(&src)[..4]);
+    assert_eq!(&rows[..4], &metric_rows(src)[..4]);
     assert!(ckpt(&new, 8).exists());
     assert_eq!(
         std::fs::read_to_string(src.join("metrics.csv")).unwrap(),
