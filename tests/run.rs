@@ -39,7 +39,7 @@ fn ckpt(dir: &Path, update: u32) -> PathBuf {
 
 #[test]
 fn smoke_run_writes_every_artefact() {
-    let dir = shared_smoke();
+    let dir = shared_smoke().to_path_buf();
     let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert_eq!(
         gridnav::config::Config::from_toml(&cfg).unwrap(),
@@ -66,7 +66,7 @@ fn smoke_run_writes_every_artefact() {
     let kept: Vec<bool> = [2, 4, 6].iter().map(|&u| ckpt(&dir, u).exists()).collect();
     assert_eq!(kept, [true, true, true]);
     // A second run into the same directory is refused, and the first is untouched.
-    input_error(&smoke_args(dir, &[]), "already holds a run");
+    input_error(&smoke_args(&dir, &[]), "already holds a run");
     assert_eq!(
         std::fs::read_to_string(dir.join("metrics.csv")).unwrap(),
         csv
