@@ -6,9 +6,7 @@ use crate::config::{Config, Dynamics, MapKind};
 use crate::engine::consts::{
     EV_GROUPS, GEN_FILE, GEN_MAZE, GEN_OPEN, GEN_RANDOM, GEN_ROOMS, HEADINGS, N_STATS,
 };
-use crate::engine::layout::{
-    AgentParams, EnvParams, EnvState, EpisodeStats, GaeParams, GradParams, StepRange, Transition,
-};
+use crate::engine::layout::{AgentParams, EnvParams, GaeParams, GradParams, StepRange, Transition};
 use crate::engine::shaders::ShaderDims;
 use serde::Serialize;
 use std::mem::size_of;
@@ -88,13 +86,15 @@ impl Checked {
         let row = p + N_STATS as u64;
         let n_blocks = sizes.minibatch.div_ceil(dims.grad_block()) as u64;
         let bytes = |count: u64, of: usize| count * of as u64;
+        // The env set's sizes are the engine's, as every env set is made there.
+        let env = crate::engine::env_buffers::EnvBytes::of(&dims, n_envs);
         BufferSizes {
             envp: bytes(1, size_of::<EnvParams>()),
             agents: bytes(k, size_of::<AgentParams>()),
             params: k * p * 4,
-            env_state: bytes(n, size_of::<EnvState>()),
-            maps: n * 2 * dims.map_words() as u64 * 4,
-            ep_stats: bytes(n, size_of::<EpisodeStats>()),
+            env_state: env.env_state,
+            maps: env.maps,
+            ep_stats: env.ep_stats,
             obs: steps * dims.obs_dim() as u64 * 4,
             transitions: bytes(steps, size_of::<Transition>()),
             last_value: n * 4,

@@ -14,23 +14,22 @@ use crate::learn::adam::Adam;
 use crate::learn::model::init_params;
 use crate::{bail, Error, Result};
 
-/// The env buffers of a run: what the env kernels read and write.
+/// The env buffers of a run: the one env set every env kernel binds
+/// ([`crate::engine::env_buffers::EnvBuffers`], made where the vector env's
+/// and the evaluator's are) and a copy of the envs to put back.
 pub(super) struct EnvBuffers {
-    pub envp: BufferId,
-    /// `[K]` AgentParams
-    pub agents: BufferId,
-    /// `[N]`
-    pub env_state: BufferId,
-    /// `[N][2][map_words]`
-    pub maps: BufferId,
+    pub set: crate::engine::env_buffers::EnvBuffers,
     /// `env_state` and `maps` as the update's rollout found them, to put
     /// back when the update fails.
     pub env_state_before: BufferId,
     pub maps_before: BufferId,
-    /// `[N]`
-    pub ep_stats: BufferId,
-    /// `[file_maps][map_words]` the map file's maps (one word when unused).
-    pub bank: BufferId,
+}
+
+impl std::ops::Deref for EnvBuffers {
+    type Target = crate::engine::env_buffers::EnvBuffers;
+    fn deref(&self) -> &Self::Target {
+        &self.set
+    }
 }
 
 /// The engine's buffers for one run; shapes in the comments (K agents, N
@@ -70,7 +69,7 @@ impl Buffers {
             envp: e.envp,
             env_state: e.env_state,
             maps: e.maps,
-            map_bank: e.bank,
+            map_bank: e.map_bank,
             agents: e.agents,
         }
     }
@@ -87,7 +86,7 @@ impl Buffers {
             transitions: self.transitions,
             last_value: self.last_value,
             range,
-            map_bank: e.bank,
+            map_bank: e.map_bank,
             agents: e.agents,
         }
     }
@@ -164,7 +163,7 @@ impl Buffers {
             self.gradp,
             self.partials,
             self.grad,
-            e.bank,
+            e.map_bank,
         ];
         ids.extend(&self.ranges);
         ids
@@ -207,16 +206,27 @@ impl Alloc<'_> {
 
 /// The env buffers, apart from the rest: one set of them serves the
 /// trainer, the vector env and the evaluator alike.
-fn create_env_buffers(a: &mut Alloc, s: &BufferSizes, bank_bytes: u64) -> Result<EnvBuffers> {
+fn create_env_buffers(
+    a: &mut Alloc,
+    s: &BufferSizes,
+    l: &Layout,
+    bank_words: usize,
+) -> Result<EnvBuffers> {
+    let mut make = |label: &str, bytes: u64, kind: BufferKind| match kind {
+        BufferKind::Storage => a.storage(label, bytes),
+        BufferKind::Uniform => a.uniform(label, bytes),
+    };
+    let set = crate::engine::env_buffers::EnvBuffers::create(
+        &mut make,
+        &l.dims,
+        l.n_envs,
+        l.dims.agents,
+        bank_words,
+    )?;
     Ok(EnvBuffers {
-        envp: a.uniform("envp", s.envp)?,
-        agents: a.uniform("agents", s.agents)?,
-        env_state: a.storage("env_state", s.env_state)?,
-        maps: a.storage("maps", s.maps)?,
+        set,
         env_state_before: a.storage("env_state_before", s.env_state)?,
         maps_before: a.storage("maps_before", s.maps)?,
-        ep_stats: a.storage("ep_stats", s.ep_stats)?,
-        bank: a.storage("map_bank", bank_bytes)?,
     })
 }
 
@@ -253,15 +263,16 @@ fn create_learn_buffers(
 fn create_buffers(
     engine: &mut dyn Engine,
     sizes: &BufferSizes,
-    bank_bytes: u64,
-    ranges: usize,
+    layout: &Layout,
+    bank_words: usize,
 ) -> Result<(Buffers, u64)> {
+    let ranges = layout.step_ranges.len();
     let mut a = Alloc {
         engine,
         made: Vec::new(),
         storage_bytes: 0,
     };
-    let made = create_env_buffers(&mut a, sizes, bank_bytes)
+    let made = create_env_buffers(&mut a, sizes, layout, bank_words)
         .and_then(|env| create_learn_buffers(&mut a, sizes, env, ranges));
     match made {
         Ok(b) => Ok((b, a.storage_bytes)),
@@ -379,9 +390,8 @@ impl Trainer {
         };
         let blocks = layout.dims.agents;
         let sizes = cfg.buffer_sizes(layout.n_envs, blocks, layout.sizes);
-        let bank_bytes = crate::engine::kernels::bank_words(&bank).len() as u64 * 4;
-        let ranges = layout.step_ranges.len();
-        let (b, buffer_bytes) = match create_buffers(&mut *engine, &sizes, bank_bytes, ranges) {
+        let bank_words = crate::engine::kernels::bank_words(&bank).len();
+        let (b, buffer_bytes) = match create_buffers(&mut *engine, &sizes, &layout, bank_words) {
             Ok(made) => made,
             Err(error) => return Err(EngineBack { error, engine }),
         };
@@ -430,7 +440,10 @@ impl Trainer {
         let mut rec = Recording::default();
         rec.upload(b.env.envp, &[envp]);
         rec.upload(b.env.agents, &agent_params);
-        rec.upload(b.env.bank, crate::engine::kernels::bank_words(&self.bank));
+        rec.upload(
+            b.env.map_bank,
+            crate::engine::kernels::bank_words(&self.bank),
+        );
         rec.upload(b.gaep, &[gaep]);
         for (id, r) in b.ranges.iter().zip(step_ranges) {
             rec.upload(*id, &[*r]);
