@@ -38,3 +38,8 @@ pub mod out;
 pub mod run;
 
 pub use error::{Error, ErrorKind, Result};
+
+/// The README's Rust examples, compiled as doc-tests so they cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeExamples;

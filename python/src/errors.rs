@@ -117,17 +117,34 @@ fn typed_with(typed: &Error, message: String) -> Error {
     }
 }
 
-/// A run's error: `RunError::Input` in class `input` (the caller's config,
-/// or a checkpoint for a resume), `RunError::Failed` a failure; a typed
-/// error in the chain keeps its class.
-pub(crate) fn run_error(e: gridnav::run::RunError, input: fn(String) -> Error) -> Error {
+/// A run's error: the caller's input in class `input` (the config, or a
+/// checkpoint for a resume); any other class as it is.
+pub(crate) fn run_error(e: Error, input: fn(String) -> Error) -> Error {
     match e {
-        gridnav::run::RunError::Input(e) => classify(e, input),
-        gridnav::run::RunError::Failed(e) => classify(e, Error::Failed),
+        Error::Input(m) => input(m),
+        e => e,
+    }
+}
+
+/// An error of another layer as a gridnav error: a typed one as it is, an
+/// untyped one ([`classify`]) in class `kind` unless it wraps a typed one.
+pub(crate) trait ToGridNav {
+    fn to_gridnav(self, kind: fn(String) -> Error) -> Error;
+}
+
+impl ToGridNav for Error {
+    fn to_gridnav(self, _: fn(String) -> Error) -> Error {
+        self
+    }
+}
+
+impl ToGridNav for anyhow::Error {
+    fn to_gridnav(self, kind: fn(String) -> Error) -> Error {
+        classify(self, kind)
     }
 }
 
 /// [`py_err`] of [`classify`].
-pub(crate) fn py_anyhow(kind: fn(String) -> Error) -> impl Fn(anyhow::Error) -> PyErr {
-    move |e| py_err(classify(e, kind))
+pub(crate) fn py_anyhow<E: ToGridNav>(kind: fn(String) -> Error) -> impl Fn(E) -> PyErr {
+    move |e| py_err(e.to_gridnav(kind))
 }

@@ -155,7 +155,7 @@ impl PyVecEnv {
     fn with<T: Send>(
         &self,
         py: Python<'_>,
-        f: impl FnOnce(&mut VecEnv) -> anyhow::Result<T> + Send,
+        f: impl FnOnce(&mut VecEnv) -> gridnav::Result<T> + Send,
     ) -> PyResult<T> {
         py.detach(|| {
             let mut guard = self.inner.lock().map_err(|_| {
@@ -166,9 +166,7 @@ impl PyVecEnv {
             let env = guard
                 .as_mut()
                 .ok_or_else(|| config_error("the env is closed"))?;
-            // Until the env layer is typed: its untyped errors are the
-            // caller's (a count of actions, seeds or a mask; no reset yet).
-            f(env).map_err(py_anyhow(Error::Input))
+            f(env).map_err(py_err)
         })
     }
 
@@ -201,9 +199,7 @@ impl PyVecEnv {
         let env = py
             .detach(move || {
                 let engine = open_engine(&backend, adapter, adapter_index)?;
-                VecEnv::new(&cfg, num_envs, engine)
-                    .map(|e| (e, cfg))
-                    .map_err(|e| errors::classify(e, Error::Input))
+                VecEnv::new(&cfg, num_envs, engine).map(|e| (e, cfg))
             })
             .map_err(py_err)?;
         let (env, cfg) = env;
@@ -340,10 +336,10 @@ impl PyVecEnv {
             for &i in &envs {
                 let s = e.states()?.get(i).copied();
                 let (Some(s), Some(map)) = (s, e.maps().get(i * mw..(i + 1) * mw)) else {
-                    anyhow::bail!(
+                    return Err(Error::input(format!(
                         "env {i} of {} envs, or the envs have not been reset",
                         e.num_envs()
-                    );
+                    )));
                 };
                 let free = (0..h)
                     .flat_map(|y| (0..w).map(move |x| (x, y)))

@@ -22,8 +22,8 @@ pub struct PyRun {
     dir: PathBuf,
 }
 
-/// A `RunError` of starting or stepping a run: its input is the caller's config.
-fn input_error(e: gridnav::run::RunError) -> PyErr {
+/// An error of starting or stepping a run: its input is the caller's config.
+fn input_error(e: Error) -> PyErr {
     py_err(run_error(e, Error::Input))
 }
 

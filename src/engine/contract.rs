@@ -256,6 +256,31 @@ fn u(v: u32) -> u128 {
     v as u128
 }
 
+/// The env set's slots of any env kernel's `AT` (their fields share names).
+macro_rules! env_slots {
+    ($at:expr) => {
+        EnvSlots {
+            envp: $at.envp,
+            env_state: $at.env_state,
+            maps: $at.maps,
+            map_bank: $at.map_bank,
+            agents: $at.agents,
+        }
+    };
+}
+
+/// The stepping slots of `env_step`'s or `rollout`'s `AT`.
+macro_rules! step_slots {
+    ($at:expr) => {
+        StepSlots {
+            ep_stats: $at.ep_stats,
+            obs_buf: $at.obs_buf,
+            transitions: $at.transitions,
+            range: $at.range,
+        }
+    };
+}
+
 /// Where the env kernels keep the env's own buffers.
 struct EnvSlots {
     envp: usize,
@@ -338,32 +363,15 @@ fn check_steps(c: &Checker, d: &ShaderDims, p: &EnvParams, s: StepSlots) -> Resu
 
 fn check_env_reset(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
     let at = EnvResetBindings::AT;
-    let envs = EnvSlots {
-        envp: at.envp,
-        env_state: at.env_state,
-        maps: at.maps,
-        map_bank: at.map_bank,
-        agents: at.agents,
-    };
+    let envs = env_slots!(at);
     check_envs(c, d, workgroups, envs).map(|_| ())
 }
 
 fn check_env_step(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
     let at = EnvStepBindings::AT;
-    let envs = EnvSlots {
-        envp: at.envp,
-        env_state: at.env_state,
-        maps: at.maps,
-        map_bank: at.map_bank,
-        agents: at.agents,
-    };
+    let envs = env_slots!(at);
     let p = check_envs(c, d, workgroups, envs)?;
-    let steps = StepSlots {
-        ep_stats: at.ep_stats,
-        obs_buf: at.obs_buf,
-        transitions: at.transitions,
-        range: at.range,
-    };
+    let steps = step_slots!(at);
     let r = check_steps(c, d, &p, steps)?;
     let n = u(p.n_envs);
     c.need(at.actions, u(r.t_end) * n * 4, || {
@@ -373,20 +381,9 @@ fn check_env_step(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
 
 fn check_rollout(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
     let at = RolloutBindings::AT;
-    let envs = EnvSlots {
-        envp: at.envp,
-        env_state: at.env_state,
-        maps: at.maps,
-        map_bank: at.map_bank,
-        agents: at.agents,
-    };
+    let envs = env_slots!(at);
     let p = check_envs(c, d, workgroups, envs)?;
-    let steps = StepSlots {
-        ep_stats: at.ep_stats,
-        obs_buf: at.obs_buf,
-        transitions: at.transitions,
-        range: at.range,
-    };
+    let steps = step_slots!(at);
     check_steps(c, d, &p, steps)?;
     c.params(at.params, d)?;
     let n = u(p.n_envs);
@@ -630,100 +627,29 @@ impl Ledger {
     /// [`Ledger::check`] without keeping anything yet: what `rec` leaves,
     /// for [`Ledger::commit`] once the engine is sure it runs all of it.
     pub fn check_only(&self, rec: &Recording) -> Result<Checked> {
-        let mut touched: HashMap<usize, Entry> = HashMap::new();
-        fn entry<'a>(
-            entries: &'a [Option<Entry>],
-            touched: &'a mut HashMap<usize, Entry>,
-            id: BufferId,
-        ) -> Result<&'a mut Entry> {
-            match touched.entry(id.0) {
-                std::collections::hash_map::Entry::Occupied(o) => Ok(o.into_mut()),
-                std::collections::hash_map::Entry::Vacant(v) => {
-                    let e = entries.get(id.0).and_then(Option::as_ref).ok_or_else(|| {
-                        Error::input(format!("buffer {} was released or never made", id.0))
-                    })?;
-                    Ok(v.insert(e.clone()))
-                }
-            }
-        }
+        let mut pass = Pass {
+            entries: &self.entries,
+            touched: HashMap::new(),
+        };
         for (s, step) in rec.steps.iter().enumerate() {
             let at = || format!("step {s} of the recording");
             match step {
-                Step::Upload { buffer, data } => {
-                    let e = entry(&self.entries, &mut touched, *buffer).with_context(at)?;
-                    if data.len() as u64 > e.bytes {
-                        bail!(
-                            Input,
-                            "{}: upload of {} bytes into buffer {} of {} bytes",
-                            at(),
-                            data.len(),
-                            buffer.0,
-                            e.bytes
-                        );
-                    }
-                    e.upload(data);
-                }
+                Step::Upload { buffer, data } => pass.upload(*buffer, data).with_context(at)?,
                 Step::Download { buffer } => {
-                    entry(&self.entries, &mut touched, *buffer).with_context(at)?;
+                    pass.entry(*buffer).with_context(at)?;
                 }
                 Step::Dispatch {
                     kernel,
                     dims,
                     workgroups,
                     bindings,
-                } => {
-                    for (i, a) in bindings.iter().enumerate() {
-                        if bindings[..i].contains(a) {
-                            bail!(
-                                Input,
-                                "{}: {} binds buffer {} twice",
-                                at(),
-                                kernel.name(),
-                                a.0
-                            );
-                        }
-                        entry(&self.entries, &mut touched, *a)
-                            .with_context(|| format!("{}: {}", at(), kernel.name()))?;
-                    }
-                    let bound: Vec<Bound> = bindings
-                        .iter()
-                        .map(|id| {
-                            let e = &touched[&id.0];
-                            Bound {
-                                bytes: e.bytes,
-                                kind: Some(e.kind),
-                                contents: Contents::Tracked {
-                                    uniform: &e.uniform,
-                                },
-                            }
-                        })
-                        .collect();
-                    check_dispatch(*kernel, dims, *workgroups, &bound).with_context(at)?;
-                }
-                Step::Copy { src, dst } => {
-                    let from = entry(&self.entries, &mut touched, *src)
-                        .with_context(at)?
-                        .clone();
-                    let to = entry(&self.entries, &mut touched, *dst).with_context(at)?;
-                    let storage =
-                        from.kind == BufferKind::Storage && to.kind == BufferKind::Storage;
-                    if from.bytes > to.bytes || !storage || src == dst {
-                        bail!(
-                            Input,
-                            "{}: copies go between two storage buffers, the destination at least as large: buffer {} ({} bytes, {:?}) into buffer {} ({} bytes, {:?})",
-                            at(),
-                            src.0,
-                            from.bytes,
-                            from.kind,
-                            dst.0,
-                            to.bytes,
-                            to.kind
-                        );
-                    }
-                }
+                } => pass
+                    .dispatch(*kernel, dims, *workgroups, bindings)
+                    .with_context(at)?,
+                Step::Copy { src, dst } => pass.copy(*src, *dst).with_context(at)?,
             }
         }
-        Ok(Checked(touched))
+        Ok(Checked(pass.touched))
     }
 
     /// Keeps what a checked recording leaves in its buffers.
@@ -733,6 +659,96 @@ impl Ledger {
                 *slot = Some(e);
             }
         }
+    }
+}
+
+/// One check of a recording: the ledger's entries as its steps so far
+/// leave them.
+struct Pass<'a> {
+    entries: &'a [Option<Entry>],
+    touched: HashMap<usize, Entry>,
+}
+
+impl Pass<'_> {
+    fn entry(&mut self, id: BufferId) -> Result<&mut Entry> {
+        match self.touched.entry(id.0) {
+            std::collections::hash_map::Entry::Occupied(o) => Ok(o.into_mut()),
+            std::collections::hash_map::Entry::Vacant(v) => {
+                let e = self
+                    .entries
+                    .get(id.0)
+                    .and_then(Option::as_ref)
+                    .ok_or_else(|| {
+                        Error::input(format!("buffer {} was released or never made", id.0))
+                    })?;
+                Ok(v.insert(e.clone()))
+            }
+        }
+    }
+
+    fn upload(&mut self, buffer: BufferId, data: &[u8]) -> Result<()> {
+        let e = self.entry(buffer)?;
+        ensure!(
+            data.len() as u64 <= e.bytes,
+            Input,
+            "upload of {} bytes into buffer {} of {} bytes",
+            data.len(),
+            buffer.0,
+            e.bytes
+        );
+        e.upload(data);
+        Ok(())
+    }
+
+    fn dispatch(
+        &mut self,
+        kernel: Kernel,
+        dims: &ShaderDims,
+        workgroups: u32,
+        bindings: &[BufferId],
+    ) -> Result<()> {
+        for (i, a) in bindings.iter().enumerate() {
+            ensure!(
+                !bindings[..i].contains(a),
+                Input,
+                "{} binds buffer {} twice",
+                kernel.name(),
+                a.0
+            );
+            self.entry(*a).context(kernel.name())?;
+        }
+        let bound: Vec<Bound> = bindings
+            .iter()
+            .map(|id| {
+                let e = &self.touched[&id.0];
+                Bound {
+                    bytes: e.bytes,
+                    kind: Some(e.kind),
+                    contents: Contents::Tracked {
+                        uniform: &e.uniform,
+                    },
+                }
+            })
+            .collect();
+        check_dispatch(kernel, dims, workgroups, &bound)
+    }
+
+    fn copy(&mut self, src: BufferId, dst: BufferId) -> Result<()> {
+        let from = self.entry(src)?.clone();
+        let to = self.entry(dst)?;
+        let storage = from.kind == BufferKind::Storage && to.kind == BufferKind::Storage;
+        ensure!(
+            from.bytes <= to.bytes && storage && src != dst,
+            Input,
+            "copies go between two storage buffers, the destination at least as large: buffer {} ({} bytes, {:?}) into buffer {} ({} bytes, {:?})",
+            src.0,
+            from.bytes,
+            from.kind,
+            dst.0,
+            to.bytes,
+            to.kind
+        );
+        Ok(())
     }
 }
 

@@ -534,22 +534,7 @@ impl GpuEngine {
                     encoded = true;
                 }
                 Step::Download { buffer } => {
-                    let nth = downloads.iter().filter(|(id, _)| *id == buffer.0).count();
-                    let src = self.buffer(*buffer)?.clone();
-                    let staging = self
-                        .staging
-                        .entry((buffer.0, nth))
-                        .or_insert_with(|| {
-                            self.device.create_buffer(&wgpu::BufferDescriptor {
-                                label: Some("staging"),
-                                size: src.size(),
-                                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                                mapped_at_creation: false,
-                            })
-                        })
-                        .clone();
-                    encoder.copy_buffer_to_buffer(&src, 0, &staging, 0, src.size());
-                    downloads.push((buffer.0, nth));
+                    self.encode_download(&mut encoder, *buffer, &mut downloads)?;
                     encoded = true;
                 }
             }
@@ -563,6 +548,44 @@ impl GpuEngine {
                 readback
             });
         self.queue.submit([encoder.finish()]);
+        self.read_back(&downloads, times, &timed)
+    }
+
+    /// A copy of `buffer` into its staging buffer (the `nth` download of it
+    /// in this recording has its own), to map after the submit.
+    fn encode_download(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        buffer: BufferId,
+        downloads: &mut Vec<(usize, usize)>,
+    ) -> Result<()> {
+        let nth = downloads.iter().filter(|(id, _)| *id == buffer.0).count();
+        let src = self.buffer(buffer)?.clone();
+        let staging = self
+            .staging
+            .entry((buffer.0, nth))
+            .or_insert_with(|| {
+                self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("staging"),
+                    size: src.size(),
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                })
+            })
+            .clone();
+        encoder.copy_buffer_to_buffer(&src, 0, &staging, 0, src.size());
+        downloads.push((buffer.0, nth));
+        Ok(())
+    }
+
+    /// Waits for the submitted work, then reads every download (and the
+    /// dispatch timestamps into the profile).
+    fn read_back(
+        &mut self,
+        downloads: &[(usize, usize)],
+        times: Option<wgpu::Buffer>,
+        timed: &[Kernel],
+    ) -> Result<Downloads> {
         let staged: Vec<wgpu::Buffer> = downloads.iter().map(|k| self.staging[k].clone()).collect();
         for b in staged.iter().chain(&times) {
             b.slice(..).map_async(wgpu::MapMode::Read, |_| {});
@@ -571,7 +594,7 @@ impl GpuEngine {
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| Error::device(DeviceFault::Lost, format!("waiting for the GPU: {e}")))?;
         let mut out = Vec::with_capacity(staged.len());
-        for (b, (id, _)) in staged.iter().zip(&downloads) {
+        for (b, (id, _)) in staged.iter().zip(downloads) {
             let bytes = b
                 .slice(..)
                 .get_mapped_range()
