@@ -96,18 +96,16 @@ fn largest_fitting(cfg: &gridnav::config::Checked, engine: &dyn Engine, max: u32
 /// The config measured: the flags' config at `--rollout-len`, one agent.
 fn bench_config(a: &BenchArgs) -> Result<gridnav::config::Checked, Failure> {
     if a.reps == 0 || a.min_envs == 0 || a.max_envs < a.min_envs {
-        return Err(Error::Input(format!(
-            "--reps must be >= 1 and 1 <= --min-envs <= --max-envs"
-        )));
+        return Err(Error::input(
+            "--reps must be >= 1 and 1 <= --min-envs <= --max-envs",
+        ));
     }
     let cfg =
         input(a.cfg.load().and_then(|c| {
             Ok(c.with_overrides(&[format!("train.rollout_len={}", a.rollout_len)])?)
         }))?;
     if cfg.population != gridnav::config::PopulationConfig::default() {
-        return Err(Error::Input(format!(
-            "bench measures one agent, or populations with --agents K: drop population.* from the config"
-        )));
+        return Err(Error::input("bench measures one agent, or populations with --agents K: drop population.* from the config"));
     }
     Ok(cfg)
 }

@@ -75,9 +75,9 @@ pub fn bench_learning(
         Some(dir)
     } else {
         if a.out.as_ref().is_some_and(|o| a.from.contains(o)) {
-            return Err(Error::Input(format!(
-                "--out must not be one of the --from directories"
-            )));
+            return Err(Error::input(
+                "--out must not be one of the --from directories",
+            ));
         }
         for d in &a.from {
             let name = d

@@ -156,9 +156,7 @@ fn render_target(file: &Option<PathBuf>, ascii: bool) -> Result<Option<&'static 
     match file {
         Some(f) => Ok(Some(input(image_kind(f))?)),
         None if ascii => Ok(None),
-        None => Err(Error::Input(format!(
-            "give --out FILE.png or FILE.gif, or --ascii"
-        ))),
+        None => Err(Error::input("give --out FILE.png or FILE.gif, or --ascii")),
     }
 }
 
@@ -172,12 +170,10 @@ pub fn render(
     out: Output,
 ) -> Result<(), Failure> {
     if episodes == 0 || episodes > 16 {
-        return Err(Error::Input(format!(
-            "--episodes {episodes}: draw 1..=16 episodes"
-        )));
+        return Err(Error::input("--episodes {episodes}: draw 1..=16 episodes"));
     }
     if steps == Some(0) {
-        return Err(Error::Input(format!("--steps must be at least 1")));
+        return Err(Error::input("--steps must be at least 1"));
     }
     let kind = render_target(&file, ascii)?;
     let t = trained(ck)?;

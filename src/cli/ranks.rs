@@ -22,11 +22,11 @@ pub fn train(a: TrainArgs) -> Result<(), Failure> {
         // index, a file it cannot read). Any other failure is this rank's
         // own: it says so and ends the job, as the others would wait for it
         // in the next exchange.
-        let (msg, code) = match e {
-            Failure::Input(e) if rank == 0 => (format!("error: {e:#}"), 2),
-            Failure::Input(e) => (format!("error: MPI rank {rank} of {ranks}: {e:#}"), 2),
-            Failure::Run(e) => (format!("error: MPI rank {rank} of {ranks}: {e:#}"), 1),
-            Error::Interrupted(m) => (m.clone(), 130),
+        let code = e.exit_code();
+        let msg = match e {
+            Error::Interrupted(m) => m.clone(),
+            e if code == 2 && rank == 0 => format!("error: {e}"),
+            e => format!("error: MPI rank {rank} of {ranks}: {e}"),
         };
         if rank != 0 && code == 2 {
             std::thread::sleep(std::time::Duration::from_secs(3));

@@ -34,11 +34,9 @@ pub fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
             || a.agents.is_some()
             || !a.sweeps.is_empty()
         {
-            return Err(Error::Input(format!(
-                "--resume continues the checkpoint's own config: drop --preset/--config/--set/--seed/--agents/--sweep (--updates N sets a new total)"
-            )));
+            return Err(Error::input("--resume continues the checkpoint's own config: drop --preset/--config/--set/--seed/--agents/--sweep (--updates N sets a new total)"));
         }
-        return Ok(Plan::resume(from, a.out.clone(), a.updates)?);
+        return Plan::resume(from, a.out.clone(), a.updates);
     }
     let mut sets = a.cfg.sets.clone();
     let flags = [
@@ -59,7 +57,7 @@ pub fn plan(a: &TrainArgs) -> Result<Plan, Failure> {
         .load(),
     )?;
     let cfg = input(cfg.with_sweeps(&a.sweeps, a.agents.is_some()))?;
-    Ok(Plan::new(cfg, &a.cfg.name(), a.out.clone())?)
+    Plan::new(cfg, &a.cfg.name(), a.out.clone())
 }
 
 /// `gridnav train` in one process.
@@ -91,7 +89,7 @@ pub fn drive(mut r: Run, out: Output, ctrl_c: bool) -> Result<(), Failure> {
             Ok(step) => show_step(&step, &pb, out, &mut stdout, start, total),
             Err(e) => {
                 pb.abandon();
-                return Err(e.into());
+                return Err(e);
             }
         }
     }

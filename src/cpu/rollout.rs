@@ -13,6 +13,7 @@ use crate::engine::layout::{
 use crate::engine::shaders::ShaderDims;
 use rayon::prelude::*;
 
+/// `rollout.wgsl`'s `main`, line for line (hence its length).
 #[allow(clippy::too_many_arguments)]
 pub fn main(
     d: &ShaderDims,

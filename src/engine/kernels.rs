@@ -454,16 +454,14 @@ pub fn adv_stats(
     s.run()?.take(out, groups as usize)
 }
 
-/// The gradient of each agent's loss over its minibatch (`p.n_blocks` must
-/// be `mb_size.div_ceil(grad_block)`), each followed by the N_STATS loss
-/// statistics: `[K][grad_row]`.
-pub fn grad(
-    engine: &mut dyn Engine,
+/// Fails unless the minibatch `b`, its statistics `adv_norm` and `p` agree
+/// with each other and with the kernels built for `d`.
+fn check_grad_inputs(
     d: &ShaderDims,
     p: &GradParams,
     b: &GradBatch,
     adv_norm: &[[f32; 2]],
-) -> Result<Vec<f32>> {
+) -> Result<()> {
     crate::engine::contract::check_dims(d)?;
     if p.agents != d.agents
         || b.agents.len() != d.agents as usize
@@ -480,7 +478,6 @@ pub fn grad(
         );
     }
     let k = d.agents as usize;
-    let row = d.grad_row();
     let samples = b.transitions.len();
     if b.adv_ret.len() != samples || b.obs.len() != samples * d.obs_dim() as usize {
         bail!(
@@ -522,6 +519,22 @@ pub fn grad(
             p.mb_index
         );
     }
+    Ok(())
+}
+
+/// The gradient of each agent's loss over its minibatch (`p.n_blocks` must
+/// be `mb_size.div_ceil(grad_block)`), each followed by the N_STATS loss
+/// statistics: `[K][grad_row]`.
+pub fn grad(
+    engine: &mut dyn Engine,
+    d: &ShaderDims,
+    p: &GradParams,
+    b: &GradBatch,
+    adv_norm: &[[f32; 2]],
+) -> Result<Vec<f32>> {
+    check_grad_inputs(d, p, b, adv_norm)?;
+    let k = d.agents as usize;
+    let row = d.grad_row();
     let mut s = Scratch::new(engine);
     let gradp = s.buffer("gradp", BufferKind::Uniform, std::slice::from_ref(p))?;
     let params = s.buffer("params", BufferKind::Storage, b.params)?;

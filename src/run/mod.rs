@@ -119,9 +119,9 @@ impl Plan {
     /// checkpoint's; a key a population sweeps is refused (each agent has its own).
     pub fn with_changes(mut self, sets: &[String]) -> Result<Plan> {
         let Some(r) = self.resume.as_mut() else {
-            return Err(Error::Input(format!(
-                "only a resume takes changes to its checkpoint's config: a new run takes them in its config"
-            )));
+            return Err(Error::input(
+                "only a resume takes changes to its checkpoint's config: a new run takes them in its config",
+            ));
         };
         let swept: Vec<String> = input(self.cfg.sweeps())?
             .into_iter()
@@ -496,9 +496,9 @@ impl Run {
             .is_some_and(|(u, p)| *u == done && p.starts_with(&self.dir.path));
         if !have {
             if done == 0 {
-                return Err(Error::Input(format!(
-                    "no update has run yet: there is nothing to checkpoint"
-                )));
+                return Err(Error::input(
+                    "no update has run yet: there is nothing to checkpoint",
+                ));
             }
             // The curve is redrawn on the cadence and at the end; a caller
             // that checkpoints every update need not pay for it each time.

@@ -115,13 +115,7 @@ impl Trained {
         opts: &EvalOptions,
         progress: impl FnMut(u32, u32),
     ) -> Result<(Vec<Episode>, Vec<Trace>)> {
-        Ok(run_episodes(
-            cfg,
-            &self.checkpoint.params,
-            engine,
-            opts,
-            progress,
-        )?)
+        run_episodes(cfg, &self.checkpoint.params, engine, opts, progress)
     }
 
     /// Evaluates on every held-out map ([`held_out_maps`]) on `engine`,

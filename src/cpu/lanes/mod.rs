@@ -421,7 +421,9 @@ struct Stepped<const W: usize> {
 }
 
 /// `Env::env_step` in lanes, up to `finish_step`'s reward and counters; the
-/// caller draws the next target of the lanes that reached theirs.
+/// caller draws the next target of the lanes that reached theirs. A twin:
+/// it follows `shaders/shared/env.wgsl`'s `env_step` statement for statement,
+/// W envs at a time, so its length is the kernel's.
 #[inline(always)]
 fn env_step<const W: usize>(
     d: &ShaderDims,
@@ -543,6 +545,9 @@ fn twin<'a>(c: &'a Ctx, env: u32, map: &'a mut [u32]) -> Env<'a> {
     }
 }
 
+/// `shaders/rollout.wgsl`'s `main` over W envs at a time: a twin that
+/// follows the kernel's step loop (observe, act, step, record, bootstrap)
+/// in the same order, so its length is the kernel's.
 #[inline(always)]
 fn chunk_main<const W: usize>(c: &Ctx, ch: Chunk) {
     let (d, p, range) = (c.d, c.p, &c.range);
