@@ -16,11 +16,11 @@
 //! | [`engine`] | the engine trait, recordings, kernel bindings and contracts, shader dims |
 //! | [`config`] | every setting, presets, sweeps, validation |
 //! | [`cpu`], [`gpu`] | the two engines: CPU twins and lanes; wgpu |
-//! | [`device`], [`env`], [`out`] | opening an engine; map files, the vector env, evaluation; metrics, TensorBoard, plots, renders |
+//! | [`device`], [`mod@env`], [`out`] | opening an engine; map files, the vector env, evaluation; metrics, TensorBoard, plots, renders |
 //! | [`dist`] | one agent over shards and MPI ranks |
 //! | [`learn`] | the trainer, Adam, networks, checkpoints, inference |
 //! | [`run`] | a training run and its directory, resume, populations |
-//! | [`bench`] | throughput and learning benchmarks |
+//! | [`mod@bench`] | throughput and learning benchmarks |
 //!
 //! The command-line tool (`src/main.rs`, `src/cli/`) sits on top.
 

@@ -1,9 +1,9 @@
-//! One update at a time (DESIGN section 3), in its phases, each a file:
-//! ROLLOUT ([`rollout`]) and ADVANTAGE ([`advantages`], GAE) recorded to go
-//! out with the first LEARN submission, LEARN ([`update`]: one submission
-//! per minibatch, Adam on the host), then the METRICS and the state carried
-//! between updates ([`bookkeeping`]); the engine buffers they share are
-//! set up in [`buffers`]. Everything runs as recordings on either engine.
+//! One update at a time, in its phases, each a file: ROLLOUT (`rollout.rs`)
+//! and ADVANTAGE (`advantages.rs`, GAE) recorded to go out with the first
+//! LEARN submission, LEARN (`update.rs`: one submission per minibatch, Adam
+//! on the host), then the METRICS and the state carried between updates
+//! (`bookkeeping.rs`); the engine buffers they share are set up in
+//! `buffers.rs`. Everything runs as recordings on either engine.
 //! An update works on a copy of what it changes and keeps it only when it
 //! succeeds.
 
