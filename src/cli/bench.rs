@@ -153,17 +153,7 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         .collect::<Result<Vec<_>, _>>()?;
     let machine = gridnav::bench::Machine::probe();
     if !out.json && !out.quiet {
-        println!("{}", machine.describe());
-        let f = gridnav::bench::Flops::of(&cfg.shader_dims());
-        println!(
-            "network {:?}: {:.1} kFLOP a rollout step, {:.1} kFLOP a gradient sample; ppo and a2c at {} epochs x {} minibatches",
-            cfg.agent.hidden,
-            f.rollout_per_step / 1e3,
-            f.grad_per_sample / 1e3,
-            cfg.train.epochs,
-            cfg.train.minibatches
-        );
-        println!("{}", header());
+        print_preamble(&cfg, &machine);
     }
     let total: usize = plans.iter().map(Vec::len).sum();
     let pb = out.progress(total as u64, "env counts");
@@ -214,6 +204,21 @@ pub fn bench(a: &BenchArgs, device: &DeviceArgs, out: Output) -> Result<(), Fail
         println!("{v}");
     }
     Ok(())
+}
+
+/// The machine, the network's FLOPs and the table's header, before the rows.
+fn print_preamble(cfg: &gridnav::config::Checked, machine: &gridnav::bench::Machine) {
+    println!("{}", machine.describe());
+    let f = gridnav::bench::Flops::of(&cfg.shader_dims());
+    println!(
+        "network {:?}: {:.1} kFLOP a rollout step, {:.1} kFLOP a gradient sample; ppo and a2c at {} epochs x {} minibatches",
+        cfg.agent.hidden,
+        f.rollout_per_step / 1e3,
+        f.grad_per_sample / 1e3,
+        cfg.train.epochs,
+        cfg.train.minibatches
+    );
+    println!("{}", header());
 }
 
 /// `bench --agents K`: the population sweep on every target.

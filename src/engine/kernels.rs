@@ -253,12 +253,47 @@ fn steps(
     s.rec.upload(b.agents, agents);
     let obs = s.zeroed("obs", t * n * od * 4)?;
     let trans = s.zeroed("transitions", t * n * std::mem::size_of::<Transition>())?;
-    let wg = (n as u32).div_ceil(ENV_THREADS);
     let mut ranges = Vec::new();
     for r in step_ranges(p.rollout_len, d.rollout_chunk(p)) {
         ranges.push(s.buffer("range", BufferKind::Uniform, &[r])?);
     }
-    let last = match policy {
+    let last = record_steps(&mut s, d, n, &b, (obs, trans), ranges, policy)?;
+    let rec = &mut s.rec;
+    let (state, maps) = (rec.download(b.env_state), rec.download(b.maps));
+    let stats = rec.download(b.ep_stats);
+    let (obs, trans) = (rec.download(obs), rec.download(trans));
+    let last = last.map(|l| rec.download(l));
+    let mut out = s.run()?;
+    Ok(Rollout {
+        envs: Envs {
+            states: out.take(state, n)?,
+            maps: out.take(maps, envs.maps.len())?,
+            bank: envs.bank.clone(),
+        },
+        ep_stats: out.take(stats, n)?,
+        obs: out.take(obs, t * n * od)?,
+        transitions: out.take(trans, t * n)?,
+        last_value: match last {
+            Some(l) => out.take(l, n)?,
+            None => vec![0.0; n],
+        },
+    })
+}
+
+/// Records the dispatches of every step range: the rollout under the
+/// policy's parameters (returns its last-value buffer) or the env alone with
+/// the given actions.
+fn record_steps(
+    s: &mut Scratch,
+    d: &ShaderDims,
+    n: usize,
+    b: &EnvBuffers,
+    (obs, trans): (BufferId, BufferId),
+    ranges: Vec<BufferId>,
+    policy: std::result::Result<&[f32], &[u32]>,
+) -> Result<Option<BufferId>> {
+    let wg = (n as u32).div_ceil(ENV_THREADS);
+    Ok(match policy {
         Ok(params) => {
             let params = s.buffer("params", BufferKind::Storage, params)?;
             let last_value = s.zeroed("last_value", n * 4)?;
@@ -299,26 +334,6 @@ fn steps(
             }
             None
         }
-    };
-    let rec = &mut s.rec;
-    let (state, maps) = (rec.download(b.env_state), rec.download(b.maps));
-    let stats = rec.download(b.ep_stats);
-    let (obs, trans) = (rec.download(obs), rec.download(trans));
-    let last = last.map(|l| rec.download(l));
-    let mut out = s.run()?;
-    Ok(Rollout {
-        envs: Envs {
-            states: out.take(state, n)?,
-            maps: out.take(maps, envs.maps.len())?,
-            bank: envs.bank.clone(),
-        },
-        ep_stats: out.take(stats, n)?,
-        obs: out.take(obs, t * n * od)?,
-        transitions: out.take(trans, t * n)?,
-        last_value: match last {
-            Some(l) => out.take(l, n)?,
-            None => vec![0.0; n],
-        },
     })
 }
 
