@@ -261,24 +261,63 @@ fn cpu_results_are_unchanged() {
     compare(rows, "cpu");
 }
 
-/// lavapipe (Vulkan): train, eval, a population, turtlebot. Its own hashes:
-/// the GPU agrees with the CPU twins within a tolerance, not to the bit.
-#[test]
-fn lavapipe_results_are_unchanged() {
+/// The Vulkan adapter the lavapipe entries were recorded on, as `gridnav
+/// adapters` names it. llvmpipe compiles the kernels for its host's vector
+/// width (the "256 bits" of its name), so on another width the floats may
+/// round otherwise, and its entries are held to this adapter only.
+const RECORDED_ON: &str = "llvmpipe (LLVM 15.0.6, 256 bits)";
+
+/// The first Vulkan adapter's name.
+fn vulkan_adapter() -> String {
+    let o = ok(&["adapters", "--json"]);
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["backend"] == "vulkan")
+        .and_then(|v| v["name"].as_str().map(String::from))
+        .expect("a Vulkan adapter (lavapipe): apt-get install mesa-vulkan-drivers")
+}
+
+fn lavapipe_rows(tag: &str) -> String {
     let mut rows = String::new();
-    let run = train(&mut rows, "vk-train", "vulkan", &["--updates", "2"]);
-    eval(&mut rows, "vk-eval", "vulkan", &run);
+    let run = train(
+        &mut rows,
+        &format!("vk-train{tag}"),
+        "vulkan",
+        &["--updates", "2"],
+    );
+    eval(&mut rows, &format!("vk-eval{tag}"), "vulkan", &run);
     train(
         &mut rows,
-        "vk-population",
+        &format!("vk-population{tag}"),
         "vulkan",
         &["--updates", "1", "--agents", "2"],
     );
     train(
         &mut rows,
-        "vk-turtlebot",
+        &format!("vk-turtlebot{tag}"),
         "vulkan",
         &["--updates", "1", "--set", "env.dynamics=\"turtlebot\""],
     );
-    compare(rows, "lavapipe");
+    rows
+}
+
+/// lavapipe (Vulkan): train, eval, a population, turtlebot. Its own hashes:
+/// the GPU agrees with the CPU twins within a tolerance, not to the bit. On
+/// an adapter other than [`RECORDED_ON`] the hashes cannot be the recorded
+/// ones; there the entries must at least be the same bits run after run.
+#[test]
+fn lavapipe_results_are_unchanged() {
+    let adapter = vulkan_adapter();
+    let rows = lavapipe_rows("");
+    if adapter == RECORDED_ON || std::env::var_os("GRIDNAV_MATRIX_WRITE").is_some() {
+        compare(rows, "lavapipe");
+    } else {
+        eprintln!("matrix: {adapter} is not {RECORDED_ON}: checking lavapipe's entries repeat");
+        let again = lavapipe_rows("");
+        assert_eq!(
+            rows, again,
+            "lavapipe's results differ between two runs on {adapter}"
+        );
+    }
 }
