@@ -1,4 +1,4 @@
-// The fused rollout (DESIGN section 3, ROLLOUT): one invocation per env runs
+// The fused rollout (ROLLOUT): one invocation per env runs
 // T steps of observe -> actor -> sample -> critic -> env step -> auto-reset,
 // with the env in registers; only episode statistics need to come back.
 // CPU twin: src/cpu/rollout.rs.

@@ -1,4 +1,4 @@
-// The grid environment (DESIGN section 1, `grid` dynamics). Kernels that
+// The grid environment (`grid` dynamics). Kernels that
 // import this declare `envp: EnvParams`, `agents: array<AgentParams, N_AGENTS>`
 // and `maps: array<u32>` (per env:
 // MAP_WORDS words of free cells, then MAP_WORDS words of cells reachable from

@@ -1,5 +1,5 @@
-// One GAE step as an affine map A_t = b_t + a_t * A_{t+1} (DESIGN section 3,
-// ADVANTAGE), with the gamma and lambda of the env's agent. Kernels that
+// One GAE step as an affine map A_t = b_t + a_t * A_{t+1}
+// (ADVANTAGE), with the gamma and lambda of the env's agent. Kernels that
 // import this declare `gaep`, `transitions`, `last_value` and `agents`.
 // CPU twin: src/cpu/gae.rs.
 

@@ -1,4 +1,4 @@
-// The actor and critic forward passes (DESIGN section 2). Kernels that import
+// The actor and critic forward passes. Kernels that import
 // this declare `params: array<f32>`. Both networks share the trunk layout
 // (shared/layout.wgsl) at their own base offset. CPU twin: src/cpu/mlp.rs.
 

@@ -43,7 +43,7 @@ struct AgentParams {
     clip_coef: f32,
     vf_coef: f32,
     ent_coef: f32,
-    // Reward coefficients (DESIGN section 1).
+    // Reward coefficients.
     progress: f32,
     step_cost: f32,
     collision: f32,

@@ -47,7 +47,7 @@ shared_consts! {
     /// Loss statistics per row, after the agent's gradient.
     N_STATS: usize = 5;
 
-    // `EnvParams::generator` values (DESIGN section 1).
+    // `EnvParams::generator` values.
     /// No obstacles.
     GEN_OPEN: u32 = 0;
     /// Each cell blocked with probability `density`.

@@ -47,7 +47,7 @@ pub struct AgentParams {
     pub clip_coef: f32,
     pub vf_coef: f32,
     pub ent_coef: f32,
-    /// Reward coefficients (DESIGN section 1).
+    /// Reward coefficients.
     pub progress: f32,
     pub step_cost: f32,
     pub collision: f32,

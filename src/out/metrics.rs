@@ -1,4 +1,4 @@
-//! Per-update metrics with the fixed names of DESIGN section 3 (CSV columns, JSON keys).
+//! Per-update metrics with their fixed names (CSV columns, JSON keys).
 
 use serde::{Deserialize, Serialize};
 

@@ -17,7 +17,7 @@
 //! | `env_steps`, `episodes` | runs | counters over all envs |
 //! | `resumed_from_update` | runs | the checkpoint's update when this session resumed one |
 //! | `wall_time_s`, `sps` | runs | this session's wall time and env steps per second |
-//! | `final` | all | the last update's metrics (DESIGN section 3 names) |
+//! | `final` | all | the last update's metrics |
 //! | `checkpoint` | all | the newest checkpoint (a population: a glob over its agents) |
 //! | `population` | populations | agents, envs per agent, sweep, agents stopped |
 //! | `agents` | populations | every agent ranked by final return ([`AgentRow`]) |
