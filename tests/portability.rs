@@ -9,7 +9,7 @@ mod common;
 use gridnav::cpu::engine::CpuEngine;
 use gridnav::engine::bindings::{self, Binding};
 use gridnav::engine::recording::{
-    split_workgroups, BufferId, BufferKind, Downloads, Engine, Profile, Recording,
+    split_workgroups, BufferId, BufferKind, Downloads, Engine, Recording,
 };
 use gridnav::engine::shaders::{Kernel, ShaderDims, MAX_AGENTS};
 use naga::back::{glsl, hlsl, msl, spv};
@@ -554,12 +554,7 @@ impl Engine for WebGpuDefaults {
             .max_storage_buffer_binding_size
             .min(self.limits.max_buffer_size)
     }
-    fn set_profiling(&mut self, on: bool) {
-        self.inner.set_profiling(on)
-    }
-    fn take_profile(&mut self) -> Profile {
-        self.inner.take_profile()
-    }
+    pass_to_inner!(profiling);
 }
 
 /// Every preset's run (and a population's) binds buffers and dispatches

@@ -5,7 +5,7 @@
 mod common;
 use common::*;
 use gridnav::config::Checked;
-use gridnav::engine::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording};
+use gridnav::engine::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
 use gridnav::learn::trainer::{EngineBack, Trainer};
 use gridnav::ErrorKind;
 use std::sync::atomic::{AtomicI64, AtomicU32, Ordering};
@@ -58,18 +58,9 @@ impl Engine for Limited {
     fn run(&mut self, rec: &Recording) -> gridnav::Result<Downloads> {
         self.inner.run(rec)
     }
-    fn describe(&self) -> String {
-        self.inner.describe()
-    }
-    fn max_storage_bytes(&self) -> u64 {
-        self.inner.max_storage_bytes()
-    }
-    fn set_profiling(&mut self, on: bool) {
-        self.inner.set_profiling(on)
-    }
-    fn take_profile(&mut self) -> Profile {
-        self.inner.take_profile()
-    }
+    pass_to_inner!(describe);
+    pass_to_inner!(max_storage_bytes);
+    pass_to_inner!(profiling);
 }
 
 #[test]

@@ -5,7 +5,7 @@
 mod common;
 use common::*;
 use gridnav::config::Checked;
-use gridnav::engine::recording::{BufferId, BufferKind, Downloads, Engine, Profile, Recording};
+use gridnav::engine::recording::{BufferId, BufferKind, Downloads, Engine, Recording};
 use gridnav::learn::trainer::Trainer;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
@@ -64,21 +64,12 @@ impl Engine for Flaky {
         }
         self.inner.run(rec)
     }
-    fn describe(&self) -> String {
-        self.inner.describe()
-    }
+    pass_to_inner!(describe);
     fn results_id(&self) -> String {
         self.inner.results_id()
     }
-    fn max_storage_bytes(&self) -> u64 {
-        self.inner.max_storage_bytes()
-    }
-    fn set_profiling(&mut self, on: bool) {
-        self.inner.set_profiling(on)
-    }
-    fn take_profile(&mut self) -> Profile {
-        self.inner.take_profile()
-    }
+    pass_to_inner!(max_storage_bytes);
+    pass_to_inner!(profiling);
 }
 
 fn bits(v: &[f32]) -> Vec<u32> {

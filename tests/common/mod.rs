@@ -11,6 +11,31 @@ use gridnav::engine::recording::Engine;
 use gridnav::gpu::adapter::{self, AdapterRequest, BackendChoice};
 use gridnav::gpu::GpuEngine;
 
+/// `Engine` methods a test's wrapping engine passes to its `inner` engine
+/// as they are: `describe`, `max_storage_bytes`, or `profiling` (both
+/// profiling methods).
+#[macro_export]
+macro_rules! pass_to_inner {
+    (describe) => {
+        fn describe(&self) -> String {
+            self.inner.describe()
+        }
+    };
+    (max_storage_bytes) => {
+        fn max_storage_bytes(&self) -> u64 {
+            self.inner.max_storage_bytes()
+        }
+    };
+    (profiling) => {
+        fn set_profiling(&mut self, on: bool) {
+            self.inner.set_profiling(on)
+        }
+        fn take_profile(&mut self) -> gridnav::engine::recording::Profile {
+            self.inner.take_profile()
+        }
+    };
+}
+
 pub fn cpu() -> Box<dyn Engine> {
     Box::new(CpuEngine::new())
 }
