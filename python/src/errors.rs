@@ -99,22 +99,7 @@ pub(crate) fn py_err(e: Error) -> PyErr {
 /// in its chain where there is one (its class, the whole message), else
 /// `kind` (the class of the call it came from).
 pub(crate) fn classify(e: anyhow::Error, kind: fn(String) -> Error) -> Error {
-    let message = format!("{e:#}");
-    match e.chain().find_map(|c| c.downcast_ref::<Error>()) {
-        Some(typed) => typed_with(typed, message),
-        None => kind(message),
-    }
-}
-
-/// `typed`'s class with `message`.
-fn typed_with(typed: &Error, message: String) -> Error {
-    match typed.kind() {
-        ErrorKind::Input => Error::Input(message),
-        ErrorKind::Checkpoint => Error::Checkpoint(message),
-        ErrorKind::Device(fault) => Error::device(fault, message),
-        ErrorKind::Interrupted => Error::Interrupted(message),
-        ErrorKind::Failed => Error::Failed(message),
-    }
+    Error::from_anyhow(e, kind)
 }
 
 /// A run's error: the caller's input in class `input` (the config, or a

@@ -115,15 +115,12 @@ pub type Failure = Error;
 
 /// The caller's input (exit 2), whatever its class below.
 pub fn input<T, E: Into<Error>>(r: Result<T, E>) -> Result<T, Failure> {
-    r.map_err(|e| e.into().into_kind(Error::Input))
+    r.map_err(|e| e.into().as_input())
 }
 
 /// A failure while running (exit 1): a device error keeps its class.
 pub fn run<T, E: Into<Error>>(r: Result<T, E>) -> Result<T, Failure> {
-    r.map_err(|e| match e.into() {
-        d @ Error::Device { .. } => d,
-        e => e.into_kind(Error::Failed),
-    })
+    r.map_err(|e| e.into().as_failure())
 }
 
 /// How results reach the user.

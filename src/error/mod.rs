@@ -232,6 +232,21 @@ impl Error {
         }
     }
 
+    /// The same message as the caller's input, whatever its class below
+    /// (what fails before a run starts is input: the CLI's exit code 2).
+    pub fn as_input(self) -> Self {
+        self.into_kind(Error::Input)
+    }
+
+    /// The same message as a failure, unless it is the device's: a device
+    /// error keeps its class (and fault).
+    pub fn as_failure(self) -> Self {
+        match self {
+            d @ Error::Device { .. } => d,
+            e => e.into_kind(Error::Failed),
+        }
+    }
+
     /// An untyped error: of the class of the typed error it wraps, if any,
     /// else `default`; its message is the whole chain.
     pub fn from_anyhow(e: anyhow::Error, default: fn(String) -> Error) -> Self {

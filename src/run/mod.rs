@@ -51,23 +51,15 @@ use std::time::Instant;
 
 /// The caller's input: whatever fails before a run starts (a layer still on
 /// `anyhow` included), as the CLI's exit code 2 has always meant.
+/// That includes the directory and the files a start writes.
 fn input<T, E: Into<Error>>(r: std::result::Result<T, E>) -> Result<T> {
-    r.map_err(|e| e.into().into_kind(Error::Input))
-}
-
-/// Anything that fails before a run's first update is the caller's input:
-/// the directory, the files a start writes.
-fn as_input<T>(r: Result<T>) -> Result<T> {
-    r.map_err(|e| e.into_kind(Error::Input))
+    r.map_err(|e| e.into().as_input())
 }
 
 /// A failure of the run: a device error keeps its class, anything else
 /// (a layer still on `anyhow` included) is [`Error::Failed`].
 fn failed<T, E: Into<Error>>(r: std::result::Result<T, E>) -> Result<T> {
-    r.map_err(|e| match e.into() {
-        d @ Error::Device { .. } => d,
-        e => e.into_kind(Error::Failed),
-    })
+    r.map_err(|e| e.into().as_failure())
 }
 
 /// A run resolved and checked before any engine starts: its config, and
@@ -300,8 +292,8 @@ impl Run {
         let mut notes = Vec::new();
         let trainer = plan.trainer(device.engine, transport, &mut notes)?;
         let dir = match &plan.resume {
-            Some(r) => as_input(r.open_dir())?,
-            None => as_input(RunDir::create(
+            Some(r) => input(r.open_dir())?,
+            None => input(RunDir::create(
                 &plan.out.unwrap_or_else(|| RunDir::default_path(&plan.name)),
             ))?,
         };
@@ -311,15 +303,15 @@ impl Run {
             Some(_) => dir.read_summary().map_or(plan.name, |s| s.preset),
         };
         let start_update = trainer.updates_done();
-        as_input(dir.write_config(&plan.cfg))?;
-        let log = as_input(dir.metrics_log(start_update))?;
+        input(dir.write_config(&plan.cfg))?;
+        let log = input(dir.metrics_log(start_update))?;
         let tb = plan.cfg.run.tensorboard;
-        let tb = as_input(
+        let tb = input(
             tb.then(|| TensorBoardLog::open(&dir.path, start_update))
                 .transpose(),
         )?;
         let pop = match trainer.agent_count() > 1 {
-            true => Some(as_input(Population::open(&dir, &trainer, start_update))?),
+            true => Some(input(Population::open(&dir, &trainer, start_update))?),
             false => None,
         };
         let last_ck = plan
