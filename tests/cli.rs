@@ -342,3 +342,31 @@ fn bench_json_has_every_figure_for_both_engines() {
         }
     }
 }
+
+/// A build without MPI that mpirun starts as several processes refuses
+/// before any of them writes: each would train the whole run into one
+/// directory. One process under a launcher trains as usual.
+#[cfg(not(feature = "mpi"))]
+#[test]
+fn a_build_without_mpi_refuses_a_job_of_several_processes() {
+    let dir = tmp("no-mpi");
+    let out = dir.join("run");
+    let args = smoke_args(&out, &[]);
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gridnav"))
+        .args(&args)
+        .env("OMPI_COMM_WORLD_SIZE", "2")
+        .output()
+        .unwrap();
+    let lines = stderr_lines(&o);
+    assert_eq!(o.status.code(), Some(2), "{lines:?}");
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(lines[0].contains("built without MPI") && lines[0].contains("--features mpi"));
+    assert!(!out.exists(), "nothing may be written");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gridnav"))
+        .args(&args)
+        .env("PMI_SIZE", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{:?}", stderr_lines(&o));
+    assert!(out.join("summary.json").exists());
+}

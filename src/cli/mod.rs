@@ -21,8 +21,16 @@ use std::path::PathBuf;
 /// srun started.
 pub fn train(a: train::TrainArgs) -> Result<(), Failure> {
     #[cfg(feature = "mpi")]
-    if gridnav::dist::mpi::launched() {
+    if gridnav::dist::launched() {
         return ranks::train(a);
+    }
+    // Without MPI every process of the job would train the whole run into
+    // the same directory: refuse before any of them writes.
+    #[cfg(not(feature = "mpi"))]
+    if let Some(n) = gridnav::dist::launched_processes().filter(|&n| n > 1) {
+        return Err(Failure::input(format!(
+            "this gridnav was built without MPI, so each of the {n} processes mpirun started would train the whole run: build it with `cargo build --release --features mpi` (docs/distributed.md)"
+        )));
     }
     train::local(a)
 }

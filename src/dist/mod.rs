@@ -26,6 +26,29 @@ pub mod mpi;
 pub use shards::{check_job, shard_stream, ExchangeStats, Shards, PROBES};
 pub use transport::{Local, Transport};
 
+/// The variables a process launcher (mpirun, mpiexec, srun) sets in each
+/// process it starts; the first two hold the job's process count.
+const LAUNCHER_VARS: [&str; 4] = [
+    "OMPI_COMM_WORLD_SIZE",
+    "PMI_SIZE",
+    "PMIX_RANK",
+    "MPI_LOCALNRANKS",
+];
+
+/// Whether a process launcher started this process as a rank: a plain
+/// `gridnav train` then never initialises MPI.
+pub fn launched() -> bool {
+    LAUNCHER_VARS.iter().any(|v| std::env::var_os(v).is_some())
+}
+
+/// The job's process count as the launcher states it (None when no
+/// launcher started this process or it does not say).
+pub fn launched_processes() -> Option<u32> {
+    LAUNCHER_VARS[..2]
+        .iter()
+        .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
+}
+
 /// FNV-1a of `bytes`: a hash every rank computes the same way, whatever
 /// build of the standard library it has (used for config and parameter checks).
 pub fn fnv1a(bytes: &[u8]) -> u64 {

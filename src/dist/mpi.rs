@@ -24,19 +24,6 @@ pub struct MpiTransport {
 // overlap; the transport is owned by one trainer and used through `&mut`.
 unsafe impl Send for MpiTransport {}
 
-/// Whether a process launcher (mpirun, mpiexec, srun) started this process
-/// as a rank: a plain `gridnav train` then never initialises MPI.
-pub fn launched() -> bool {
-    [
-        "OMPI_COMM_WORLD_SIZE",
-        "PMI_SIZE",
-        "PMIX_RANK",
-        "MPI_LOCALNRANKS",
-    ]
-    .iter()
-    .any(|v| std::env::var_os(v).is_some())
-}
-
 impl Mpi {
     /// Initialises MPI (once per process).
     pub fn init() -> anyhow::Result<Mpi> {
