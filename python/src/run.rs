@@ -18,8 +18,17 @@ pub struct PyRun {
     /// Behind a lock only so that the class is `Sync`: every method that
     /// reaches the run takes `&mut self`.
     run: std::sync::Mutex<Option<Run>>,
-    summary: Option<String>,
+    /// What stays readable once the run has ended.
+    ended: Option<Ended>,
     dir: PathBuf,
+}
+
+/// A finished run's summary, newest checkpoint, config and first line.
+struct Ended {
+    summary: String,
+    checkpoint: Option<String>,
+    config_json: String,
+    start_line: String,
 }
 
 /// An error of starting or stepping a run: its input is the caller's config.
@@ -37,7 +46,7 @@ impl PyRun {
         Ok(PyRun {
             dir: run.dir().to_path_buf(),
             run: std::sync::Mutex::new(Some(run)),
-            summary: None,
+            ended: None,
         })
     }
 
@@ -139,13 +148,19 @@ impl PyRun {
     /// The first line `gridnav train` prints.
     #[getter]
     fn start_line(&mut self) -> PyResult<String> {
-        Ok(self.running()?.start_line())
+        match &self.ended {
+            Some(e) => Ok(e.start_line.clone()),
+            None => Ok(self.running()?.start_line()),
+        }
     }
 
     /// The resolved config, as JSON.
     #[getter]
     fn config_json(&mut self) -> PyResult<String> {
-        serde_json::to_string(self.running()?.config()).map_err(|e| py_err(Error::failed(e)))
+        match &self.ended {
+            Some(e) => Ok(e.config_json.clone()),
+            None => config_json(self.running()?),
+        }
     }
 
     /// Runs one update and returns its metrics as JSON; StopIteration once
@@ -169,7 +184,10 @@ impl PyRun {
 
     /// The newest checkpoint's path, None before the first.
     fn last_checkpoint(&mut self) -> PyResult<Option<String>> {
-        Ok(self.running()?.checkpoint_name())
+        match &self.ended {
+            Some(e) => Ok(e.checkpoint.clone()),
+            None => Ok(self.running()?.checkpoint_name()),
+        }
     }
 
     /// Ends the run (checkpointing an unsaved last update) and returns
@@ -177,18 +195,37 @@ impl PyRun {
     fn finish(&mut self, py: Python<'_>) -> PyResult<String> {
         let taken = self.run.get_mut().unwrap_or_else(|p| p.into_inner()).take();
         if let Some(run) = taken {
+            let config_json = config_json(&run)?;
+            let start_line = run.start_line();
             let s = py.detach(|| run.finish()).map_err(input_error)?;
-            self.summary = Some(serde_json::to_string(&s).map_err(|e| py_err(Error::failed(e)))?);
+            self.ended = Some(Ended {
+                summary: serde_json::to_string(&s).map_err(|e| py_err(Error::failed(e)))?,
+                checkpoint: s.checkpoint,
+                config_json,
+                start_line,
+            });
         }
-        Ok(self.summary.clone().unwrap_or_default())
+        Ok(self
+            .ended
+            .as_ref()
+            .map(|e| e.summary.clone())
+            .unwrap_or_default())
     }
 
     /// The summary's JSON once the run ended.
     fn summary_json(&self) -> PyResult<String> {
-        self.summary.clone().ok_or_else(|| {
-            config_error("the run is still going: iterate it to the end or call finish()")
-        })
+        self.ended
+            .as_ref()
+            .map(|e| e.summary.clone())
+            .ok_or_else(|| {
+                config_error("the run is still going: iterate it to the end or call finish()")
+            })
     }
+}
+
+/// The run's resolved config as JSON.
+fn config_json(run: &Run) -> PyResult<String> {
+    serde_json::to_string(run.config()).map_err(|e| py_err(Error::failed(e)))
 }
 
 /// A checkpoint (file, or a run directory's newest): (tensors by name as

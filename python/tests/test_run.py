@@ -70,6 +70,12 @@ def test_checkpoint_resume_and_summary(tmp_path):
     more = gridnav.Run.resume(tmp_path / "a", updates=4, backend="cpu")
     assert [m["update"] for m in more] == [3, 4]
     assert more.summary()["status"] == "completed"
+    # A finished run still answers what it wrote and ran.
+    assert more.last_checkpoint() == more.summary()["checkpoint"]
+    assert more.last_checkpoint().endswith("update-000004.safetensors")
+    assert os.path.exists(more.last_checkpoint())
+    assert more.config["train"]["updates"] == 4
+    assert more.start_line.startswith("gridnav ")
     # The resumed run gives the uninterrupted run's bits.
     whole = gridnav.Run(preset="smoke", set=SET, out=tmp_path / "b", backend="cpu")
     list(whole)
