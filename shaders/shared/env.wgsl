@@ -1,11 +1,11 @@
-// The grid environment (`grid` dynamics). Kernels that
+// The environment, both dynamics (`grid` and `turtlebot`). Kernels that
 // import this declare `envp: EnvParams`, `agents: array<AgentParams, N_AGENTS>`
 // and `maps: array<u32>` (per env:
 // MAP_WORDS words of free cells, then MAP_WORDS words of cells reachable from
 // the start). CPU twin: src/cpu/env.rs.
 
 // The draw numbers (DRAW_*), generator ids (GEN_*), MAX_MAP_ATTEMPTS,
-// REACH_ATTEMPTS and HEADINGS come from the prelude (src/consts.rs).
+// REACH_ATTEMPTS and HEADINGS come from the prelude (src/engine/consts.rs).
 
 // The maze lattice: cells at even coordinates, walls between them.
 const MAZE_W: u32 = (MAP_W + 1u) / 2u;

@@ -1,5 +1,5 @@
 // Host<->GPU structs. Each is paired with a #[repr(C)] bytemuck::Pod twin in
-// src/layout.rs; tests/layout.rs checks sizes and offsets against naga.
+// src/engine/layout.rs; tests/shaders.rs checks sizes and offsets against naga.
 
 // Host twin: layout::EnvParams
 struct EnvParams {

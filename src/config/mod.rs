@@ -163,7 +163,7 @@ pub struct AgentConfig {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Algo {
-    /// The paper's loss: -mean(logp A) + mean((R - V)^2).
+    /// The paper's loss: -mean(logp A) + mean((R - V)^2), minus ent_coef * mean(entropy) (the paper preset sets ent_coef = 0).
     A2c,
     /// Clipped surrogate, value loss, entropy bonus.
     Ppo,
@@ -195,7 +195,7 @@ pub struct TrainConfig {
     pub seed: u32,
     /// Adam learning rate (the paper: 1e-3).
     pub lr: f64,
-    /// Anneal the learning rate linearly to 0 over `updates`.
+    /// Anneal the learning rate linearly: update u of U uses lr * (1 - (u - 1) / U).
     pub anneal_lr: bool,
     /// Discount gamma.
     pub gamma: f32,

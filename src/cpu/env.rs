@@ -1,4 +1,4 @@
-//! Twin of `shaders/shared/env.wgsl`: the `grid` environment, one env at a time.
+//! Twin of `shaders/shared/env.wgsl`: the environment (both dynamics), one env at a time.
 
 use super::rng::{pcg_hash4, rng_key, rng_u32, unit_f32};
 use crate::engine::consts::{
@@ -385,8 +385,8 @@ impl Env<'_> {
         }
     }
 
-    /// One step of `grid` dynamics: 0 up, 1 down, 2 left, 3 right.
-    /// WGSL: `env_step_turtlebot`.
+    /// One step of `turtlebot` dynamics: 0 turns left, 1 turns right, then
+    /// the robot moves `speed` forward. WGSL: `env_step_turtlebot`.
     fn env_step_turtlebot(&self, s: &mut EnvState, action: u32) -> StepResult {
         let h = if action == 0 {
             s.heading + self.p.turn_units

@@ -28,7 +28,8 @@ shared_consts! {
     FLAG_TRUNCATED: u32 = 2;
 
     // `GradParams::loss` values.
-    /// The paper's loss: `-mean(logp A)` plus `mean((R - V)^2)`.
+    /// The paper's loss: `-mean(logp A)` plus `mean((R - V)^2)`, minus
+    /// `ent_coef` times the mean entropy.
     LOSS_A2C: u32 = 0;
     /// The clipped surrogate with value and entropy terms.
     LOSS_PPO: u32 = 1;
