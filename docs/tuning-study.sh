@@ -10,9 +10,12 @@ out=$2
 gridnav=${3:-target/release/gridnav}
 seeds="train.seed=1,2,3,4,5,6,7,8"
 mkdir -p "$out"
-# The defaults before the study, and the study's changes to them.
-before=(--set train.minibatches=4 --set train.max_grad_norm=0.5 --set train.gae_lambda=0.95)
-after=(--set train.minibatches=8 --set train.max_grad_norm=0 --set train.gae_lambda=0.9)
+# The study's baseline (8-8 networks, 4 minibatches, grad-norm clip 0.5,
+# lambda 0.95) and stage 2's settings (8 minibatches, no clip, lambda 0.9),
+# both with every setting the study varied named, so each stage reruns as it
+# ran whatever the shipped defaults are.
+before=(--set 'agent.hidden=[8,8]' --set train.minibatches=4 --set train.max_grad_norm=0.5 --set train.gae_lambda=0.95)
+after=(--set 'agent.hidden=[8,8]' --set train.minibatches=8 --set train.max_grad_norm=0 --set train.gae_lambda=0.9)
 
 # run NAME UPDATES COMBOS [gridnav train flags...]: one population of COMBOS x 8 agents.
 run() {
@@ -32,7 +35,6 @@ case $stage in
 stage1)
     # Screen one factor at a time around the defaults: 16 updates (2.1 M env
     # steps per agent) at N = 1024, T = 128, eight seeds per point.
-    # The defaults of the time are pinned, so the screen reruns as it ran.
     u=16
     run ppo-lr "$u" 6 "${before[@]}" --sweep train.lr=0.003,0.01,0.03 --sweep train.anneal_lr=true,false
     run ppo-ent "$u" 2 "${before[@]}" --sweep train.ent_coef=0,0.03
@@ -48,16 +50,15 @@ stage1)
     run ppo-noadvnorm "$u" 1 "${before[@]}" --set train.norm_adv=false
     ;;
 stage2)
-    # The defaults before the study and the three changes that helped most
-    # together, annealed or not, to 40 updates (5.24 M env steps per agent).
+    # The baseline and the three changes that helped most together, annealed or not, to 40 updates (5.24 M env steps per agent).
     u=40
     run defaults-before "$u" 1 "${before[@]}"
     run mb8-noclip-lambda0.9 "$u" 2 "${after[@]}" --sweep train.anneal_lr=true,false
     ;;
 generators)
-    # The defaults before and after on the other dynamics and generators, at
-    # stage 1's budget; and the new defaults on random at that budget (the
-    # regression test's point).
+    # The baseline and stage 2's settings on the other dynamics and
+    # generators, at stage 1's budget; and stage 2's settings on random at
+    # that budget.
     u=16
     run final-u16 "$u" 1 "${after[@]}"
     for g in turtlebot rooms maze; do
@@ -70,9 +71,9 @@ generators)
     done
     ;;
 width)
-    # The new defaults with 8-8, 16-16 and 32-32 networks: on the default
-    # random map to 80 updates (10.5 M env steps per agent, the issue's final
-    # budget), on turtlebot dynamics and the rooms and maze generators to 40
+    # Stage 2's settings with 8-8, 16-16 and 32-32 networks (the later --set
+    # wins): on the default
+    # random map to 80 updates (10.5 M env steps per agent), on turtlebot dynamics and the rooms and maze generators to 40
     # (5.24 M). 8-8 and 32-32 first, 16-16 last.
     for h in 8 32 16; do
         hid=(--set "agent.hidden=[$h,$h]")

@@ -13,12 +13,11 @@ use gridnav::learn::trainer::Trainer;
 const BUDGET: u64 = 2_000_000;
 
 /// The least mean return the default config may reach at [`BUDGET`] on
-/// seed 1. docs/tuning.md measured the defaults (32-32 networks) at this
-/// point on seeds 1..8: 610 to 840 (638.7 on seed 1, median 663.9, quartiles
-/// 632 and 694); the same settings with 8-8 networks reached 410 to 494, and
-/// the defaults before the study 45 to 198. 500 leaves room for another draw
-/// of the seed (110 below the worst of the eight) and fails for 8-8 networks
-/// on every seed.
+/// seed 1. The defaults (32-32 networks) reach 577 to 775 at this point on
+/// seeds 1..8 (668 on seed 1, median 665; docs/tuning.md, "The regression
+/// test"); the same settings with 8-8 networks reach 410 to 494. 500 leaves
+/// room for another draw of the seed (77 below the worst of the eight) and
+/// fails for 8-8 networks on every seed.
 const THRESHOLD: f64 = 500.0;
 
 #[test]
