@@ -17,6 +17,7 @@ pub mod gae_loop;
 pub mod gae_scan;
 pub mod grad;
 pub mod grad_reduce;
+pub mod gru;
 pub mod lanes;
 pub mod math;
 pub mod mlp;
