@@ -1,7 +1,9 @@
 //! The GRU twin (`gridnav::cpu::gru`): its gradient against central finite
-//! differences of an independent f64 network written here, chunked BPTT
-//! against the whole sequence bit for bit, repeatability, the activations'
-//! range, and shape errors as input errors.
+//! differences of an independent f64 network written here, its outputs and
+//! gradient against `torch.nn.GRU` (`tests/gru_torch_check.py`, in the venv
+//! that `GRIDNAV_TORCH_PYTHON` names), chunked BPTT against the whole
+//! sequence bit for bit, repeatability, the activations' range, and shape
+//! errors as input errors.
 
 use gridnav::cpu::gru::{
     gru_step, sequence_backward, sequence_backward_chunk, sequence_forward, sigmoid, tanh,
@@ -9,6 +11,8 @@ use gridnav::cpu::gru::{
 };
 use gridnav::cpu::math::exp;
 use gridnav::ErrorKind;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 
 /// splitmix64: the tests' inputs, the same on every run.
 struct Rng(u64);
@@ -456,4 +460,119 @@ fn shape_errors_are_input_errors() {
         GruLayout::new(usize::MAX, 2, 3, 4).unwrap_err().kind(),
         ErrorKind::Input
     );
+}
+
+/// The Python of the Python package's venv, which has torch.
+fn torch_python() -> PathBuf {
+    match std::env::var_os("GRIDNAV_TORCH_PYTHON") {
+        Some(p) if !p.is_empty() => PathBuf::from(p),
+        _ => panic!(
+            "GRIDNAV_TORCH_PYTHON is not set: this test checks the GRU against torch.nn.GRU. \
+             Set it to the venv that has torch, \
+             GRIDNAV_TORCH_PYTHON=$(bash scripts/test-venv.sh scripts/requirements-python.txt), \
+             or run the tests through `bash scripts/test.sh`, which sets it"
+        ),
+    }
+}
+
+/// A batch of 3 envs of 11 steps through `torch.nn.GRU` in float64, one step
+/// at a time with h * (1 - start) as CleanRL's ppo_atari_lstm feeds it, the
+/// parameters loaded by name with strict=True: the twin's outputs, and its
+/// gradient summed over the envs in order, within 1e-5 relative to
+/// max(1, |x|) of torch's.
+#[test]
+fn outputs_and_gradient_match_torch() {
+    let py = torch_python();
+    let l = layout();
+    let mut rng = Rng(19);
+    let params = rng.vec(l.n_params());
+    let (b, t) = (3, 11);
+    let envs = [
+        sequence(&mut rng, t, &[0, 6], false),
+        sequence(&mut rng, t, &[3, 4], true),
+        sequence(&mut rng, t, &[], true),
+    ];
+    let mut outs = Vec::new();
+    let mut grad = vec![0.0f32; l.n_params()];
+    for s in &envs {
+        let mut out = vec![0.0f32; t * OUT];
+        let mut hs = vec![0.0f32; t * H2];
+        sequence_forward(&l, &params, &s.h0, &s.obs, &s.starts, &mut out, &mut hs).unwrap();
+        sequence_backward(
+            &l, &params, &s.h0, &s.obs, &s.starts, &hs, &s.d_out, &mut grad,
+        )
+        .unwrap();
+        outs.extend(out);
+    }
+
+    // f32 values widened to f64 print as decimals that read back exactly.
+    let all = |f: fn(&Sequence) -> &Vec<f32>| -> Vec<f64> {
+        envs.iter().flat_map(|s| to64(f(s))).collect()
+    };
+    let tensors = l.tensors();
+    let named: serde_json::Map<String, serde_json::Value> = tensors
+        .iter()
+        .map(|x| {
+            let values = to64(&params[x.offset..x.offset + x.numel()]);
+            (
+                x.name.to_string(),
+                serde_json::json!({ "shape": x.shape, "values": values }),
+            )
+        })
+        .collect();
+    let case = serde_json::json!({
+        "sizes": { "obs": OBS, "h1": H1, "h2": H2, "out": OUT },
+        "batch": b,
+        "steps": t,
+        "params": named,
+        "h0": all(|s| &s.h0),
+        "obs": all(|s| &s.obs),
+        "starts": envs.iter().flat_map(|s| s.starts.clone()).collect::<Vec<u32>>(),
+        "cotangents": all(|s| &s.d_out),
+    });
+    let file = std::env::temp_dir().join(format!("gridnav-gru-torch-{}.json", std::process::id()));
+    std::fs::write(&file, case.to_string()).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/gru_torch_check.py");
+    let o = Command::new(&py)
+        .arg(&script)
+        .arg(&file)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", py.display()));
+    let _ = std::fs::remove_file(&file);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let reply: serde_json::Value = serde_json::from_str(&stdout).expect("the checker's JSON");
+    let floats = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .expect("a list")
+            .iter()
+            .map(|x| x.as_f64().expect("a number"))
+            .collect()
+    };
+
+    let worst_out = worst_relative(&outs, &floats(&reply["out"]), 1.0);
+    let torch_grads = reply["grad"].as_object().expect("grads by name");
+    assert_eq!(torch_grads.len(), tensors.len(), "{:?}", torch_grads.keys());
+    let mut worst_grad = 0.0f64;
+    for x in &tensors {
+        let theirs = floats(
+            torch_grads
+                .get(x.name)
+                .unwrap_or_else(|| panic!("no grad of {}", x.name)),
+        );
+        let ours = &grad[x.offset..x.offset + x.numel()];
+        let e = worst_relative(ours, &theirs, 1.0);
+        assert!(
+            e < 1e-5,
+            "{}: off by {e:e}\nours  {ours:?}\ntorch {theirs:?}",
+            x.name
+        );
+        worst_grad = worst_grad.max(e);
+    }
+    println!("vs torch (float64): outputs {worst_out:.3e}, gradient {worst_grad:.3e} (relative to max(1, |x|))");
+    assert!(worst_out < 1e-5, "outputs off by {worst_out:e}");
 }
