@@ -43,3 +43,41 @@ pub use error::{Error, ErrorKind, Result};
 #[cfg(doctest)]
 #[doc = include_str!("../README.md")]
 pub struct ReadmeExamples;
+
+/// Every page of docs/, compiled as doc-tests: a Rust block on any page is
+/// checked like the README's (`tests/docs/` holds the list complete).
+#[cfg(doctest)]
+pub mod doc_pages {
+    #[doc = include_str!("../docs/architecture.md")]
+    pub struct Architecture;
+    #[doc = include_str!("../docs/cli.md")]
+    pub struct Cli;
+    #[doc = include_str!("../docs/configuration.md")]
+    pub struct Configuration;
+    #[doc = include_str!("../docs/distributed.md")]
+    pub struct Distributed;
+    #[doc = include_str!("../docs/environment.md")]
+    pub struct Environment;
+    #[doc = include_str!("../docs/getting-started.md")]
+    pub struct GettingStarted;
+    #[doc = include_str!("../docs/paper.md")]
+    pub struct Paper;
+    #[doc = include_str!("../docs/performance.md")]
+    pub struct Performance;
+    #[doc = include_str!("../docs/populations.md")]
+    pub struct Populations;
+    #[doc = include_str!("../docs/portability.md")]
+    pub struct Portability;
+    #[doc = include_str!("../docs/python.md")]
+    pub struct Python;
+    #[doc = include_str!("../docs/runs.md")]
+    pub struct Runs;
+    #[doc = include_str!("../docs/testing.md")]
+    pub struct Testing;
+    #[doc = include_str!("../docs/training.md")]
+    pub struct Training;
+    #[doc = include_str!("../docs/troubleshooting.md")]
+    pub struct Troubleshooting;
+    #[doc = include_str!("../docs/tuning.md")]
+    pub struct Tuning;
+}

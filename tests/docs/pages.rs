@@ -374,3 +374,35 @@ fn masking_hides_only_the_rate_and_the_threads() {
     );
     assert_ne!(masked("return 4.65"), masked("return 4.66"));
 }
+
+/// Every page is a doc-test (src/lib.rs includes it), and no page opens a
+/// bare fence, which rustdoc would compile as Rust.
+#[test]
+fn every_page_is_compiled_as_a_doc_test() {
+    let lib = std::fs::read_to_string(Path::new(ROOT).join("src/lib.rs")).unwrap();
+    for page in pages() {
+        let rel = page
+            .strip_prefix(ROOT)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
+        let rel = rel.trim_start_matches('/');
+        assert!(
+            lib.contains(&format!("include_str!(\"../{rel}\")")),
+            "src/lib.rs does not compile {rel} as a doc-test"
+        );
+        let mut inside = false;
+        for (n, line) in std::fs::read_to_string(&page).unwrap().lines().enumerate() {
+            let fence = line.trim_start();
+            if !fence.starts_with("```") {
+                continue;
+            }
+            assert!(
+                inside || fence != "```",
+                "{rel}:{}: a bare ``` block is compiled as Rust: name its language (text, sh, toml, ...)",
+                n + 1
+            );
+            inside = !inside;
+        }
+    }
+}
