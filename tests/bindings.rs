@@ -18,6 +18,7 @@ fn dims(agents: u32, maze: bool, turtlebot: bool, h1: u32) -> ShaderDims {
         map_h: 9,
         maze,
         turtlebot,
+        target_shown: 0,
         agents,
     }
 }

@@ -20,6 +20,7 @@ fn dims(agents: u32) -> ShaderDims {
         map_h: 8,
         maze: false,
         turtlebot: false,
+        target_shown: 0,
     }
 }
 

@@ -21,6 +21,7 @@ const DIMS: ShaderDims = ShaderDims {
     map_h: 8,
     maze: false,
     turtlebot: false,
+    target_shown: 0,
     agents: 1,
 };
 

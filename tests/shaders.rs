@@ -166,7 +166,10 @@ fn host_structs_match_naga_layout() {
     check_struct!(
         &module,
         EnvState,
-        [x, y, tx, ty, episode, step, counted, targets, collisions, ret, px, py, heading, _pad0]
+        [
+            x, y, tx, ty, episode, step, counted, targets, collisions, ret, px, py, heading,
+            target_age
+        ]
     );
     check_struct!(
         &module,
@@ -261,6 +264,7 @@ fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
             (d.agents * d.agent_params()).div_ceil(4) as u64,
         ),
         ("TURTLEBOT", d.turtlebot as u64),
+        ("TARGET_SHOWN", d.target_shown as u64),
         ("MAZE_STACK", maze_stack as u64),
         ("ROW_WORDS", d.row_words() as u64),
         ("MAP_WORDS", d.map_words() as u64),

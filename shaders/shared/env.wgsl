@@ -310,6 +310,7 @@ fn draw_target(s: ptr<function, EnvState>, env: u32, key_step: u32) {
             k -= c;
         }
     }
+    (*s).target_age = 0u;
 }
 
 // A new episode: new map, robot at the start, new target, accumulators cleared.
@@ -406,11 +407,8 @@ fn observe_turtlebot(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DI
     }
 }
 
-fn observe(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
-    if TURTLEBOT == 1u {
-        observe_turtlebot(s, env, obs);
-        return;
-    }
+// grid: position and target, each (x / (W - 1), y / (H - 1)), then the rays.
+fn observe_grid(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
     (*obs)[0] = f32(s.x) * envp.inv_w1;
     (*obs)[1] = f32(s.y) * envp.inv_h1;
     (*obs)[2] = f32(s.tx) * envp.inv_w1;
@@ -430,6 +428,31 @@ fn observe(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
             hit = select(hit, k, blocked);
         }
         (*obs)[4u + r] = f32(hit) * envp.inv_ray;
+    }
+}
+
+// env.target_shown = k: past the first k observations after a target is
+// drawn its two coordinates (the grid's position, the turtlebot's offset)
+// read -1, and the last feature says which: 1 shown, 0 hidden. Zero is a
+// coordinate, so the flag is what tells a hidden target from one at 0.
+fn hide_target(s: EnvState, obs: ptr<function, array<f32, OBS_DIM>>) {
+    let shown = s.target_age < TARGET_SHOWN;
+    let at = select(2u, 0u, TURTLEBOT == 1u);
+    if !shown {
+        (*obs)[at] = -1.0;
+        (*obs)[at + 1u] = -1.0;
+    }
+    (*obs)[OBS_DIM - 1u] = select(0.0, 1.0, shown);
+}
+
+fn observe(s: EnvState, env: u32, obs: ptr<function, array<f32, OBS_DIM>>) {
+    if TURTLEBOT == 1u {
+        observe_turtlebot(s, env, obs);
+    } else {
+        observe_grid(s, env, obs);
+    }
+    if TARGET_SHOWN > 0u {
+        hide_target(s, obs);
     }
 }
 
@@ -454,6 +477,11 @@ fn finish_step(s: ptr<function, EnvState>, env: u32, moved: bool, reached: bool,
     (*s).targets += u32(reached);
     (*s).collisions += u32(!moved);
     (*s).step += 1u;
+    // Counted only where it is read, so that the state of an env that
+    // always shows its target stays as it was without the setting.
+    if TARGET_SHOWN > 0u {
+        (*s).target_age += 1u;
+    }
     if reached {
         draw_target(s, env, (*s).step);
     }

@@ -68,7 +68,9 @@ struct EnvState {
     px: i32,
     py: i32,
     heading: u32,
-    _pad0: u32,
+    // Steps since the target was drawn, counted only when TARGET_SHOWN > 0
+    // (else 0): the observation shows the target while it is below TARGET_SHOWN.
+    target_age: u32,
 }
 
 // Host twin: layout::EpisodeStats

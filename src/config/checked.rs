@@ -124,6 +124,7 @@ impl Checked {
             map_h: self.cfg.env.height,
             maze: self.cfg.env.map == MapKind::Maze,
             turtlebot: self.cfg.env.dynamics == Dynamics::Turtlebot,
+            target_shown: self.cfg.env.target_shown.steps(),
             agents: self.cfg.population.agents,
         }
     }

@@ -104,10 +104,13 @@ pub struct EnvConfig {
     pub density: f32,
     /// Smallest region reachable from the start, as a fraction of the map's free cells (0..=1): a map with less is redrawn (8 times at most, then the open map); a map file's maps must have it.
     pub min_reachable: f32,
-    /// Range sensors spread evenly around the robot (0..=16); obs_dim = 4 + rays.
+    /// Range sensors spread evenly around the robot (0..=16); obs_dim = 4 + rays, one more with a target_shown of k steps.
     pub rays: u32,
     /// How far a ray reaches, in cells (1..=64).
     pub ray_range: u32,
+    /// When the target's position is observed: "always", or k (1..=max_steps) for only the first k observations after each target is drawn (the reset's or the reaching step's observation is the first); the observation then ends with a feature that is 1 while the target is shown and 0 after, and a hidden target's two coordinates read -1.
+    #[serde(default)]
+    pub target_shown: TargetShown,
     /// Steps per episode; the last one is a truncation (the paper: 1000).
     pub max_steps: u32,
     /// turtlebot: turn per action in radians (0.01..=pi; kept to 1/3600 of a turn).
@@ -126,6 +129,69 @@ pub struct EnvConfig {
     pub goal: f32,
     /// Bootstrap GAE through truncations from the final observation's value.
     pub bootstrap_truncation: bool,
+}
+
+/// `env.target_shown`: "always" in TOML, or a number of steps k.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum TargetShown {
+    /// Every observation shows the target.
+    #[default]
+    Always,
+    /// The first k observations after each target is drawn show it.
+    Steps(u32),
+}
+
+impl TargetShown {
+    /// The kernels' encoding ([`crate::engine::shaders::ShaderDims::target_shown`]):
+    /// 0 for always, else k.
+    pub fn steps(self) -> u32 {
+        match self {
+            TargetShown::Always => 0,
+            TargetShown::Steps(k) => k,
+        }
+    }
+}
+
+impl Serialize for TargetShown {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            TargetShown::Always => s.serialize_str("always"),
+            TargetShown::Steps(k) => s.serialize_u32(*k),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for TargetShown {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = TargetShown;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("\"always\" or a number of steps (1..=env.max_steps)")
+            }
+            fn visit_str<E: serde::de::Error>(
+                self,
+                v: &str,
+            ) -> std::result::Result<Self::Value, E> {
+                match v {
+                    "always" => Ok(TargetShown::Always),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<Self::Value, E> {
+                // 0 and values past max_steps parse, for validation to name the range.
+                u32::try_from(v)
+                    .map(TargetShown::Steps)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(v), &self))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<Self::Value, E> {
+                u32::try_from(v)
+                    .map(TargetShown::Steps)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(v), &self))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 impl EnvConfig {

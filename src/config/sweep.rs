@@ -47,11 +47,12 @@ pub const SWEEPABLE: [&str; 16] = [
 ];
 
 /// Settings that fix buffer or kernel shapes (named apart in the sweep error).
-const SHAPE_KEYS: [&str; 11] = [
+const SHAPE_KEYS: [&str; 12] = [
     "agent.hidden",
     "env.width",
     "env.height",
     "env.rays",
+    "env.target_shown",
     "env.dynamics",
     "env.map",
     "train.num_envs",

@@ -2,7 +2,7 @@
 //! batch's split into minibatches, the shards, and each agent's own config,
 //! into a [`Checked`] that carries what it derived.
 
-use crate::config::{range, Checked, Config, MapKind, PopulationConfig, Sizes};
+use crate::config::{range, Checked, Config, MapKind, PopulationConfig, Sizes, TargetShown};
 use crate::{bail, Error, Result};
 
 impl Config {
@@ -33,6 +33,15 @@ impl Config {
         range("env.rays", e.rays, 0, 16)?;
         range("env.ray_range", e.ray_range, 1, 64)?;
         range("env.max_steps", e.max_steps, 1, 1 << 30)?;
+        if let TargetShown::Steps(k) = e.target_shown {
+            if k == 0 || k > e.max_steps {
+                bail!(
+                    Input,
+                    "env.target_shown = {k} is out of range: use \"always\" or 1..={} (steps, at most env.max_steps)",
+                    e.max_steps
+                );
+            }
+        }
         if !(0.01..=std::f32::consts::PI).contains(&e.turn) {
             bail!(
                 Input,

@@ -2,7 +2,7 @@
 
 use super::{mlp, Shared};
 use crate::engine::layout::ActParams;
-use crate::engine::shaders::ShaderDims;
+use crate::engine::shaders::{ShaderDims, MAX_OBS_DIM};
 use rayon::prelude::*;
 
 #[allow(clippy::too_many_arguments)]
@@ -17,7 +17,7 @@ pub fn main(
     logps: &Shared<f32>,
 ) {
     let (od, na) = (d.obs_dim() as usize, d.n_actions as usize);
-    let mut x = [0.0f32; 20];
+    let mut x = [0.0f32; MAX_OBS_DIM];
     for k in 0..od {
         x[k] = obs_in[b * od + k];
     }

@@ -297,6 +297,7 @@ impl Env<'_> {
             }
             i += 1;
         }
+        s.target_age = 0;
     }
 
     pub fn env_reset(&mut self, s: &mut EnvState, episode: u32) {
@@ -357,10 +358,20 @@ impl Env<'_> {
         }
     }
 
+    /// WGSL: `observe`.
     pub fn observe(&self, s: &EnvState, obs: &mut [f32]) {
         if self.d.turtlebot {
-            return self.observe_turtlebot(s, obs);
+            self.observe_turtlebot(s, obs);
+        } else {
+            self.observe_grid(s, obs);
         }
+        if self.d.target_flag() {
+            hide_target(self.d, s, obs);
+        }
+    }
+
+    /// WGSL: `observe_grid`.
+    fn observe_grid(&self, s: &EnvState, obs: &mut [f32]) {
         obs[0] = s.x as f32 * self.p.inv_w1;
         obs[1] = s.y as f32 * self.p.inv_h1;
         obs[2] = s.tx as f32 * self.p.inv_w1;
@@ -436,6 +447,9 @@ impl Env<'_> {
         s.targets += reached as u32;
         s.collisions += !moved as u32;
         s.step += 1;
+        if self.d.target_flag() {
+            s.target_age += 1;
+        }
         if reached {
             self.draw_target(s, s.step);
         }
@@ -489,6 +503,19 @@ impl Env<'_> {
         self.env_reset(s, s.episode + 1);
         s.counted = 1;
     }
+}
+
+/// WGSL: `hide_target`: with `env.target_shown` = k, the target's two
+/// coordinates read -1 once k steps were taken since it was drawn, and the
+/// last feature is 1 while it is shown, 0 after.
+pub(crate) fn hide_target(d: &ShaderDims, s: &EnvState, obs: &mut [f32]) {
+    let shown = s.target_age < d.target_shown;
+    let at = if d.turtlebot { 0 } else { 2 };
+    if !shown {
+        obs[at] = -1.0;
+        obs[at + 1] = -1.0;
+    }
+    obs[d.obs_dim() as usize - 1] = if shown { 1.0 } else { 0.0 };
 }
 
 fn or(a: [u32; 2], b: [u32; 2]) -> [u32; 2] {

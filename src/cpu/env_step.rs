@@ -6,7 +6,7 @@ use crate::engine::consts::FLAG_TRUNCATED;
 use crate::engine::layout::{
     AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition,
 };
-use crate::engine::shaders::ShaderDims;
+use crate::engine::shaders::{ShaderDims, MAX_OBS_DIM};
 use rayon::prelude::*;
 
 #[allow(clippy::too_many_arguments)]
@@ -40,7 +40,7 @@ pub fn main(
         *ep_stats
     };
     let write_obs = |e: &Env, s: &EnvState, i: usize| {
-        let mut obs = [0.0f32; 20];
+        let mut obs = [0.0f32; MAX_OBS_DIM];
         e.observe(s, &mut obs);
         for k in 0..od {
             obs_buf.set(i * od + k, obs[k]);

@@ -15,7 +15,7 @@ use crate::engine::consts::{
     STAT_CRITIC_LOSS, STAT_ENTROPY,
 };
 use crate::engine::layout::*;
-use crate::engine::shaders::ShaderDims;
+use crate::engine::shaders::{ShaderDims, MAX_OBS_DIM};
 use rayon::prelude::*;
 
 /// Offsets of one sample's activations and output gradients (ACT_* and DEL_* in the WGSL).
@@ -81,14 +81,14 @@ struct Block {
 }
 
 /// A block's samples, gathered from their places in the batch ([`gather`]):
-/// at most GRAD_THREADS samples of at most 4 + 16 features.
+/// at most GRAD_THREADS samples of at most [`MAX_OBS_DIM`] features.
 pub(crate) struct Gathered {
     pub count: usize,
     pub agent: usize,
     pub trs: [Transition; GRAD_THREADS as usize],
     pub ars: [[f32; 2]; GRAD_THREADS as usize],
     /// `[sample][obs_dim]`.
-    pub xs: [f32; GRAD_THREADS as usize * 20],
+    pub xs: [f32; GRAD_THREADS as usize * MAX_OBS_DIM],
 }
 
 impl Gathered {
@@ -98,7 +98,7 @@ impl Gathered {
             agent: 0,
             trs: [Transition::default(); GRAD_THREADS as usize],
             ars: [[0.0f32; 2]; GRAD_THREADS as usize],
-            xs: [0.0f32; GRAD_THREADS as usize * 20],
+            xs: [0.0f32; GRAD_THREADS as usize * MAX_OBS_DIM],
         })
     }
 }

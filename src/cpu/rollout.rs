@@ -10,7 +10,7 @@ use crate::engine::consts::{DRAW_ACTION, FLAG_TRUNCATED};
 use crate::engine::layout::{
     AgentParams, EnvParams, EnvState, EpisodeStats, StepRange, Transition,
 };
-use crate::engine::shaders::ShaderDims;
+use crate::engine::shaders::{ShaderDims, MAX_OBS_DIM};
 use rayon::prelude::*;
 
 /// `rollout.wgsl`'s `main`, line for line (hence its length).
@@ -47,7 +47,7 @@ pub fn main(
     } else {
         *ep_stats
     };
-    let mut obs = [0.0f32; 20];
+    let mut obs = [0.0f32; MAX_OBS_DIM];
     let mut h1 = [0.0f32; 64];
     let mut h2 = [0.0f32; 64];
     let mut logp = [0.0f32; 4];

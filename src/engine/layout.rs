@@ -75,7 +75,10 @@ pub struct EnvState {
     pub py: i32,
     /// turtlebot: heading in 1/3600 turns, counter-clockwise from +x.
     pub heading: u32,
-    pub _pad0: u32,
+    /// Steps taken since the target was drawn, counted only when
+    /// `env.target_shown` is k steps (else always 0, as the struct's old
+    /// padding was): the observation shows the target while it is below k.
+    pub target_age: u32,
 }
 
 /// WGSL twin: `EpisodeStats`.

@@ -139,7 +139,8 @@ fn expand(src: &str, dims: &ShaderDims, out: &mut String, seen: &mut Vec<String>
 /// compiler unroll the small matrix products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct ShaderDims {
-    /// Range sensors; the observation has 4 + rays features.
+    /// Range sensors; the observation has 4 + rays features, and one more
+    /// when [`Self::target_shown`] is set.
     pub rays: u32,
     /// Units of the first hidden layer.
     pub h1: u32,
@@ -156,10 +157,18 @@ pub struct ShaderDims {
     pub maze: bool,
     /// Build the turtlebot dynamics in instead of the grid's.
     pub turtlebot: bool,
+    /// `env.target_shown` in steps ([`crate::config::TargetShown::steps`]),
+    /// 0 for always. With k > 0 an observation shows the target while fewer
+    /// than k steps were taken since it was drawn, hides its coordinates
+    /// (-1) after, and ends with the flag of which (1 shown, 0 hidden).
+    pub target_shown: u32,
     /// Agents trained side by side (a population), each with its own
     /// parameters, envs and settings (1..=[`MAX_AGENTS`]).
     pub agents: u32,
 }
+
+/// Features of an observation at most: 4, 16 rays and the target-shown flag.
+pub const MAX_OBS_DIM: usize = 4 + 16 + 1;
 
 /// Agents per run at most: their settings (48 bytes each) sit in one
 /// uniform buffer, which every adapter binds up to 64 KiB.
@@ -271,8 +280,15 @@ pub fn step_ranges(t: u32, chunk: u32) -> Vec<crate::engine::layout::StepRange> 
 }
 
 impl ShaderDims {
+    /// Features of an observation: 4, the rays, then the target-shown flag
+    /// when the target is not always shown (last, so that every other
+    /// feature keeps its index).
     pub fn obs_dim(&self) -> u32 {
-        4 + self.rays
+        4 + self.rays + self.target_flag() as u32
+    }
+    /// Whether the observation may hide the target and carries its shown flag.
+    pub fn target_flag(&self) -> bool {
+        self.target_shown > 0
     }
     /// The network's sizes as indices: (obs_dim, h1, h2, n_actions).
     pub fn net_sizes(&self) -> (usize, usize, usize, usize) {
@@ -354,6 +370,7 @@ impl ShaderDims {
                 (self.agents * self.agent_params()).div_ceil(4),
             ),
             ("TURTLEBOT", self.turtlebot as u32),
+            ("TARGET_SHOWN", self.target_shown),
             (
                 "MAZE_STACK",
                 if self.maze {

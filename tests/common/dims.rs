@@ -3,7 +3,8 @@
 use gridnav::engine::shaders::ShaderDims;
 
 /// Odd sizes: a one-unit layer, non-square maps, widths that are not a
-/// multiple of 32, 16 rays, the largest network and map, small populations.
+/// multiple of 32, 16 rays, the largest network, observation and map, small
+/// populations, targets shown for 3 steps and for 1.
 pub fn odd_sizes() -> Vec<ShaderDims> {
     vec![
         ShaderDims {
@@ -15,6 +16,7 @@ pub fn odd_sizes() -> Vec<ShaderDims> {
             map_h: 16,
             maze: false,
             turtlebot: false,
+            target_shown: 0,
             agents: 1,
         },
         ShaderDims {
@@ -26,6 +28,7 @@ pub fn odd_sizes() -> Vec<ShaderDims> {
             map_h: 7,
             maze: false,
             turtlebot: false,
+            target_shown: 0,
             agents: 1,
         },
         ShaderDims {
@@ -37,6 +40,7 @@ pub fn odd_sizes() -> Vec<ShaderDims> {
             map_h: 64,
             maze: true,
             turtlebot: false,
+            target_shown: 3,
             agents: 3,
         },
         ShaderDims {
@@ -48,6 +52,7 @@ pub fn odd_sizes() -> Vec<ShaderDims> {
             map_h: 5,
             maze: false,
             turtlebot: false,
+            target_shown: 1,
             agents: 7,
         },
     ]
@@ -57,7 +62,7 @@ pub fn odd_sizes() -> Vec<ShaderDims> {
 /// every generator, rays 0 and 8, hidden 8-8 and 64-64, the default and the
 /// largest map, and populations of 1, 3 and `MAX_AGENTS` agents (the last
 /// puts every network's parameters in a storage buffer, 1 and 3 keep the
-/// small ones in a uniform). Each comes with the overrides that made it;
+/// small ones in a uniform); then both dynamics with the target shown for 3 steps. Each comes with the overrides that made it;
 /// configs that give the same sizes (the generators other than the maze
 /// build the same kernels) are listed once, their overrides joined by " | ".
 pub fn config_sizes() -> Vec<(String, ShaderDims)> {
@@ -100,6 +105,14 @@ pub fn config_sizes() -> Vec<(String, ShaderDims)> {
                 }
             }
         }
+    }
+    for dynamics in ["grid", "turtlebot"] {
+        let sets = [
+            format!("env.dynamics=\"{dynamics}\""),
+            "env.target_shown=3".to_string(),
+        ];
+        let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+        out.push((sets.join(" "), super::config_with(&sets, &[]).shader_dims()));
     }
     out
 }

@@ -47,8 +47,8 @@ use width::{LaneFn, Width};
 /// most 128 words (64 x 64 cells), each at a power-of-two stride, so that a
 /// masked index is in bounds without a check in the vectorised loop.
 const LOCAL: usize = 16 * 128;
-/// The largest obs_dim (4 + 16 rays) and hidden size.
-const MAX_OBS: usize = 20;
+/// The largest obs_dim.
+const MAX_OBS: usize = crate::engine::shaders::MAX_OBS_DIM;
 
 /// What drives the actions.
 #[derive(Clone, Copy)]
@@ -222,6 +222,7 @@ struct Lanes<const W: usize> {
     px: [i32; W],
     py: [i32; W],
     heading: [u32; W],
+    target_age: [u32; W],
 }
 
 impl<const W: usize> Lanes<W> {
@@ -241,11 +242,12 @@ impl<const W: usize> Lanes<W> {
             px: std::array::from_fn(|l| s(l).px),
             py: std::array::from_fn(|l| s(l).py),
             heading: std::array::from_fn(|l| s(l).heading),
+            target_age: std::array::from_fn(|l| s(l).target_age),
         }
     }
 
-    /// Lane `l` into `s` (its `counted` and padding are not in lanes: the
-    /// hot path never changes them).
+    /// Lane `l` into `s` (its `counted` is not in lanes: the hot path never
+    /// changes it).
     #[inline(always)]
     fn store(&self, l: usize, s: &mut EnvState) {
         s.x = self.x[l];
@@ -260,6 +262,7 @@ impl<const W: usize> Lanes<W> {
         s.px = self.px[l];
         s.py = self.py[l];
         s.heading = self.heading[l];
+        s.target_age = self.target_age[l];
     }
 
     #[inline(always)]
@@ -276,6 +279,7 @@ impl<const W: usize> Lanes<W> {
         self.px[l] = s.px;
         self.py[l] = s.py;
         self.heading[l] = s.heading;
+        self.target_age[l] = s.target_age;
     }
 }
 
@@ -339,6 +343,36 @@ fn march<const W: usize>(
 /// `Env::observe` in lanes: `obs[k][lane]`.
 #[inline(always)]
 fn observe<const W: usize>(
+    d: &ShaderDims,
+    p: &EnvParams,
+    maps: &LocalMaps,
+    s: &Lanes<W>,
+    obs: &mut [[f32; W]; MAX_OBS],
+) {
+    observe_sensed(d, p, maps, s, obs);
+    if d.target_flag() {
+        hide_target(d, s, obs);
+    }
+}
+
+/// `hide_target` in lanes.
+#[inline(always)]
+fn hide_target<const W: usize>(d: &ShaderDims, s: &Lanes<W>, obs: &mut [[f32; W]; MAX_OBS]) {
+    let at = if d.turtlebot { 0 } else { 2 };
+    let flag = d.obs_dim() as usize - 1;
+    for l in 0..W {
+        let shown = s.target_age[l] < d.target_shown;
+        if !shown {
+            obs[at][l] = -1.0;
+            obs[at + 1][l] = -1.0;
+        }
+        obs[flag][l] = if shown { 1.0 } else { 0.0 };
+    }
+}
+
+/// `observe_turtlebot` or `observe_grid` in lanes.
+#[inline(always)]
+fn observe_sensed<const W: usize>(
     d: &ShaderDims,
     p: &EnvParams,
     maps: &LocalMaps,
@@ -527,6 +561,9 @@ fn env_step<const W: usize>(
         s.targets[l] += reached[l] as u32;
         s.collisions[l] += !moved[l] as u32;
         s.step[l] += 1;
+        if d.target_flag() {
+            s.target_age[l] += 1;
+        }
         out.reward[l] = reward;
         out.truncated[l] = s.step[l] >= p.max_steps;
     }
