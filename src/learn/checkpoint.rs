@@ -7,7 +7,7 @@
 //! the resolved config, the update index, Adam's step and the episode
 //! statistics carried between updates.
 
-use crate::config::{Checked, Config};
+use crate::config::{value_name, Checked, Config};
 use crate::engine::layout::EnvState;
 use crate::engine::shaders::ShaderDims;
 use crate::error::{Classify, Context};
@@ -220,8 +220,21 @@ impl Checkpoint {
         if (a.obs_dim(), a.h1, a.h2, a.n_actions) != (b.obs_dim(), b.h1, b.h2, b.n_actions) {
             bail!(
                 Input,
-                "its network (obs {}, hidden [{}, {}], {} actions) does not match the config's (obs {}, hidden [{}, {}], {} actions): keep agent.hidden and env.rays as trained",
+                "its network (obs {}, hidden [{}, {}], {} actions) does not match the config's (obs {}, hidden [{}, {}], {} actions): keep agent.hidden, env.rays and env.target_shown as trained",
                 a.obs_dim(), a.h1, a.h2, a.n_actions, b.obs_dim(), b.h1, b.h2, b.n_actions
+            );
+        }
+        // The same size can mean other features (one ray more and the target
+        // always shown): the network would read the flag as a ray.
+        if (a.rays, a.target_flag()) != (b.rays, b.target_flag()) {
+            let shown = |c: &Checked| value_name(&c.env.target_shown);
+            bail!(
+                Input,
+                "its observation ({} rays, env.target_shown = {}) does not match the config's ({} rays, env.target_shown = {}): keep env.rays as trained, and env.target_shown \"always\" or a number of steps as trained",
+                a.rays,
+                shown(&self.config),
+                b.rays,
+                shown(cfg)
             );
         }
         Ok(())
