@@ -388,6 +388,57 @@ fn gpu_env_kernels_are_bit_exact_with_cpu_twins() {
     gpu_rooms_and_mazes_are_bit_exact_with_cpu_twins(&mut *g);
     gpu_turtlebot_is_bit_exact_with_cpu_twin(&mut *g);
     gpu_file_maps_are_bit_exact_with_cpu_twin(&mut *g);
+    gpu_target_shown_is_bit_exact_with_cpu_twin(&mut *g);
+}
+
+/// Part of the bit-exact test above: the target shown for k = 1 and 3 steps,
+/// both dynamics, 7 envs over 123 steps of short episodes (so targets are
+/// reached, redrawn and hidden again, and episodes reset).
+fn gpu_target_shown_is_bit_exact_with_cpu_twin(g: &mut dyn Engine) {
+    let n = 7;
+    for dynamics in ["grid", "turtlebot"] {
+        for k in [1, 3] {
+            let cfg = config(7, 6, 5, 3, 41, 123)
+                .with_overrides(&[
+                    format!("env.dynamics=\"{dynamics}\""),
+                    format!("env.target_shown={k}"),
+                    "env.density=0.2".into(),
+                    "env.goal_radius=1.5".into(),
+                ])
+                .unwrap();
+            let d = cfg.shader_dims();
+            let p = cfg.env_params(n, n);
+            let what = format!("{dynamics}, target shown for {k}");
+            let mut c = cpu();
+            let start = kernels::env_reset(&mut *c, &d, &p, &[cfg.agent_params()], &[]).unwrap();
+            assert_eq!(
+                kernels::env_reset(g, &d, &p, &[cfg.agent_params()], &[]).unwrap(),
+                start,
+                "env_reset, {what}"
+            );
+            let actions: Vec<u32> = random_actions(123 * n as usize, 13 + k as u64)
+                .iter()
+                .map(|a| a % d.n_actions)
+                .collect();
+            let oc = kernels::env_step(&mut *c, &d, &p, &[cfg.agent_params()], &start, &actions)
+                .unwrap();
+            let og = kernels::env_step(g, &d, &p, &[cfg.agent_params()], &start, &actions).unwrap();
+            assert_eq!(og.envs, oc.envs, "states and maps, {what}");
+            assert_eq!(og.obs, oc.obs, "observations, {what}");
+            assert_eq!(og.transitions, oc.transitions, "rewards and flags, {what}");
+            assert_eq!(og.ep_stats, oc.ep_stats, "episode statistics, {what}");
+            let od = d.obs_dim() as usize;
+            let flags: Vec<f32> = oc.obs.chunks(od).map(|o| o[od - 1]).collect();
+            assert!(
+                flags.contains(&0.0) && flags.contains(&1.0),
+                "{what}: {flags:?}"
+            );
+            assert!(
+                oc.transitions.iter().any(|t| t.reward > 5.0),
+                "{what}: a target was reached"
+            );
+        }
+    }
 }
 
 /// The free cells of env `e` as a grid, free[y][x].

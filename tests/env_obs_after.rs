@@ -125,6 +125,13 @@ fn configs() -> Vec<Checked> {
             "env.max_steps=17",
         ],
         &["env.dynamics=turtlebot", "env.rays=5", "env.max_steps=19"],
+        &["env.rays=4", "env.max_steps=13", "env.target_shown=2"],
+        &[
+            "env.dynamics=turtlebot",
+            "env.rays=3",
+            "env.max_steps=11",
+            "env.target_shown=1",
+        ],
     ]
     .iter()
     .map(|extra| config_with(&base, extra))

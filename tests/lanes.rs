@@ -147,6 +147,30 @@ fn lanes_equal_the_twins_for_every_dynamics_and_generator() {
 }
 
 #[test]
+fn lanes_equal_the_twins_with_the_target_shown_for_k_steps() {
+    for dynamics in ["grid", "turtlebot"] {
+        for (k, rays) in [(1, 16), (3, 5)] {
+            let sets = [
+                format!("env.dynamics=\"{dynamics}\""),
+                format!("env.target_shown={k}"),
+                format!("env.rays={rays}"),
+                "env.width=7".into(),
+                "env.height=6".into(),
+                "env.max_steps=41".into(),
+                "env.goal_radius=1.5".into(),
+                "train.rollout_len=123".into(),
+            ];
+            let sets: Vec<&str> = sets.iter().map(|s| s.as_str()).collect();
+            // 7 envs: fewer than a chunk at every width; 37: a ragged last chunk.
+            for n in [7, 37] {
+                let what = format!("{dynamics}, target shown for {k}, {n} envs");
+                check(&what, &case(&sets, 1, n));
+            }
+        }
+    }
+}
+
+#[test]
 fn lanes_equal_the_twins_across_agents_sizes_and_greedy_heads() {
     // Three agents of 19 envs: chunks cut at agent boundaries, 57 envs in all.
     let c = case(

@@ -10,8 +10,29 @@ use gridnav::learn::model::init_params;
 
 #[test]
 fn gpu_rollout_matches_cpu_twin() {
-    for (sets, n) in [
-        (&["env.rays=8", "env.max_steps=50"][..], 67u32),
+    // The target shown for k steps: 7 envs over 123 steps, both dynamics,
+    // the largest observation (16 rays and the flag) among them.
+    let shown = |dynamics: &'static str, k: &'static str| -> [&'static str; 7] {
+        [
+            dynamics,
+            k,
+            "env.width=7",
+            "env.height=6",
+            "env.max_steps=41",
+            "env.goal_radius=1.5",
+            "env.rays=16",
+        ]
+    };
+    let (grid_1, grid_3) = (
+        shown("env.dynamics=\"grid\"", "env.target_shown=1"),
+        shown("env.dynamics=\"grid\"", "env.target_shown=3"),
+    );
+    let (turtle_1, turtle_3) = (
+        shown("env.dynamics=\"turtlebot\"", "env.target_shown=1"),
+        shown("env.dynamics=\"turtlebot\"", "env.target_shown=3"),
+    );
+    for (sets, n, t) in [
+        (&["env.rays=8", "env.max_steps=50"][..], 67u32, 70u32),
         (
             &[
                 "env.width=64",
@@ -21,10 +42,15 @@ fn gpu_rollout_matches_cpu_twin() {
                 "agent.hidden=[64, 33]",
             ][..],
             9,
+            70,
         ),
+        (&grid_1[..], 7, 123),
+        (&grid_3[..], 7, 123),
+        (&turtle_1[..], 7, 123),
+        (&turtle_3[..], 7, 123),
     ] {
         let mut all: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-        all.push("train.rollout_len=70".into());
+        all.push(format!("train.rollout_len={t}"));
         let cfg = Config::default().with_overrides(&all).unwrap();
         let d = cfg.shader_dims();
         let p = cfg.env_params(n, n);
@@ -41,12 +67,12 @@ fn gpu_rollout_matches_cpu_twin() {
             rg.envs
                 .states
                 .iter()
-                .map(|s| (s.x, s.y, s.tx, s.ty, s.episode, s.step))
+                .map(|s| (s.x, s.y, s.tx, s.ty, s.episode, s.step, s.target_age))
                 .collect::<Vec<_>>(),
             rc.envs
                 .states
                 .iter()
-                .map(|s| (s.x, s.y, s.tx, s.ty, s.episode, s.step))
+                .map(|s| (s.x, s.y, s.tx, s.ty, s.episode, s.step, s.target_age))
                 .collect::<Vec<_>>()
         );
         let field = |r: &kernels::Rollout, f: fn(&gridnav::engine::layout::Transition) -> f32| {
@@ -87,7 +113,7 @@ fn gpu_rollout_matches_cpu_twin() {
             .transitions
             .iter()
             .all(|t| t.logp <= 0.0 && t.logp.is_finite()));
-        assert!(rc.ep_stats.iter().all(|s| s.steps == 70));
+        assert!(rc.ep_stats.iter().all(|s| s.steps == t));
     }
 }
 

@@ -139,6 +139,8 @@ fn vec_env_matches_env_step_on_the_cpu_backend() {
     for extra in [
         &[][..],
         &["env.dynamics=\"turtlebot\"", "env.map=\"rooms\""],
+        &["env.target_shown=3"],
+        &["env.dynamics=\"turtlebot\"", "env.target_shown=1"],
     ] {
         let c = cfg(extra);
         parity(&c, &cpu);
