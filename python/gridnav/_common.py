@@ -78,6 +78,11 @@ def single_spaces(core: _core.VecEnv) -> tuple[spaces.Box, spaces.Discrete]:
         # turtlebot: target offset (dx/W, dy/H) and the heading's cos and sin.
         low[:4] = -CORDIC_MAX
         high[:4] = CORDIC_MAX
+    if core.target_shown is not None:
+        # A hidden target's coordinates read -1; the last feature is its
+        # shown flag (1 shown, 0 hidden), in [0, 1] as set above.
+        at = 0 if core.n_actions == 2 else 2
+        low[at : at + 2] = np.minimum(low[at : at + 2], -1.0)
     return (
         spaces.Box(low=low, high=high, shape=(od,), dtype=np.float32),
         spaces.Discrete(core.n_actions),

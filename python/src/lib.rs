@@ -148,6 +148,8 @@ struct PyVecEnv {
     obs_dim: usize,
     n_actions: u32,
     max_steps: u32,
+    /// `env.target_shown` in steps; None when the target is always shown.
+    target_shown: Option<u32>,
     describe: String,
 }
 
@@ -209,6 +211,7 @@ impl PyVecEnv {
             obs_dim: env.obs_dim(),
             n_actions: env.n_actions(),
             max_steps: env.max_steps(),
+            target_shown: Some(env.dims().target_shown).filter(|&k| k > 0),
             describe: env.describe(),
             inner: Mutex::new(Some(env)),
         })
@@ -229,6 +232,12 @@ impl PyVecEnv {
     #[getter]
     fn max_steps(&self) -> u32 {
         self.max_steps
+    }
+    /// Observations the target shows in after each draw (`env.target_shown`);
+    /// None when every observation shows it.
+    #[getter]
+    fn target_shown(&self) -> Option<u32> {
+        self.target_shown
     }
     /// The engine, in one line ("CPU backend (2 threads)", an adapter's name).
     #[getter]
