@@ -124,9 +124,16 @@ fn fields_in(sources: &[(&'static str, &'static str)], name: &str) -> Vec<Field>
     out
 }
 
+/// Config value types with a (de)serializer of their own, and the TOML
+/// values each takes (their doc lines say what the values mean).
+const CUSTOM_TYPES: [(&str, &str); 1] = [("TargetShown", "`\"always\"` \\| integer")];
+
 /// The variants of enum `name` as TOML spells them, if `name` is an enum of
 /// the schema's files.
 fn variants(name: &str) -> Option<Vec<Variant>> {
+    if CUSTOM_TYPES.iter().any(|(t, _)| *t == name) {
+        return None;
+    }
     let head = format!("pub enum {name} {{");
     if !SOURCES
         .iter()
@@ -238,6 +245,9 @@ fn toml_type(ty: &str) -> String {
         "f32" | "f64" => "float".into(),
         "bool" => "boolean".into(),
         "String" => "string".into(),
+        other if CUSTOM_TYPES.iter().any(|(t, _)| *t == other) => {
+            CUSTOM_TYPES.iter().find(|(t, _)| *t == other).unwrap().1.into()
+        }
         other => match variants(other) {
             Some(vs) => vs
                 .iter()
