@@ -245,9 +245,12 @@ fn toml_type(ty: &str) -> String {
         "f32" | "f64" => "float".into(),
         "bool" => "boolean".into(),
         "String" => "string".into(),
-        other if CUSTOM_TYPES.iter().any(|(t, _)| *t == other) => {
-            CUSTOM_TYPES.iter().find(|(t, _)| *t == other).unwrap().1.into()
-        }
+        other if CUSTOM_TYPES.iter().any(|(t, _)| *t == other) => CUSTOM_TYPES
+            .iter()
+            .find(|(t, _)| *t == other)
+            .unwrap()
+            .1
+            .into(),
         other => match variants(other) {
             Some(vs) => vs
                 .iter()
