@@ -774,3 +774,99 @@ fn the_cpu_dispatch_checks_its_workgroups() {
     let e = gridnav::cpu::dispatch(Kernel::EnvReset, &s.d, 2, &mut b[..4]).unwrap_err();
     assert!(format!("{e:#}").contains("4 buffers bound"), "{e:#}");
 }
+
+/// The recurrent kernels' contracts, on both engines: each buffer a value
+/// short is refused by its binding's name, and so are too few workgroups, a
+/// range that runs backwards or past the buffers' steps, and one longer than
+/// an invocation's loop budget.
+#[test]
+fn gru_dispatches_refuse_buffers_that_do_not_fit() {
+    on_both(|mut engine, name| {
+        let e = &mut *engine;
+        let d = ShaderDims {
+            rays: 3,
+            h1: 5,
+            h2: 3,
+            n_actions: 4,
+            map_w: 8,
+            map_h: 8,
+            maze: false,
+            turtlebot: false,
+            agents: 1,
+        };
+        let (n, t) = (70u32, 6usize);
+        let (od, h2, na) = (d.obs_dim() as usize, d.h2 as usize, d.n_actions as usize);
+        let (nu, np) = (n as usize, d.gru_params() as usize);
+        use BufferKind::*;
+        let floats = |what: &str, count: usize| (what.to_string(), count * 4, Storage);
+        let common = [
+            (
+                "grup".to_string(),
+                std::mem::size_of::<GruParams>(),
+                Uniform,
+            ),
+            floats("params", np),
+            floats("h0", nu * h2),
+            floats("obs", t * nu * od),
+            floats("starts", t * nu),
+        ];
+        let forward: Vec<_> = common
+            .iter()
+            .cloned()
+            .chain([floats("outputs", t * nu * na), floats("hs", t * nu * h2)])
+            .collect();
+        let backward: Vec<_> = common
+            .iter()
+            .cloned()
+            .chain([
+                floats("hs", t * nu * h2),
+                floats("d_outputs", t * nu * na),
+                floats("dh", nu * h2),
+                floats("grad", nu * np),
+            ])
+            .collect();
+        for (kernel, table) in [
+            (Kernel::GruForward, forward),
+            (Kernel::GruBackward, backward),
+        ] {
+            let mut make = |label: &str, bytes: usize, kind| {
+                e.create_buffer(label, bytes as u64, kind).unwrap()
+            };
+            let ids: Vec<BufferId> = table.iter().map(|(l, b, k)| make(l, *b, *k)).collect();
+            let range = |t_begin, t_end| GruParams {
+                n_envs: n,
+                t_begin,
+                t_end,
+                _pad0: 0,
+            };
+            let with = |p: GruParams, workgroups: u32, ids: &[BufferId]| {
+                let mut rec = Recording::default();
+                rec.upload(ids[0], &[p]);
+                rec.steps.push(dispatch(kernel, &d, workgroups, ids));
+                rec
+            };
+            let what = format!("{name} {}", kernel.name());
+            e.run(&with(range(0, t as u32), 2, &ids))
+                .unwrap_or_else(|err| panic!("{what}: {err:#}"));
+            e.run(&with(range(2, 4), 2, &ids)).unwrap();
+            for (i, (label, bytes, kind)) in table.iter().enumerate().skip(1) {
+                let mut short = ids.clone();
+                short[i] = e.create_buffer(label, *bytes as u64 - 4, *kind).unwrap();
+                let r = e.run(&with(range(0, t as u32), 2, &short));
+                must_fail(r, &what, &format!("binding {i} ({label})"));
+            }
+            must_fail(e.run(&with(range(0, 6), 1, &ids)), &what, "do not cover");
+            must_fail(e.run(&with(range(4, 2), 2, &ids)), &what, "backwards");
+            must_fail(e.run(&with(range(0, 7), 2, &ids)), &what, "binding 3 (obs)");
+            let budget = match kernel {
+                Kernel::GruForward => d.gru_forward_chunk(),
+                _ => d.gru_backward_chunk(),
+            };
+            must_fail(
+                e.run(&with(range(0, budget + 1), 2, &ids)),
+                &what,
+                "loop iterations",
+            );
+        }
+    });
+}

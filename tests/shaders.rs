@@ -176,6 +176,11 @@ fn host_structs_match_naga_layout() {
     check_struct!(&module, StepRange, [t_begin, t_end, greedy, obs_after]);
     check_struct!(&module, ActParams, [n_obs, greedy, _pad0, _pad1]);
     check_struct!(
+        &parse(Kernel::GruForward, &d),
+        GruParams,
+        [n_envs, t_begin, t_end, _pad0]
+    );
+    check_struct!(
         &module,
         Transition,
         [action, logp, value, reward, flags, boot_value]
@@ -216,11 +221,44 @@ fn host_structs_match_naga_layout() {
     );
 }
 
+/// The recurrent network's offsets in shared/layout.wgsl, as naga evaluates
+/// them, are its twin's (`cpu::gru::GruLayout`), and the prelude's GRU_P is
+/// its parameter count.
+#[test]
+fn gru_offsets_are_the_twins() {
+    use gridnav::cpu::gru::GruLayout;
+    for d in common::dims::odd_sizes() {
+        let consts = u32_consts(&parse(Kernel::GruBackward, &d));
+        let l = GruLayout::of_dims(&d);
+        assert_eq!(d.gru_params() as usize, l.n_params(), "{d:?}");
+        for (name, want) in [
+            ("G_ROWS", 3 * l.h2),
+            ("G_ENC_W", l.encoder_weight()),
+            ("G_ENC_B", l.encoder_bias()),
+            ("G_W_IH", l.weight_ih()),
+            ("G_W_HH", l.weight_hh()),
+            ("G_B_IH", l.bias_ih()),
+            ("G_B_HH", l.bias_hh()),
+            ("G_HEAD_W", l.head_weight()),
+            ("G_HEAD_B", l.head_bias()),
+            ("GRU_P", l.n_params()),
+        ] {
+            let got = consts.iter().find(|(n, _)| n == name);
+            assert_eq!(got.map(|c| c.1), Some(want as u64), "{name} at {d:?}");
+        }
+    }
+}
+
 /// The prelude's constants as naga parses them: (name, value), sorted.
 fn prelude_consts(d: &ShaderDims) -> Vec<(String, u64)> {
     let src = d.prelude();
     let module = naga::front::wgsl::parse_str(&src)
         .unwrap_or_else(|e| panic!("the prelude does not parse:\n{}", e.emit_to_string(&src)));
+    u32_consts(&module)
+}
+
+/// A module's constants, each a u32 naga evaluated: (name, value), sorted.
+fn u32_consts(module: &naga::Module) -> Vec<(String, u64)> {
     let mut out: Vec<(String, u64)> = module
         .constants
         .iter()
@@ -228,7 +266,7 @@ fn prelude_consts(d: &ShaderDims) -> Vec<(String, u64)> {
             let name = c.name.clone().expect("a named constant");
             match module.global_expressions[c.init] {
                 naga::Expression::Literal(naga::Literal::U32(v)) => (name, v as u64),
-                ref other => panic!("prelude constant {name} is {other:?}, not a u32 literal"),
+                ref other => panic!("constant {name} is {other:?}, not a u32 literal"),
             }
         })
         .collect();
@@ -268,6 +306,7 @@ fn expected_prelude(d: &ShaderDims) -> Vec<(String, u64)> {
         ("CRITIC_P", d.critic_params() as u64),
         ("AGENT_P", d.agent_params() as u64),
         ("GRAD_ROW", d.grad_row() as u64),
+        ("GRU_P", d.gru_params() as u64),
         ("FLAG_TERMINATED", FLAG_TERMINATED as u64),
         ("FLAG_TRUNCATED", FLAG_TRUNCATED as u64),
         ("LOSS_A2C", LOSS_A2C as u64),

@@ -4,7 +4,7 @@
 // bits per map row; bit x of row y is cell (x, y)), MAP_WORDS, ACTOR_P and
 // CRITIC_P (parameters of each network), AGENT_P (actor, then critic) and
 // GRAD_ROW (a row of gradient partials: the agent's gradient, then N_STATS
-// loss statistics).
+// loss statistics), GRU_P (parameters of the recurrent network below).
 
 // One network (actor or critic) is a trunk OBS_DIM -> H1 -> H2 (ReLU) and a
 // head; each layer is stored as PyTorch's nn.Linear: weight [out][in], then bias.
@@ -14,3 +14,20 @@ const L_B1: u32 = L_W1 + H1 * OBS_DIM;
 const L_W2: u32 = L_B1 + H1;
 const L_B2: u32 = L_W2 + H2 * H1;
 const L_WH: u32 = L_B2 + H2;
+
+// The recurrent network of gru_forward and gru_backward (shared/gru.wgsl): an
+// encoder OBS_DIM -> H1 (ReLU), a GRU cell of H2 units, a head H2 -> N_ACT,
+// GRU_P parameters stored as torch's tensors in order: encoder.weight
+// [H1][OBS_DIM], encoder.bias, gru.weight_ih_l0 [3 H2][H1], gru.weight_hh_l0
+// [3 H2][H2], gru.bias_ih_l0, gru.bias_hh_l0, head.weight [N_ACT][H2],
+// head.bias; the gate rows in torch's order r, z, n (row g * H2 + j is gate g
+// of unit j). Twin: cpu::gru::GruLayout.
+const G_ROWS: u32 = 3u * H2;
+const G_ENC_W: u32 = 0u;
+const G_ENC_B: u32 = G_ENC_W + H1 * OBS_DIM;
+const G_W_IH: u32 = G_ENC_B + H1;
+const G_W_HH: u32 = G_W_IH + G_ROWS * H1;
+const G_B_IH: u32 = G_W_HH + G_ROWS * H2;
+const G_B_HH: u32 = G_B_IH + G_ROWS;
+const G_HEAD_W: u32 = G_B_HH + G_ROWS;
+const G_HEAD_B: u32 = G_HEAD_W + N_ACT * H2;

@@ -107,6 +107,16 @@ struct ActParams {
     _pad1: u32,
 }
 
+// Host twin: layout::GruParams. The steps [t_begin, t_end) of N sequences in
+// one dispatch of gru_forward or gru_backward: a sequence runs as several
+// dispatches, sized by the host, for llvmpipe's loop limit (see StepRange).
+struct GruParams {
+    n_envs: u32,
+    t_begin: u32,
+    t_end: u32,
+    _pad0: u32,
+}
+
 // Host twin: layout::Transition
 struct Transition {
     action: u32,

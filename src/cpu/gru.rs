@@ -92,6 +92,7 @@
 //! same chains, so the same bits.
 
 use super::math::exp;
+use crate::engine::shaders::ShaderDims;
 use crate::ensure;
 use crate::error::Result;
 use std::ops::Range;
@@ -186,6 +187,14 @@ impl GruLayout {
     pub fn head_bias(&self) -> usize {
         self.head_weight() + self.out * self.h2
     }
+    /// The network the kernels `gru_forward` and `gru_backward` are built
+    /// for at `d`: its observation, h1, h2, and an output per action
+    /// (sizes that pass [`crate::engine::contract::check_dims`] are all at least 1).
+    pub fn of_dims(d: &ShaderDims) -> Self {
+        let (obs, h1, h2, out) = d.net_sizes();
+        GruLayout { obs, h1, h2, out }
+    }
+
     /// The parameters of one network.
     pub fn n_params(&self) -> usize {
         self.head_bias() + self.out

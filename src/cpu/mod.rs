@@ -18,6 +18,8 @@ pub mod gae_scan;
 pub mod grad;
 pub mod grad_reduce;
 pub mod gru;
+pub mod gru_backward;
+pub mod gru_forward;
 pub mod lanes;
 pub mod math;
 pub mod mlp;
@@ -128,6 +130,8 @@ pub(crate) fn run_checked(kernel: Kernel, dims: &ShaderDims, bindings: &mut [&mu
         Kernel::GradReduce => grad_reduce::run(dims, bindings),
         Kernel::EvPartials => ev_partials::run(dims, bindings),
         Kernel::Act => act::run(dims, bindings),
+        Kernel::GruForward => gru_forward::run(dims, bindings),
+        Kernel::GruBackward => gru_backward::run(dims, bindings),
     }
 }
 

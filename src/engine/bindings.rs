@@ -245,6 +245,50 @@ kernel_bindings! {
     }
 }
 
+kernel_bindings! {
+    /// `gru_forward.wgsl`: the recurrent network over steps `t_begin..t_end` of N sequences.
+    GruForwardBindings / GruForwardSlots {
+        /// `grup`: uniform `GruParams`, the envs and this dispatch's steps.
+        grup: Uniform,
+        /// `params`: `[gru_params]` f32, one network for every env.
+        params: ReadOnly,
+        /// `h0`: `[N][h2]` f32 hidden state entering step 0.
+        h0: ReadOnly,
+        /// `obs`: `[T][N][obs_dim]` f32 observations.
+        obs: ReadOnly,
+        /// `starts`: `[T][N]` u32, nonzero where an episode starts (the state entering it is zero).
+        starts: ReadOnly,
+        /// `outputs`: `[T][N][n_actions]` f32 head outputs, written.
+        outputs: ReadWrite,
+        /// `hs`: `[T][N][h2]` f32 hidden state after each step, written (and read at `t_begin - 1`).
+        hs: ReadWrite,
+    }
+}
+
+kernel_bindings! {
+    /// `gru_backward.wgsl`: backpropagation through steps `t_begin..t_end` of N sequences.
+    GruBackwardBindings / GruBackwardSlots {
+        /// `grup`: uniform `GruParams`, the envs and this dispatch's steps.
+        grup: Uniform,
+        /// `params`: `[gru_params]` f32, one network for every env.
+        params: ReadOnly,
+        /// `h0`: `[N][h2]` f32 hidden state entering step 0.
+        h0: ReadOnly,
+        /// `obs`: `[T][N][obs_dim]` f32 observations.
+        obs: ReadOnly,
+        /// `starts`: `[T][N]` u32, nonzero where an episode starts.
+        starts: ReadOnly,
+        /// `hs`: `[T][N][h2]` f32 hidden states, as `gru_forward` wrote them.
+        hs: ReadOnly,
+        /// `d_outputs`: `[T][N][n_actions]` f32 cotangents of the outputs.
+        d_outputs: ReadOnly,
+        /// `dh`: `[N][h2]` f32 dL/dh carried from the range after this one (zeros before the last).
+        dh: ReadWrite,
+        /// `grad`: `[N][gru_params]` f32 each env's gradient, added to (zeros before the last range).
+        grad: ReadWrite,
+    }
+}
+
 /// A kernel and the buffers it binds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum KernelCall {
@@ -258,6 +302,8 @@ pub enum KernelCall {
     GradReduce(GradReduceBindings),
     EvPartials(EvPartialsBindings),
     Act(ActBindings),
+    GruForward(GruForwardBindings),
+    GruBackward(GruBackwardBindings),
 }
 
 impl KernelCall {
@@ -273,6 +319,8 @@ impl KernelCall {
             KernelCall::GradReduce(_) => Kernel::GradReduce,
             KernelCall::EvPartials(_) => Kernel::EvPartials,
             KernelCall::Act(_) => Kernel::Act,
+            KernelCall::GruForward(_) => Kernel::GruForward,
+            KernelCall::GruBackward(_) => Kernel::GruBackward,
         }
     }
 
@@ -288,6 +336,8 @@ impl KernelCall {
             KernelCall::GradReduce(b) => b.ids(),
             KernelCall::EvPartials(b) => b.ids(),
             KernelCall::Act(b) => b.ids(),
+            KernelCall::GruForward(b) => b.ids(),
+            KernelCall::GruBackward(b) => b.ids(),
         }
     }
 }
@@ -304,6 +354,8 @@ pub fn table(kernel: Kernel) -> &'static [Slot] {
         Kernel::GradReduce => GradReduceBindings::TABLE,
         Kernel::EvPartials => EvPartialsBindings::TABLE,
         Kernel::Act => ActBindings::TABLE,
+        Kernel::GruForward => GruForwardBindings::TABLE,
+        Kernel::GruBackward => GruBackwardBindings::TABLE,
     }
 }
 
@@ -325,5 +377,7 @@ into_call!(
     GradBindings => Grad,
     GradReduceBindings => GradReduce,
     EvPartialsBindings => EvPartials,
-    ActBindings => Act
+    ActBindings => Act,
+    GruForwardBindings => GruForward,
+    GruBackwardBindings => GruBackward
 );

@@ -249,6 +249,8 @@ pub fn check_dispatch(
         Kernel::Grad => check_grad(&c, d, workgroups),
         Kernel::Act => check_act(&c, d, workgroups),
         Kernel::GradReduce => check_grad_reduce(&c, d, workgroups),
+        Kernel::GruForward => check_gru_forward(&c, d, workgroups),
+        Kernel::GruBackward => check_gru_backward(&c, d, workgroups),
     }
 }
 
@@ -562,6 +564,112 @@ fn check_grad_reduce(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()>
     })?;
     c.need(at.grad_out, k * row * 4, || {
         format!("{k} agents x {row} floats")
+    })
+}
+
+/// Where the recurrent kernels keep what both read.
+struct GruSlots {
+    grup: usize,
+    params: usize,
+    h0: usize,
+    obs: usize,
+    starts: usize,
+    hs: usize,
+}
+
+/// The recurrent network's sequences as both GRU kernels read them: the
+/// dispatch's steps, no more of them than an invocation's loop budget holds
+/// (`chunk`, from [`ShaderDims::gru_forward_chunk`] or
+/// [`ShaderDims::gru_backward_chunk`]: past it llvmpipe would stop the
+/// invocation part way), one invocation per env, the network, h0, and the
+/// `[T][N]` buffers up to `t_end`. Returns the uniform.
+fn check_gru(
+    c: &Checker,
+    d: &ShaderDims,
+    workgroups: u32,
+    s: GruSlots,
+    chunk: u32,
+) -> Result<GruParams> {
+    let kernel = c.kernel.name();
+    let p: GruParams = c.uniform(s.grup)?;
+    ensure!(
+        p.t_begin <= p.t_end,
+        Input,
+        "{kernel}: step range {}..{} runs backwards",
+        p.t_begin,
+        p.t_end
+    );
+    ensure!(
+        chunk >= 1,
+        Input,
+        "{kernel}: one step of the network at these sizes (obs {}, hidden {}-{}) takes more loop iterations than an invocation may run",
+        d.obs_dim(),
+        d.h1,
+        d.h2
+    );
+    ensure!(
+        p.t_end - p.t_begin <= chunk,
+        Input,
+        "{kernel}: steps {}..{} in one dispatch; at most {chunk} keep an invocation within {} loop iterations",
+        p.t_begin,
+        p.t_end,
+        crate::engine::shaders::LOOP_LIMIT
+    );
+    let (n, h2) = (u(p.n_envs), u(d.h2));
+    c.covers(
+        workgroups,
+        n.div_ceil(ENV_THREADS as u128),
+        "one invocation per env",
+    )?;
+    c.need(s.params, u(d.gru_params()) * 4, || {
+        format!("{} parameters", d.gru_params())
+    })?;
+    c.need(s.h0, n * h2 * 4, || format!("{n} envs x {h2} units"))?;
+    let rows = u(p.t_end) * n;
+    let steps = || format!("{} steps x {n} envs", p.t_end);
+    c.need(s.obs, rows * u(d.obs_dim()) * 4, || {
+        format!("{} x {} features", steps(), d.obs_dim())
+    })?;
+    c.need(s.starts, rows * 4, steps)?;
+    c.need(s.hs, rows * h2 * 4, || format!("{} x {h2} units", steps()))?;
+    Ok(p)
+}
+
+fn check_gru_forward(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = GruForwardBindings::AT;
+    let slots = GruSlots {
+        grup: at.grup,
+        params: at.params,
+        h0: at.h0,
+        obs: at.obs,
+        starts: at.starts,
+        hs: at.hs,
+    };
+    let p = check_gru(c, d, workgroups, slots, d.gru_forward_chunk())?;
+    let (n, na) = (u(p.n_envs), u(d.n_actions));
+    c.need(at.outputs, u(p.t_end) * n * na * 4, || {
+        format!("{} steps x {n} envs x {na} outputs", p.t_end)
+    })
+}
+
+fn check_gru_backward(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
+    let at = GruBackwardBindings::AT;
+    let slots = GruSlots {
+        grup: at.grup,
+        params: at.params,
+        h0: at.h0,
+        obs: at.obs,
+        starts: at.starts,
+        hs: at.hs,
+    };
+    let p = check_gru(c, d, workgroups, slots, d.gru_backward_chunk())?;
+    let (n, na, h2, np) = (u(p.n_envs), u(d.n_actions), u(d.h2), u(d.gru_params()));
+    c.need(at.d_outputs, u(p.t_end) * n * na * 4, || {
+        format!("{} steps x {n} envs x {na} outputs", p.t_end)
+    })?;
+    c.need(at.dh, n * h2 * 4, || format!("{n} envs x {h2} units"))?;
+    c.need(at.grad, n * np * 4, || {
+        format!("{n} envs x {np} parameters")
     })
 }
 

@@ -118,6 +118,18 @@ pub struct ActParams {
     pub _pad1: u32,
 }
 
+/// WGSL twin: `GruParams`: one dispatch of `gru_forward.wgsl` or
+/// `gru_backward.wgsl`, the steps `t_begin..t_end` of N sequences.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct GruParams {
+    /// Envs (sequences) of the `[T][N]` buffers.
+    pub n_envs: u32,
+    pub t_begin: u32,
+    pub t_end: u32,
+    pub _pad0: u32,
+}
+
 /// WGSL twin: `Transition`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]

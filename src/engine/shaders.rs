@@ -22,10 +22,12 @@ pub enum Kernel {
     GradReduce,
     EvPartials,
     Act,
+    GruForward,
+    GruBackward,
 }
 
 impl Kernel {
-    pub const ALL: [Kernel; 10] = [
+    pub const ALL: [Kernel; 12] = [
         Kernel::EnvReset,
         Kernel::EnvStep,
         Kernel::Rollout,
@@ -36,6 +38,8 @@ impl Kernel {
         Kernel::GradReduce,
         Kernel::EvPartials,
         Kernel::Act,
+        Kernel::GruForward,
+        Kernel::GruBackward,
     ];
 
     pub fn name(self) -> &'static str {
@@ -50,6 +54,8 @@ impl Kernel {
             Kernel::GradReduce => "grad_reduce",
             Kernel::EvPartials => "ev_partials",
             Kernel::Act => "act",
+            Kernel::GruForward => "gru_forward",
+            Kernel::GruBackward => "gru_backward",
         }
     }
 
@@ -65,6 +71,8 @@ impl Kernel {
             Kernel::GradReduce => include_str!("../../shaders/grad_reduce.wgsl"),
             Kernel::EvPartials => include_str!("../../shaders/ev_partials.wgsl"),
             Kernel::Act => include_str!("../../shaders/act.wgsl"),
+            Kernel::GruForward => include_str!("../../shaders/gru_forward.wgsl"),
+            Kernel::GruBackward => include_str!("../../shaders/gru_backward.wgsl"),
         }
     }
 
@@ -75,7 +83,9 @@ impl Kernel {
             | Kernel::EnvStep
             | Kernel::Rollout
             | Kernel::GaeLoop
-            | Kernel::Act => ENV_THREADS,
+            | Kernel::Act
+            | Kernel::GruForward
+            | Kernel::GruBackward => ENV_THREADS,
             Kernel::GaeScan => SCAN_THREADS as u32,
             Kernel::AdvStats => ADV_STATS_THREADS as u32,
             Kernel::Grad => GRAD_THREADS,
@@ -102,6 +112,8 @@ fn shared_file(name: &str) -> &'static str {
         "shared/mlp" => include_str!("../../shaders/shared/mlp.wgsl"),
         "shared/gae" => include_str!("../../shaders/shared/gae.wgsl"),
         "shared/shuffle" => include_str!("../../shaders/shared/shuffle.wgsl"),
+        "shared/gru" => include_str!("../../shaders/shared/gru.wgsl"),
+        "shared/gru_grad" => include_str!("../../shaders/shared/gru_grad.wgsl"),
         other => panic!("unknown WGSL import {other}: add it to shaders::shared_file"),
     }
 }
@@ -258,6 +270,80 @@ impl ShaderDims {
     }
 }
 
+/// The recurrent network of `gru_forward` and `gru_backward`
+/// (`crate::cpu::gru::GruLayout` at obs_dim, h1, h2, n_actions: an encoder
+/// obs_dim -> h1, a GRU cell of h2 units, a head h2 -> n_actions), and the
+/// loop iterations its kernels spend, counted from their loops and those of
+/// shaders/shared/gru.wgsl and gru_grad.wgsl as if the compiler unrolled
+/// none: a loop over units in groups of four counts a pass per group, its
+/// inner chain a pass per input, and the loop that stores a group's lanes a
+/// pass per unit.
+impl ShaderDims {
+    /// Parameters of the recurrent network, torch's tensors in order.
+    pub fn gru_params(&self) -> u32 {
+        let (o, h1, h2, a) = (self.obs_dim(), self.h1, self.h2, self.n_actions);
+        h1 * o + h1 + 3 * h2 * h1 + 3 * h2 * h2 + 6 * h2 + a * h2 + a
+    }
+
+    /// `gru_encode`: the encoder's groups, each a chain over the observation.
+    fn gru_encode_iterations(&self) -> u32 {
+        self.h1.div_ceil(4) * (1 + self.obs_dim()) + self.h1
+    }
+
+    /// `gru_gates` over every unit: each group's six chains, over x and h.
+    fn gru_gates_iterations(&self) -> u32 {
+        self.h2.div_ceil(4) * (1 + self.h1 + self.h2) + self.h2
+    }
+
+    /// One step of `gru_forward`: the observation's load, the encoder, the
+    /// gates and new state, the head, and the writes of the state and outputs.
+    pub fn gru_forward_iterations(&self) -> u32 {
+        let (o, h2, a) = (self.obs_dim(), self.h2, self.n_actions);
+        let head = a.div_ceil(4) * (1 + h2) + a;
+        1 + o + self.gru_encode_iterations() + self.gru_gates_iterations() + head + h2 + a
+    }
+
+    /// One step of `gru_backward`: the loads of the step's state, observation,
+    /// state after and output cotangents, the encoder and gates recomputed,
+    /// then `gru_backward_step`'s loops in order (dh, the head's gradient,
+    /// the gate deltas, the GRU's weights, the encoder's input gradient and
+    /// weights, the carry).
+    pub fn gru_backward_iterations(&self) -> u32 {
+        let (o, h1, h2, a) = (self.obs_dim(), self.h1, self.h2, self.n_actions);
+        let (q1, q2, rows) = (h1.div_ceil(4), h2.div_ceil(4), 3 * h2);
+        let loads = 1 + h2 + o + h2 + a;
+        let dh = q2 * (1 + a) + h2;
+        let head = a * (1 + q2);
+        let deltas = h2;
+        let weights = rows * (1 + q1 + q2);
+        let dx = q1 * (1 + rows) + h1;
+        let encoder = h1 * (1 + o.div_ceil(4));
+        let carry = q2 * (1 + rows) + h2;
+        loads
+            + self.gru_encode_iterations()
+            + self.gru_gates_iterations()
+            + dh
+            + head
+            + deltas
+            + weights
+            + dx
+            + encoder
+            + carry
+    }
+
+    /// Steps per `gru_forward` dispatch: as many as keep an invocation,
+    /// with its load of the state entering the range, within [`LOOP_LIMIT`].
+    pub fn gru_forward_chunk(&self) -> u32 {
+        LOOP_LIMIT.saturating_sub(self.h2) / self.gru_forward_iterations()
+    }
+
+    /// Steps per `gru_backward` dispatch: as many as keep an invocation,
+    /// with its load and store of the carried gradient, within [`LOOP_LIMIT`].
+    pub fn gru_backward_chunk(&self) -> u32 {
+        LOOP_LIMIT.saturating_sub(2 * self.h2) / self.gru_backward_iterations()
+    }
+}
+
 /// The step ranges a rollout of `t` steps is dispatched in, `chunk` steps each.
 pub fn step_ranges(t: u32, chunk: u32) -> Vec<crate::engine::layout::StepRange> {
     (0..t.div_ceil(chunk))
@@ -368,6 +454,7 @@ impl ShaderDims {
             ("CRITIC_P", self.critic_params()),
             ("AGENT_P", self.agent_params()),
             ("GRAD_ROW", self.grad_row() as u32),
+            ("GRU_P", self.gru_params()),
         ];
         for (name, v) in sizes.iter().chain(crate::engine::consts::WGSL) {
             let _ = writeln!(s, "const {name}: u32 = {v}u;");
