@@ -596,3 +596,178 @@ pub fn grad(
     let out = s.rec.download(grad_out);
     s.run()?.take(out, k * row)
 }
+
+/// N sequences of T steps for the recurrent kernels, laid out `[T][N]` as a
+/// rollout's buffers are; N is `h0.len() / h2`.
+#[derive(Clone, Copy, Debug)]
+pub struct GruBatch<'a> {
+    /// `[gru_params]` one network for every env, torch's tensors in order
+    /// (`crate::cpu::gru::GruLayout`).
+    pub params: &'a [f32],
+    /// `[N][h2]` hidden state entering step 0.
+    pub h0: &'a [f32],
+    /// `[T][N][obs_dim]` observations.
+    pub obs: &'a [f32],
+    /// `[T][N]` nonzero where an episode starts (the state entering the step is zero).
+    pub starts: &'a [u32],
+    /// `[T][N][n_actions]` cotangents of the outputs.
+    pub d_outputs: &'a [f32],
+}
+
+/// Steps per dispatch of each pass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GruChunks {
+    pub forward: u32,
+    pub backward: u32,
+}
+
+impl GruChunks {
+    /// As many steps as keep each invocation within the loop budget
+    /// ([`ShaderDims::gru_forward_chunk`], [`ShaderDims::gru_backward_chunk`]).
+    pub fn fitting(d: &ShaderDims) -> Self {
+        GruChunks {
+            forward: d.gru_forward_chunk(),
+            backward: d.gru_backward_chunk(),
+        }
+    }
+}
+
+/// What the recurrent kernels give back for a [`GruBatch`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct GruResult {
+    /// `[T][N][n_actions]` the head's outputs.
+    pub outputs: Vec<f32>,
+    /// `[T][N][h2]` hidden state after each step.
+    pub hs: Vec<f32>,
+    /// `[N][gru_params]` each env's gradient of `L = Σ d_outputs · outputs`.
+    pub grad: Vec<f32>,
+}
+
+/// Fails unless `b` holds whole `[T][N]` sequences for the kernels built for
+/// `d` and the chunks take at least a step. Returns (N, T).
+fn check_gru_batch(d: &ShaderDims, b: &GruBatch, chunks: GruChunks) -> Result<(usize, usize)> {
+    crate::engine::contract::check_dims(d)?;
+    let (od, h2, na) = (d.obs_dim() as usize, d.h2 as usize, d.n_actions as usize);
+    let np = d.gru_params() as usize;
+    ensure!(
+        b.params.len() == np,
+        Input,
+        "gru: {} parameters given for a network of {np}",
+        b.params.len()
+    );
+    ensure!(
+        !b.h0.is_empty() && b.h0.len() % h2 == 0,
+        Input,
+        "gru: {} values of h0 are not whole states of {h2} units for one env or more",
+        b.h0.len()
+    );
+    let n = b.h0.len() / h2;
+    ensure!(
+        b.starts.len() % n == 0,
+        Input,
+        "gru: {} episode starts are not whole steps of {n} envs",
+        b.starts.len()
+    );
+    let t = b.starts.len() / n;
+    ensure!(
+        b.obs.len() == t * n * od && b.d_outputs.len() == t * n * na,
+        Input,
+        "gru: {} observation floats and {} output cotangents for {t} steps of {n} envs ({od} and {na} per step)",
+        b.obs.len(),
+        b.d_outputs.len()
+    );
+    ensure!(
+        chunks.forward >= 1 && chunks.backward >= 1,
+        Input,
+        "gru: {chunks:?}: each dispatch must take at least one step"
+    );
+    Ok((n, t))
+}
+
+/// The steps `0..t` in dispatches of `chunk` steps, each its [`GruParams`].
+fn gru_ranges(n: usize, t: usize, chunk: u32) -> Vec<GruParams> {
+    step_ranges(t as u32, chunk)
+        .into_iter()
+        .map(|r| GruParams {
+            n_envs: n as u32,
+            t_begin: r.t_begin,
+            t_end: r.t_end,
+            _pad0: 0,
+        })
+        .collect()
+}
+
+/// The recurrent network over N sequences: `gru_forward` over the steps in
+/// dispatches of `chunks.forward` steps, then `gru_backward` in dispatches
+/// of `chunks.backward`, last first, each env's gradient row summed over its
+/// steps. Chunks longer than the loop budget allows ([`GruChunks::fitting`])
+/// are refused by the kernels' contracts.
+pub fn gru(
+    engine: &mut dyn Engine,
+    d: &ShaderDims,
+    b: &GruBatch,
+    chunks: GruChunks,
+) -> Result<GruResult> {
+    let (n, t) = check_gru_batch(d, b, chunks)?;
+    let (h2, na, np) = (d.h2 as usize, d.n_actions as usize, d.gru_params() as usize);
+    let wg = (n as u32).div_ceil(ENV_THREADS);
+    let mut s = Scratch::new(engine);
+    let params = s.buffer("gru params", BufferKind::Storage, b.params)?;
+    let h0 = s.buffer("h0", BufferKind::Storage, b.h0)?;
+    let obs = s.buffer("obs", BufferKind::Storage, b.obs)?;
+    let starts = s.buffer("starts", BufferKind::Storage, b.starts)?;
+    let d_outputs = s.buffer("d_outputs", BufferKind::Storage, b.d_outputs)?;
+    let outputs = s.zeroed("outputs", t * n * na * 4)?;
+    let hs = s.zeroed("hs", t * n * h2 * 4)?;
+    // The carry and the gradient start from zeros: nothing after the last
+    // step sends gradient back.
+    let dh = s.zeroed("dh", n * h2 * 4)?;
+    let grad = s.zeroed("grad", n * np * 4)?;
+    // Every range's uniform first, so that the dispatches run as one submission.
+    let uniforms = |s: &mut Scratch, chunk| -> Result<Vec<BufferId>> {
+        let ranges = gru_ranges(n, t, chunk);
+        ranges
+            .iter()
+            .map(|r| s.buffer("grup", BufferKind::Uniform, std::slice::from_ref(r)))
+            .collect()
+    };
+    let forward = uniforms(&mut s, chunks.forward)?;
+    let backward = uniforms(&mut s, chunks.backward)?;
+    for grup in forward {
+        let call = GruForwardBindings {
+            grup,
+            params,
+            h0,
+            obs,
+            starts,
+            outputs,
+            hs,
+        };
+        s.rec.dispatch(d, wg, call);
+    }
+    for grup in backward.into_iter().rev() {
+        let call = GruBackwardBindings {
+            grup,
+            params,
+            h0,
+            obs,
+            starts,
+            hs,
+            d_outputs,
+            dh,
+            grad,
+        };
+        s.rec.dispatch(d, wg, call);
+    }
+    let (o, h, g) = (
+        s.rec.download(outputs),
+        s.rec.download(hs),
+        s.rec.download(grad),
+    );
+    let mut out = s.run()?;
+    Ok(GruResult {
+        outputs: out.take(o, t * n * na)?,
+        hs: out.take(h, t * n * h2)?,
+        grad: out.take(g, n * np)?,
+    })
+}
