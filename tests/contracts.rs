@@ -793,6 +793,7 @@ fn gru_dispatches_refuse_buffers_that_do_not_fit() {
             maze: false,
             turtlebot: false,
             agents: 1,
+            target_shown: 0,
         };
         let (n, t) = (70u32, 6usize);
         let (od, h2, na) = (d.obs_dim() as usize, d.h2 as usize, d.n_actions as usize);

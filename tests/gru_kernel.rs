@@ -25,6 +25,7 @@ fn dims(rays: u32, h1: u32, h2: u32) -> ShaderDims {
         maze: false,
         turtlebot: false,
         agents: 1,
+        target_shown: 0,
     }
 }
 
