@@ -13,6 +13,7 @@ GPU_TWIN_TESTS=(
   "eval gpu_evaluation_matches_cpu_backend_and_runs_whole_episodes"
   "train gpu_update_matches_cpu_backend"
   "min_reachable gpu_min_reachable_is_bit_exact_with_the_twins"
+  "gru_kernel the_adapter_matches_the_twin_in_any_chunks"
 )
 
 # run_gpu_twin_tests LOG: runs them (optimised, on the adapter WGPU_BACKEND
