@@ -9,22 +9,9 @@ use common::bin::*;
 use gridnav::device::{self, AdapterRequest, BackendChoice};
 use gridnav::ErrorKind;
 
-/// `train` at its smallest: one update of 64 envs x 16 steps on an 8x8 map.
-const TINY: [&str; 13] = [
-    "--preset",
-    "smoke",
-    "--updates",
-    "1",
-    "--quiet",
-    "--set",
-    "train.num_envs=64",
-    "--set",
-    "train.rollout_len=16",
-    "--set",
-    "env.width=8",
-    "--set",
-    "env.height=8",
-];
+/// `train` at its smallest: one update of the smoke preset at [`SMALL`]'s
+/// sizes (64 envs x 16 steps on an 8x8 map).
+const TINY: [&str; 5] = ["--preset", "smoke", "--updates", "1", "--quiet"];
 
 /// Environment variables of one run.
 type Vars<'a> = Vec<(&'a str, &'a str)>;
@@ -46,6 +33,7 @@ fn train_on(
     let out = tmp(name);
     let mut args = vec!["train"];
     args.extend(TINY);
+    args.extend(SMALL);
     args.extend(["--out", out.to_str().unwrap()]);
     args.extend(extra);
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_gridnav"))

@@ -3,21 +3,6 @@
 mod common;
 use common::bin::*;
 
-/// Small runs, with the paper's 8-8 networks: these tests are about the
-/// output, and the default's 32-32 cost lavapipe about 4x per update.
-const SMALL: [&str; 10] = [
-    "--set",
-    "train.num_envs=64",
-    "--set",
-    "train.rollout_len=16",
-    "--set",
-    "env.width=8",
-    "--set",
-    "env.height=8",
-    "--set",
-    "agent.hidden=[8, 8]",
-];
-
 #[test]
 fn train_json_prints_one_object_per_update_with_the_metric_names() {
     for backend in ["cpu", "vulkan"] {

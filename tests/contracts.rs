@@ -783,18 +783,7 @@ fn the_cpu_dispatch_checks_its_workgroups() {
 fn gru_dispatches_refuse_buffers_that_do_not_fit() {
     on_both(|mut engine, name| {
         let e = &mut *engine;
-        let d = ShaderDims {
-            rays: 3,
-            h1: 5,
-            h2: 3,
-            n_actions: 4,
-            map_w: 8,
-            map_h: 8,
-            maze: false,
-            turtlebot: false,
-            agents: 1,
-            target_shown: 0,
-        };
+        let d = dims::network(3, 5, 3);
         let (n, t) = (70u32, 6usize);
         let (od, h2, na) = (d.obs_dim() as usize, d.h2 as usize, d.n_actions as usize);
         let (nu, np) = (n as usize, d.gru_params() as usize);

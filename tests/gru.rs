@@ -5,6 +5,8 @@
 //! sequence bit for bit, repeatability, the activations' range, and shape
 //! errors as input errors.
 
+mod common;
+use common::TestRng;
 use gridnav::cpu::gru::{
     gru_step, sequence_backward, sequence_backward_chunk, sequence_forward, sigmoid, tanh,
     GruLayout,
@@ -14,27 +16,9 @@ use gridnav::ErrorKind;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// splitmix64: the tests' inputs, the same on every run.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [-1, 1).
-    fn unit(&mut self) -> f32 {
-        ((self.next_u64() >> 40) as f64 / (1u64 << 24) as f64 * 2.0 - 1.0) as f32
-    }
-    fn vec(&mut self, n: usize) -> Vec<f32> {
-        (0..n).map(|_| self.unit()).collect()
-    }
-    fn chance(&mut self, p: f64) -> bool {
-        ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64) < p
-    }
+/// `n` test values uniform in [-1, 1).
+fn values(rng: &mut TestRng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| rng.range(-1.0, 1.0)).collect()
 }
 
 /// Odd sizes, so that no two dimensions can be swapped unnoticed.
@@ -56,8 +40,8 @@ struct Sequence {
 }
 
 /// T steps with random starts (probability 0.2) besides those in `forced`.
-fn sequence(rng: &mut Rng, t: usize, forced: &[usize], not_at_zero: bool) -> Sequence {
-    let mut starts: Vec<u32> = (0..t).map(|_| rng.chance(0.2) as u32).collect();
+fn sequence(rng: &mut TestRng, t: usize, forced: &[usize], not_at_zero: bool) -> Sequence {
+    let mut starts: Vec<u32> = (0..t).map(|_| (rng.unit() < 0.2) as u32).collect();
     for &s in forced {
         starts[s] = 1;
     }
@@ -65,10 +49,10 @@ fn sequence(rng: &mut Rng, t: usize, forced: &[usize], not_at_zero: bool) -> Seq
         starts[0] = 0;
     }
     Sequence {
-        h0: rng.vec(H2),
-        obs: rng.vec(t * OBS),
+        h0: values(rng, H2),
+        obs: values(rng, t * OBS),
         starts,
-        d_out: rng.vec(t * OUT),
+        d_out: values(rng, t * OUT),
     }
 }
 
@@ -156,8 +140,8 @@ fn worst_relative(got: &[f32], want: &[f64], floor: f64) -> f64 {
 #[test]
 fn gradient_matches_finite_differences_through_time() {
     let l = layout();
-    let mut rng = Rng(7);
-    let params = rng.vec(l.n_params());
+    let mut rng = TestRng::new(7);
+    let params = values(&mut rng, l.n_params());
     let cases = [
         sequence(&mut rng, 13, &[0, 2, 3], false),
         sequence(&mut rng, 13, &[7, 8], true),
@@ -211,14 +195,14 @@ fn gradient_matches_finite_differences_through_time() {
 #[test]
 fn chunked_backward_is_bit_identical_to_the_whole_sequence() {
     let l = layout();
-    let mut rng = Rng(11);
-    let params = rng.vec(l.n_params());
+    let mut rng = TestRng::new(11);
+    let params = values(&mut rng, l.n_params());
     let s = sequence(&mut rng, 23, &[9, 10], true);
     let t = s.starts.len();
     let mut out = vec![0.0f32; t * OUT];
     let mut hs = vec![0.0f32; t * H2];
     sequence_forward(&l, &params, &s.h0, &s.obs, &s.starts, &mut out, &mut hs).unwrap();
-    let before = rng.vec(l.n_params());
+    let before = values(&mut rng, l.n_params());
 
     let mut whole = before.clone();
     sequence_backward(
@@ -273,8 +257,8 @@ fn chunked_backward_is_bit_identical_to_the_whole_sequence() {
 #[test]
 fn identical_inputs_give_identical_bits() {
     let l = layout();
-    let mut rng = Rng(3);
-    let params = rng.vec(l.n_params());
+    let mut rng = TestRng::new(3);
+    let params = values(&mut rng, l.n_params());
     let s = sequence(&mut rng, 17, &[4, 5], true);
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     let (o1, h1, g1) = twin(&l, &params, &s);
@@ -379,8 +363,8 @@ fn tensors_tile_the_parameters_in_torch_order() {
 #[test]
 fn shape_errors_are_input_errors() {
     let l = layout();
-    let mut rng = Rng(5);
-    let params = rng.vec(l.n_params());
+    let mut rng = TestRng::new(5);
+    let params = values(&mut rng, l.n_params());
     let s = sequence(&mut rng, 6, &[], false);
     let (mut out, mut hs) = (vec![0.0f32; 6 * OUT], vec![0.0f32; 6 * H2]);
     let kind = |r: gridnav::Result<()>| r.unwrap_err().kind();
@@ -484,8 +468,8 @@ fn torch_python() -> PathBuf {
 fn outputs_and_gradient_match_torch() {
     let py = torch_python();
     let l = layout();
-    let mut rng = Rng(19);
-    let params = rng.vec(l.n_params());
+    let mut rng = TestRng::new(19);
+    let params = values(&mut rng, l.n_params());
     let (b, t) = (3, 11);
     let envs = [
         sequence(&mut rng, t, &[0, 6], false),

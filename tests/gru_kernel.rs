@@ -13,30 +13,14 @@ use gridnav::engine::kernels::{self, GruBatch, GruChunks, GruResult};
 use gridnav::engine::recording::Engine;
 use gridnav::engine::shaders::{ShaderDims, LOOP_LIMIT};
 
-/// The network's sizes: obs = 4 + rays, h1, h2, and the 4 grid actions as outputs.
-fn dims(rays: u32, h1: u32, h2: u32) -> ShaderDims {
-    ShaderDims {
-        rays,
-        h1,
-        h2,
-        n_actions: 4,
-        map_w: 8,
-        map_h: 8,
-        maze: false,
-        turtlebot: false,
-        agents: 1,
-        target_shown: 0,
-    }
-}
-
 /// Odd sizes, so that no two dimensions can be swapped unnoticed: obs 7, h1 5, h2 3.
 fn odd() -> ShaderDims {
-    dims(3, 5, 3)
+    dims::network(3, 5, 3)
 }
 
 /// Near the default network: obs 12, h1 32, h2 32.
 fn default_ish() -> ShaderDims {
-    dims(8, 32, 32)
+    dims::network(8, 32, 32)
 }
 
 /// N sequences of T steps and the cotangents of their outputs, `[T][N]`.
@@ -273,7 +257,7 @@ fn a_sequence_past_one_dispatchs_budget_runs_in_the_hosts_ranges() {
 #[test]
 fn every_size_fits_a_step_in_a_dispatch() {
     let mut sizes = common::dims::odd_sizes();
-    sizes.push(dims(16, 64, 64));
+    sizes.push(dims::network(16, 64, 64));
     for d in sizes {
         let fit = GruChunks::fitting(&d);
         assert!(fit.forward >= 1 && fit.backward >= 1, "{d:?}: {fit:?}");

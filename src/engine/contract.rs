@@ -577,6 +577,21 @@ struct GruSlots {
     hs: usize,
 }
 
+/// The [`GruSlots`] of a GRU kernel's binding indices (`Bindings::AT`): both
+/// tables name these bindings alike.
+macro_rules! gru_slots {
+    ($at:expr) => {
+        GruSlots {
+            grup: $at.grup,
+            params: $at.params,
+            h0: $at.h0,
+            obs: $at.obs,
+            starts: $at.starts,
+            hs: $at.hs,
+        }
+    };
+}
+
 /// The recurrent network's sequences as both GRU kernels read them: the
 /// dispatch's steps, no more of them than an invocation's loop budget holds
 /// (`chunk`, from [`ShaderDims::gru_forward_chunk`] or
@@ -637,14 +652,7 @@ fn check_gru(
 
 fn check_gru_forward(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
     let at = GruForwardBindings::AT;
-    let slots = GruSlots {
-        grup: at.grup,
-        params: at.params,
-        h0: at.h0,
-        obs: at.obs,
-        starts: at.starts,
-        hs: at.hs,
-    };
+    let slots = gru_slots!(at);
     let p = check_gru(c, d, workgroups, slots, d.gru_forward_chunk())?;
     let (n, na) = (u(p.n_envs), u(d.n_actions));
     c.need(at.outputs, u(p.t_end) * n * na * 4, || {
@@ -654,14 +662,7 @@ fn check_gru_forward(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()>
 
 fn check_gru_backward(c: &Checker, d: &ShaderDims, workgroups: u32) -> Result<()> {
     let at = GruBackwardBindings::AT;
-    let slots = GruSlots {
-        grup: at.grup,
-        params: at.params,
-        h0: at.h0,
-        obs: at.obs,
-        starts: at.starts,
-        hs: at.hs,
-    };
+    let slots = gru_slots!(at);
     let p = check_gru(c, d, workgroups, slots, d.gru_backward_chunk())?;
     let (n, na, h2, np) = (u(p.n_envs), u(d.n_actions), u(d.h2), u(d.gru_params()));
     c.need(at.d_outputs, u(p.t_end) * n * na * 4, || {

@@ -47,6 +47,21 @@ pub fn input_error(args: &[&str], needle: &str) {
     assert!(!lines[0].contains("panicked"));
 }
 
+/// Small runs, with the paper's 8-8 networks: these tests are about the
+/// output, and the default's 32-32 cost lavapipe about 4x per update.
+pub const SMALL: [&str; 10] = [
+    "--set",
+    "train.num_envs=64",
+    "--set",
+    "train.rollout_len=16",
+    "--set",
+    "env.width=8",
+    "--set",
+    "env.height=8",
+    "--set",
+    "agent.hidden=[8, 8]",
+];
+
 /// `train --preset smoke --backend cpu --quiet --out OUT` and `extra`.
 pub fn smoke_args<'a>(out: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
     let mut args = vec!["train", "--preset", "smoke", "--backend", "cpu", "--quiet"];

@@ -116,3 +116,21 @@ pub fn config_sizes() -> Vec<(String, ShaderDims)> {
     }
     out
 }
+
+/// A network of `rays` rays (obs = 4 + rays) and `h1`-`h2` hidden units
+/// with the 4 grid actions as outputs, on an 8x8 map, one agent: the sizes
+/// the GRU kernels' tests build.
+pub fn network(rays: u32, h1: u32, h2: u32) -> ShaderDims {
+    ShaderDims {
+        rays,
+        h1,
+        h2,
+        n_actions: 4,
+        map_w: 8,
+        map_h: 8,
+        maze: false,
+        turtlebot: false,
+        target_shown: 0,
+        agents: 1,
+    }
+}
